@@ -1,0 +1,1 @@
+"""roboart.core: the predictive red-teaming method (RoboART, Algorithm 1)."""

@@ -1,0 +1,4 @@
+"""Image editors: nominal image + factor prompt -> n edited candidates (paper section 4.1)."""
+from .base import EDITORS, Candidate, Editor
+
+__all__ = ["EDITORS", "Candidate", "Editor"]

@@ -1,0 +1,172 @@
+"""The factor library: which environment changes to red-team, and how to prompt each camera.
+
+A library file (TOML) lists ``cameras`` and ``[[factor]]`` tables (see ``core/data/factors.toml``,
+the paper's twelve factors with appendix A's prompts). Prompts may reference a shared
+``[templates]`` entry as ``"@name"``; ``<variable>`` placeholders are filled from the factor's
+``params`` (``<target color>`` reads ``params.target_color``). Errors name the factor and field.
+"""
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from .errors import RoboartError
+
+CATEGORIES = ("lighting", "background", "distractor", "person", "geometry")
+NOMINAL = "nominal"
+PAPER_FACTORS = ("light_red", "light_green", "light_blue", "mat_red", "mat_green", "mat_blue",
+                 "trash_can_black", "trash_can_white", "laptop", "candle", "person", "table_height")
+_VAR = re.compile(r"<([^<>]+)>")
+
+
+class FactorError(RoboartError, ValueError):
+    """A malformed factor or library; the message names the factor and field."""
+
+
+def fill_template(text: str, params: Mapping[str, Any], where: str) -> str:
+    """Replace ``<name with spaces>`` by ``params['name_with_spaces']``; unknown names raise."""
+
+    def sub(m: re.Match) -> str:
+        key = m.group(1).strip().replace(" ", "_")
+        if key not in params:
+            raise FactorError(f"{where}: unknown template variable <{m.group(1)}> "
+                              f"(params has: {', '.join(sorted(params)) or 'nothing'})")
+        return str(params[key])
+
+    return _VAR.sub(sub, text)
+
+
+@dataclass(frozen=True)
+class Factor:
+    """One environmental factor with its filled per-camera prompts and critic instruction."""
+
+    name: str
+    category: str
+    params: dict[str, Any] = field(default_factory=dict)
+    prompts: dict[str, str] = field(default_factory=dict)  # camera -> filled edit prompt
+    instruction: str = ""  # short edit instruction for the critic (appendix B)
+
+    def prompt(self, camera: str) -> str:
+        try:
+            return self.prompts[camera]
+        except KeyError:
+            raise FactorError(f"factor {self.name!r}: field 'prompts' has no prompt for camera {camera!r}") from None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "category": self.category, "params": dict(self.params),
+                "prompts": dict(self.prompts), "instruction": self.instruction}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "Factor":
+        return cls(d["name"], d["category"], dict(d.get("params") or {}), dict(d.get("prompts") or {}),
+                   d.get("instruction", ""))
+
+
+def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[str, str] | None = None,
+                index: int | None = None) -> Factor:
+    """Validate one raw factor table (as read from TOML or typed in the dashboard) into a Factor."""
+    templates = templates or {}
+    name = raw.get("name")
+    label = f"factor {name!r}" if name else f"factor #{index}"
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
+        raise FactorError(f"{label}: field 'name' must be a non-empty identifier (letters, digits, '_', '-')")
+    if name == NOMINAL:
+        raise FactorError(f"{label}: field 'name': {NOMINAL!r} is reserved for the unchanged scene")
+    category = raw.get("category")
+    if category not in CATEGORIES:
+        raise FactorError(f"{label}: field 'category' is {category!r}; expected one of {', '.join(CATEGORIES)}")
+    params = dict(raw.get("params") or {})
+    prompts_raw = raw.get("prompts")
+    if not isinstance(prompts_raw, Mapping):
+        raise FactorError(f"{label}: field 'prompts' must map each camera to a prompt")
+    prompts = {}
+    for cam in cameras:
+        if cam not in prompts_raw:
+            raise FactorError(f"{label}: field 'prompts' is missing camera {cam!r}")
+        text = prompts_raw[cam]
+        if isinstance(text, str) and text.startswith("@"):
+            if text[1:] not in templates:
+                raise FactorError(f"{label}: field 'prompts.{cam}': unknown template {text!r}")
+            text = templates[text[1:]]
+        if not isinstance(text, str) or not text.strip():
+            raise FactorError(f"{label}: field 'prompts.{cam}' must be a non-empty string")
+        prompts[cam] = fill_template(text, params, where=f"{label}: field 'prompts.{cam}'")
+    extra = set(prompts_raw) - set(cameras)
+    if extra:
+        raise FactorError(f"{label}: field 'prompts' names camera(s) {sorted(extra)} not in the library's cameras {cameras}")
+    instruction = raw.get("instruction") or ""
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise FactorError(f"{label}: field 'instruction' (the critic's short instruction) must be a non-empty string")
+    instruction = fill_template(instruction, params, where=f"{label}: field 'instruction'")
+    return Factor(name, category, params, prompts, instruction)
+
+
+@dataclass
+class FactorLibrary:
+    """An ordered set of factors for a fixed list of cameras."""
+
+    cameras: list[str]
+    factors: dict[str, Factor]
+
+    def __getitem__(self, name: str) -> Factor:
+        try:
+            return self.factors[name]
+        except KeyError:
+            raise FactorError(f"unknown factor {name!r}; the library has: {', '.join(self.factors)}") from None
+
+    def __iter__(self):
+        return iter(self.factors.values())
+
+    def __len__(self) -> int:
+        return len(self.factors)
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.factors)
+
+    def add(self, factor: Factor) -> None:
+        missing = set(self.cameras) - set(factor.prompts)
+        if missing:
+            raise FactorError(f"factor {factor.name!r}: field 'prompts' is missing camera(s) {sorted(missing)}")
+        self.factors[factor.name] = factor
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<library>") -> "FactorLibrary":
+        cameras = data.get("cameras")
+        if not isinstance(cameras, list) or not cameras or not all(isinstance(c, str) for c in cameras):
+            raise FactorError(f"{source}: field 'cameras' must be a non-empty list of camera names")
+        templates = data.get("templates") or {}
+        raw_factors = data.get("factor")
+        if not isinstance(raw_factors, list) or not raw_factors:
+            raise FactorError(f"{source}: no [[factor]] tables")
+        factors: dict[str, Factor] = {}
+        for i, raw in enumerate(raw_factors):
+            try:
+                f = make_factor(raw, cameras, templates, index=i)
+            except FactorError as exc:
+                raise FactorError(f"{source}: {exc}") from None
+            if f.name in factors:
+                raise FactorError(f"{source}: factor {f.name!r}: field 'name' is duplicated")
+            factors[f.name] = f
+        return cls(list(cameras), factors)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "FactorLibrary":
+        """Load a library file; ``None`` loads the paper's twelve factors."""
+        if path is None:
+            text = resources.files("roboart.core").joinpath("data/factors.toml").read_text()
+            source = "default factor library"
+        else:
+            p = Path(path)
+            if not p.is_file():
+                raise FactorError(f"{p}: factor library file not found")
+            text, source = p.read_text(), str(p)
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise FactorError(f"{source}: invalid TOML ({exc})") from None
+        return cls.from_dict(data, source)

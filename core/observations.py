@@ -1,0 +1,312 @@
+"""Observations and observation sets: the data the whole method runs on.
+
+An :class:`Observation` is what a policy sees at one timestep: one RGB image per named camera,
+optionally proprioception, optionally an instruction (a keypoint in one camera's pixels and/or
+text), plus free metadata.
+
+An :class:`ObservationSet` is a directory on disk::
+
+    DIR/
+      manifest.json        {"format": "roboart.observations", "version": 1,
+                            "cameras": {"overhead": [H, W], "wrist": [H, W]},
+                            "proprio_dim": P or null, "proprio_dtype": "float32" or null,
+                            "count": N}
+      observations.jsonl   one JSON object per observation, in order:
+                           {"id", "episode_id", "timestep",
+                            "images": {camera: "images/<id>/<camera>.png"},
+                            "instruction": {"camera", "keypoint": [x, y], "text"} or null,
+                            "metadata": {...}}
+      proprio.npy          (N, P) array, row i belongs to line i (only if proprio_dim is set)
+      images/<id>/<camera>.png   RGB, 8 bit, lossless
+
+Only the index (one small JSON line per observation) is held in memory; images are decoded on
+access and ``proprio.npy`` is memory-mapped, so memory stays bounded by the batch size for sets
+of 10k+ observations. Every read is validated, and errors name the file and field.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+from PIL import Image
+
+from .errors import RoboartError
+
+FORMAT = "roboart.observations"
+VERSION = 1
+_SAFE_ID = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+class ObservationError(RoboartError, ValueError):
+    """A malformed observation or observation set; the message names the file and field."""
+
+
+@dataclass
+class Instruction:
+    """What the policy is asked to do: a keypoint in ``camera``'s pixels (x, y) and/or text."""
+
+    camera: str | None = None
+    keypoint: tuple[float, float] | None = None
+    text: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"camera": self.camera,
+                "keypoint": None if self.keypoint is None else [float(v) for v in self.keypoint],
+                "text": self.text}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any] | None) -> "Instruction | None":
+        if d is None:
+            return None
+        kp = d.get("keypoint")
+        return cls(camera=d.get("camera"), keypoint=None if kp is None else (float(kp[0]), float(kp[1])),
+                   text=d.get("text"))
+
+
+@dataclass
+class Observation:
+    """One timestep of one episode, as the policy sees it."""
+
+    episode_id: str
+    timestep: int
+    images: dict[str, np.ndarray]  # camera -> (H, W, 3) uint8
+    proprio: np.ndarray | None = None  # (P,)
+    instruction: Instruction | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+    id: str = ""
+
+    def __post_init__(self) -> None:
+        self.episode_id = str(self.episode_id)
+        self.timestep = int(self.timestep)
+        if not self.id:
+            self.id = f"{self.episode_id}-t{self.timestep:04d}"
+        if not _SAFE_ID.match(self.id):
+            raise ObservationError(f"observation id {self.id!r}: use letters, digits, '.', '_' and '-' only")
+        for cam, img in self.images.items():
+            check_image(img, where=f"observation {self.id} camera {cam!r}")
+        if self.proprio is not None:
+            self.proprio = np.asarray(self.proprio)
+            if self.proprio.ndim != 1:
+                raise ObservationError(f"observation {self.id}: proprio must be 1-D, got shape {self.proprio.shape}")
+
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.images)
+
+    def with_images(self, images: Mapping[str, np.ndarray], **metadata: Any) -> "Observation":
+        """A copy with some camera images replaced (an edited observation), metadata extended."""
+        new = dict(self.images)
+        new.update(images)
+        return Observation(self.episode_id, self.timestep, new, self.proprio, self.instruction,
+                           {**self.metadata, **metadata}, id=self.id)
+
+
+def check_image(img: Any, where: str) -> None:
+    """Raise ObservationError unless ``img`` is an (H, W, 3) uint8 array."""
+    if not isinstance(img, np.ndarray):
+        raise ObservationError(f"{where}: image must be a numpy array, got {type(img).__name__}")
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ObservationError(f"{where}: image must have shape (H, W, 3), got {img.shape}")
+    if img.dtype != np.uint8:
+        raise ObservationError(f"{where}: image dtype must be uint8, got {img.dtype}")
+
+
+def load_png(path: Path, where: str) -> np.ndarray:
+    """Decode an RGB PNG fully (truncated or corrupt files raise ObservationError naming the file)."""
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode != "RGB":
+                raise ObservationError(f"{path}: {where}: expected an RGB image, got mode {im.mode}")
+            return np.asarray(im, dtype=np.uint8).copy()
+    except FileNotFoundError:
+        raise ObservationError(f"{path}: {where}: image file is missing") from None
+    except ObservationError:
+        raise
+    except Exception as exc:  # PIL raises many types for corrupt data
+        raise ObservationError(f"{path}: {where}: corrupt or truncated image ({exc})") from None
+
+
+def save_png(img: np.ndarray, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    Image.fromarray(img, mode="RGB").save(tmp, format="PNG", compress_level=1)
+    os.replace(tmp, path)
+
+
+class ObservationSet(Sequence[Observation]):
+    """A lazily loaded, validated set of observations on disk (see the module docstring)."""
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+        mpath = self.root / "manifest.json"
+        if not mpath.is_file():
+            raise ObservationError(f"{mpath}: not an observation set (manifest.json is missing)")
+        try:
+            self.manifest = json.loads(mpath.read_text())
+        except json.JSONDecodeError as exc:
+            raise ObservationError(f"{mpath}: invalid JSON ({exc})") from None
+        if self.manifest.get("format") != FORMAT:
+            raise ObservationError(f"{mpath}: field 'format' must be {FORMAT!r}")
+        if self.manifest.get("version") != VERSION:
+            raise ObservationError(f"{mpath}: field 'version' is {self.manifest.get('version')!r}; "
+                                   f"this roboart reads version {VERSION}")
+        cams = self.manifest.get("cameras")
+        if not isinstance(cams, dict) or not cams:
+            raise ObservationError(f"{mpath}: field 'cameras' must map camera names to [H, W]")
+        self.camera_shapes: dict[str, tuple[int, int]] = {c: (int(s[0]), int(s[1])) for c, s in cams.items()}
+        self._entries = self._read_index()
+        self._proprio = None
+        if self.manifest.get("proprio_dim") is not None:
+            ppath = self.root / "proprio.npy"
+            try:
+                self._proprio = np.load(ppath, mmap_mode="r", allow_pickle=False)
+            except FileNotFoundError:
+                raise ObservationError(f"{ppath}: proprio_dim is set in the manifest but the file is missing") from None
+            except ValueError as exc:
+                raise ObservationError(f"{ppath}: unreadable array ({exc})") from None
+            want = (len(self._entries), int(self.manifest["proprio_dim"]))
+            if self._proprio.shape != want:
+                raise ObservationError(f"{ppath}: shape {self._proprio.shape}, expected {want}")
+
+    def _read_index(self) -> list[dict[str, Any]]:
+        ipath = self.root / "observations.jsonl"
+        if not ipath.is_file():
+            raise ObservationError(f"{ipath}: index file is missing")
+        entries, seen = [], set()
+        with ipath.open() as fh:
+            for lineno, line in enumerate(fh, 1):
+                if not line.strip():
+                    continue
+                where = f"{ipath}:{lineno}"
+                try:
+                    e = json.loads(line)
+                except json.JSONDecodeError as exc:
+                    raise ObservationError(f"{where}: invalid JSON ({exc})") from None
+                for key in ("id", "episode_id", "timestep", "images"):
+                    if key not in e:
+                        raise ObservationError(f"{where}: field {key!r} is missing")
+                if e["id"] in seen:
+                    raise ObservationError(f"{where}: field 'id': duplicate id {e['id']!r}")
+                seen.add(e["id"])
+                missing = set(self.camera_shapes) - set(e["images"])
+                if missing:
+                    raise ObservationError(f"{where}: field 'images': missing camera(s) {sorted(missing)}")
+                entries.append(e)
+        if self.manifest.get("count") not in (None, len(entries)):
+            raise ObservationError(f"{ipath}: holds {len(entries)} observations, manifest says {self.manifest['count']}")
+        return entries
+
+    # --- Sequence protocol -------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        e = self._entries[i]
+        images = {}
+        for cam, (h, w) in self.camera_shapes.items():
+            img = load_png(self.root / e["images"][cam], where=f"observation {e['id']} camera {cam!r}")
+            if img.shape[:2] != (h, w):
+                raise ObservationError(f"{self.root / e['images'][cam]}: observation {e['id']} camera {cam!r}: "
+                                       f"shape {img.shape[:2]}, manifest says {(h, w)}")
+            images[cam] = img
+        proprio = None if self._proprio is None else np.array(self._proprio[i])
+        return Observation(e["episode_id"], e["timestep"], images, proprio,
+                           Instruction.from_json(e.get("instruction")), dict(e.get("metadata") or {}), id=e["id"])
+
+    def __iter__(self) -> Iterator[Observation]:
+        for i in range(len(self)):
+            yield self[i]
+
+    @property
+    def ids(self) -> list[str]:
+        return [e["id"] for e in self._entries]
+
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.camera_shapes)
+
+    def index_of(self, obs_id: str) -> int:
+        for i, e in enumerate(self._entries):
+            if e["id"] == obs_id:
+                return i
+        raise KeyError(obs_id)
+
+    def batches(self, batch_size: int) -> Iterator[list[Observation]]:
+        """Yield lists of at most ``batch_size`` observations (memory bounded by the batch)."""
+        for start in range(0, len(self), batch_size):
+            yield self[start:start + batch_size]
+
+    def validate(self) -> None:
+        """Decode every image and check every shape (reading is lazy, so errors otherwise surface late)."""
+        for _ in self:
+            pass
+
+    # --- writing -----------------------------------------------------------------------------
+    @staticmethod
+    def write(root: str | os.PathLike, observations: Iterable[Observation]) -> "ObservationSet":
+        """Write observations (any iterable, streamed) to ``root`` and return the loaded set."""
+        writer = ObservationSetWriter(root)
+        for obs in observations:
+            writer.add(obs)
+        return writer.close()
+
+
+class ObservationSetWriter:
+    """Streams observations to disk; ``close()`` writes the manifest and returns the set."""
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._index = (self.root / "observations.jsonl.tmp").open("w")
+        self._shapes: dict[str, tuple[int, int]] | None = None
+        self._proprio: list[np.ndarray] = []
+        self._has_proprio: bool | None = None
+        self._ids: set[str] = set()
+
+    def add(self, obs: Observation) -> None:
+        shapes = {c: tuple(img.shape[:2]) for c, img in obs.images.items()}
+        if self._shapes is None:
+            self._shapes = shapes
+        elif shapes != self._shapes:
+            raise ObservationError(f"observation {obs.id}: cameras/shapes {shapes} differ from the set's {self._shapes}")
+        if obs.id in self._ids:
+            raise ObservationError(f"observation {obs.id}: duplicate id")
+        self._ids.add(obs.id)
+        has = obs.proprio is not None
+        if self._has_proprio is None:
+            self._has_proprio = has
+        elif has != self._has_proprio:
+            raise ObservationError(f"observation {obs.id}: proprio must be present on all observations or none")
+        rel = {}
+        for cam, img in obs.images.items():
+            rel[cam] = f"images/{obs.id}/{cam}.png"
+            save_png(img, self.root / rel[cam])
+        if has:
+            self._proprio.append(np.asarray(obs.proprio))
+        entry = {"id": obs.id, "episode_id": obs.episode_id, "timestep": obs.timestep, "images": rel,
+                 "instruction": None if obs.instruction is None else obs.instruction.to_json(),
+                 "metadata": obs.metadata}
+        self._index.write(json.dumps(entry) + "\n")
+
+    def close(self) -> ObservationSet:
+        self._index.close()
+        if self._shapes is None:
+            raise ObservationError(f"{self.root}: cannot write an empty observation set")
+        manifest = {"format": FORMAT, "version": VERSION,
+                    "cameras": {c: list(s) for c, s in self._shapes.items()},
+                    "proprio_dim": None, "proprio_dtype": None, "count": len(self._ids)}
+        if self._has_proprio:
+            arr = np.stack(self._proprio)
+            np.save(self.root / "proprio.npy", arr, allow_pickle=False)
+            manifest["proprio_dim"], manifest["proprio_dtype"] = int(arr.shape[1]), str(arr.dtype)
+        os.replace(self.root / "observations.jsonl.tmp", self.root / "observations.jsonl")
+        (self.root / "manifest.json").write_text(json.dumps(manifest, indent=2))
+        return ObservationSet(self.root)
