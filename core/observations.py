@@ -233,6 +233,21 @@ class ObservationSet(Sequence[Observation]):
     def cameras(self) -> list[str]:
         return list(self.camera_shapes)
 
+    def entry(self, i: int) -> dict[str, Any]:
+        """Observation ``i``'s index line (id, episode_id, timestep, images, instruction, metadata), undecoded."""
+        return json.loads(json.dumps(self._entries[i]))
+
+    def proprio_row(self, i: int) -> np.ndarray | None:
+        """Observation ``i``'s proprioception without decoding its images (None if the set has none)."""
+        return None if self._proprio is None else np.array(self._proprio[i])
+
+    def image_path(self, i: int, camera: str) -> Path:
+        """The PNG file of observation ``i``'s ``camera`` image (for hashing without decoding)."""
+        try:
+            return self.root / self._entries[i]["images"][camera]
+        except KeyError:
+            raise ObservationError(f"{self.root}: observation {self._entries[i]['id']}: no camera {camera!r}") from None
+
     def index_of(self, obs_id: str) -> int:
         for i, e in enumerate(self._entries):
             if e["id"] == obs_id:
@@ -285,6 +300,11 @@ class ObservationSetWriter:
             self._has_proprio = has
         elif has != self._has_proprio:
             raise ObservationError(f"observation {obs.id}: proprio must be present on all observations or none")
+        if has and self._proprio:
+            first, cur = self._proprio[0], np.asarray(obs.proprio)
+            if cur.shape != first.shape or cur.dtype != first.dtype:
+                raise ObservationError(f"observation {obs.id}: field 'proprio' is {cur.dtype} {cur.shape}, "
+                                       f"the set's is {first.dtype} {first.shape}")
         rel = {}
         for cam, img in obs.images.items():
             rel[cam] = f"images/{obs.id}/{cam}.png"

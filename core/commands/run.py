@@ -1,0 +1,103 @@
+"""``roboart run`` (the whole pipeline into a run directory) and ``roboart rescore``.
+
+    roboart run CONFIG [--out RUN_DIR] [--factor NAME ...] [--quiet]
+    roboart rescore RUN_DIR [--policy NAME] [--r-nom R] [--k K] [--n-nom M] [--quiet]
+
+``run`` reads a TOML config (see ``core/data/example_run.toml``), writes every record to the run
+store in RUN_DIR (default ``runs/<config stem>``) and prints where ``predictions.json`` and
+``report.md`` are. Re-running resumes: finished edits, decisions and embeddings are reused.
+``rescore`` recomputes tau, predictions and the report from the stored embeddings only.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+from . import COMMON
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", parents=[COMMON], help="run the whole pipeline (edit, critique, embed, score, predict)")
+    p.add_argument("config", metavar="CONFIG", help="run configuration (TOML)")
+    p.add_argument("--out", default=None, metavar="RUN_DIR", help="run directory (default: runs/<config stem>)")
+    p.add_argument("--factor", action="append", default=None, metavar="NAME",
+                   help="only edit this factor (repeatable; default: the config's factors)")
+    p.set_defaults(func=cmd_run)
+
+    r = sub.add_parser("rescore", parents=[COMMON], help="new R_nom / k / |S_nom| from a run's stored embeddings")
+    r.add_argument("run_dir", metavar="RUN_DIR")
+    r.add_argument("--policy", action="append", default=None, help="policy name (repeatable; default: all)")
+    r.add_argument("--r-nom", type=float, default=None, help="nominal success rate R_nom in (0, 1)")
+    r.add_argument("--k", type=int, default=None, help="neighbours averaged in the kNN score")
+    r.add_argument("--n-nom", type=int, default=None, help="subsample S_nom to this many rows")
+    r.set_defaults(func=cmd_rescore)
+
+
+def _logging(quiet: bool) -> None:
+    logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING, format="roboart: %(message)s",
+                        stream=sys.stderr)
+
+
+def _summary(results: dict, run_dir: Path) -> None:
+    for name, pred in results.items():
+        ranking = pred.get("ranking") or []
+        tau = "inf" if pred.get("tau_infinite") else f"{pred.get('tau'):.4f}"
+        print(f"{name}: tau = {tau}, R_nom = {pred.get('r_nom')}; most adverse: "
+              f"{', '.join(ranking[:3]) or '(no factor kept an edit)'}")
+        ev = pred.get("evaluation") or {}
+        if "spearman" in ev:
+            print(f"{name}: Spearman rho = {ev['spearman']:.3f}, mean abs error = {ev['mean_abs_error']:.3f}")
+    print(f"predictions: {run_dir / 'predictions.json'}")
+    print(f"report:      {run_dir / 'report.md'}")
+
+
+def cmd_run(args) -> int:
+    from ..config import RunConfig
+    from ..pipeline import Pipeline
+    from ..runstore import RunStore
+
+    _logging(args.quiet)
+    config = RunConfig.load(args.config)
+    run_dir = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
+    store = RunStore.open(run_dir)
+    try:
+        pipe = Pipeline(config, store, quiet=args.quiet)
+        results = pipe.run(factors=args.factor or None)
+        _summary(results, store.root)
+        failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
+        if failures:
+            print(f"note: {pipe.stats.get('critic_failures', 0)} critic failure(s) and "
+                  f"{pipe.stats.get('edit_failures', 0)} edit failure(s) were recorded; "
+                  f"re-run to retry them", file=sys.stderr)
+    finally:
+        store.close()
+    return 0
+
+
+def cmd_rescore(args) -> int:
+    from ..config import RunConfig
+    from ..errors import RoboartError
+    from ..pipeline import Pipeline
+    from ..runstore import RunStore
+
+    _logging(args.quiet)
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "run.sqlite").is_file():
+        raise RoboartError(f"{run_dir}: not a run directory (run.sqlite is missing)")
+    store = RunStore.open(run_dir)
+    try:
+        if not store.config:
+            raise RoboartError(f"{run_dir}: the run store holds no configuration")
+        config = RunConfig.from_json(store.config)
+        pipe = Pipeline(config, store, quiet=args.quiet)
+        names = args.policy or [p.name for p in config.policies]
+        results = {n: pipe.rescore(n, r_nom=args.r_nom, k=args.k, n_nom=args.n_nom, source="cli rescore")
+                   for n in names}
+        from ..report import render_report
+
+        store.write_file("report.md", render_report(store))
+        _summary(results, store.root)
+    finally:
+        store.close()
+    return 0

@@ -1,0 +1,296 @@
+"""Run configuration: validated dataclasses loaded from TOML (``roboart run CONFIG``).
+
+``RunConfig.load(path)`` reads a TOML file (see ``core/data/example_run.toml``, which documents
+every field). Relative paths are resolved against the config file's folder: the observation
+directories, the factor library, truth files, and backend parameters named ``path``, ``dir`` or
+ending in ``_path`` / ``_dir`` (e.g. a policy checkpoint directory). Every error names the field,
+e.g. ``config field 'scoring.k' must be >= 1``.
+
+``RunConfig.to_json()`` is the exact configuration as stored in the run store; ``from_json``
+reads it back (``roboart rescore`` uses that).
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from .errors import RoboartError
+
+
+class ConfigError(RoboartError, ValueError):
+    """A bad run configuration; the message names the field."""
+
+
+def _path_like_key(key: str) -> bool:
+    return key in ("path", "dir") or key.endswith("_path") or key.endswith("_dir")
+
+
+def _resolve(value: Any, base: Path | None) -> Any:
+    if isinstance(value, str) and base is not None and value and not Path(value).expanduser().is_absolute():
+        return str((base / Path(value).expanduser()).resolve())
+    if isinstance(value, str):
+        return str(Path(value).expanduser())
+    return value
+
+
+class _Reader:
+    """Pops typed fields from one TOML table; leftover keys are reported as unknown fields."""
+
+    def __init__(self, data: Any, where: str, base: Path | None) -> None:
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"config field '{where}' must be a table")
+        self.data, self.where, self.base = dict(data), where, base
+
+    def name(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def get(self, key: str, default: Any = None, required: bool = False) -> Any:
+        if key not in self.data:
+            if required:
+                raise ConfigError(f"config field '{self.name(key)}' is required")
+            return default
+        return self.data.pop(key)
+
+    def int(self, key: str, default: Any, minimum: int | None = None, optional: bool = False) -> Any:
+        v = self.get(key, default)
+        if v is None and optional:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"config field '{self.name(key)}' must be an integer, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise ConfigError(f"config field '{self.name(key)}' must be >= {minimum}, got {v}")
+        return v
+
+    def str(self, key: str, default: Any = None, required: bool = False, choices: tuple[str, ...] | None = None) -> Any:
+        v = self.get(key, default, required)
+        if v is None and not required:
+            return None
+        if not isinstance(v, str) or not v:
+            raise ConfigError(f"config field '{self.name(key)}' must be a non-empty string, got {v!r}")
+        if choices and v not in choices:
+            raise ConfigError(f"config field '{self.name(key)}' must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
+    def path(self, key: str, required: bool = False, check: bool = True, kind: str = "dir") -> Path | None:
+        v = self.get(key, None, required)
+        if v is None:
+            return None
+        if not isinstance(v, str) or not v:
+            raise ConfigError(f"config field '{self.name(key)}' must be a path string, got {v!r}")
+        p = Path(_resolve(v, self.base))
+        if check:
+            ok = p.is_dir() if kind == "dir" else p.is_file()
+            if not ok:
+                raise ConfigError(f"config field '{self.name(key)}': {'directory' if kind == 'dir' else 'file'} "
+                                  f"not found: {p}")
+        return p
+
+    def params(self, key: str = "params") -> dict[str, Any]:
+        v = self.get(key, {})
+        if not isinstance(v, Mapping):
+            raise ConfigError(f"config field '{self.name(key)}' must be a table")
+        return {k: (_resolve(x, self.base) if _path_like_key(k) else x) for k, x in v.items()}
+
+    def done(self) -> None:
+        if self.data:
+            names = ", ".join(f"'{self.name(k)}'" for k in sorted(self.data))
+            raise ConfigError(f"config has unknown field(s) {names}")
+
+
+@dataclass
+class ObservationsConfig:
+    nominal: Path  # S_nom: the reference set the kNN scores compare against (paper section 3)
+    val: Path  # S_val: calibrates tau (eq. 4)
+    edit: Path | None = None  # the observations to edit; None = val, as the paper edits S_val (section 4.1)
+
+    @property
+    def edit_dir(self) -> Path:
+        return self.edit if self.edit is not None else self.val
+
+
+@dataclass
+class FactorsConfig:
+    library: Path | None = None  # None = the paper's twelve factors (core/data/factors.toml)
+    names: list[str] | None = None  # a subset to run; None = every factor in the library
+
+
+@dataclass
+class BackendConfig:
+    name: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class EditConfig:
+    n_candidates: int = 4  # the paper generates four edits per input and lets the critic choose (4.1)
+    n_per_factor: int = 100  # the paper edits 100 observations per factor (5.1)
+    seed: int = 0  # run seed; per-edit seeds derive from (seed, obs id, factor, camera)
+
+
+@dataclass
+class PolicyConfig:
+    name: str
+    embedder: str  # EMBEDDERS registry name: "policy" (sample checkpoints), "torch-hook", ...
+    params: dict[str, Any] = field(default_factory=dict)
+    r_nom: float | None = None  # this policy's nominal success rate; overrides scoring.r_nom
+
+
+SCORES = ("knn-cosine", "knn-euclidean", "mahalanobis")
+THRESHOLDS = ("conformal", "empirical")
+
+
+@dataclass
+class ScoringConfig:
+    score: str = "knn-cosine"  # mean of the k smallest cosine distances (section 4.2, appendix D)
+    k: int = 5  # appendix D's ablations find small k work best
+    n_nom: int | None = None  # seeded subsample of S_nom (appendix D ablates its size); None = all
+    r_nom: float | None = None  # nominal success rate R_nom in (0, 1); None = from the truth file
+    threshold: str = "conformal"  # eq. 4; "empirical" = the plain quantile the paper also mentions
+    seed: int = 0  # seed of the S_nom subsample
+
+
+@dataclass
+class RunConfig:
+    observations: ObservationsConfig
+    policies: list[PolicyConfig]
+    factors: FactorsConfig = field(default_factory=FactorsConfig)
+    editor: BackendConfig = field(default_factory=lambda: BackendConfig("procedural"))  # offline default
+    critic: BackendConfig = field(default_factory=lambda: BackendConfig("heuristic"))  # offline default
+    edit: EditConfig = field(default_factory=EditConfig)
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+    truth: dict[str, Path] = field(default_factory=dict)  # policy name -> truth.json
+    source: Path | None = None  # the config file this came from
+
+    # --- loading ----------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | Path, check_paths: bool = True) -> "RunConfig":
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"{p}: config file not found")
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: invalid TOML ({exc})") from None
+        try:
+            cfg = cls.from_dict(data, base_dir=p.resolve().parent, check_paths=check_paths)
+        except ConfigError as exc:
+            raise ConfigError(f"{p}: {exc}") from None
+        cfg.source = p.resolve()
+        return cfg
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path | None = None,
+                  check_paths: bool = True) -> "RunConfig":
+        base = None if base_dir is None else Path(base_dir)
+        top = _Reader(data, "", base)
+
+        r = _Reader(top.get("observations", required=True), "observations", base)
+        obs = ObservationsConfig(r.path("nominal", required=True, check=check_paths),
+                                 r.path("val", required=True, check=check_paths),
+                                 r.path("edit", check=check_paths))
+        r.done()
+
+        r = _Reader(top.get("factors"), "factors", base)
+        library = r.path("library", check=check_paths, kind="file")
+        names = r.get("names")
+        if names is not None and (not isinstance(names, list) or not names
+                                  or not all(isinstance(n, str) and n for n in names)):
+            raise ConfigError("config field 'factors.names' must be a non-empty list of factor names")
+        if names is not None and len(set(names)) != len(names):
+            raise ConfigError("config field 'factors.names' lists a factor twice")
+        factors = FactorsConfig(library, names)
+        r.done()
+
+        backends = {}
+        for key, default in (("editor", "procedural"), ("critic", "heuristic")):
+            r = _Reader(top.get(key), key, base)
+            backends[key] = BackendConfig(r.str("name", default), r.params())
+            r.done()
+
+        r = _Reader(top.get("edit"), "edit", base)
+        edit = EditConfig(r.int("n_candidates", 4, minimum=1), r.int("n_per_factor", 100, minimum=1),
+                          r.int("seed", 0, minimum=0))
+        r.done()
+
+        raw_policies = top.get("policies", required=True)
+        if not isinstance(raw_policies, list) or not raw_policies:
+            raise ConfigError("config field 'policies' must be a non-empty list of [[policies]] tables")
+        policies = []
+        for i, raw in enumerate(raw_policies):
+            r = _Reader(raw, f"policies[{i}]", base)
+            pol = PolicyConfig(r.str("name", required=True), r.str("embedder", required=True), r.params(),
+                               _r_nom(r.get("r_nom"), r.name("r_nom")))
+            r.done()
+            if pol.name in {p.name for p in policies}:
+                raise ConfigError(f"config field 'policies[{i}].name': duplicate policy name {pol.name!r}")
+            policies.append(pol)
+
+        r = _Reader(top.get("scoring"), "scoring", base)
+        scoring = ScoringConfig(r.str("score", "knn-cosine", choices=SCORES), r.int("k", 5, minimum=1),
+                                r.int("n_nom", None, minimum=1, optional=True),
+                                _r_nom(r.get("r_nom"), "scoring.r_nom"),
+                                r.str("threshold", "conformal", choices=THRESHOLDS), r.int("seed", 0, minimum=0))
+        r.done()
+
+        r = _Reader(top.get("truth"), "truth", base)
+        truth = {}
+        for name in list(r.data):
+            if name not in {p.name for p in policies}:
+                raise ConfigError(f"config field 'truth.{name}' names no policy in 'policies'")
+            truth[name] = r.path(name, check=check_paths, kind="file")
+        r.done()
+        top.done()
+
+        for i, pol in enumerate(policies):
+            if pol.r_nom is None and scoring.r_nom is None and pol.name not in truth:
+                raise ConfigError(f"config field 'scoring.r_nom' is required (or 'policies[{i}].r_nom', or a "
+                                  f"truth file 'truth.{pol.name}' with a nominal success rate)")
+        return cls(obs, policies, factors, backends["editor"], backends["critic"], edit, scoring, truth)
+
+    # --- the exact configuration as JSON ----------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        s = lambda p: None if p is None else str(p)  # noqa: E731
+        return {
+            "observations": {"nominal": s(self.observations.nominal), "val": s(self.observations.val),
+                             "edit": s(self.observations.edit)},
+            "factors": {"library": s(self.factors.library), "names": self.factors.names},
+            "editor": {"name": self.editor.name, "params": dict(self.editor.params)},
+            "critic": {"name": self.critic.name, "params": dict(self.critic.params)},
+            "edit": {"n_candidates": self.edit.n_candidates, "n_per_factor": self.edit.n_per_factor,
+                     "seed": self.edit.seed},
+            "policies": [{"name": p.name, "embedder": p.embedder, "params": dict(p.params), "r_nom": p.r_nom}
+                         for p in self.policies],
+            "scoring": {"score": self.scoring.score, "k": self.scoring.k, "n_nom": self.scoring.n_nom,
+                        "r_nom": self.scoring.r_nom, "threshold": self.scoring.threshold, "seed": self.scoring.seed},
+            "truth": {k: str(v) for k, v in self.truth.items()},
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any], check_paths: bool = False) -> "RunConfig":
+        """Read back ``to_json()`` (paths are absolute there; ``None`` entries mean the default)."""
+        def strip(d: Any) -> Any:
+            if isinstance(d, Mapping):
+                return {k: strip(v) for k, v in d.items() if v is not None}
+            if isinstance(d, list):
+                return [strip(v) for v in d]
+            return d
+        return cls.from_dict(strip(data), base_dir=None, check_paths=check_paths)
+
+    def policy(self, name: str) -> PolicyConfig:
+        for p in self.policies:
+            if p.name == name:
+                return p
+        raise ConfigError(f"unknown policy {name!r}; the config has: {', '.join(p.name for p in self.policies)}")
+
+
+def _r_nom(v: Any, field_name: str) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v < 1:
+        raise ConfigError(f"config field '{field_name}' must be a number in (0, 1), got {v!r}")
+    return float(v)

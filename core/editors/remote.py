@@ -1,0 +1,183 @@
+"""HTTP plumbing shared by the cloud editors and critics: keys, retries, concurrency, redaction.
+
+* Keys come from the environment only (:func:`api_key`) and live in an :class:`ApiKey` whose
+  ``repr``/``str`` are ``***``; every error message and log line goes through :func:`redact`.
+  Backends' ``config()`` names the environment variable, never the key.
+* :class:`RemoteClient` (httpx) retries 429, 5xx, timeouts and connection errors with exponential
+  backoff (``backoff * 2**attempt`` seconds, or the server's ``Retry-After`` when it is smaller than
+  ``max_backoff``), up to ``max_retries`` retries; other 4xx raise at once (a wrong key or model is
+  the user's to fix). A ``BoundedSemaphore(max_concurrency)`` caps requests in flight per client.
+"""
+from __future__ import annotations
+
+import base64
+import io
+import json
+import logging
+import os
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from ..registry import BackendError, require_package
+
+log = logging.getLogger("roboart.remote")
+RETRY_STATUS = {429, 500, 502, 503, 504}
+
+
+class RemoteError(BackendError):
+    """A remote call that failed after its retries, or that the server refused (the message is redacted)."""
+
+    def __init__(self, message: str, status: int | None = None, transient: bool = False) -> None:
+        super().__init__(message)
+        self.status = status
+        self.transient = transient  # True: timeouts / 429 / 5xx that outlived the retries
+
+
+class ApiKey:
+    """A secret that never prints: ``repr(key) == str(key) == '***'``; ``key.value`` is the secret."""
+
+    __slots__ = ("_value", "env")
+
+    def __init__(self, value: str, env: str) -> None:
+        self._value, self.env = value, env
+
+    @property
+    def value(self) -> str:
+        return self._value
+
+    def __repr__(self) -> str:
+        return "***"
+
+    __str__ = __repr__
+
+    def __reduce__(self):  # refuse to be pickled into a run store
+        raise TypeError("ApiKey is not serialisable")
+
+
+def api_key(env: str, backend: str, required: bool = True) -> ApiKey | None:
+    """The key in environment variable ``env``; missing and required -> one clear BackendError."""
+    value = os.environ.get(env, "").strip()
+    if not value:
+        if required:
+            raise BackendError(f"{backend}: set the environment variable {env} to your API key "
+                               "(keys are read from the environment only, never from files or flags)")
+        return None
+    return ApiKey(value, env)
+
+
+def redact(text: str, *secrets: ApiKey | str | None) -> str:
+    for s in secrets:
+        v = s.value if isinstance(s, ApiKey) else s
+        if v:
+            text = text.replace(v, "***")
+    return text
+
+
+class RemoteClient:
+    """JSON/multipart POSTs with retries and a concurrency cap; ``secrets`` are redacted from errors."""
+
+    def __init__(self, base_url: str, headers: dict[str, str] | None = None, timeout: float = 60.0,
+                 max_retries: int = 4, backoff: float = 1.0, max_backoff: float = 30.0, max_concurrency: int = 4,
+                 backend: str = "remote", secrets: tuple[ApiKey | None, ...] = ()) -> None:
+        self.httpx = require_package("httpx", "api")
+        self.base_url = base_url.rstrip("/")
+        self._headers = dict(headers or {})
+        self.timeout = float(timeout)
+        self.max_retries = int(max_retries)
+        self.backoff = float(backoff)
+        self.max_backoff = float(max_backoff)
+        self.backend = backend
+        self._secrets = secrets
+        self._slots = threading.BoundedSemaphore(max(1, int(max_concurrency)))
+        self._client = self.httpx.Client(timeout=self.timeout, headers=self._headers)
+
+    def __repr__(self) -> str:
+        return f"RemoteClient({self.base_url!r}, backend={self.backend!r})"
+
+    def close(self) -> None:
+        self._client.close()
+
+    def post(self, path: str, json_body: Any = None, data: dict | None = None,
+             files: dict | None = None) -> dict[str, Any]:
+        """POST and decode the JSON reply; raises RemoteError (redacted) when it cannot."""
+        url = path if path.startswith("http") else f"{self.base_url}/{path.lstrip('/')}"
+        attempt = 0
+        while True:
+            try:
+                with self._slots:
+                    resp = self._client.post(url, json=json_body, data=data, files=files)
+            except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
+                kind = "timed out" if isinstance(exc, self.httpx.TimeoutException) else "connection failed"
+                if attempt < self.max_retries:
+                    self._wait(attempt, None, f"{kind}")
+                    attempt += 1
+                    continue
+                raise RemoteError(self._clean(f"{self.backend}: POST {url} {kind} after {attempt + 1} attempts "
+                                              f"(timeout {self.timeout:g}s)"), transient=True) from None
+            if resp.status_code in RETRY_STATUS and attempt < self.max_retries:
+                self._wait(attempt, resp.headers.get("retry-after"), f"HTTP {resp.status_code}")
+                attempt += 1
+                continue
+            if resp.status_code >= 400:
+                snippet = " ".join(resp.text[:300].split())
+                raise RemoteError(self._clean(f"{self.backend}: POST {url} returned HTTP {resp.status_code}"
+                                              f"{' after ' + str(attempt + 1) + ' attempts' if attempt else ''}: {snippet}"),
+                                  status=resp.status_code, transient=resp.status_code in RETRY_STATUS)
+            try:
+                return resp.json()
+            except (json.JSONDecodeError, ValueError):
+                snippet = " ".join(resp.text[:120].split())
+                raise RemoteError(self._clean(f"{self.backend}: POST {url} returned invalid JSON: {snippet!r}"),
+                                  status=resp.status_code) from None
+
+    def get_bytes(self, url: str) -> bytes:
+        try:
+            with self._slots:
+                resp = self._client.get(url)
+        except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
+            raise RemoteError(self._clean(f"{self.backend}: GET {url} failed ({type(exc).__name__})"), transient=True) from None
+        if resp.status_code >= 400:
+            raise RemoteError(self._clean(f"{self.backend}: GET {url} returned HTTP {resp.status_code}"), status=resp.status_code)
+        return resp.content
+
+    def _wait(self, attempt: int, retry_after: str | None, why: str) -> None:
+        delay = self.backoff * (2 ** attempt)
+        if retry_after:
+            try:
+                delay = min(max(delay, float(retry_after)), self.max_backoff)
+            except ValueError:
+                pass
+        delay = min(delay, self.max_backoff)
+        log.warning("%s: %s, retry %d/%d in %.2fs", self.backend, why, attempt + 1, self.max_retries, delay)
+        time.sleep(delay)
+
+    def _clean(self, text: str) -> str:
+        return redact(text, *self._secrets)
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def png_b64(image: np.ndarray) -> str:
+    return base64.b64encode(png_bytes(image)).decode("ascii")
+
+
+def decode_image(data: bytes | str, size: tuple[int, int] | None, where: str) -> np.ndarray:
+    """Base64 text or raw bytes of an image -> (H, W, 3) uint8, resized to ``size`` (w, h) if given."""
+    from PIL import Image
+    try:
+        raw = base64.b64decode(data, validate=False) if isinstance(data, str) else data
+        with Image.open(io.BytesIO(raw)) as im:
+            im = im.convert("RGB")
+            if size is not None and im.size != size:
+                im = im.resize(size, Image.BICUBIC)
+            return np.asarray(im, dtype=np.uint8).copy()
+    except Exception as exc:  # PIL / base64 raise many types
+        raise RemoteError(f"{where}: the reply's image cannot be decoded ({type(exc).__name__})") from None

@@ -1,0 +1,237 @@
+"""Predictions against real trials: Spearman rho, mean absolute error, and the ablation grid.
+
+The paper (section 5.1, appendix D) judges a predictor by the Spearman rank correlation between
+predicted and true success rates over the factors, and by the mean absolute difference of the
+two. ``ablation_grid`` repeats the whole prediction over k x |S_nom| and ``format_ablation`` prints
+it as appendix D's tables (rows |S_nom|, columns k).
+
+Schemas: predictions as written by ``roboart predict`` (``{"factors": {NAME: {"predicted_success",
+...}}}``); truth as ``{"factors": {NAME: {"success_rate", "trials", ...}}}``. A truth entry named
+``nominal`` is not a factor and is ignored for ranking.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from .errors import RoboartError
+
+NOMINAL = "nominal"
+
+
+class EvaluationError(RoboartError):
+    """Malformed predictions or truth, or too few common factors to compare."""
+
+
+# --------------------------------------------------------------------------------------------
+# statistics
+# --------------------------------------------------------------------------------------------
+
+
+def average_ranks(x) -> np.ndarray:
+    """1-based ranks of x (smallest = 1), ties get the mean of their ranks (scipy's "average")."""
+    x = np.asarray(x, dtype=np.float64).ravel()
+    order = np.argsort(x, kind="mergesort")
+    ranks = np.empty(len(x), dtype=np.float64)
+    sx = x[order]
+    i = 0
+    while i < len(x):
+        j = i
+        while j + 1 < len(x) and sx[j + 1] == sx[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    return ranks
+
+
+def spearman(x, y) -> float:
+    """Spearman rank correlation (ties averaged), equal to ``scipy.stats.spearmanr(x, y)[0]``.
+
+    NaN when either side is constant (the correlation is undefined), as scipy.
+    """
+    x = np.asarray(x, dtype=np.float64).ravel()
+    y = np.asarray(y, dtype=np.float64).ravel()
+    if x.shape != y.shape:
+        raise EvaluationError(f"spearman: x has {x.size} values, y has {y.size}")
+    if x.size < 2:
+        raise EvaluationError(f"spearman needs at least 2 pairs, got {x.size}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise EvaluationError("spearman: values must be finite")
+    rx, ry = average_ranks(x), average_ranks(y)
+    rx -= rx.mean()
+    ry -= ry.mean()
+    den = math.sqrt(float(rx @ rx) * float(ry @ ry))
+    if den == 0.0:
+        return math.nan
+    return float(np.clip(float(rx @ ry) / den, -1.0, 1.0))
+
+
+def mean_abs_error(pred, true) -> float:
+    """Mean of |pred - true|."""
+    p = np.asarray(pred, dtype=np.float64).ravel()
+    t = np.asarray(true, dtype=np.float64).ravel()
+    if p.shape != t.shape or p.size == 0:
+        raise EvaluationError(f"mean_abs_error: {p.size} predictions vs {t.size} true values")
+    return float(np.mean(np.abs(p - t)))
+
+
+# --------------------------------------------------------------------------------------------
+# predictions vs truth
+# --------------------------------------------------------------------------------------------
+
+
+def _factor_table(doc, what: str, key: str) -> dict:
+    if not isinstance(doc, dict) or not isinstance(doc.get("factors"), dict):
+        raise EvaluationError(f'{what}: expected an object with a "factors" object')
+    out = {}
+    for name, entry in doc["factors"].items():
+        if not isinstance(entry, dict) or key not in entry:
+            raise EvaluationError(f'{what}: factor {name!r} has no "{key}"')
+        value = entry[key]
+        if value is None:
+            continue  # no prediction for this factor (all its edits discarded)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 <= value <= 1.0):
+            raise EvaluationError(f'{what}: factor {name!r} "{key}" must be a number in [0, 1], got {value!r}')
+        out[name] = float(value)
+    return out
+
+
+def evaluate(predictions: dict, truth: dict) -> dict:
+    """Spearman rho and mean absolute error over the factors present in both documents.
+
+    Returns ``{"spearman", "mean_abs_error", "n_factors", "per_factor": {NAME: {
+    "predicted_success", "true_success", "trials", "abs_error", "predicted_rank", "true_rank"}},
+    "missing"}``. Ranks are 1-based, 1 = most adverse (lowest success), ties averaged.
+    ``spearman`` is None when either side is constant. ``missing`` lists factors present in only
+    one of the two (or without a prediction).
+    """
+    pred = _factor_table(predictions, "predictions", "predicted_success")
+    true = _factor_table(truth, "truth", "success_rate")
+    true.pop(NOMINAL, None)
+    all_pred = set(predictions["factors"]) - {NOMINAL}
+    all_true = set(truth["factors"]) - {NOMINAL}
+    common = sorted(set(pred) & set(true))
+    missing = sorted((all_pred | all_true) - set(common))
+    if len(common) < 2:
+        raise EvaluationError(
+            f"need at least 2 factors in both predictions and truth, found {len(common)} "
+            f"({', '.join(common) or 'none'}); missing from one side: {', '.join(missing) or 'none'}"
+        )
+    p = np.array([pred[n] for n in common])
+    t = np.array([true[n] for n in common])
+    p_rank, t_rank = average_ranks(p), average_ranks(t)
+    rho = spearman(p, t)
+    per_factor = {}
+    for i, name in enumerate(common):
+        trials = truth["factors"][name].get("trials")
+        per_factor[name] = {
+            "predicted_success": float(p[i]),
+            "true_success": float(t[i]),
+            "trials": trials,
+            "abs_error": float(abs(p[i] - t[i])),
+            "predicted_rank": float(p_rank[i]),
+            "true_rank": float(t_rank[i]),
+        }
+    return {
+        "spearman": None if math.isnan(rho) else rho,
+        "mean_abs_error": mean_abs_error(p, t),
+        "n_factors": len(common),
+        "per_factor": per_factor,
+        "missing": missing,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# ablation over k x |S_nom| (appendix D)
+# --------------------------------------------------------------------------------------------
+
+
+def ablation_grid(nominal, val, factor_embeddings: dict, truth: dict, ks, n_noms, r_nom: float,
+                  seed: int = 0, score: str = "knn-cosine", threshold: str = "conformal",
+                  quiet: bool = True) -> list[dict]:
+    """Spearman rho and mean absolute error for every (k, |S_nom|); infeasible cells are skipped.
+
+    For each |S_nom| one seeded subsample of ``nominal`` is drawn (the same seed for every size)
+    and searched once with the largest feasible k; each k then averages the first k distances, which
+    is exactly what ``KNNScorer(k)`` scores. Rows: ``{"k", "n_nom", "spearman", "mean_abs_error",
+    "tau"}``, or ``{"k", "n_nom", "skipped": reason}``.
+    """
+    from .conformal import ConformalThreshold
+    from .predict import predict_factors
+    from .progress import progress
+    from .scoring import KNNScorer, make_scorer
+
+    ks = [int(k) for k in ks]
+    n_noms = [int(n) for n in n_noms]
+    if not ks or not n_noms:
+        raise EvaluationError("ablation needs at least one k and one |S_nom|")
+    available = int(np.shape(nominal)[0])
+    rows: list[dict] = []
+    for n_nom in progress(n_noms, desc="ablation |S_nom|", quiet=quiet):
+        if n_nom > available:
+            rows += [{"k": k, "n_nom": n_nom, "skipped": f"|S_nom| = {n_nom} > {available} nominal rows"}
+                     for k in ks]
+            continue
+        feasible = [k for k in ks if k <= n_nom]
+        if not feasible:
+            rows += [{"k": k, "n_nom": n_nom, "skipped": f"k = {k} > |S_nom| = {n_nom}"} for k in ks]
+            continue
+        kmax = max(feasible)
+        scorer = make_scorer(score, k=kmax, n_nom=n_nom, seed=seed).fit(nominal)
+        if isinstance(scorer, KNNScorer):  # one search with the largest k serves every k
+            val_d = scorer.kneighbors(val, kmax)[0]
+            fac_d = {nm: scorer.kneighbors(e, kmax)[0] for nm, e in factor_embeddings.items()}
+        else:
+            fixed_val = scorer.score(val)
+            fixed_fac = {nm: scorer.score(e) for nm, e in factor_embeddings.items()}
+        for k in ks:
+            if k > n_nom:
+                rows.append({"k": k, "n_nom": n_nom, "skipped": f"k = {k} > |S_nom| = {n_nom}"})
+                continue
+            if isinstance(scorer, KNNScorer):
+                v = val_d[:, :k].mean(1)
+                f = {nm: d[:, :k].mean(1) for nm, d in fac_d.items()}
+            else:
+                v, f = fixed_val, fixed_fac
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # tau = +inf is reported in the row
+                tau = ConformalThreshold(r_nom, method=threshold).conformalize(v).tau_
+            preds = predict_factors(tau, f).to_json()
+            result = evaluate(preds, truth)
+            rows.append({"k": k, "n_nom": n_nom, "spearman": result["spearman"],
+                         "mean_abs_error": result["mean_abs_error"],
+                         "tau": None if math.isinf(tau) else tau})
+    return rows
+
+
+def format_ablation(rows: list[dict]) -> str:
+    """Two text tables like appendix D: rows |S_nom| (largest first), columns k; rho, then error."""
+    ks = sorted({r["k"] for r in rows})
+    n_noms = sorted({r["n_nom"] for r in rows}, reverse=True)
+    cell = {(r["n_nom"], r["k"]): r for r in rows}
+
+    def table(title: str, key: str, best) -> str:
+        values = [r.get(key) for r in rows if "skipped" not in r and r.get(key) is not None]
+        target = best(values) if values else None
+        head = f"{'|S_nom|':>8} | " + " ".join(f"{'k=' + str(k):>8}" for k in ks)
+        lines = [title, head, "-" * len(head)]
+        for n in n_noms:
+            parts = []
+            for k in ks:
+                r = cell.get((n, k))
+                if r is None or "skipped" in r:
+                    parts.append(f"{'-':>8}")
+                elif r.get(key) is None:
+                    parts.append(f"{'n/a':>8}")
+                else:
+                    mark = "*" if target is not None and r[key] == target else " "
+                    parts.append(f"{r[key]:>7.2f}{mark}")
+            lines.append(f"{n:>8} | " + " ".join(parts))
+        return "\n".join(lines)
+
+    return "\n\n".join([
+        table("Spearman rho (higher is better; * = best)", "spearman", max),
+        table("Average prediction error (lower is better; * = best)", "mean_abs_error", min),
+    ]) + "\n(- = skipped: k > |S_nom| or |S_nom| larger than the nominal set; n/a = rho undefined)"

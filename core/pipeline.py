@@ -1,0 +1,671 @@
+"""The whole method, stage by stage, into a run store (paper Algorithm 1; issue 2).
+
+::
+
+    edit       per observation x camera: Editor.edit -> n candidates (blobs + rows)
+    critique   Critic.judge(original, candidates, factor.instruction, {factor, camera, keypoint})
+    assemble   an observation is kept for a factor only if every camera has an accepted candidate
+               (the effective decision: a human override wins over the critic)
+    embed      S_nom, S_val and each factor's kept edited observations, per policy, batched
+    score      kNN cosine (or another scorer) against S_nom
+    calibrate  tau from the S_val scores (conformal, eq. 4)
+    predict    alpha_f, 1 - alpha_f, interval, ranking; evaluated against truth.json if given
+
+Every stage looks its cache key up in the store first (``runstore.cache_key`` of the inputs), so
+re-running an unchanged run recomputes nothing and a killed run resumes where it stopped.
+Per-edit seeds derive from (run seed, obs id, factor, camera), so an edit does not depend on the
+order or the subset of work. ``n_per_factor`` observations are edited per factor: a subset of the
+edit set drawn with the run seed (kept in file order), the whole set when it is smaller.
+
+A critic exception or malformed answer is recorded as a ``critic-failure`` decision (counted,
+the observation discarded) and retried on the next run; an editor exception other than a
+``RoboartError`` is counted as an edit failure, the observation is discarded for that factor, and
+it is retried next run. ``Pipeline.stats`` counts calls, cache hits and failures.
+
+Use::
+
+    pipe = Pipeline(RunConfig.load("run.toml"), RunStore.open("runs/x"))
+    results = pipe.run()                    # {policy: predictions JSON}
+    pipe.run_factor(factor)                 # one (e.g. typed) factor, then predictions again
+    pipe.rescore("hybrid", r_nom=0.7)       # cheap: stored embeddings, new tau / k / n_nom
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from .config import ConfigError, RunConfig
+from .critics.base import CRITICS, Critic, Decision
+from .editors.base import EDITORS, Candidate, Editor
+from .embedders.base import EMBEDDERS, PolicyEmbedder
+from .errors import RoboartError
+from .factors import Factor, FactorLibrary
+from .observations import Instruction, Observation, ObservationSet
+from .progress import progress
+from .runstore import RunStore, cache_key, canonical_json, sha256_bytes
+
+log = logging.getLogger("roboart.pipeline")
+
+ProgressCallback = Callable[[str, int, int], None]
+
+
+class PipelineError(RoboartError):
+    """A run that cannot proceed (bad backend output, mismatched cameras, missing truth)."""
+
+
+def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
+    """A per-edit seed in [0, 2**31) from (run seed, obs id, factor, camera)."""
+    h = hashlib.sha256(canonical_json([int(run_seed), obs_id, factor, camera]).encode()).digest()
+    return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
+
+
+def _fingerprint(images: Mapping[str, str], proprio: np.ndarray | None, instruction: Any) -> str:
+    """Identity of an observation as a policy sees it: image hashes, proprio bytes, instruction."""
+    p = None
+    if proprio is not None:
+        a = np.ascontiguousarray(proprio)
+        p = [str(a.dtype), list(a.shape), sha256_bytes(a.tobytes())]
+    return cache_key(images=dict(images), proprio=p, instruction=instruction)
+
+
+@dataclass
+class _SetInfo:
+    """One observation set as the run uses it: ids, per-camera image hashes, fingerprints."""
+
+    name: str
+    data: ObservationSet
+    image_hashes: list[dict[str, str]]
+    fingerprints: list[str]
+    proprio_digests: list[Any] = field(default_factory=list)
+
+
+@dataclass
+class FactorAssembly:
+    """The edited observations of one factor that every camera's decision accepted."""
+
+    factor: str
+    kept: list[tuple[int, dict[str, str]]]  # (index in the edit set, {camera: candidate blob})
+    n_discarded: int = 0
+    n_critic_failures: int = 0
+    n_missing: int = 0  # not edited (yet), e.g. an edit failure
+
+
+class Pipeline:
+    """Runs the method for one configuration into one run store (see the module docstring)."""
+
+    def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,
+                 editor: Editor | None = None, critic: Critic | None = None,
+                 embedders: Mapping[str, PolicyEmbedder] | None = None) -> None:
+        self.config, self.store, self.quiet = config, store, quiet
+        self._editor, self._critic = editor, critic
+        self._embedders: dict[str, PolicyEmbedder] = dict(embedders or {})
+        self._sets: dict[str, _SetInfo] = {}
+        self._policy_keys: dict[str, dict[str, Any]] = {}
+        self._library: FactorLibrary | None = None
+        self._lock = threading.RLock()
+        self.stats: Counter[str] = Counter()
+
+    # --- backends (created on first use: heavy imports stay lazy) ---------------------------
+    @property
+    def editor(self) -> Editor:
+        if self._editor is None:
+            self._editor = EDITORS.create(self.config.editor.name, **self.config.editor.params)
+        return self._editor
+
+    @property
+    def critic(self) -> Critic:
+        if self._critic is None:
+            self._critic = CRITICS.create(self.config.critic.name, **self.config.critic.params)
+        return self._critic
+
+    def embedder(self, policy: str) -> PolicyEmbedder:
+        if policy not in self._embedders:
+            pc = self.config.policy(policy)
+            self._embedders[policy] = EMBEDDERS.create(pc.embedder, **pc.params)
+        return self._embedders[policy]
+
+    def policy_key(self, policy: str) -> dict[str, Any]:
+        """The policy's identity in cache keys; taken once, before anything is embedded (an
+        embedder that learns ``dim`` from its first batch must not change its key mid-run)."""
+        if policy not in self._policy_keys:
+            pc = self.config.policy(policy)
+            self._policy_keys[policy] = {"name": pc.name, "embedder": pc.embedder, "params": pc.params,
+                                         "config": self.embedder(policy).config()}
+        return self._policy_keys[policy]
+
+    # --- inputs -----------------------------------------------------------------------------
+    @property
+    def library(self) -> FactorLibrary:
+        if self._library is None:
+            self._library = FactorLibrary.load(self.config.factors.library)
+        return self._library
+
+    def selected_factors(self, names: Sequence[str] | None = None) -> list[Factor]:
+        names = list(names) if names else (self.config.factors.names or self.library.names)
+        return [self.library[n] for n in names]
+
+    def observation_set(self, name: str) -> _SetInfo:
+        """"nominal", "val" or "edit", loaded, hashed (file bytes) and recorded in the store once."""
+        if name not in self._sets:
+            path = {"nominal": self.config.observations.nominal, "val": self.config.observations.val,
+                    "edit": self.config.observations.edit_dir}[name]
+            data = ObservationSet(path)
+            copy_blobs = name == "edit"  # the originals the dashboard reviews travel with the run
+            hashes, fps, rows = [], [], []
+            for i, oid in enumerate(data.ids):
+                imgs = {}
+                for cam in data.cameras:
+                    raw = data.image_path(i, cam).read_bytes()
+                    imgs[cam] = self.store.put_png_bytes(raw) if copy_blobs else sha256_bytes(raw)
+                fp = _fingerprint(imgs, data.proprio_row(i), data.entry(i).get("instruction"))
+                hashes.append(imgs)
+                fps.append(fp)
+                rows.append((oid, i, imgs, fp))
+            self.store.record_observations(name, path, rows)
+            self._sets[name] = _SetInfo(name, data, hashes, fps)
+        return self._sets[name]
+
+    def edit_indices(self) -> list[int]:
+        """Which observations of the edit set are edited: n_per_factor of them, seeded, file order."""
+        n = len(self.observation_set("edit").data)
+        m = self.config.edit.n_per_factor
+        if m >= n:
+            return list(range(n))
+        rng = np.random.default_rng(self.config.edit.seed)
+        return sorted(int(i) for i in rng.choice(n, size=m, replace=False))
+
+    # --- running ----------------------------------------------------------------------------
+    def run(self, factors: Sequence[str | Factor] | None = None,
+            on_progress: ProgressCallback | None = None) -> dict[str, dict[str, Any]]:
+        """Edit and critique the factors (default: the config's), then embed, score and predict.
+
+        Returns {policy: predictions JSON} and writes predictions.json, report.md and audit.rrd.
+        """
+        with self._lock:
+            self.store.save_config(self.config.to_json())
+            todo = [f if isinstance(f, Factor) else None for f in (factors or [])]
+            if factors:
+                named = [f for f in factors if not isinstance(f, Factor)]
+                lib = {f.name: f for f in self.selected_factors(named)} if named else {}
+                todo = [f if isinstance(f, Factor) else lib[f] for f in factors]
+            else:
+                todo = self.selected_factors()
+            for f in todo:
+                self._edit_and_critique(f, on_progress)
+            return self._predict_and_save(on_progress)
+
+    def run_factor(self, factor: Factor, on_progress: ProgressCallback | None = None) -> dict[str, dict[str, Any]]:
+        """Run one factor (e.g. typed in the dashboard) through every stage; predictions for all."""
+        return self.run([factor], on_progress)
+
+    def rescore(self, policy: str, r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
+                source: str = "rescore") -> dict[str, Any]:
+        """New threshold / k / |S_nom| from the stored embeddings only (no editing, no embedding)."""
+        sc = self.config.scoring
+        k = sc.k if k is None else int(k)
+        if k < 1:
+            raise ConfigError(f"config field 'scoring.k' must be >= 1, got {k}")
+        if n_nom is not None and int(n_nom) < 1:
+            raise ConfigError(f"config field 'scoring.n_nom' must be >= 1, got {n_nom}")
+        if r_nom is not None and not 0 < float(r_nom) < 1:
+            raise ConfigError(f"config field 'scoring.r_nom' must be a number in (0, 1), got {r_nom!r}")
+        sets = {}
+        for name in self.store.embedding_sets(policy):
+            rec = self.store.embedding_record(policy, name)
+            sets[name] = (rec["cache_key"], rec["ids"])
+        if "nominal" not in sets or "val" not in sets:
+            raise PipelineError(f"{self.store.root}: no stored nominal/val embeddings for policy {policy!r}; "
+                                f"run `roboart run` first")
+        assemblies = self._stored_assemblies(policy)
+        factor_sets = {}
+        for f in self.store.factors():
+            if f.name in sets:
+                factor_sets[f.name] = sets[f.name]
+            elif f.name in assemblies:  # every edit discarded: still reported, as empty
+                factor_sets[f.name] = ("", [])
+        pred = self._score_and_predict(policy, sets["nominal"], sets["val"], factor_sets, assemblies,
+                                       r_nom=r_nom, k=k, n_nom=n_nom if n_nom is not None else sc.n_nom,
+                                       source=source)
+        self._write_predictions({policy: pred})
+        return pred
+
+    # --- edit and critique ------------------------------------------------------------------
+    def edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
+        s = self.observation_set("edit")
+        obs_id = s.data.ids[obs_index]
+        seed = derive_seed(self.config.edit.seed, obs_id, factor.name, camera)
+        key = cache_key(stage="edit", original=s.image_hashes[obs_index][camera], prompt=factor.prompt(camera),
+                        factor={"name": factor.name, "category": factor.category, "params": factor.params},
+                        camera=camera, editor=self.editor.config(), n=self.config.edit.n_candidates, seed=seed,
+                        instruction=s.data.entry(obs_index).get("instruction"))
+        return key, seed
+
+    def _context(self, factor: Factor, camera: str, ins: Instruction | None) -> dict[str, Any]:
+        kp = None
+        if ins is not None and ins.keypoint is not None and ins.camera in (None, camera):
+            kp = [float(ins.keypoint[0]), float(ins.keypoint[1])]
+        return {"factor": {"name": factor.name, "category": factor.category, "params": dict(factor.params)},
+                "camera": camera, "keypoint": kp}
+
+    def critique_key(self, factor: Factor, obs_index: int, camera: str, edit_key: str,
+                     blobs: Sequence[str], context: Mapping[str, Any]) -> str:
+        s = self.observation_set("edit")
+        return cache_key(stage="critique", edit=edit_key, original=s.image_hashes[obs_index][camera],
+                         candidates=list(blobs), instruction=factor.instruction, critic=self.critic.config(),
+                         context=dict(context))
+
+    def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None) -> None:
+        s = self.observation_set("edit")
+        missing = set(s.data.cameras) - set(factor.prompts)
+        if missing:
+            raise PipelineError(f"factor {factor.name!r}: field 'prompts' has no prompt for camera(s) "
+                                f"{sorted(missing)} of the observations in {s.data.root}")
+        self.store.save_factor(factor)
+        cells = [(i, cam) for i in self.edit_indices() for cam in s.data.cameras]
+        total = len(cells)
+        obs_cache: dict[int, Observation] = {}
+        for done, (i, cam) in enumerate(progress(cells, desc=f"edit+critique {factor.name}", total=total,
+                                                 quiet=self.quiet), 1):
+            obs = obs_cache.get(i)
+            if obs is None:
+                obs_cache.clear()  # cells are ordered by observation: memory stays at one observation
+                obs = obs_cache[i] = s.data[i]
+            key, seed = self.edit_key(factor, i, cam)
+            cands = self.store.find_edit(key)
+            if cands is None:
+                cands = self._edit_one(factor, obs, i, cam, key, seed)
+            else:
+                self.stats["edit_cache_hits"] += 1
+            if cands is not None:
+                self._critique_one(factor, obs, i, cam, key, cands)
+            if on_progress:
+                on_progress("edit", done, total)
+
+    def _edit_one(self, factor: Factor, obs: Observation, i: int, cam: str, key: str,
+                  seed: int) -> list[tuple[int, str, dict]] | None:
+        n = self.config.edit.n_candidates
+        image = obs.images[cam]
+        self.stats["editor_calls"] += 1
+        try:
+            out = self.editor.edit(image, factor, cam, n, seed, obs.instruction)
+            cands = _check_candidates(out, image, f"editor {self.editor.name!r} on {obs.id}/{factor.name}/{cam}")
+        except RoboartError:
+            raise
+        except Exception as exc:  # one failed edit must not cost the finished ones
+            self.stats["edit_failures"] += 1
+            log.warning("edit failed for %s/%s/%s (retried next run): %s: %s", obs.id, factor.name, cam,
+                        type(exc).__name__, exc)
+            return None
+        return self.store.save_edit(key, obs.id, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
+                                    factor.prompt(cam), self.editor.config(), n, seed,
+                                    [(c.image, c.params) for c in cands])
+
+    def _critique_one(self, factor: Factor, obs: Observation, i: int, cam: str, edit_key: str,
+                      cands: Sequence[tuple[int, str, dict]]) -> Decision:
+        ctx = self._context(factor, cam, obs.instruction)
+        blobs = [h for _, h, _ in cands]
+        key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
+        found = self.store.find_decision(key)
+        if found is not None and found.source != "critic-failure":
+            self.stats["critic_cache_hits"] += 1
+            return found
+        images = [self.store.load_image(h) for h in blobs]
+        self.stats["critic_calls"] += 1
+        try:
+            decision = self.critic.judge(obs.images[cam], images, factor.instruction, ctx)
+            decision = _check_decision(decision, len(images))
+        except RoboartError as exc:
+            if "needs the package" in str(exc):  # a missing extra is the user's to fix, not a verdict
+                raise
+            decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
+        except Exception as exc:
+            decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
+        if decision.source == "critic-failure":
+            self.stats["critic_failures"] += 1
+        self.store.save_decision(key, edit_key, obs.id, factor.name, cam, decision, self.critic.config())
+        return decision
+
+    # --- assemble ---------------------------------------------------------------------------
+    def assemble(self, factor: Factor) -> FactorAssembly:
+        """The factor's kept edited observations (override > critic), from the store only."""
+        s = self.observation_set("edit")
+        asm = FactorAssembly(factor.name, [])
+        for i in self.edit_indices():
+            ins = Instruction.from_json(s.data.entry(i).get("instruction"))
+            chosen: dict[str, str] = {}
+            status = "kept"
+            for cam in s.data.cameras:
+                key, _ = self.edit_key(factor, i, cam)
+                cands = self.store.find_edit(key, touch=False)
+                if cands is None:
+                    status = "missing"
+                    break
+                oid = s.data.ids[i]
+                decision = self.store.override_for(oid, factor.name, cam, key)
+                if decision is None:
+                    ctx = self._context(factor, cam, ins)
+                    decision = self.store.find_decision(
+                        self.critique_key(factor, i, cam, key, [h for _, h, _ in cands], ctx), touch=False)
+                if decision is None or decision.source == "critic-failure":
+                    status = "failure"
+                    break
+                if not decision.accepted or decision.best is None or not 0 <= decision.best < len(cands):
+                    status = "discarded"
+                    break
+                chosen[cam] = cands[decision.best][1]
+            if status == "kept":
+                asm.kept.append((i, chosen))
+            elif status == "missing":
+                asm.n_missing += 1
+                asm.n_discarded += 1
+            else:
+                asm.n_discarded += 1
+                asm.n_critic_failures += status == "failure"
+        return asm
+
+    # --- embed ------------------------------------------------------------------------------
+    def _embed(self, policy: str, set_name: str, ids: list[str], fingerprints: list[str],
+               load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> str:
+        """Embed one set (cached by policy config + fingerprints); reuses rows embedded before."""
+        pkey = self.policy_key(policy)
+        key = cache_key(stage="embed", policy=pkey, set=set_name, fingerprints=fingerprints)
+        if self.store.find_embeddings(key) is not None:
+            self.stats["embed_cache_hits"] += 1
+            return key
+        emb = self.embedder(policy)
+        reuse = self._reusable_rows(policy, pkey, set(fingerprints))
+        bs = max(1, int(getattr(emb, "batch_size", 64) or 64))
+        n = len(ids)
+        state = {"done": 0}
+
+        def batches() -> Iterator[np.ndarray]:
+            for start in progress(range(0, n, bs), desc=f"embed {policy}/{set_name}", total=-(-n // bs),
+                                  quiet=self.quiet):
+                idx = list(range(start, min(n, start + bs)))
+                out: list[np.ndarray | None] = [None] * len(idx)
+                todo = []
+                for j, r in enumerate(idx):
+                    hit = reuse.get(fingerprints[r])
+                    if hit is not None:
+                        out[j] = np.asarray(hit[0][hit[1]], dtype=np.float32)
+                    else:
+                        todo.append(j)
+                if todo:
+                    obs = [load(idx[j]) for j in todo]
+                    self.stats["embed_calls"] += 1
+                    self.stats["embedded_observations"] += len(obs)
+                    X = _check_embeddings(emb.embed(obs), len(obs), f"embedder of policy {policy!r}")
+                    for j, row in zip(todo, X):
+                        out[j] = row
+                self.stats["embedding_rows_reused"] += len(idx) - len(todo)
+                yield np.stack(out)  # (b, D)
+                state["done"] += len(idx)
+                if on_progress:
+                    on_progress("embed", state["done"], n)
+
+        self.store.save_embeddings(key, policy, pkey, set_name, ids, fingerprints, batches())
+        return key
+
+    def _reusable_rows(self, policy: str, pkey: Mapping[str, Any], wanted: set[str]) -> dict[str, tuple[np.ndarray, int]]:
+        """fingerprint -> (memory-mapped array, row) from earlier embeddings with the same policy config."""
+        found: dict[str, tuple[np.ndarray, int]] = {}
+        text = canonical_json(pkey)
+        for rec in self.store._query("SELECT cache_key, policy_config, fingerprints FROM embeddings WHERE policy = ? "
+                                     "ORDER BY last_used DESC", (policy,)):
+            if canonical_json(json.loads(rec["policy_config"])) != text:
+                continue
+            fps = json.loads(rec["fingerprints"])
+            if not wanted.intersection(fps):
+                continue
+            got = self.store.find_embeddings(rec["cache_key"], touch=False)
+            if got is None:
+                continue
+            for row, fp in enumerate(fps):
+                if fp in wanted and fp not in found:
+                    found[fp] = (got[1], row)
+        return found
+
+    def _embed_base(self, policy: str, name: str, on_progress: ProgressCallback | None) -> tuple[str, list[str]]:
+        s = self.observation_set(name)
+        return self._embed(policy, name, s.data.ids, s.fingerprints, lambda i: s.data[i], on_progress), s.data.ids
+
+    def _embed_factor(self, policy: str, factor: Factor, asm: FactorAssembly,
+                      on_progress: ProgressCallback | None) -> tuple[str, list[str]] | None:
+        if not asm.kept:
+            return None
+        s = self.observation_set("edit")
+        ids = [s.data.ids[i] for i, _ in asm.kept]
+        fps = []
+        for i, blobs in asm.kept:
+            fps.append(_fingerprint(blobs, s.data.proprio_row(i), s.data.entry(i).get("instruction")))
+
+        def load(j: int) -> Observation:
+            i, blobs = asm.kept[j]
+            obs = s.data[i]
+            return obs.with_images({cam: self.store.load_image(h) for cam, h in blobs.items()},
+                                   factor=factor.name)
+
+        return self._embed(policy, factor.name, ids, fps, load, on_progress), ids
+
+    # --- score, calibrate, predict ----------------------------------------------------------
+    def _predict_and_save(self, on_progress: ProgressCallback | None) -> dict[str, dict[str, Any]]:
+        factors = self.store.factors()
+        assemblies = {f.name: self.assemble(f) for f in factors if f.name in self._active_factor_names(factors)}
+        results = {}
+        for pc in self.config.policies:
+            nom = self._embed_base(pc.name, "nominal", on_progress)
+            val = self._embed_base(pc.name, "val", on_progress)
+            fsets = {}
+            for f in factors:
+                if f.name not in assemblies:
+                    continue
+                got = self._embed_factor(pc.name, f, assemblies[f.name], on_progress)
+                fsets[f.name] = got if got is not None else ("", [])
+            results[pc.name] = self._score_and_predict(pc.name, nom, val, fsets, assemblies, source="pipeline",
+                                                       on_progress=on_progress)
+        self._write_predictions(results)
+        self._write_report_and_audit()
+        return results
+
+    def _active_factor_names(self, factors: Sequence[Factor]) -> set[str]:
+        """Factors with at least one edit in this run (typed dashboard factors included)."""
+        names = set()
+        for f in factors:
+            if self.store._query("SELECT 1 FROM edits WHERE factor = ? LIMIT 1", (f.name,)):
+                names.add(f.name)
+        return names
+
+    def _stored_assemblies(self, policy: str) -> dict[str, dict[str, int]]:
+        """Kept / discarded counts of the last predictions (rescore does not re-assemble)."""
+        last = self.store.latest_predictions(policy) or {}
+        return {name: {"n_discarded": int(v.get("n_discarded", 0)), "n_critic_failures": int(v.get("n_critic_failures", 0))}
+                for name, v in (last.get("factors") or {}).items()}
+
+    def resolve_r_nom(self, policy: str) -> tuple[float, str]:
+        """R_nom for a policy and where it came from: policy entry > scoring.r_nom > truth file."""
+        pc = self.config.policy(policy)
+        if pc.r_nom is not None:
+            return pc.r_nom, "config policies.r_nom"
+        if self.config.scoring.r_nom is not None:
+            return self.config.scoring.r_nom, "config scoring.r_nom"
+        truth = self.truth(policy)
+        if truth is not None:
+            nom = (truth.get("factors") or {}).get("nominal") or {}
+            r = nom.get("success_rate")
+            if isinstance(r, (int, float)) and 0 < r < 1:
+                return float(r), f"truth file {self.config.truth[policy]}"
+            raise PipelineError(f"{self.config.truth[policy]}: field 'factors.nominal.success_rate' must be a "
+                                f"number in (0, 1) to serve as R_nom, got {r!r}")
+        raise PipelineError(f"config field 'scoring.r_nom' is required for policy {policy!r}")
+
+    def truth(self, policy: str) -> dict[str, Any] | None:
+        path = self.config.truth.get(policy)
+        if path is None:
+            return None
+        try:
+            data = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise PipelineError(f"{path}: truth file not found") from None
+        except json.JSONDecodeError as exc:
+            raise PipelineError(f"{path}: invalid JSON ({exc})") from None
+        if not isinstance(data, dict) or not isinstance(data.get("factors"), dict):
+            raise PipelineError(f"{path}: field 'factors' must map factor names to {{success_rate, trials}}")
+        return data
+
+    def _score_and_predict(self, policy: str, nom: tuple[str, list[str]], val: tuple[str, list[str]],
+                           factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
+                           r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
+                           source: str = "pipeline", on_progress: ProgressCallback | None = None) -> dict[str, Any]:
+        from .conformal import ConformalThreshold
+        from .predict import predict_factors
+        from .scoring import make_scorer
+
+        sc = self.config.scoring
+        k = sc.k if k is None else k
+        n_nom = sc.n_nom if n_nom is None else n_nom
+        if r_nom is None:
+            r_nom, r_src = self.resolve_r_nom(policy)
+        else:
+            r_src = source
+        nom_key, _ = nom
+        scorer = None
+
+        def scores_of(set_name: str, emb_key: str) -> np.ndarray:
+            nonlocal scorer
+            key = cache_key(stage="score", nominal=nom_key, query=emb_key, score=sc.score, k=k, n_nom=n_nom,
+                            seed=sc.seed)
+            hit = self.store.find_scores(key)
+            if hit is not None:
+                self.stats["score_cache_hits"] += 1
+                return hit[1]
+            if scorer is None:
+                _, X_nom = self.store.embeddings(policy, nom_key)
+                scorer = make_scorer(sc.score, k, n_nom, sc.seed).fit(X_nom)
+            ids, X = self.store.embeddings(policy, emb_key)
+            s = np.asarray(scorer.score(X), dtype=np.float64)
+            self.stats["score_calls"] += 1
+            self.store.save_scores(key, policy, set_name, emb_key, nom_key, sc.score, k, n_nom, sc.seed, ids, s)
+            return s
+
+        val_scores = scores_of("val", val[0])
+        factor_scores, discarded = {}, {}
+        total = len(factor_sets)
+        for done, (name, (emb_key, _)) in enumerate(factor_sets.items(), 1):
+            factor_scores[name] = scores_of(name, emb_key) if emb_key else np.zeros(0)
+            a = assemblies.get(name)
+            discarded[name] = int(a.n_discarded if isinstance(a, FactorAssembly) else (a or {}).get("n_discarded", 0))
+            if on_progress:
+                on_progress("score", done, total)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            thr = ConformalThreshold(confidence_level=r_nom, method=sc.threshold).conformalize(val_scores)
+        for w in caught:
+            log.warning("policy %s: %s", policy, w.message)
+        tau = float(thr.tau_)
+        self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, method=sc.threshold,
+                                 n_val=len(val_scores), source=source)
+        pred = predict_factors(tau, factor_scores, discarded)
+        extra = {"policy": policy, "r_nom": r_nom, "r_nom_source": r_src, "k": k, "n_val": int(len(val_scores)),
+                 "n_nom": n_nom, "n_nominal_set": len(nom[1]), "score": sc.score, "threshold": sc.threshold,
+                 "val_anomaly_rate": float(np.mean(val_scores > tau)) if len(val_scores) else None}
+        out = pred.to_json(extra)
+        for name, v in out["factors"].items():
+            a = assemblies.get(name)
+            v["n_critic_failures"] = int(a.n_critic_failures if isinstance(a, FactorAssembly)
+                                         else (a or {}).get("n_critic_failures", 0))
+        truth = self.truth(policy)
+        if truth is not None:
+            from .evaluate import evaluate
+
+            try:
+                out["evaluation"] = evaluate(out, truth)
+            except RoboartError as exc:
+                log.warning("policy %s: evaluation skipped: %s", policy, exc)
+                out["evaluation"] = {"error": str(exc)}
+        self.store.save_predictions(policy, out)
+        if on_progress:
+            on_progress("predict", 1, 1)
+        return out
+
+    # --- outputs ----------------------------------------------------------------------------
+    def _write_predictions(self, results: Mapping[str, Mapping[str, Any]]) -> Path:
+        merged = {}
+        for name in self.store.policies():
+            latest = self.store.latest_predictions(name)
+            if latest is not None:
+                merged[name] = latest
+        merged.update(results)
+        return self.store.write_file("predictions.json", json.dumps({"policies": merged}, indent=2, allow_nan=False))
+
+    def _write_report_and_audit(self) -> None:
+        from .report import render_report
+
+        self.store.write_file("report.md", render_report(self.store, stats=dict(self.stats)))
+        try:
+            from . import audit  # noqa: F401  (written by the dashboard issue)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.endswith("audit"):
+                log.warning("audit recording skipped: roboart.core.audit is not available yet")
+                return
+            raise
+        try:
+            audit.write_run_recording(self.store, self.store.root / "audit.rrd")
+        except Exception as exc:  # a secondary output: the predictions are already saved
+            log.warning("audit recording failed (predictions and report are saved): %s: %s",
+                        type(exc).__name__, exc)
+
+
+# --- checks on backend output -------------------------------------------------------------
+def _check_candidates(out: Any, image: np.ndarray, where: str) -> list[Candidate]:
+    if not isinstance(out, (list, tuple)) or not out:
+        raise PipelineError(f"{where}: must return a non-empty list of Candidate, got {type(out).__name__}")
+    cands = []
+    for j, c in enumerate(out):
+        img = getattr(c, "image", None)
+        if not isinstance(img, np.ndarray) or img.shape != image.shape or img.dtype != np.uint8:
+            shape = getattr(img, "shape", None)
+            raise PipelineError(f"{where}: candidate {j} must be a {image.shape} uint8 image, got "
+                                f"{type(img).__name__} {shape} {getattr(img, 'dtype', '')}")
+        params = getattr(c, "params", {}) or {}
+        try:
+            json.loads(canonical_json(params))
+        except TypeError as exc:
+            raise PipelineError(f"{where}: candidate {j} params are not JSON-serialisable ({exc})") from None
+        cands.append(Candidate(img, dict(params)))
+    return cands
+
+
+def _check_decision(d: Any, n: int) -> Decision:
+    if not isinstance(d, Decision):
+        return Decision(False, None, f"malformed critic answer: {type(d).__name__} instead of a Decision",
+                        "critic-failure")
+    if d.source == "critic-failure":
+        return d
+    if not isinstance(d.accepted, (bool, np.bool_)):
+        return Decision(False, None, f"malformed critic answer: accepted={d.accepted!r}", "critic-failure")
+    if d.accepted:
+        if isinstance(d.best, bool) or not isinstance(d.best, (int, np.integer)) or not 0 <= int(d.best) < n:
+            return Decision(False, None, f"malformed critic answer: best={d.best!r} for {n} candidates "
+                                         f"({d.reasoning})", "critic-failure")
+        return Decision(True, int(d.best), str(d.reasoning), "critic")
+    return Decision(False, None, str(d.reasoning), "critic")
+
+
+def _check_embeddings(X: Any, n: int, where: str) -> np.ndarray:
+    X = np.asarray(X)
+    if X.ndim != 2 or X.shape[0] != n:
+        raise PipelineError(f"{where}: embed() must return shape ({n}, D), got {X.shape}")
+    X = X.astype(np.float32, copy=False)
+    bad = np.flatnonzero(~np.isfinite(X).all(axis=1))
+    if len(bad):
+        raise PipelineError(f"{where}: non-finite embeddings in rows {bad[:10].tolist()} of a batch")
+    return X

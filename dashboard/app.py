@@ -1,0 +1,172 @@
+"""The viser app: wires the panels to a :class:`~roboart.dashboard.model.DashboardModel`.
+
+Following viser's own examples: handles are named ``gui_*`` and grouped in folders and tabs;
+callbacks only call model methods (which set state and mark panels dirty); one render thread
+applies dirty panels inside ``server.atomic()`` and does the slow, debounced work (persisting
+threshold changes, re-writing the audit recording). GUI state lives on the server and is shared:
+several tabs see the same state, and a tab that reconnects gets the current state.
+
+Binds 127.0.0.1 by default (viser's own default is 0.0.0.0): exposing the machine is an opt-in.
+"""
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from typing import Any
+
+from roboart.layouts.dashboard import PANELS, THEME
+
+from .model import DashboardModel
+from .panels.embedding_map import EmbeddingMapPanel
+from .panels.factors import FactorsPanel
+from .panels.neighbours import NeighboursPanel
+from .panels.policies import PoliciesPanel
+from .panels.review import ReviewPanel
+from .panels.threshold import ThresholdPanel
+
+PANEL_CLASSES = {c.key: c for c in (ThresholdPanel, FactorsPanel, ReviewPanel, NeighboursPanel,
+                                    EmbeddingMapPanel, PoliciesPanel)}
+
+THRESHOLD_SETTLE_S = 0.5  # a threshold is recorded once the slider rests this long
+AUDIT_SETTLE_S = 2.0  # the audit recording is re-written once changes rest this long
+
+
+class DashboardApp:
+    """A running dashboard: ``DashboardApp(model).start()``; ``url``; ``stop()``."""
+
+    def __init__(self, model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, title: str = "roboart") -> None:
+        import viser
+
+        self.model = model
+        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        self.server.gui.configure_theme(**THEME)
+        self.renders = 0
+        self.render_errors: list[str] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._build()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def _build(self) -> None:
+        gui, m = self.server.gui, self.model
+        self.gui_header = gui.add_markdown("")
+        self.gui_audit = gui.add_button("Write audit recording now", hint="audit.rrd in the run directory")
+        self.server.initial_camera.position = (2.2, -2.2, 1.6)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.panels = {}
+        tabs = gui.add_tab_group()
+        import viser
+
+        for spec in PANELS:
+            with tabs.add_tab(spec.title, getattr(viser.Icon, spec.icon, None)):
+                panel = PANEL_CLASSES[spec.key](self.server, m)
+                panel.build()
+                self.panels[spec.key] = panel
+
+        @self.gui_audit.on_click
+        def _(_event) -> None:
+            m.schedule_audit()
+            m._audit_force = True
+            m.dirty.mark("status")
+
+        self._slow: set[str] = set()
+        self.render(set(self.panels) | {"status"})  # the numbers are there before anyone connects
+
+    def render(self, names: set[str]) -> None:
+        """Fast part of each dirty panel (text, tables, images of the run) in one atomic update."""
+        with self.server.atomic():
+            if "status" in names or "factors" in names:
+                self._render_header()
+            for key, panel in self.panels.items():
+                if key in names:
+                    self._guard(panel.render)
+                    if hasattr(panel, "render_slow"):
+                        self._slow.add(key)
+        self.renders += 1
+
+    def render_slow(self) -> None:
+        """Figures of the panels rendered since; each waits while new changes keep arriving."""
+        for key in list(self._slow):
+            if self.model.dirty.event.is_set():
+                return  # newer state first: the slider is still moving
+            self._slow.discard(key)
+            with self.server.atomic():
+                self._guard(self.panels[key].render_slow)
+
+    def _guard(self, fn) -> None:
+        try:
+            fn()
+        except Exception:  # a panel must not take the page down
+            self.render_errors.append(traceback.format_exc(limit=3))
+            traceback.print_exc()
+
+    def _render_header(self) -> None:
+        m = self.model
+        running = [j for j in m.jobs.jobs.values() if j.state in ("queued", "running")]
+        job = f" · ⏳ running {running[0].name} ({100 * running[0].progress:.0f}%)" if running else ""
+        msg = f"\n\n{m.message}" if m.message else ""
+        self.gui_header.content = (f"**roboart** · run `{m.store.root}` · policy **{m.current_policy or '–'}**"
+                                   f" · audit writes {m.audit_writes}{job}{msg}")
+
+    def _loop(self) -> None:
+        m = self.model
+        while not self._stop.is_set():
+            m.dirty.event.wait(0.25)
+            names = m.dirty.take()
+            if names:
+                self.render(names)
+            if self._slow:
+                self.render_slow()
+            try:
+                m.flush_thresholds(THRESHOLD_SETTLE_S)
+                force = bool(getattr(m, "_audit_force", False))
+                if m.flush_audit(AUDIT_SETTLE_S, force=force):
+                    m._audit_force = False
+                    m.dirty.mark("status")
+            except Exception:
+                traceback.print_exc()
+                m._audit_due = None
+
+    def start(self) -> "DashboardApp":
+        self._thread = threading.Thread(target=self._loop, name="roboart-render", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        try:
+            self.model.flush_thresholds(0.0)
+        finally:
+            self.server.stop()
+
+    def serve_forever(self) -> None:
+        self.start()
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+
+def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, block: bool = True) -> DashboardApp:
+    app = DashboardApp(model, host=host, port=port)
+    print(f"roboart dashboard: {app.url}  (Ctrl+C to stop)", flush=True)
+    if block:
+        app.serve_forever()
+    else:
+        app.start()
+    return app
+
+
+def open_run(run_dir: Any, **kwargs: Any) -> DashboardModel:
+    from roboart.core.runstore import RunStore
+
+    return DashboardModel(RunStore.open(run_dir), **kwargs)

@@ -1,0 +1,407 @@
+"""The dashboard model: one run store seen through the state classes, with no GUI in it.
+
+``DashboardModel`` loads each policy's arrays from the run store (:func:`load_policy`), keeps one
+:class:`~roboart.dashboard.state.ThresholdState` per policy, the shared selection, the review
+walker, the embedding maps and the background job runner, and marks panels dirty when something
+changed. The viser app (``app.py``) only reads it and forwards clicks to it, so everything a user
+can do in the browser is a method call here, which the tests call directly.
+
+Threshold changes are recorded in the run store (``add_threshold``, source "dashboard") once the
+slider rests, and the audit recording (``audit.rrd``) is re-written in the background after
+overrides and threshold changes, so that the audit stays complete.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .state import (NOMINAL, DirtyFlags, EmbeddingMap, FactorData, JobRunner, PolicyData, ReviewItem, ReviewState,
+                    Selection, ThresholdState, neighbours)
+
+# Every panel name the model can mark dirty (the app renders them).
+PANELS = ("factors", "review", "neighbours", "embedding_map", "threshold", "policies", "status")
+
+
+def _policy_entry(config: dict[str, Any], policy: str) -> dict[str, Any]:
+    for p in config.get("policies", []) or []:
+        if isinstance(p, dict) and p.get("name") == policy:
+            return p
+    return {}
+
+
+def _load_truth(store: Any, policy: str) -> dict[str, Any] | None:
+    """The policy's truth.json as named in the run configuration (``truth.<policy>``), if readable."""
+    config = store.config or {}
+    path = (config.get("truth") or {}).get(policy) or _policy_entry(config, policy).get("truth")
+    if not path:
+        return None
+    p = Path(path)
+    if not p.is_absolute():
+        p = store.root / p
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) and isinstance(data.get("factors"), dict) else None
+
+
+def _truth_r_nom(truth: dict[str, Any] | None) -> float | None:
+    """Nominal success rate of a truth file: top-level ``nominal`` or ``factors.nominal``."""
+    if not truth:
+        return None
+    nom = truth.get("nominal") or (truth.get("factors") or {}).get("nominal") or {}
+    r = nom.get("success_rate")
+    return float(r) if isinstance(r, (int, float)) and 0 < r < 1 else None
+
+
+def load_policy(store: Any, policy: str) -> PolicyData | None:
+    """One policy's arrays from the run store; None when its nominal embeddings are not there yet."""
+    try:
+        nom_ids, nom_emb = store.embeddings(policy, NOMINAL)
+    except Exception:
+        return None
+    val = store.scores(policy, "val")
+    val_ids, val_scores = (val if val is not None else ([], np.zeros(0)))
+    config = store.config or {}
+    scoring = config.get("scoring") or {}
+    entry = _policy_entry(config, policy)
+    th = store.thresholds(policy)
+    last = th[-1] if th else {}
+    pred = store.latest_predictions(policy) or {}
+    k = int(last.get("k") or scoring.get("k") or config.get("k") or pred.get("k") or 5)
+    n_nom = last.get("n_nom") if last else scoring.get("n_nom")
+    truth = _load_truth(store, policy)
+    r_nom = (last.get("r_nom") or pred.get("r_nom") or entry.get("r_nom") or scoring.get("r_nom")
+             or config.get("r_nom") or _truth_r_nom(truth))
+    r_nom = float(r_nom) if r_nom is not None and 0 < float(r_nom) < 1 else 0.65  # the paper's ~65% (5.1)
+    n_edit = len(store.observation_ids("edit"))
+    factors: dict[str, FactorData] = {}
+    for f in store.factors():
+        sc = store.scores(policy, f.name)
+        pf = (pred.get("factors") or {}).get(f.name, {})
+        if sc is None:
+            if pf and pf.get("n") == 0:  # every edit discarded: still shown, as empty
+                factors[f.name] = FactorData(f.name, [], np.zeros(0), None, int(pf.get("n_discarded") or 0))
+            continue
+        ids, scores = sc
+        emb = None
+        try:
+            e_ids, e = store.embeddings(policy, f.name)
+            pos = {o: i for i, o in enumerate(e_ids)}
+            if all(o in pos for o in ids):
+                emb = np.asarray(e)[[pos[o] for o in ids]]
+        except Exception:
+            emb = None
+        n_disc = pf.get("n_discarded")
+        if n_disc is None or pf.get("n") != len(ids):
+            n_disc = max(n_edit - len(ids), 0)
+        factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
+    return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, truth=truth,
+                      val_ids=list(val_ids), n_nom=None if n_nom is None else int(n_nom),
+                      seed=int(scoring.get("seed") or 0),
+                      score_name=str(last.get("score") or scoring.get("score") or "knn-cosine"),
+                      method=str(last.get("method") or scoring.get("threshold") or "conformal"))
+
+
+class DashboardModel:
+    """Everything the dashboard shows, for one run store; thread-safe through one lock."""
+
+    def __init__(self, store: Any, message: str = "", job_fn: Callable[..., Any] | None = None,
+                 audit: bool = True) -> None:
+        self.store = store
+        self.message = message  # shown on top of the page (e.g. "sample_data/ is missing")
+        self.lock = threading.RLock()
+        self.dirty = DirtyFlags()
+        self.selection = Selection()
+        self.policies: dict[str, PolicyData] = {}
+        self.thresholds: dict[str, ThresholdState] = {}
+        self.maps: dict[str, EmbeddingMap] = {}
+        self.current_policy: str | None = None
+        self.compare = False
+        self.map_color_mode = "factor"
+        self.jobs = JobRunner(on_change=lambda s: self.dirty.mark("factors", "status"))
+        self.job_fn = job_fn  # (model, factor, on_progress) -> None; default: the core pipeline
+        self.audit_enabled = audit
+        self.review = ReviewState(store, [], self._is_flagged)
+        self._pending_threshold: dict[str, float] = {}  # policy -> time of the last slider move
+        self._audit_due: float | None = None
+        self._audit_force = False  # the "Write audit recording now" button
+        self.audit_writes = 0
+        self.reload()
+
+    # -- loading ------------------------------------------------------------------------------
+    @property
+    def cameras(self) -> list[str]:
+        cams = (self.store.config or {}).get("cameras")
+        if cams:
+            return list(cams)
+        for f in self.store.factors():
+            return list(f.prompts)
+        return list(self.library().cameras)
+
+    def factor_names(self) -> list[str]:
+        return [f.name for f in self.store.factors()]
+
+    def library(self) -> Any:
+        """The run's factor library (config ``factors.library``, else the paper's twelve)."""
+        if getattr(self, "_library", None) is None:
+            from roboart.core.factors import FactorLibrary
+
+            path = ((self.store.config or {}).get("factors") or {}).get("library")
+            try:
+                self._library = FactorLibrary.load(path)
+            except Exception:
+                self._library = FactorLibrary.load(None)
+        return self._library
+
+    def library_names(self) -> list[str]:
+        """Factors of the run first (typed ones included), then the library's others."""
+        names = self.factor_names()
+        return names + [n for n in self.library().names if n not in names]
+
+    def library_factor(self, name: str) -> Any:
+        f = self.store.factor(name)
+        if f is None and name in self.library().factors:
+            f = self.library()[name]
+        return f
+
+    def interpret(self, text: str, name: str | None = None) -> tuple[Any, str]:
+        """A typed prompt -> (Factor, one-line explanation) via the procedural editor's parser."""
+        from roboart.core.editors.procedural import interpret_prompt
+
+        return interpret_prompt(text, cameras=tuple(self.cameras), name=name)
+
+    def reload(self) -> None:
+        """Re-read the run store (after a background run or an override), keeping R_nom and selection."""
+        with self.lock:
+            old_r = {p: t.r_nom for p, t in self.thresholds.items()}
+            self.policies, self.thresholds, self.maps = {}, {}, {}
+            for p in self.store.policies():
+                data = load_policy(self.store, p)
+                if data is None:
+                    continue
+                self.policies[p] = data
+                self.thresholds[p] = ThresholdState(data, old_r.get(p), method=data.method)
+            if self.current_policy not in self.policies:
+                self.current_policy = next(iter(self.policies), None)
+            self.selection.policy = self.current_policy
+            self._rebuild_review()
+        self.dirty.mark(*PANELS)
+
+    def _rebuild_review(self) -> None:
+        cams = self.cameras
+        obs = self.store.observation_ids("edit")
+        items = [ReviewItem(o, f, c) for f in self.factor_names() for o in obs for c in cams]
+        pos = self.review.current
+        filters, factor = self.review.filters, self.review.factor
+        self.review = ReviewState(self.store, items, self._is_flagged)
+        self.review.filters, self.review.factor = filters, factor
+        self.review.refresh()
+        if pos is not None:
+            self.review.go_to(pos.obs_id, pos.factor, pos.camera)
+
+    # -- threshold ----------------------------------------------------------------------------
+    @property
+    def threshold(self) -> ThresholdState | None:
+        return self.thresholds.get(self.current_policy) if self.current_policy else None
+
+    @property
+    def data(self) -> PolicyData | None:
+        return self.policies.get(self.current_policy) if self.current_policy else None
+
+    def set_r_nom(self, r_nom: float, policy: str | None = None) -> bool:
+        """The R_nom slider: recompute tau and predictions now; persist once the slider rests."""
+        policy = policy or self.current_policy
+        with self.lock:
+            th = self.thresholds.get(policy)
+            if th is None or not th.set_r_nom(r_nom):
+                return False
+            self._pending_threshold[policy] = time.time()
+            if self.review.filters.flagged_only:
+                self.review.refresh()
+        self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies")
+        return True
+
+    def set_method(self, method: str, policy: str | None = None) -> bool:
+        """conformal (eq. 4) or empirical quantile."""
+        policy = policy or self.current_policy
+        with self.lock:
+            th = self.thresholds.get(policy)
+            if th is None or not th.set_method(method):
+                return False
+            self._pending_threshold[policy] = time.time()
+        self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies")
+        return True
+
+    def flush_thresholds(self, settle_s: float = 0.0) -> int:
+        """Record threshold changes that have rested ``settle_s`` seconds (the render loop calls it)."""
+        done = 0
+        now = time.time()
+        with self.lock:
+            for policy, t in list(self._pending_threshold.items()):
+                if now - t < settle_s:
+                    continue
+                th, data = self.thresholds[policy], self.policies[policy]
+                self.store.add_threshold(policy, th.r_nom, data.k, data.n_nom, data.score_name, th.tau,
+                                         method="conformal", n_val=len(data.val_scores), source="dashboard")
+                pred = dict(self.store.latest_predictions(policy) or {})
+                new = th.predictions_json()
+                for name, fp in new["factors"].items():  # keep the pipeline's extra per-factor counts
+                    fp.update({k: v for k, v in ((pred.get("factors") or {}).get(name) or {}).items() if k not in fp})
+                pred.pop("evaluation", None)
+                pred.update(new)
+                if th.metrics is not None:
+                    pred["evaluation"] = th.metrics
+                self.store.save_predictions(policy, pred)
+                del self._pending_threshold[policy]
+                done += 1
+        if done:
+            self.schedule_audit()
+        return done
+
+    def _is_flagged(self, factor: str, obs_id: str) -> bool:
+        th = self.threshold
+        return bool(th is not None and factor in th.data.factors and th.is_flagged(factor, obs_id))
+
+    # -- policies -----------------------------------------------------------------------------
+    def set_policy(self, policy: str) -> None:
+        with self.lock:
+            if policy not in self.policies:
+                raise KeyError(f"unknown policy {policy!r}; the run has: {', '.join(self.policies)}")
+            self.current_policy = policy
+            self.selection.policy = policy
+            self.review.refresh()
+        self.dirty.mark(*PANELS)
+
+    def set_compare(self, on: bool) -> None:
+        self.compare = bool(on)
+        self.dirty.mark("policies", "threshold")
+
+    # -- selection ----------------------------------------------------------------------------
+    def select(self, factor: str, obs_id: str, camera: str | None = None) -> None:
+        with self.lock:
+            self.selection.select(factor=factor, obs_id=obs_id, camera=camera or self.selection.camera or self.cameras[0])
+            if factor != NOMINAL:
+                self.review.go_to(obs_id, factor, self.selection.camera)
+        self.dirty.mark("review", "neighbours", "embedding_map")
+
+    def select_current_review(self) -> None:
+        it = self.review.current
+        if it is not None:
+            self.selection.select(factor=it.factor, obs_id=it.obs_id, camera=it.camera)
+        self.dirty.mark("review", "neighbours", "embedding_map")
+
+    def embedding_map(self, policy: str | None = None) -> EmbeddingMap | None:
+        policy = policy or self.current_policy
+        if policy not in self.policies:
+            return None
+        with self.lock:
+            if policy not in self.maps:
+                self.maps[policy] = EmbeddingMap(self.policies[policy]).fit()
+            return self.maps[policy]
+
+    def pick(self, origin, direction, max_distance: float = 0.08) -> tuple[str, str] | None:
+        """A click in the 3-D map: select the observation whose point the ray hits."""
+        emap = self.embedding_map()
+        hit = None if emap is None else emap.pick(origin, direction, max_distance)
+        if hit is not None:
+            self.select(*hit)
+        return hit
+
+    def neighbours(self, k: int | None = None) -> dict[str, Any] | None:
+        """The selected observation's k nearest S_nom observations and its score against tau."""
+        data, th, sel = self.data, self.threshold, self.selection
+        if data is None or sel.obs_id is None or sel.factor is None:
+            return None
+        emb = data.embedding(sel.factor, sel.obs_id)
+        if emb is None:
+            return {"factor": sel.factor, "obs_id": sel.obs_id, "missing": True}
+        k = k or data.k
+        dist, ids = neighbours(data, emb, k + (1 if sel.factor == NOMINAL else 0))
+        if sel.factor == NOMINAL:  # a nominal point is its own nearest neighbour: leave it out
+            keep = [i for i, o in enumerate(ids) if o != sel.obs_id][:k]
+            dist, ids = dist[keep], [ids[i] for i in keep]
+        score = data.score(sel.factor, sel.obs_id)
+        if score is None:
+            score = float(np.mean(dist[: data.k]))
+        return {"factor": sel.factor, "obs_id": sel.obs_id, "ids": ids, "distances": dist.tolist(),
+                "score": score, "tau": th.tau if th else float("inf"),
+                "flagged": bool(th is not None and score > th.tau), "missing": False}
+
+    # -- review and overrides -----------------------------------------------------------------
+    def override(self, action: str, index: int | None = None) -> None:
+        """accept | reject | choose (with ``index``): a human override, persisted in the run store."""
+        with self.lock:
+            if action == "accept":
+                self.review.accept(index)
+            elif action == "reject":
+                self.review.reject()
+            elif action == "choose":
+                self.review.choose(int(index or 0))
+            else:
+                raise ValueError(f"unknown review action {action!r}")
+        self.schedule_audit()
+        self.dirty.mark("review", "status")
+
+    # -- images -------------------------------------------------------------------------------
+    def original(self, obs_id: str, camera: str, set_name: str = "edit") -> np.ndarray | None:
+        try:
+            return self.store.original_image(obs_id, camera, set_name)
+        except Exception:
+            return None
+
+    def candidate_images(self, item: ReviewItem) -> list[np.ndarray]:
+        out = []
+        for _idx, blob, _params in self.store.candidates(item.obs_id, item.factor, item.camera):
+            try:
+                out.append(self.store.load_image(blob))
+            except Exception:
+                out.append(np.zeros((8, 8, 3), np.uint8))
+        return out
+
+    # -- background runs ----------------------------------------------------------------------
+    def run_factor(self, factor: Any) -> Any:
+        """Edit, critique, embed and score one factor in the background; the UI stays responsive."""
+        self.store.save_factor(factor)
+        fn = self.job_fn or _pipeline_job
+
+        def work(on_progress: Callable[..., None]) -> None:
+            fn(self, factor, on_progress)
+
+        def done(_status: Any) -> None:
+            self.reload()
+            self.schedule_audit()
+
+        self.dirty.mark("factors")
+        return self.jobs.submit(factor.name, work, on_done=done)
+
+    # -- audit --------------------------------------------------------------------------------
+    def schedule_audit(self) -> None:
+        if self.audit_enabled:
+            self._audit_due = time.time()
+
+    def flush_audit(self, settle_s: float = 2.0, force: bool = False) -> bool:
+        """Re-write audit.rrd once changes rested ``settle_s`` (the render loop calls this)."""
+        due = self._audit_due
+        if due is None or (not force and time.time() - due < settle_s) or self.jobs.busy:
+            return False
+        self._audit_due = None
+        from roboart.core.audit import write_run_recording
+
+        write_run_recording(self.store, self.store.root / "audit.rrd")
+        self.audit_writes += 1
+        return True
+
+
+def _pipeline_job(model: DashboardModel, factor: Any, on_progress: Callable[..., None]) -> None:
+    """The default background job: the core pipeline on one factor of this run."""
+    from roboart.core.config import RunConfig
+    from roboart.core.pipeline import Pipeline
+
+    config = RunConfig.from_json(model.store.config)
+    Pipeline(config, model.store, quiet=True).run_factor(factor, on_progress=on_progress)

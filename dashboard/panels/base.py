@@ -1,0 +1,51 @@
+"""The panel base class and small helpers shared by the panels."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+class Panel:
+    """A group of viser GUI handles showing one part of a :class:`DashboardModel`."""
+
+    key = "panel"
+
+    def __init__(self, server: Any, model: Any) -> None:
+        self.server = server
+        self.model = model
+        self.gui = server.gui
+
+    def build(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def render(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+def fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "+∞"
+        if math.isnan(v):
+            return "n/a"
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def pct(v: Any) -> str:
+    return "–" if v is None else f"{100 * v:.0f}%"
+
+
+def blank(h: int = 8, w: int = 8) -> np.ndarray:
+    return np.full((h, w, 3), 235, np.uint8)
+
+
+def fit_image(img: np.ndarray, min_side: int = 96) -> np.ndarray:
+    """Upscale tiny images (nearest) so that they stay crisp in the browser."""
+    img = np.asarray(img)
+    f = max(1, min_side // max(1, min(img.shape[:2])))
+    return np.repeat(np.repeat(img, f, axis=0), f, axis=1) if f > 1 else img

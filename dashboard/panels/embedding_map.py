@@ -1,0 +1,83 @@
+"""Embedding map panel: a 3-D PCA projection of nominal and edited embeddings in viser's scene,
+coloured by factor or by anomaly flag; clicking a point selects that observation."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..state import FLAG_COLOR, NOMINAL, NOMINAL_COLOR, OK_COLOR, factor_color
+from .base import Panel
+
+
+class EmbeddingMapPanel(Panel):
+    key = "embedding_map"
+
+    def build(self) -> None:
+        g = self.gui
+        self.gui_mode = g.add_dropdown("Colour by", ("factor", "anomaly flag"), initial_value="factor")
+        self.gui_nominal = g.add_checkbox("Show nominal (S_nom)", True)
+        self.gui_size = g.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.03)
+        self.gui_legend = g.add_html("")
+        self.gui_info = g.add_markdown("Click a point in the 3-D view to select its observation.")
+        self._clouds: dict[str, object] = {}
+        self._marker = None
+        self._shown_policy = None
+
+        for h in (self.gui_mode, self.gui_nominal, self.gui_size):
+            h.on_update(lambda event: self.model.dirty.mark("embedding_map"))
+
+        @self.server.scene.on_click()
+        def _(event) -> None:
+            hit = self.model.pick(event.ray_origin, event.ray_direction, max_distance=max(0.04, self.gui_size.value))
+            if hit is None:
+                return
+            self.gui_info.content = f"Selected **{hit[1]}** ({hit[0]}) — see Review and Neighbours."
+
+    def render(self) -> None:
+        m = self.model
+        emap = m.embedding_map()
+        scene = self.server.scene
+        if emap is None:
+            self.gui_info.content = "_No embeddings in this run yet._"
+            return
+        th = m.threshold
+        flags = {f: th.flags(f) for f in th.data.factors} if th is not None else None
+        mode = "flag" if self.gui_mode.value == "anomaly flag" else "factor"
+        colors = emap.colors(flags, mode)
+        groups: dict[str, list[int]] = {}
+        for i, (f, _o) in enumerate(emap.labels):
+            groups.setdefault(f, []).append(i)
+        if self._shown_policy != m.current_policy:
+            for h in self._clouds.values():
+                h.remove()
+            self._clouds = {}
+            self._shown_policy = m.current_policy
+        for f, rows in groups.items():
+            if f == NOMINAL and not self.gui_nominal.value:
+                if f in self._clouds:
+                    self._clouds.pop(f).remove()
+                continue
+            idx = np.asarray(rows)
+            self._clouds[f] = scene.add_point_cloud(
+                f"/map/{f}", points=emap.points[idx], colors=colors[idx],
+                point_size=self.gui_size.value * (0.7 if f == NOMINAL else 1.0), point_shape="circle")
+        sel = m.selection
+        pos = None
+        if sel.obs_id is not None:
+            try:
+                pos = emap.points[emap.labels.index((sel.factor, sel.obs_id))]
+            except ValueError:
+                pos = None
+        if pos is not None:
+            self._marker = scene.add_icosphere("/map/selected", radius=self.gui_size.value * 0.9,
+                                               color=(255, 215, 0), position=tuple(float(v) for v in pos))
+        elif self._marker is not None:
+            self._marker.remove()
+            self._marker = None
+        names = list(th.data.factors) if th is not None else []
+        if mode == "flag":
+            items = [("S_nom", NOMINAL_COLOR), ("anomalous (score > τ)", FLAG_COLOR), ("nominal-looking", OK_COLOR)]
+        else:
+            items = [("S_nom", NOMINAL_COLOR)] + [(n, factor_color(names, n)) for n in names]
+        self.gui_legend.content = "<div style='font-size:0.8em'>" + " ".join(
+            f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> {n}</span>"
+            for n, c in items) + "</div>"

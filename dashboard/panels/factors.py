@@ -1,0 +1,107 @@
+"""Factors panel: the run's factors (and the library's), their per-camera prompts (editable), a
+typed prompt that becomes a new factor, and "Run" in the background with a progress bar."""
+from __future__ import annotations
+
+from typing import Any
+
+from .base import Panel, fmt
+
+
+class FactorsPanel(Panel):
+    key = "factors"
+
+    def build(self) -> None:
+        g = self.gui
+        self._pending: Any = None  # the factor a typed prompt was interpreted as
+        self.gui_factor = g.add_dropdown("Factor", ("(none)",), initial_value="(none)")
+        self.gui_info = g.add_markdown("")
+        self.gui_prompts = {cam: g.add_text(f"Prompt: {cam}", "", multiline=True) for cam in self.model.cameras}
+        self.gui_run = g.add_button("Run this factor", icon=None, hint="edit, critique, embed and score it")
+        with g.add_folder("New factor from a prompt"):
+            self.gui_new_text = g.add_text("Prompt", "", hint='e.g. "yellow light" or "a purple mat"')
+            self.gui_new_name = g.add_text("Name (optional)", "")
+            self.gui_interpret = g.add_button("Interpret")
+            self.gui_new_info = g.add_markdown("_Type a prompt and press Interpret._")
+            self.gui_new_run = g.add_button("Add and run", disabled=True)
+        self.gui_progress = g.add_progress_bar(0.0, animated=False)
+        self.gui_job = g.add_markdown("")
+        self.gui_list = g.add_markdown("")
+
+        @self.gui_factor.on_update
+        def _(event) -> None:
+            if event.client is not None:
+                self.model.dirty.mark("factors")
+
+        @self.gui_run.on_click
+        def _(_event) -> None:
+            f = self.model.library_factor(self.gui_factor.value)
+            if f is None:
+                return
+            prompts = {cam: (h.value.strip() or f.prompts.get(cam, "")) for cam, h in self.gui_prompts.items()}
+            self.model.run_factor(type(f)(f.name, f.category, dict(f.params), prompts, f.instruction))
+
+        @self.gui_interpret.on_click
+        def _(_event) -> None:
+            self._interpret()
+
+        @self.gui_new_run.on_click
+        def _(_event) -> None:
+            if self._pending is not None:
+                self.model.run_factor(self._pending)
+                self.gui_new_info.content = f"Running **{self._pending.name}** in the background."
+                self._pending = None
+                self.gui_new_run.disabled = True
+
+    def _interpret(self) -> None:
+        text = self.gui_new_text.value.strip()
+        if not text:
+            self.gui_new_info.content = "_Type a prompt first._"
+            return
+        try:
+            factor, explanation = self.model.interpret(text, self.gui_new_name.value.strip() or None)
+        except Exception as exc:  # RoboartError: the message says what was not understood
+            self._pending = None
+            self.gui_new_run.disabled = True
+            self.gui_new_info.content = f"⚠ {exc}"
+            return
+        self._pending = factor
+        self.gui_new_run.disabled = False
+        self.gui_new_info.content = (f"**{factor.name}** ({factor.category}, {factor.params}): {explanation}  \n"
+                                     + "  \n".join(f"{cam}: _{p}_" for cam, p in factor.prompts.items()))
+
+    def render(self) -> None:
+        m = self.model
+        names = m.library_names()
+        options = tuple(names) if names else ("(none)",)
+        if tuple(self.gui_factor.options) != options:
+            self.gui_factor.options = options
+        f = m.library_factor(self.gui_factor.value)
+        th = m.threshold
+        if f is not None:
+            fp = th.predictions.factors.get(f.name) if th is not None else None
+            state = "not run yet" if fp is None else (
+                f"predicted success **{fmt(fp.predicted_success, 2)}** for {th.data.name} "
+                f"({fp.n} kept, {fp.n_discarded} discarded)")
+            self.gui_info.content = (f"**{f.name}** · {f.category} · params {f.params or '{}'}  \n"
+                                     f"critic instruction: _{f.instruction}_  \n{state}")
+            if getattr(self, "_shown", None) != f.name:  # load the prompts when the selection changes
+                for cam, h in self.gui_prompts.items():
+                    h.value = f.prompts.get(cam, "")
+                self._shown = f.name
+        jobs = list(m.jobs.jobs.values())
+        running = [j for j in jobs if j.state in ("queued", "running")]
+        if running:
+            j = running[0]
+            self.gui_progress.value = 100.0 * j.progress
+            self.gui_progress.animated = True
+            self.gui_job.content = f"⏳ **{j.name}**: {j.state} {j.message}" + (
+                f" (+{len(running) - 1} queued)" if len(running) > 1 else "")
+        else:
+            self.gui_progress.animated = False
+            self.gui_progress.value = 100.0 if jobs else 0.0
+            last = max(jobs, key=lambda j: j.finished or 0) if jobs else None
+            self.gui_job.content = "" if last is None else (
+                f"✔ **{last.name}** done" if last.state == "done" else f"✖ **{last.name}** failed: {last.message}")
+        done = set(th.data.factors) if th is not None else set()
+        self.gui_list.content = "Factors: " + ", ".join(
+            f"**{n}**" if n in done else n for n in names) + "  \n_(bold = scored for the current policy)_"

@@ -1,0 +1,70 @@
+"""Policies panel: switch between the run's policies, or compare them side by side."""
+from __future__ import annotations
+
+from .. import plots
+from .base import Panel, blank, fmt
+
+
+class PoliciesPanel(Panel):
+    key = "policies"
+
+    def build(self) -> None:
+        g = self.gui
+        names = tuple(self.model.policies) or ("(none)",)
+        self.gui_policy = g.add_dropdown("Policy", names, initial_value=names[0])
+        self.gui_compare = g.add_checkbox("Compare side by side", False)
+        self.gui_table = g.add_markdown("")
+        self.gui_plot = g.add_image(blank(), label="predicted success per policy", format="png", visible=False)
+
+        @self.gui_policy.on_update
+        def _(event) -> None:
+            if event.client is not None and self.gui_policy.value in self.model.policies:
+                self.model.set_policy(self.gui_policy.value)
+
+        @self.gui_compare.on_update
+        def _(event) -> None:
+            if event.client is not None:
+                self.model.set_compare(self.gui_compare.value)
+
+    def render(self) -> None:
+        m = self.model
+        names = tuple(m.policies) or ("(none)",)
+        if tuple(self.gui_policy.options) != names:
+            self.gui_policy.options = names
+        if m.current_policy and self.gui_policy.value != m.current_policy:
+            self.gui_policy.value = m.current_policy
+        if self.gui_compare.value != m.compare:
+            self.gui_compare.value = m.compare
+        ths = [m.thresholds[p] for p in m.policies]
+        if not ths:
+            self.gui_table.content = "_No policy scored yet._"
+            return
+        shown = ths if m.compare else [m.thresholds[m.current_policy]]
+        head = "| factor | " + " | ".join(f"{t.data.name} pred. | {t.data.name} true" for t in shown) + " |"
+        sep = "|---|" + "---|---|" * len(shown)
+        factors: list[str] = []
+        for t in shown:
+            factors += [f for f in t.data.factors if f not in factors]
+        lines = [head, sep]
+        for f in factors:
+            cells = []
+            for t in shown:
+                fp = t.predictions.factors.get(f)
+                tr = ((t.data.truth or {}).get("factors") or {}).get(f, {}).get("success_rate")
+                cells += [fmt(None if fp is None else fp.predicted_success, 2), fmt(tr, 2)]
+            lines.append(f"| {f} | " + " | ".join(cells) + " |")
+        summary = []
+        for t in shown:
+            met = t.metrics or {}
+            summary.append(f"**{t.data.name}**: R_nom {t.r_nom:.2f}, τ {fmt(t.tau, 4)}, most adverse "
+                           f"{', '.join(t.ranking[:3]) or '–'}; ρ {fmt(met.get('spearman'), 2)}, "
+                           f"error {fmt(met.get('mean_abs_error'), 3)}")
+        self.gui_table.content = "  \n".join(summary) + "\n\n" + "\n".join(lines)
+
+    def render_slow(self) -> None:
+        m = self.model
+        if not m.thresholds or m.current_policy not in m.thresholds:
+            return
+        shown = [m.thresholds[p] for p in m.policies] if m.compare else [m.thresholds[m.current_policy]]
+        self.gui_plot.visible = True
+        self.gui_plot.image = plots.compare(shown)

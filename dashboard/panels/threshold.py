@@ -1,0 +1,91 @@
+"""Threshold panel: the R_nom slider (and the quantile it implies) live-updates tau, anomaly rates,
+predicted success with intervals and the ranking; per-factor score histograms with tau; with a
+truth file, Spearman rho, mean absolute error and the paper's figure 6 (rank vs rank, predicted
+vs true)."""
+from __future__ import annotations
+
+from .. import plots
+from .base import Panel, fmt, pct
+
+
+class ThresholdPanel(Panel):
+    key = "threshold"
+
+    def build(self) -> None:
+        g = self.gui
+        self.gui_summary = g.add_markdown("")
+        self.gui_r_nom = g.add_slider("R_nom", min=0.01, max=0.99, step=0.01, initial_value=0.65,
+                                      hint="nominal success rate; tau is its conformal quantile of S_val scores")
+        self.gui_method = g.add_dropdown("Threshold", ("conformal", "empirical"), initial_value="conformal")
+        self.gui_metrics = g.add_markdown("")
+        self.gui_table = g.add_markdown("")
+        with g.add_folder("Score histograms"):
+            self.gui_hist = g.add_image(plots_blank(), label="scores per factor; red line = tau", format="png")
+        with g.add_folder("Predicted vs true (figure 6)"):
+            self.gui_fig6 = g.add_image(plots_blank(), label="rank vs rank, predicted vs true", format="png")
+
+        @self.gui_r_nom.on_update
+        def _(event) -> None:
+            if event.client is not None:  # a user moved it (server-side syncs have client None)
+                self.model.set_r_nom(round(float(self.gui_r_nom.value), 4))
+
+        @self.gui_method.on_update
+        def _(event) -> None:
+            if event.client is not None:
+                self.model.set_method(self.gui_method.value)
+
+    def render(self) -> None:
+        th = self.model.threshold
+        if th is None:
+            self.gui_summary.content = "**No scored policy in this run yet.** Predictions appear here as the run fills in."
+            self.gui_table.content = ""
+            self.gui_metrics.content = ""
+            self.gui_r_nom.disabled = True
+            return
+        self.gui_r_nom.disabled = False
+        if abs(self.gui_r_nom.value - th.r_nom) > 1e-9:
+            self.gui_r_nom.value = th.r_nom
+        if self.gui_method.value != th.method:
+            self.gui_method.value = th.method
+        d = th.data
+        warn = f"\n\n⚠ {th.warning}" if th.warning else ""
+        self.gui_summary.content = (
+            f"**Policy {d.name}** · R_nom = **{th.r_nom:.2f}** · quantile level "
+            f"⌈(n_val+1)·R_nom⌉/n_val = **{th.quantile_level:.3f}** · "
+            f"τ = **{fmt(th.tau, 4)}**  \n"
+            f"n_val = {len(d.val_scores)}, k = {d.k}, |S_nom| = {d.n_nom or len(d.nominal_ids)}, "
+            f"score = {d.score_name}, method = {th.method}; "
+            f"S_val flagged: {pct(float((d.val_scores > th.tau).mean()) if len(d.val_scores) else None)}{warn}")
+        lines = ["| # | factor | α | predicted success | 95% interval | kept / discarded | true |",
+                 "|---|---|---|---|---|---|---|"]
+        for r in th.rows():
+            true = "–" if r["true_success"] is None else f"{r['true_success']:.2f} (n={r['trials']})"
+            lines.append(f"| {r['rank'] or '–'} | {r['factor']} | {pct(r['anomaly_rate'])} | "
+                         f"**{fmt(r['predicted_success'], 2)}** | [{fmt(r['ci_low'], 2)}, {fmt(r['ci_high'], 2)}] | "
+                         f"{r['n']} / {r['n_discarded']} | {true} |")
+        self.gui_table.content = "\n".join(lines) if th.rows() else "_No factor scored yet._"
+        met = th.metrics
+        if met:
+            self.gui_metrics.content = (f"Against the truth file: **Spearman ρ = {fmt(met.get('spearman'), 2)}**, "
+                                        f"**mean abs error = {fmt(met.get('mean_abs_error'), 3)}** "
+                                        f"over {met.get('n_factors', len(met.get('per_factor', {})))} factors "
+                                        f"(paper: ρ 0.8 / 0.10 hybrid, 0.7 / 0.19 diffusion)")
+        else:
+            self.gui_metrics.content = "_No truth file for this policy: Spearman ρ and error need real trials._"
+    def render_slow(self) -> None:
+        """The figures (matplotlib, ~0.3 s each): drawn after the numbers, skipped while the slider moves."""
+        th = self.model.threshold
+        if th is None:
+            return
+        if th.data.factors:
+            self.gui_hist.image = plots.histograms(th)
+        fig6 = plots.figure6(th)
+        self.gui_fig6.visible = fig6 is not None
+        if fig6 is not None:
+            self.gui_fig6.image = fig6
+
+
+def plots_blank():
+    from .base import blank
+
+    return blank()

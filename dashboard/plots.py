@@ -1,0 +1,137 @@
+"""Matplotlib figures rendered to RGB arrays for the dashboard's image elements.
+
+Figures are built with ``matplotlib.figure.Figure`` and the Agg canvas (no pyplot, no global
+state), so they can be drawn from the render thread while callbacks run elsewhere.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+from .state import ThresholdState, factor_color, predicted_ranks, true_ranks
+
+
+def _render(fig: Any) -> np.ndarray:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()  # (H, W, 3) uint8
+
+
+def _figure(w: float, h: float, dpi: int = 80) -> Any:
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(w, h), dpi=dpi)  # fixed margins: constrained layout costs ~0.3 s a figure
+
+
+def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
+    """Per-factor score histograms (nominal validation scores in grey behind) with tau."""
+    data = th.data
+    names = list(data.factors)
+    n = len(names) + 1
+    rows = max(1, math.ceil(n / columns))
+    fig = _figure(6.4, 1.45 * rows + 0.2)
+    axes = fig.subplots(rows, columns, squeeze=False, sharex=True)
+    allv = [data.val_scores] + [f.scores for f in data.factors.values()]
+    allv = np.concatenate([v for v in allv if len(v)]) if any(len(v) for v in allv) else np.zeros(1)
+    lo, hi = float(np.min(allv)), float(np.max(allv))
+    if math.isfinite(th.tau):
+        lo, hi = min(lo, th.tau), max(hi, th.tau)
+    bins = np.linspace(lo, hi + 1e-9, 25)
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        ax.hist(data.val_scores, bins=bins, color="0.75", density=True, label="S_val")
+        if i == 0:
+            title = f"nominal S_val (n={len(data.val_scores)})"
+        else:
+            f = data.factors[names[i - 1]]
+            ax.hist(f.scores, bins=bins, color=factor_color(names, f.name) / 255.0, alpha=0.8, density=True)
+            fp = th.predictions.factors[f.name]
+            rate = "n/a" if fp.anomaly_rate is None else f"{fp.anomaly_rate:.0%}"
+            title = f"{f.name}: α={rate} (n={len(f.scores)})"
+        if math.isfinite(th.tau):
+            ax.axvline(th.tau, color="crimson", lw=1.5)
+        ax.set_title(title, fontsize=8)
+        ax.tick_params(labelsize=6)
+        ax.set_yticks([])
+    fig.suptitle(f"anomaly scores, τ = {th.tau:.4f} (red line)", fontsize=9)
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.12 / rows, top=1 - 0.3 / (1.45 * rows + 0.2),
+                        hspace=0.55, wspace=0.08)
+    return _render(fig)
+
+
+def figure6(th: ThresholdState) -> np.ndarray | None:
+    """The paper's figure 6 for one policy: rank vs rank, and predicted vs true success."""
+    truth = th.data.truth
+    if not truth or not truth.get("factors"):
+        return None
+    rows = [r for r in th.rows() if r["true_success"] is not None and r["predicted_success"] is not None]
+    if len(rows) < 2:
+        return None
+    names = [r["factor"] for r in rows]
+    pr, tr = predicted_ranks(rows), true_ranks(truth, names)
+    fig = _figure(6.4, 3.0)
+    a1, a2 = fig.subplots(1, 2)
+    m = len(names)
+    a1.plot([0.5, m + 0.5], [0.5, m + 0.5], color="0.7", lw=1)
+    for nm in names:
+        a1.scatter(tr[nm], pr[nm], color=factor_color(list(th.data.factors), nm) / 255.0, s=28, zorder=3)
+        a1.annotate(nm, (tr[nm], pr[nm]), fontsize=6, xytext=(3, 2), textcoords="offset points")
+    a1.set_xlabel("true rank (1 = most adverse)", fontsize=7)
+    a1.set_ylabel("predicted rank", fontsize=7)
+    a1.set_title("rank vs rank", fontsize=8)
+    a2.plot([0, 1], [0, 1], color="0.7", lw=1)
+    for r in rows:
+        c = factor_color(list(th.data.factors), r["factor"]) / 255.0
+        a2.errorbar(r["true_success"], r["predicted_success"],
+                    yerr=[[r["predicted_success"] - r["ci_low"]], [r["ci_high"] - r["predicted_success"]]],
+                    fmt="o", color=c, ms=4, lw=1, capsize=2)
+        a2.annotate(r["factor"], (r["true_success"], r["predicted_success"]), fontsize=6, xytext=(3, 2),
+                    textcoords="offset points")
+    a2.set_xlim(-0.02, 1.02)
+    a2.set_ylim(-0.02, 1.02)
+    a2.set_xlabel("true success rate", fontsize=7)
+    a2.set_ylabel("predicted success (1 − α)", fontsize=7)
+    a2.set_title("predicted vs true", fontsize=8)
+    for ax in (a1, a2):
+        ax.tick_params(labelsize=6)
+    met = th.metrics or {}
+    rho, mae = met.get("spearman"), met.get("mean_abs_error")
+    rho_s = "n/a" if rho is None or not np.isfinite(rho) else f"{rho:.2f}"
+    mae_s = "n/a" if mae is None else f"{mae:.3f}"
+    fig.suptitle(f"{th.data.name}: Spearman ρ = {rho_s}, mean abs error = {mae_s}", fontsize=9)
+    fig.subplots_adjust(left=0.09, right=0.98, bottom=0.15, top=0.84, wspace=0.3)
+    return _render(fig)
+
+
+def compare(thresholds: Sequence[ThresholdState]) -> np.ndarray:
+    """Predicted success per factor for several policies side by side (bars with intervals)."""
+    names: list[str] = []
+    for th in thresholds:
+        names += [f for f in th.data.factors if f not in names]
+    fig = _figure(6.4, 2.8)
+    ax = fig.subplots()
+    width = 0.8 / max(len(thresholds), 1)
+    x = np.arange(len(names))
+    for j, th in enumerate(thresholds):
+        ys, lo, hi = [], [], []
+        for nm in names:
+            fp = th.predictions.factors.get(nm)
+            y = fp.predicted_success if fp is not None and fp.predicted_success is not None else np.nan
+            ys.append(y)
+            lo.append(0 if np.isnan(y) else y - fp.ci_low)
+            hi.append(0 if np.isnan(y) else fp.ci_high - y)
+        ax.bar(x + (j - (len(thresholds) - 1) / 2) * width, ys, width, yerr=[lo, hi], capsize=2,
+               label=f"{th.data.name} (R_nom {th.r_nom:.2f})")
+    ax.set_xticks(x, names, rotation=45, ha="right", fontsize=6)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("predicted success", fontsize=7)
+    ax.tick_params(labelsize=6)
+    ax.legend(fontsize=7)
+    fig.subplots_adjust(left=0.09, right=0.99, bottom=0.3, top=0.97)
+    return _render(fig)

@@ -1,0 +1,77 @@
+"""Rerun blueprints for a run's audit recording, as pure functions (no recording, no viewer).
+
+The entity tree they lay out is the one ``roboart.core.audit`` writes::
+
+    /run/config                                    static TextDocument
+    /factors/<factor>/prompt/<camera>              static TextDocument
+    /edits/<factor>/<obs>/<camera>/original        Image       stage 0
+    /edits/<factor>/<obs>/<camera>/candidates/<i>  Image       stage 1
+    /edits/<factor>/<obs>/<camera>/decision        TextDocument stage 2 (critic), "time" (human)
+    /edits/<factor>/<obs>/<camera>/chosen          Image       stage 2
+    /edits/<factor>/<obs>/<camera>/override        TextLog     "time" (each human override)
+    /edits/<factor>/<obs>/embedding/<policy>       BarChart    stage 3
+    /edits/<factor>/<obs>/score/<policy>           Scalars     stage 4
+    /edits/<factor>/<obs>/flag/<policy>            TextLog     stage 5
+    /thresholds/<policy>/tau, /r_nom               Scalars     "time" (threshold history)
+
+Timelines: ``stage`` (sequence 0..5: original -> candidates -> decision -> embedding -> score ->
+flag), ``observation`` (sequence: the observation's index in its factor) and ``time`` (wall-clock
+timestamps of human overrides and threshold changes).
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+STAGES = ("original", "candidates", "decision", "embedding", "score", "flag")
+
+
+def observation_blueprint(factor: str, obs_id: str, cameras: Sequence[str] = ("overhead", "wrist"),
+                          policies: Sequence[str] = ()) -> Any:
+    """One observation's timeline: per camera the original, candidates and choice; decision, score."""
+    import rerun.blueprint as rrb
+
+    base = f"/edits/{factor}/{obs_id}"
+    camera_rows = [
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"{base}/{cam}/original", name=f"{cam}: original"),
+            rrb.Spatial2DView(origin=f"{base}/{cam}/candidates", name=f"{cam}: candidates"),
+            rrb.Spatial2DView(origin=f"{base}/{cam}/chosen", name=f"{cam}: chosen"),
+            rrb.TextDocumentView(origin=f"{base}/{cam}/decision", name=f"{cam}: decision"),
+            column_shares=[1, 2, 1, 1],
+        )
+        for cam in cameras
+    ]
+    side = [rrb.TimeSeriesView(origin=f"{base}/score", name="score vs tau",
+                               contents=[f"{base}/score/**"] + [f"/thresholds/{p}/tau" for p in policies]),
+            rrb.TextLogView(origin=base, name="flags and overrides"),
+            rrb.BarChartView(origin=f"{base}/embedding", name="embedding (first dims)")]
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(*camera_rows), rrb.Vertical(*side), column_shares=[3, 1]),
+        rrb.TimePanel(timeline="stage", expanded=True),
+        collapse_panels=False,
+    )
+
+
+def run_blueprint(factors: Sequence[str] = (), cameras: Sequence[str] = ("overhead", "wrist"),
+                  policies: Sequence[str] = ()) -> Any:
+    """The default layout of ``roboart audit``: one tab per factor, thresholds and overrides beside."""
+    import rerun.blueprint as rrb
+
+    factor_tabs = [
+        rrb.Vertical(
+            *[rrb.Spatial2DView(origin=f"/edits/{f}", contents=[f"/edits/{f}/**/{cam}/chosen"],
+                                name=f"{f}: {cam} chosen edits") for cam in cameras],
+            rrb.TimeSeriesView(origin=f"/edits/{f}", contents=[f"/edits/{f}/**/score/**"], name=f"{f}: scores"),
+            name=f,
+        )
+        for f in factors
+    ]
+    threshold_view = rrb.TimeSeriesView(origin="/thresholds", name="threshold history (tau, R_nom)")
+    overrides = rrb.TextLogView(origin="/edits", name="decisions, flags and human overrides")
+    config = rrb.TextDocumentView(origin="/run", name="run configuration")
+    main = rrb.Tabs(*factor_tabs, name="factors") if factor_tabs else rrb.Spatial2DView(origin="/edits", name="edits")
+    return rrb.Blueprint(
+        rrb.Horizontal(main, rrb.Vertical(threshold_view, overrides, config), column_shares=[3, 2]),
+        rrb.TimePanel(timeline="stage", expanded=True),
+        collapse_panels=False,
+    )

@@ -1,0 +1,41 @@
+"""The dashboard's panel arrangement: which tabs exist, in which order, and the viser theme.
+
+Pure data and one pure function, so that the app, the tests and the docs agree on one layout.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class PanelSpec:
+    key: str  # module name in roboart.dashboard.panels
+    title: str  # tab label
+    icon: str  # viser Icon name (tabler icons)
+
+
+# Order of the tabs in the control panel: the workflow of section 4 (factors -> edits -> scores).
+PANELS: tuple[PanelSpec, ...] = (
+    PanelSpec("threshold", "Threshold", "ADJUSTMENTS"),
+    PanelSpec("factors", "Factors", "LIST"),
+    PanelSpec("review", "Review", "EYE_CHECK"),
+    PanelSpec("neighbours", "Neighbours", "USERS"),
+    PanelSpec("embedding_map", "Map", "CHART_DOTS_3"),
+    PanelSpec("policies", "Policies", "ROBOT"),
+)
+
+# The control panel is wide and fixed: tables, histograms and candidate images need the room,
+# and the 3-D embedding map fills the rest of the page.
+THEME: dict[str, Any] = {
+    "control_layout": "fixed",
+    "control_width": "large",
+    "dark_mode": False,
+    "show_logo": False,
+    "brand_color": (200, 40, 60),
+}
+
+
+def dashboard_layout() -> dict[str, Any]:
+    """The layout as data: ``{"panels": [(key, title, icon), ...], "theme": {...}}``."""
+    return {"panels": [(p.key, p.title, p.icon) for p in PANELS], "theme": dict(THEME)}

@@ -1,0 +1,151 @@
+"""``roboart sim collect | rollout | factors | render``: the PyBullet cell from the command line.
+
+No pybullet import here (``roboart --help`` stays fast); a missing pybullet is one clear line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from roboart.core.commands import COMMON
+
+
+def _require_sim() -> None:
+    from roboart.core.registry import require_package
+
+    require_package("pybullet", "sim")
+
+
+def _config(args):
+    from .config import CellConfig
+
+    return CellConfig(resolution=args.resolution, shadows=getattr(args, "shadows", False))
+
+
+def _positive(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return parse
+
+
+def _nonneg(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def cmd_collect(args) -> int:
+    _require_sim()
+    from .collect import collect
+
+    summary = collect(args.out, args.episodes, args.factor, args.workers, args.seed_offset, _config(args),
+                      args.factors_file, quiet=args.quiet)
+    if not args.quiet:
+        print(f"collected {summary['collected']} episodes ({summary['skipped']} already there) into {args.out}; "
+              f"demonstrator success {summary['successes']}/{summary['episodes']} "
+              f"({summary['success_rate']:.1%}, 95% CI {summary['ci_low']:.1%}-{summary['ci_high']:.1%})",
+              file=sys.stderr)
+    return 0
+
+
+def cmd_rollout(args) -> int:
+    _require_sim()
+    from .rollout import rollout
+
+    result = rollout(args.policy, args.factor, args.episodes, args.seed, args.workers, _config(args),
+                     args.factors_file, args.save_first_frames, quiet=args.quiet)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out)
+    if not args.quiet:
+        print(f"{args.policy} under {args.factor}: {result['successes']}/{result['episodes']} "
+              f"({result['success_rate']:.1%}, 95% CI {result['ci_low']:.1%}-{result['ci_high']:.1%}) -> {out}",
+              file=sys.stderr)
+    return 0
+
+
+def cmd_factors(args) -> int:
+    from .factors import load_realisations
+
+    lib = load_realisations(args.factors_file)
+    for name, real in lib.factors.items():
+        effects = []
+        if real.light != lib.scene.light:
+            effects.append(f"light {list(real.light.color)}")
+        if real.mat_color != lib.scene.mat_color:
+            effects.append(f"mat {list(real.mat_color)}")
+        if real.table_height_offset:
+            effects.append(f"table {real.table_height_offset:+.3f} m")
+        effects += [f"{d.name} ({d.region})" for d in real.distractors]
+        print(f"{name:18s} {real.description}" + (f"  [{'; '.join(effects)}]" if effects else ""))
+    return 0
+
+
+def cmd_render(args) -> int:
+    _require_sim()
+    from roboart.core.observations import save_png
+
+    from .scene import Cell
+
+    with Cell(_config(args), args.factors_file) as cell:
+        obs = cell.reset(args.factor, args.seed)
+    out = Path(args.out)
+    for cam, img in obs.images.items():
+        save_png(img, out / f"{cam}.png")
+    if not args.quiet:
+        print(f"wrote {out / 'overhead.png'} and {out / 'wrist.png'} (target {obs.metadata['target']} at "
+              f"overhead pixel {obs.instruction.keypoint})", file=sys.stderr)
+    return 0
+
+
+def register(sub) -> None:
+    sim = sub.add_parser("sim", help="the PyBullet robot cell: collect demos, roll out policies, render factors")
+    ssub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
+    sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
+
+    cell = argparse.ArgumentParser(add_help=False)
+    cell.add_argument("--factors-file", default=None, help="realisation file (default: the paper's twelve factors)")
+    cell.add_argument("--resolution", type=_positive("--resolution"), default=96, help="camera resolution (square)")
+    cell.add_argument("--shadows", action="store_true", help="render shadows (about twice as slow)")
+
+    p = ssub.add_parser("collect", parents=[COMMON, cell], help="scripted demonstrations as training trajectories")
+    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
+    p.add_argument("--factor", default="nominal")
+    p.add_argument("--out", required=True, help="output directory (episodes/ and observations/)")
+    p.add_argument("--workers", type=_positive("--workers"), default=1)
+    p.add_argument("--seed-offset", type=_nonneg, default=0, help="first seed (seeds are offset .. offset+N-1)")
+    p.set_defaults(func=cmd_collect)
+
+    p = ssub.add_parser("rollout", parents=[COMMON, cell], help="success rate of a policy under one factor")
+    p.add_argument("--policy", required=True, help="'scripted' (the demonstrator) or a policy checkpoint")
+    p.add_argument("--factor", default="nominal")
+    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
+    p.add_argument("--seed", type=_nonneg, default=0, help="first seed: the same seeds under every factor")
+    p.add_argument("--out", required=True, help="result.json")
+    p.add_argument("--workers", type=_positive("--workers"), default=1)
+    p.add_argument("--save-first-frames", default=None, metavar="DIR",
+                   help="also write the real first-timestep observations as an ObservationSet")
+    p.set_defaults(func=cmd_rollout)
+
+    p = ssub.add_parser("factors", parents=[COMMON, cell], help="list the factors of the realisation file")
+    p.set_defaults(func=cmd_factors)
+
+    p = ssub.add_parser("render", parents=[COMMON, cell], help="overhead.png and wrist.png of one scene")
+    p.add_argument("--factor", default="nominal")
+    p.add_argument("--seed", type=_nonneg, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_render)

@@ -1,0 +1,115 @@
+"""Demonstration collection: scripted episodes written as training trajectories (format in sim/README.md).
+
+``DIR/episodes/ep_<seed:06d>.npz`` holds one episode (written atomically: a temporary file renamed
+into place, so an interrupted run leaves finished episodes or none; a rerun skips the seeds whose
+file exists). ``DIR/observations/`` is the ObservationSet of every episode's first observation,
+rebuilt from the npz files at the end. ``DIR/collect.json`` summarises the run.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from roboart.core.observations import Instruction, Observation, ObservationSetWriter
+
+from .config import CellConfig, SimError
+from .rollout import _WORKER, _run, parallel_map, wilson_interval
+
+EPISODE_KEYS = ("overhead", "wrist", "proprio", "action", "waypoint", "mode", "keypoint", "success", "seed", "factor")
+
+
+def episode_path(out: Path, seed: int) -> Path:
+    return out / "episodes" / f"ep_{seed:06d}.npz"
+
+
+def _collect_task(args: tuple[str, int, str]) -> tuple[int, bool, int]:
+    factor, seed, out = args
+    cell = _WORKER["cell"]
+    from .demonstrator import ScriptedController
+
+    res = _run(cell, ScriptedController(), factor, seed, False, True)
+    traj = res.trajectory
+    if traj is None:  # cannot happen with the demonstrator; guard against an empty file
+        raise SimError(f"seed {seed}: the demonstrator took no action")
+    traj["factor"] = np.asarray(traj["factor"])
+    traj["target"] = np.asarray(traj["target"])
+    traj["objects"] = np.asarray([o.spec.name for o in cell.layout.objects])
+    traj["resolution"] = np.asarray(cell.config.resolution)
+    path = episode_path(Path(out), seed)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **traj)
+    os.replace(tmp, path)
+    return seed, res.success, res.steps
+
+
+def load_episode(path: str | Path) -> dict:
+    """One episode as a dict of arrays (strings and scalars as Python values)."""
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    for k in ("success", "seed", "factor", "target", "resolution"):
+        if k in d:
+            d[k] = d[k].item()
+    return d
+
+
+def first_observation(ep: dict) -> Observation:
+    factor, seed = ep["factor"], int(ep["seed"])
+    return Observation(f"{factor}-s{seed:06d}", 0, {"overhead": ep["overhead"][0], "wrist": ep["wrist"][0]},
+                       ep["proprio"][0], Instruction(camera="overhead", keypoint=tuple(float(v) for v in ep["keypoint"])),
+                       {"factor": factor, "seed": seed, "target": ep.get("target"), "success": bool(ep["success"]),
+                        "objects": [str(o) for o in ep.get("objects", [])], "source": "roboart.sim"})
+
+
+def collect(out: str | Path, episodes: int, factor: str = "nominal", workers: int = 1, seed_offset: int = 0,
+            config: CellConfig | None = None, factors_file: str | None = None, quiet: bool = True) -> dict:
+    """Collect demonstrations for seeds ``seed_offset .. seed_offset + episodes - 1`` (resumable)."""
+    from roboart.core.progress import progress
+
+    from .factors import load_realisations
+
+    config = config or CellConfig()
+    load_realisations(factors_file)[factor]  # unknown factor: one clear line before any work
+    if episodes < 1:
+        raise SimError(f"--episodes must be >= 1, got {episodes}")
+    out = Path(out)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    seeds = list(range(seed_offset, seed_offset + episodes))
+    for s in seeds:  # a resumed run must match the resolution of the episodes already there
+        p = episode_path(out, s)
+        if p.exists():
+            ep = load_episode(p)
+            if ep["overhead"].shape[1] != config.resolution or ep["factor"] != factor:
+                raise SimError(f"{p}: holds factor {ep['factor']!r} at resolution {ep['overhead'].shape[1]}; "
+                               f"this run asks for {factor!r} at {config.resolution} (use another --out)")
+            break
+    todo = [(factor, s, str(out)) for s in seeds if not episode_path(out, s).exists()]
+    for _ in progress(parallel_map(_collect_task, todo, workers, (config, factors_file, None)),
+                      desc=f"collect {factor}", total=len(todo), quiet=quiet):
+        pass
+    # rebuild the first-frame observation set from every episode file
+    tmp = out / "observations.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    writer = ObservationSetWriter(tmp)
+    successes, steps = 0, []
+    for s in seeds:
+        ep = load_episode(episode_path(out, s))
+        successes += int(ep["success"])
+        steps.append(int(len(ep["action"])))
+        writer.add(first_observation(ep))
+    writer.close()
+    final = out / "observations"
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    lo, hi = wilson_interval(successes, len(seeds))
+    summary = {"factor": factor, "episodes": len(seeds), "successes": successes, "success_rate": successes / len(seeds),
+               "ci_low": lo, "ci_high": hi, "collected": len(todo), "skipped": len(seeds) - len(todo),
+               "seeds": [seeds[0], seeds[-1]], "mean_steps": float(np.mean(steps)), "config": config.to_json()}
+    (out / "collect.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,440 @@
+"""Realisation of factors in the scene, read from a declarative TOML file.
+
+The file (default ``sim/data/factors.toml``, documented in ``sim/README.md``) holds
+
+* ``[scene]``: the nominal cell (light, mat, table, floor, how many objects and how they are spread),
+* ``[[object]]``: the graspable object set (coloured primitives; the target is drawn from them),
+* ``[[factor]]``: one table per off-nominal factor, each with any of ``light``, ``mat``, ``table``,
+  ``[[factor.distractor]]`` effects, or ``combine = [names]`` to merge other factors in order.
+
+Everything is validated here; errors name the file, the table and the field. No pybullet import.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from .config import SimError
+
+NOMINAL = "nominal"
+SHAPES = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}  # shape -> number of size values
+EDGES = ("front", "back", "left", "right")  # front = +x (towards the overhead camera), left = +y
+REGIONS = ("mat_edge", "beside_table")
+
+
+class RealisationError(SimError):
+    """A malformed realisation file; the message names the file, table and field."""
+
+
+# --- data classes ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Part:
+    """One primitive of a body. ``size``: box half extents [x, y, z]; cylinder/capsule [radius,
+    length]; sphere [radius]. ``offset`` is relative to the body's origin, which sits on the
+    supporting surface (z = 0 is the surface); ``euler`` rotates the part (radians)."""
+
+    shape: str
+    size: tuple[float, ...]
+    color: tuple[float, float, float]
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def radius_xy(self) -> float:
+        """Horizontal bounding radius of the part around the body origin (conservative)."""
+        if self.shape == "box":
+            r = math.hypot(self.size[0], self.size[1])
+        elif self.shape == "sphere":
+            r = self.size[0]
+        else:  # cylinder / capsule: a tilted one may reach half its length sideways
+            tilted = abs(self.euler[0]) > 1e-6 or abs(self.euler[1]) > 1e-6
+            r = self.size[0] + (self.size[1] / 2 if tilted else 0.0)
+        return math.hypot(self.offset[0], self.offset[1]) + r
+
+    @property
+    def top(self) -> float:
+        """Height of the part's top above the surface (axis-aligned parts exactly, else conservative)."""
+        if self.shape == "box":
+            h = self.size[2]
+        elif self.shape == "sphere":
+            h = self.size[0]
+        else:
+            h = self.size[1] / 2 + (self.size[0] if self.shape == "capsule" else 0.0)
+        if any(abs(a) > 1e-6 for a in self.euler[:2]):
+            h = max(h, math.hypot(*self.size[:3]) if self.shape == "box" else self.size[1] / 2 + self.size[0])
+        return self.offset[2] + h
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """A graspable object. ``symmetry_deg``: the grasp works every this many degrees of yaw (90 for
+    a square block); 0 = any yaw (round objects). ``mass`` in kg."""
+
+    name: str
+    kind: str
+    parts: tuple[Part, ...]
+    symmetry_deg: float = 0.0
+    mass: float = 0.1
+    grasp_height: float | None = None  # height of the grasp point above the surface (None: half the height)
+
+    @property
+    def grasp_z(self) -> float:
+        return self.height / 2 if self.grasp_height is None else self.grasp_height
+
+    @property
+    def height(self) -> float:
+        return max(p.top for p in self.parts)
+
+    @property
+    def radius(self) -> float:
+        return max(p.radius_xy for p in self.parts)
+
+
+@dataclass(frozen=True)
+class DistractorSpec:
+    """A static body placed by a factor. ``region``: ``mat_edge`` (on the table, straddling one of
+    ``edges`` of the mat; ``overhang`` = how far [min, max] its footprint reaches over the mat) or
+    ``beside_table`` (on the floor next to one of ``edges`` of the table, its origin ``distance``
+    [min, max] from that edge). ``along`` [min, max]: position along the edge relative to the mat centre (metres)."""
+
+    name: str
+    region: str
+    parts: tuple[Part, ...]
+    edges: tuple[str, ...] = ("back", "left", "right")
+    overhang: tuple[float, float] = (0.0, 0.04)
+    distance: tuple[float, float] = (0.05, 0.15)
+    along: tuple[float, float] | None = None
+    yaw: tuple[float, float] = (-math.pi, math.pi)
+    face_table: bool = False  # yaw so that the body's +x axis points at the mat centre (a person)
+
+    @property
+    def radius(self) -> float:
+        return max(p.radius_xy for p in self.parts)
+
+
+@dataclass(frozen=True)
+class Light:
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    direction: tuple[float, float, float] = (0.4, 0.3, 1.0)
+    ambient: float = 0.6
+    diffuse: float = 0.4
+    specular: float = 0.05
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """The nominal cell. Sizes: mat [x, y] full extents, table [x, y] full extents, table height
+    above the floor; ``objects`` = [min, max] per episode; object centres stay ``object_margin``
+    inside the mat edge and ``object_spacing`` apart."""
+
+    light: Light = Light()
+    mat_color: tuple[float, float, float] = (0.95, 0.55, 0.75)
+    mat_size: tuple[float, float] = (0.36, 0.48)
+    mat_center: tuple[float, float] = (0.6, 0.0)
+    table_size: tuple[float, float] = (0.7, 1.0)
+    table_height: float = 0.7
+    table_color: tuple[float, float, float] = (0.55, 0.42, 0.3)
+    floor_color: tuple[float, float, float] = (0.5, 0.5, 0.52)
+    objects: tuple[int, int] = (3, 5)
+    object_margin: float = 0.05
+    object_spacing: float = 0.1
+
+
+@dataclass(frozen=True)
+class Realisation:
+    """What one factor does to the nominal scene (an empty realisation = nominal)."""
+
+    name: str
+    light: Light
+    mat_color: tuple[float, float, float]
+    table_height_offset: float = 0.0
+    distractors: tuple[DistractorSpec, ...] = ()
+    description: str = ""
+
+
+@dataclass
+class RealisationLibrary:
+    """The scene, the object set and every factor's realisation (``nominal`` included)."""
+
+    scene: SceneSpec
+    objects: tuple[ObjectSpec, ...]
+    factors: dict[str, Realisation] = field(default_factory=dict)
+    source: str = "<realisations>"
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.factors)
+
+    def __getitem__(self, name: str) -> Realisation:
+        try:
+            return self.factors[name]
+        except KeyError:
+            raise SimError(f"unknown factor {name!r}; {self.source} has: {', '.join(self.factors)}") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.factors
+
+
+# --- parsing ---------------------------------------------------------------------------------------
+class _Reader:
+    """Typed getters over one TOML table that name the file, table and field on error."""
+
+    def __init__(self, data: Any, where: str, source: str) -> None:
+        if not isinstance(data, Mapping):
+            raise RealisationError(f"{source}: {where} must be a table")
+        self.data, self.where, self.source = data, where, source
+        self.used: set[str] = set()
+
+    def err(self, key: str, why: str) -> RealisationError:
+        return RealisationError(f"{self.source}: {self.where}: field {key!r} {why}")
+
+    def get(self, key: str, default: Any = None) -> Any:
+        self.used.add(key)
+        return self.data.get(key, default)
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def number(self, key: str, default: float | None = None, lo: float = -math.inf, hi: float = math.inf) -> float:
+        v = self.get(key, default)
+        if v is None:
+            raise self.err(key, "is missing")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+            raise self.err(key, f"must be a number in [{lo}, {hi}], got {v!r}")
+        return float(v)
+
+    def vector(self, key: str, n: int, default: Any = None, lo: float = -math.inf, hi: float = math.inf) -> tuple:
+        v = self.get(key, default)
+        if v is None:
+            raise self.err(key, "is missing")
+        if (not isinstance(v, (list, tuple)) or len(v) != n
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
+                           for x in v)):
+            raise self.err(key, f"must be a list of {n} numbers in [{lo}, {hi}], got {v!r}")
+        return tuple(float(x) for x in v)
+
+    def interval(self, key: str, default: Any = None, lo: float = -math.inf, hi: float = math.inf) -> tuple[float, float]:
+        a, b = self.vector(key, 2, default, lo, hi)
+        if a > b:
+            raise self.err(key, f"must be [min, max] with min <= max, got {[a, b]}")
+        return a, b
+
+    def string(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
+        v = self.get(key, default)
+        if not isinstance(v, str) or not v:
+            raise self.err(key, f"must be a non-empty string, got {v!r}")
+        if choices and v not in choices:
+            raise self.err(key, f"is {v!r}; expected one of {', '.join(choices)}")
+        return v
+
+    def finish(self) -> None:
+        unknown = set(self.data) - self.used
+        if unknown:
+            raise RealisationError(f"{self.source}: {self.where}: unknown field(s) {', '.join(sorted(unknown))}")
+
+
+def _color(r: _Reader, key: str, default: Any = None) -> tuple[float, float, float]:
+    return r.vector(key, 3, default, 0.0, 1.0)  # type: ignore[return-value]
+
+
+def _parts(raw: Any, where: str, source: str) -> tuple[Part, ...]:
+    if not isinstance(raw, list) or not raw:
+        raise RealisationError(f"{source}: {where}: field 'parts' must be a non-empty list of part tables")
+    parts = []
+    for i, praw in enumerate(raw):
+        r = _Reader(praw, f"{where} part #{i}", source)
+        shape = r.string("shape", choices=tuple(SHAPES))
+        size = r.vector("size", SHAPES[shape], lo=0.001, hi=2.0)
+        parts.append(Part(shape, size, _color(r, "color"), r.vector("offset", 3, (0, 0, 0), -3, 3),
+                          r.vector("euler", 3, (0, 0, 0), -2 * math.pi, 2 * math.pi)))
+        r.finish()
+    return tuple(parts)
+
+
+def _light(r: _Reader, base: Light) -> Light:
+    light = Light(
+        color=r.vector("color", 3, base.color, 0.0, 3.0),  # > 1 over-drives a channel (an intense light)
+        direction=r.vector("direction", 3, base.direction, -10, 10),
+        ambient=r.number("ambient", base.ambient, 0.0, 2.0),
+        diffuse=r.number("diffuse", base.diffuse, 0.0, 2.0),
+        specular=r.number("specular", base.specular, 0.0, 2.0))
+    if math.hypot(*light.direction) < 1e-6:
+        raise r.err("direction", "must not be the zero vector")
+    r.finish()
+    return light
+
+
+def _scene(raw: Any, source: str) -> SceneSpec:
+    r = _Reader(raw or {}, "[scene]", source)
+    d = SceneSpec()
+    light = _light(_Reader(r.get("light", {}), "[scene.light]", source), d.light)
+    objects = r.vector("objects", 2, d.objects, 1, 20)
+    if objects[0] > objects[1] or any(o != int(o) for o in objects):
+        raise r.err("objects", f"must be [min, max] integers with min <= max, got {list(objects)}")
+    scene = SceneSpec(
+        light=light, mat_color=_color(r, "mat_color", d.mat_color),
+        mat_size=r.vector("mat_size", 2, d.mat_size, 0.05, 2.0),  # type: ignore[arg-type]
+        mat_center=r.vector("mat_center", 2, d.mat_center, -2.0, 2.0),  # type: ignore[arg-type]
+        table_size=r.vector("table_size", 2, d.table_size, 0.05, 5.0),  # type: ignore[arg-type]
+        table_height=r.number("table_height", d.table_height, 0.1, 2.0),
+        table_color=_color(r, "table_color", d.table_color), floor_color=_color(r, "floor_color", d.floor_color),
+        objects=(int(objects[0]), int(objects[1])),
+        object_margin=r.number("object_margin", d.object_margin, 0.0, 1.0),
+        object_spacing=r.number("object_spacing", d.object_spacing, 0.0, 1.0))
+    r.finish()
+    if scene.mat_size[0] > scene.table_size[0] or scene.mat_size[1] > scene.table_size[1]:
+        raise RealisationError(f"{source}: [scene]: field 'mat_size' {list(scene.mat_size)} does not fit on "
+                               f"the table (table_size {list(scene.table_size)})")
+    for k in (0, 1):
+        if 2 * scene.object_margin >= scene.mat_size[k]:
+            raise RealisationError(f"{source}: [scene]: field 'object_margin' {scene.object_margin} leaves no room "
+                                   f"for objects on the mat (mat_size {list(scene.mat_size)}): impossible placement")
+    return scene
+
+
+def _objects(raw: Any, scene: SceneSpec, source: str) -> tuple[ObjectSpec, ...]:
+    if not isinstance(raw, list) or not raw:
+        raise RealisationError(f"{source}: no [[object]] tables (the graspable object set)")
+    out, seen = [], set()
+    for i, oraw in enumerate(raw):
+        name = oraw.get("name") if isinstance(oraw, Mapping) else None
+        where = f"[[object]] {name!r}" if name else f"[[object]] #{i}"
+        r = _Reader(oraw, where, source)
+        name = r.string("name")
+        if name in seen:
+            raise r.err("name", f"is duplicated ({name!r})")
+        seen.add(name)
+        obj = ObjectSpec(name=name, kind=r.string("kind", "object"), parts=_parts(r.get("parts"), where, source),
+                         symmetry_deg=r.number("symmetry_deg", 0.0, 0.0, 360.0), mass=r.number("mass", 0.1, 0.001, 10.0),
+                         grasp_height=r.number("grasp_height", lo=0.0, hi=1.0) if r.has("grasp_height") else None)
+        r.finish()
+        free = [s - 2 * scene.object_margin for s in scene.mat_size]
+        if 2 * obj.radius > min(scene.mat_size):
+            raise RealisationError(f"{source}: {where}: field 'parts': the object (radius {obj.radius:.3f} m) does not "
+                                   f"fit on the mat (mat_size {list(scene.mat_size)}): impossible placement")
+        if min(free) <= 0:
+            raise RealisationError(f"{source}: {where}: no room on the mat: impossible placement")
+        out.append(obj)
+    if len(out) < scene.objects[1]:
+        # objects are drawn without replacement, so the set must hold at least the maximum count
+        raise RealisationError(f"{source}: [scene]: field 'objects' asks for up to {scene.objects[1]} objects "
+                               f"but only {len(out)} [[object]] tables exist")
+    return tuple(out)
+
+
+def _distractor(raw: Any, where: str, source: str, scene: SceneSpec) -> DistractorSpec:
+    r = _Reader(raw, where, source)
+    region = r.string("region", choices=REGIONS)
+    default_edges = ["back", "left", "right"] if region == "mat_edge" else ["left", "right"]
+    edges = r.get("edges", default_edges)
+    if not isinstance(edges, list) or not edges or any(e not in EDGES for e in edges):
+        raise r.err("edges", f"must be a non-empty list of {', '.join(EDGES)}, got {edges!r}")
+    d = DistractorSpec(
+        name=r.string("name", where), region=region, parts=_parts(r.get("parts"), where, source), edges=tuple(edges),
+        overhang=r.interval("overhang", (0.0, 0.04), -0.5, 0.5), distance=r.interval("distance", (0.05, 0.15), 0.0, 3.0),
+        along=r.interval("along", None, -3.0, 3.0) if r.has("along") else None,
+        yaw=r.interval("yaw", (-math.pi, math.pi), -2 * math.pi, 2 * math.pi), face_table=bool(r.get("face_table", False)))
+    r.finish()
+    if region == "mat_edge":
+        for e in d.edges:
+            k = 0 if e in ("front", "back") else 1
+            reach = scene.mat_size[k] / 2 - d.overhang[0] + 2 * d.radius  # farthest extent from mat centre
+            if reach > scene.table_size[k] / 2 + 1e-9:
+                raise RealisationError(f"{source}: {where}: distractor (radius {d.radius:.3f} m) at the {e} edge of the mat "
+                                       f"does not fit on the table (table_size {list(scene.table_size)}): impossible placement")
+            if d.overhang[0] >= 2 * d.radius:
+                raise RealisationError(f"{source}: {where}: field 'overhang' {list(d.overhang)} would put the whole "
+                                       f"distractor on the mat, over the objects: impossible placement")
+    return d
+
+
+def _factor_effects(raw: Mapping[str, Any], where: str, source: str, scene: SceneSpec, base: Realisation) -> Realisation:
+    r = _Reader(raw, where, source)
+    r.get("name"), r.get("combine")
+    desc = r.get("description", "")
+    if not isinstance(desc, str):
+        raise r.err("description", "must be a string")
+    real = replace(base, description=desc or base.description)
+    if r.has("light"):
+        real = replace(real, light=_light(_Reader(r.get("light"), f"{where} light", source), real.light))
+    if r.has("mat"):
+        m = _Reader(r.get("mat"), f"{where} mat", source)
+        real = replace(real, mat_color=_color(m, "color"))
+        m.finish()
+    if r.has("table"):
+        t = _Reader(r.get("table"), f"{where} table", source)
+        off = t.number("height_offset", lo=-0.5, hi=0.5)
+        t.finish()
+        if scene.table_height + off < 0.1:
+            raise t.err("height_offset", f"{off} leaves a table lower than 10 cm")
+        real = replace(real, table_height_offset=off)
+    if r.has("distractor"):
+        draws = r.get("distractor")
+        if not isinstance(draws, list):
+            raise r.err("distractor", "must be a list of [[factor.distractor]] tables")
+        real = replace(real, distractors=real.distractors + tuple(
+            _distractor(d, f"{where} distractor #{i}", source, scene) for i, d in enumerate(draws)))
+    r.finish()
+    return real
+
+
+def library_from_dict(data: Mapping[str, Any], source: str = "<realisations>") -> RealisationLibrary:
+    unknown = set(data) - {"scene", "object", "factor"}
+    if unknown:
+        raise RealisationError(f"{source}: unknown top-level table(s) {', '.join(sorted(unknown))}")
+    scene = _scene(data.get("scene"), source)
+    objects = _objects(data.get("object"), scene, source)
+    nominal = Realisation(NOMINAL, scene.light, scene.mat_color, description="the unchanged cell")
+    lib = RealisationLibrary(scene, objects, {NOMINAL: nominal}, source)
+    raw_factors = data.get("factor") or []
+    if not isinstance(raw_factors, list):
+        raise RealisationError(f"{source}: 'factor' must be an array of [[factor]] tables")
+    for i, raw in enumerate(raw_factors):
+        name = raw.get("name") if isinstance(raw, Mapping) else None
+        where = f"[[factor]] {name!r}" if name else f"[[factor]] #{i}"
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
+            raise RealisationError(f"{source}: {where}: field 'name' must be an identifier (letters, digits, '_', '-')")
+        if name in lib.factors:
+            raise RealisationError(f"{source}: {where}: field 'name' is duplicated"
+                                   + (f" ({NOMINAL!r} is the unchanged cell)" if name == NOMINAL else ""))
+        base = copy.copy(nominal)
+        combine = raw.get("combine", [])
+        if not isinstance(combine, list) or not all(isinstance(c, str) for c in combine):
+            raise RealisationError(f"{source}: {where}: field 'combine' must be a list of factor names")
+        for c in combine:
+            if c not in lib.factors:
+                raise RealisationError(f"{source}: {where}: field 'combine' names {c!r}, which is not defined above it")
+            other = lib.factors[c]
+            light = other.light if other.light != nominal.light else base.light
+            mat = other.mat_color if other.mat_color != nominal.mat_color else base.mat_color
+            base = replace(base, light=light, mat_color=mat,
+                           table_height_offset=base.table_height_offset + other.table_height_offset,
+                           distractors=base.distractors + other.distractors)
+        if combine:
+            base = replace(base, description=" + ".join(combine))
+        real = _factor_effects(raw, where, source, scene, replace(base, name=name))
+        lib.factors[name] = real
+    return lib
+
+
+def default_realisations_path() -> Path:
+    return Path(str(resources.files("roboart.sim").joinpath("data/factors.toml")))
+
+
+def load_realisations(path: str | Path | None = None) -> RealisationLibrary:
+    """Load a realisation file; ``None`` loads the default (the paper's twelve factors)."""
+    p = default_realisations_path() if path is None else Path(path)
+    source = "default realisation file" if path is None else str(p)
+    if not p.is_file():
+        raise RealisationError(f"{p}: realisation file not found")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise RealisationError(f"{source}: invalid TOML ({exc})") from None
+    return library_from_dict(data, source)

@@ -1,0 +1,113 @@
+"""Architecture configuration of the two sample policies (paper appendix C, scaled to a 2-core CPU).
+
+A :class:`PolicyConfig` is stored in every checkpoint's ``config.json`` beside the weights, together
+with the checkpoint format version and the normalisation statistics; loading a checkpoint of
+another version fails with :class:`PolicyError` naming the file and field.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Mapping
+
+from roboart.core.errors import RoboartError
+
+FORMAT = "roboart.policy"
+FORMAT_VERSION = 1
+ARCHS = ("hybrid", "diffusion")
+
+
+class PolicyError(RoboartError, ValueError):
+    """A bad policy checkpoint, config or training request; the message names the file/field."""
+
+
+@dataclass
+class PolicyConfig:
+    """Model hyper-parameters; every default says where it comes from."""
+
+    arch: str = "hybrid"  # "hybrid" (pi_hyb) or "diffusion" (pi_dfn), appendix C
+    image_size: int = 96  # the sim cell's default camera resolution (H = W)
+    cameras: tuple[str, ...] = ("overhead", "wrist")  # one encoder per camera (appendix C)
+    instruction_camera: str = "overhead"  # the keypoint lives in the overhead image
+    d_model: int = 128  # paper uses ViT widths; 128 keeps CPU training to minutes
+    tokens_per_camera: int = 8  # TokenLearner output; paper 128 per image at ViT resolution
+    patch_size: int = 32  # keypoint patch; paper 64x64 at a larger resolution, scaled to 96x96
+    proprio_dim: int = 5  # [x, y, z, yaw, gripper]
+    action_dim: int = 5  # [dx, dy, dz, dyaw, grip]
+    waypoint_dim: int = 4  # [x, y, z, yaw] end-effector target pose
+    horizon: int = 10  # action horizon, paper table 3 (1 s at 10 Hz, executed open loop)
+    fuser_layers: int = 2  # context fuser depth (self-attention)
+    denoiser_layers: int = 2  # diffusion transformer decoder depth (self + cross attention)
+    heads: int = 4
+    ode_steps: int = 10  # Heun steps at inference (19 network calls); paper uses 30, CPU budget
+    sigma_data: float = 1.0  # actions are standardised to unit variance
+    sigma_min: float = 0.002  # Karras et al. 2022 (EDM) defaults
+    sigma_max: float = 80.0
+    rho: float = 7.0
+    p_mean: float = -1.2  # log-normal training sigma distribution (EDM)
+    p_std: float = 1.2
+
+    def __post_init__(self) -> None:
+        self.cameras = tuple(self.cameras)
+        if self.arch not in ARCHS:
+            raise PolicyError(f"config field 'arch': {self.arch!r} is not one of {', '.join(ARCHS)}")
+        if self.instruction_camera not in self.cameras:
+            raise PolicyError(f"config field 'instruction_camera': {self.instruction_camera!r} not in cameras")
+        for name in ("image_size", "d_model", "tokens_per_camera", "patch_size", "horizon",
+                     "fuser_layers", "denoiser_layers", "heads", "ode_steps"):
+            if int(getattr(self, name)) < 1:
+                raise PolicyError(f"config field {name!r} must be >= 1, got {getattr(self, name)!r}")
+        if self.d_model % self.heads:
+            raise PolicyError(f"config field 'heads': d_model {self.d_model} is not divisible by {self.heads}")
+        if self.patch_size % 8:
+            raise PolicyError(f"config field 'patch_size' must be a multiple of 8, got {self.patch_size}")
+
+    @property
+    def hybrid(self) -> bool:
+        return self.arch == "hybrid"
+
+    @property
+    def n_context_tokens(self) -> int:
+        """Observation-instruction tokens: per-camera tokens + 1 instruction + 1 proprio token."""
+        return len(self.cameras) * self.tokens_per_camera + 2
+
+    @property
+    def embedding_dim(self) -> int:
+        """Red-teaming embedding size: hybrid = mean-pooled fused tokens (d_model);
+        diffusion = all context tokens flattened (n_context_tokens * d_model)."""
+        return self.d_model if self.hybrid else self.n_context_tokens * self.d_model
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["cameras"] = list(self.cameras)
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any], where: str = "config") -> "PolicyConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise PolicyError(f"{where}: unknown field(s) {sorted(unknown)}")
+        return cls(**dict(d))
+
+
+@dataclass
+class Normalization:
+    """Per-dimension mean/std of actions, proprio and waypoints (from the training demos)."""
+
+    action_mean: list[float] = field(default_factory=lambda: [0.0] * 5)
+    action_std: list[float] = field(default_factory=lambda: [1.0] * 5)
+    proprio_mean: list[float] = field(default_factory=lambda: [0.0] * 5)
+    proprio_std: list[float] = field(default_factory=lambda: [1.0] * 5)
+    waypoint_mean: list[float] = field(default_factory=lambda: [0.0] * 4)
+    waypoint_std: list[float] = field(default_factory=lambda: [1.0] * 4)
+
+    def to_json(self) -> dict[str, list[float]]:
+        return {k: [float(x) for x in v] for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any], where: str = "normalization") -> "Normalization":
+        known = {f.name for f in fields(cls)}
+        missing, unknown = known - set(d), set(d) - known
+        if missing or unknown:
+            raise PolicyError(f"{where}: missing {sorted(missing)} / unknown {sorted(unknown)} field(s)")
+        return cls(**{k: [float(x) for x in v] for k, v in d.items()})

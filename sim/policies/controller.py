@@ -1,0 +1,52 @@
+"""A trained policy as a sim-cell Controller: ``reset(seed)`` then ``act(obs) -> action dict``.
+
+- ``{"type": "chunk", "actions": (horizon, 5) float32}``: executed open loop at 10 Hz before the
+  cell queries again (appendix C: the whole 10-step chunk, then re-query).
+- ``{"type": "waypoint", "pose": (4,) [x, y, z, yaw], "gripper": g}`` (hybrid only, when the mode
+  head says "waypoint phase", p_dense < 0.5): executed by the cell's IK planner.
+
+Sampling is deterministic for a given ``reset(seed)``: the initial diffusion noise comes from a
+generator seeded there.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+
+from .checkpoint import load_model
+from .inputs import batch_from_observations
+
+
+class PolicyController:
+    def __init__(self, model, meta: dict[str, Any] | None = None, device: str = "cpu",
+                 ode_steps: int | None = None) -> None:
+        self.model, self.meta, self.device = model.eval(), meta or {}, device
+        self.cfg = model.cfg
+        self.ode_steps = ode_steps or self.cfg.ode_steps
+        self.generator = torch.Generator(device=device)
+        self.reset(0)
+
+    @property
+    def name(self) -> str:
+        return self.cfg.arch
+
+    def reset(self, seed: int = 0) -> None:
+        self.generator.manual_seed(int(seed) & 0xFFFF_FFFF_FFFF)
+
+    def act(self, obs) -> dict[str, Any]:
+        batch = batch_from_observations([obs], self.cfg, self.device)
+        out = self.model.act(batch, generator=self.generator, steps=self.ode_steps)
+        chunk = out["chunk"][0].cpu().numpy().astype(np.float32)  # (horizon, 5)
+        if self.cfg.hybrid and float(out["p_dense"][0]) < 0.5:
+            return {"type": "waypoint", "pose": out["waypoint"][0].cpu().numpy().astype(np.float32),
+                    "gripper": float(chunk[0, 4])}
+        return {"type": "chunk", "actions": chunk}
+
+
+def load_policy(path: str | os.PathLike, device: str = "cpu", ode_steps: int | None = None) -> PolicyController:
+    """Load a checkpoint directory (``roboart train --out``) as a Controller."""
+    model, meta = load_model(path, device)
+    return PolicyController(model, meta, device, ode_steps)

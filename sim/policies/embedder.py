@@ -1,0 +1,48 @@
+"""The red-teaming embedding of a sample policy (core PolicyEmbedder contract).
+
+It is the representation the policy's diffusion head is conditioned on, computed by the model's
+own forward path (``PolicyNet.embedding``):
+
+- hybrid: mean of the fused observation-instruction tokens -> D = d_model (128 by default;
+  the paper's pi_hyb embedding is in R^512);
+- diffusion: all fused context tokens flattened -> D = n_tokens * d_model (18 * 128 = 2304 by
+  default; the paper's pi_dfn embedding is 515 x 513).
+"""
+from __future__ import annotations
+
+import os
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from roboart.core.embedders.base import PolicyEmbedder
+from roboart.core.observations import Observation
+
+from .checkpoint import load_model
+from .inputs import batch_from_observations
+
+
+class PolicyCheckpointEmbedder(PolicyEmbedder):
+    name = "policy"
+
+    def __init__(self, path: str | os.PathLike, device: str = "cpu", batch_size: int = 64) -> None:
+        self.path, self.device, self.batch_size = str(path), device, int(batch_size)
+        self.model, self.meta = load_model(path, device)
+        self.arch = self.model.cfg.arch
+        self.dim = self.model.cfg.embedding_dim
+
+    @torch.no_grad()
+    def embed(self, observations: Sequence[Observation]) -> np.ndarray:
+        obs = list(observations)
+        if not obs:
+            return np.zeros((0, self.dim), dtype=np.float32)
+        out = []
+        for start in range(0, len(obs), self.batch_size):
+            batch = batch_from_observations(obs[start:start + self.batch_size], self.model.cfg, self.device)
+            out.append(self.model.embedding(batch).cpu().numpy().astype(np.float32))
+        return np.concatenate(out)
+
+    def config(self) -> dict[str, Any]:
+        return {"name": self.name, "dim": self.dim, "path": self.path, "arch": self.arch,
+                "step": self.meta.get("step")}

@@ -1,0 +1,64 @@
+"""``roboart edit`` writes the candidates and the critic's decision; bad input is one line."""
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+sys.path.insert(0, str(Path(__file__).parent))
+from http_fakes import scene  # noqa: E402
+
+from roboart.core.cli import main  # noqa: E402
+
+
+@pytest.fixture
+def image(tmp_path):
+    img, kp = scene()
+    path = tmp_path / "in.png"
+    Image.fromarray(img).save(path)
+    return path, kp
+
+
+def test_edit_factor_writes_candidates_and_decision(image, tmp_path, capsys):
+    path, kp = image
+    out = tmp_path / "out"
+    rc = main(["edit", "--factor", "trash_can_black", "--image", str(path), "--camera", "overhead",
+               "--n", "3", "--seed", "5", "--keypoint", f"{kp[0]:.1f},{kp[1]:.1f}", "--out", str(out)])
+    assert rc == 0
+    assert sorted(p.name for p in out.glob("candidate_*.png")) == ["candidate_0.png", "candidate_1.png", "candidate_2.png"]
+    d = json.loads((out / "decision.json").read_text())
+    assert d["accepted"] is True and d["best"] in (0, 1, 2) and "keypoint patch covered" in d["reasoning"]
+    assert d["factor"]["name"] == "trash_can_black"
+    assert "accepted: best candidate" in capsys.readouterr().out
+
+
+def test_edit_prompt_says_what_it_understood(image, tmp_path, capsys):
+    path, _ = image
+    rc = main(["edit", "--prompt", "yellow light", "--image", str(path), "--out", str(tmp_path / "o"), "--n", "2"])
+    assert rc == 0
+    assert "understood: lighting, target_color=yellow" in capsys.readouterr().out
+    d = json.loads((tmp_path / "o" / "decision.json").read_text())
+    assert d["understood"] == "understood: lighting, target_color=yellow" and d["accepted"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--prompt", "make it nicer"], "cannot interpret 'make it nicer'"),
+    (["--factor", "no_such"], "unknown factor 'no_such'"),
+    (["--factor", "mat_red", "--keypoint", "x"], "--keypoint 'x': expected U,V"),
+    (["--factor", "mat_red", "--editor", "nope"], "unknown editor 'nope'"),
+])
+def test_user_errors_are_one_line(image, tmp_path, capsys, argv, message):
+    path, _ = image
+    rc = main(["edit", *argv, "--image", str(path), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and err.count("\n") == 1
+
+
+def test_missing_image_and_missing_mat(tmp_path, capsys):
+    assert main(["edit", "--factor", "mat_red", "--image", str(tmp_path / "nope.png"), "--out", str(tmp_path)]) == 2
+    assert "image file not found" in capsys.readouterr().err
+    grey = tmp_path / "grey.png"
+    Image.new("RGB", (64, 64), (120, 120, 120)).save(grey)
+    assert main(["edit", "--factor", "mat_red", "--image", str(grey), "--camera", "wrist", "--out", str(tmp_path / "g")]) == 2
+    assert "mat not found in the wrist image" in capsys.readouterr().err

@@ -1,0 +1,288 @@
+"""The pipeline on tiny synthetic sets with test doubles: stages, caching, overrides, resume after SIGKILL."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline_doubles import (HERE, MALFORMED, RAISE, REJECT, FakeCritic, FakeEditor, FakeEmbedder, make_sets,
+                              register_doubles, write_config)
+from roboart.core.config import RunConfig
+from roboart.core.editors.base import Candidate
+from roboart.core.factors import make_factor
+from roboart.core.pipeline import Pipeline, PipelineError, derive_seed
+from roboart.core.runstore import RunStore
+
+register_doubles()
+
+
+@pytest.fixture(scope="module")
+def sets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sets")
+    return {"clean": make_sets(root / "clean"),
+            "marked": make_sets(root / "marked", markers={1: REJECT, 2: RAISE, 3: MALFORMED})}
+
+
+def _pipe(tmp_path, sets, kind="clean", run="run", config=None, **cfg):
+    config = config or RunConfig.load(write_config(tmp_path, sets[kind], **cfg))
+    editor, critic, emb = FakeEditor(), FakeCritic(), FakeEmbedder(batch_size=5)
+    store = RunStore.open(tmp_path / run)
+    return Pipeline(config, store, quiet=True, editor=editor, critic=critic, embedders={"toy": emb}), editor, critic, emb
+
+
+def test_run_end_to_end(tmp_path, sets):
+    pipe, editor, critic, emb = _pipe(tmp_path, sets, kind="marked")
+    events = []
+    res = pipe.run(on_progress=lambda stage, done, total: events.append((stage, done, total)))
+    pred = res["toy"]
+    assert set(pred["factors"]) == {"light_red", "mat_blue"}
+    n_val = 12
+    for name, f in pred["factors"].items():
+        # obs 1 rejected, obs 2 (critic raised) and 3 (malformed answer) are critic failures
+        assert f["n_kept"] == n_val - 3 and f["n_discarded"] == 3 and f["n_critic_failures"] == 2
+        assert f["predicted_success"] == 1 - f["anomaly_rate"]
+    assert pred["r_nom"] == 0.75 and pred["k"] == 3 and pred["n_val"] == n_val
+    assert pred["ranking"] and set(pred["ranking"]) == set(pred["factors"])
+    assert len(editor.calls) == 2 * n_val * 2 and len(critic.calls) == 2 * n_val * 2
+    assert pipe.stats["critic_failures"] == 4
+    run = tmp_path / "run"
+    on_disk = json.loads((run / "predictions.json").read_text())
+    assert on_disk["policies"]["toy"] == pred
+    assert "light_red" in (run / "report.md").read_text()
+    assert {e[0] for e in events} >= {"edit", "embed", "score", "predict"}
+    assert ("edit", 2 * n_val, 2 * n_val) in events
+    store = pipe.store
+    assert store.check_integrity() == []
+    d = store.critic_decision(store.observation_ids("edit")[2], "light_red", "overhead")
+    assert d.source == "critic-failure" and "timed out" in d.reasoning
+    assert store.latest_predictions("toy") == pred
+    assert store.thresholds("toy")[-1]["tau"] == pytest.approx(pred["tau"])
+
+
+def test_unchanged_rerun_recomputes_nothing(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets)
+    first = pipe.run()
+    again, editor, critic, emb = _pipe(tmp_path, sets)
+    second = again.run()
+    assert editor.calls == [] and critic.calls == [] and emb.calls == 0
+    assert again.stats["score_calls"] == 0
+    assert second["toy"]["factors"] == first["toy"]["factors"] and second["toy"]["tau"] == first["toy"]["tau"]
+
+
+def test_a_changed_stage_recomputes_only_what_depends_on_it(tmp_path, sets):
+    _pipe(tmp_path, sets)[0].run()
+    # another k: no edit, no critique, no embedding; scores only
+    pipe, editor, critic, emb = _pipe(tmp_path, sets, extra="")
+    cfg = pipe.config
+    cfg.scoring.k = 1
+    pipe.run()
+    assert editor.calls == [] and critic.calls == [] and emb.calls == 0 and pipe.stats["score_calls"] == 3
+    # another editor setting: everything downstream of the edits, but not S_nom / S_val embeddings
+    pipe, editor, critic, emb = _pipe(tmp_path, sets)
+    pipe._editor = editor = FakeEditor(strength=0.9)
+    pipe.run()
+    assert len(editor.calls) == 48 and len(critic.calls) == 48
+    assert emb.rows == 24  # the two factors' 12 edited observations; nominal and val came from the cache
+
+
+def test_critic_failures_are_retried_next_run(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets, kind="marked")
+    pipe.run()
+    again, editor, critic, emb = _pipe(tmp_path, sets, kind="marked")
+    again.run()
+    assert editor.calls == [] and len(critic.calls) == 4  # only the 2 failures x 2 factors
+
+
+def test_override_wins_over_the_critic_in_predictions(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets, kind="marked")
+    before = pipe.run()["toy"]["factors"]["light_red"]
+    store = pipe.store
+    ids = store.observation_ids("edit")
+    rejected, kept = ids[1], ids[0]
+    assert store.effective_decision(rejected, "light_red", "overhead").accepted is False
+    store.set_override(rejected, "light_red", "overhead", True, 2, "the red light is visible")
+    store.set_override(kept, "light_red", "wrist", False, None, "wrist edit is unrealistic")
+    store.set_override(ids[4], "light_red", "wrist", False, None, "first thought")
+    store.set_override(ids[4], "light_red", "wrist", True, 0, "latest wins")
+    assert store.effective_decision(rejected, "light_red", "overhead").source == "human"
+    again, editor, critic, emb = _pipe(tmp_path, sets, kind="marked")
+    after = again.run()["toy"]["factors"]
+    assert editor.calls == []
+    assert after["light_red"]["n_kept"] == before["n_kept"]  # +1 accepted, -1 rejected
+    asm = again.assemble(again.store.factor("light_red"))
+    kept_idx = {ids[i] for i, _ in asm.kept}
+    assert rejected in kept_idx and kept not in kept_idx and ids[4] in kept_idx
+    chosen = dict(asm.kept)[1]["overhead"]
+    assert chosen == store.candidates(rejected, "light_red", "overhead")[2][1]  # the human's choice
+    assert after["mat_blue"] == before_other(tmp_path, sets)
+    # only the changed observation is embedded anew; the others reuse stored rows
+    assert emb.rows == 1
+
+
+def before_other(tmp_path, sets):
+    return RunStore.open(tmp_path / "run").latest_predictions("toy")["factors"]["mat_blue"]
+
+
+def test_seeds_are_deterministic_and_runs_reproducible(tmp_path, sets):
+    assert derive_seed(7, "a", "f", "wrist") == derive_seed(7, "a", "f", "wrist")
+    assert derive_seed(7, "a", "f", "wrist") != derive_seed(7, "a", "f", "overhead")
+    assert derive_seed(7, "a", "f", "wrist") != derive_seed(8, "a", "f", "wrist")
+    p1, *_ = _pipe(tmp_path, sets, run="r1")
+    p2, *_ = _pipe(tmp_path, sets, run="r2")
+    assert p1.run()["toy"] == p2.run()["toy"]
+    oid = p1.store.observation_ids("edit")[5]
+    assert p1.store.candidates(oid, "mat_blue", "wrist") == p2.store.candidates(oid, "mat_blue", "wrist")
+
+
+def test_n_per_factor_edits_a_seeded_subset(tmp_path, sets):
+    pipe, editor, *_ = _pipe(tmp_path, sets, n_per_factor=5)
+    res = pipe.run()
+    assert res["toy"]["factors"]["light_red"]["n_kept"] == 5 and len(editor.calls) == 2 * 5 * 2
+    assert pipe.edit_indices() == sorted(pipe.edit_indices()) and len(set(pipe.edit_indices())) == 5
+
+
+class _FlakyEditor(FakeEditor):
+    def edit(self, image, factor, camera, n, seed, instruction=None):
+        if factor.name == "mat_blue" and camera == "wrist" and len(self.calls) % 5 == 0:
+            self.calls.append(("fail", camera, seed))
+            raise ConnectionError("the editing API hung up")
+        return super().edit(image, factor, camera, n, seed, instruction)
+
+
+def test_editor_failures_are_counted_not_fatal(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets)
+    pipe._editor = _FlakyEditor()
+    res = pipe.run()["toy"]["factors"]["mat_blue"]
+    failed = pipe.stats["edit_failures"]
+    assert failed >= 1 and res["n_kept"] == 12 - failed and res["n_discarded"] == failed
+    again, editor, *_ = _pipe(tmp_path, sets)
+    assert again.run()["toy"]["factors"]["mat_blue"]["n_kept"] == 12
+    assert len(editor.calls) == failed  # only the failed edits are retried
+
+
+class _BadEditor(FakeEditor):
+    def edit(self, image, factor, camera, n, seed, instruction=None):
+        return [Candidate(image[:4])]
+
+
+def test_malformed_editor_output_is_a_clear_error(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets)
+    pipe._editor = _BadEditor()
+    with pytest.raises(PipelineError, match=r"editor 'fake-editor' on .*light_red/overhead: candidate 0"):
+        pipe.run()
+
+
+def test_factor_without_a_prompt_for_a_camera(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets)
+    typed = make_factor({"name": "purple", "category": "background", "params": {"target_color": "purple"},
+                         "prompts": {"overhead": "purple mat"}, "instruction": "purple mat"}, ["overhead"])
+    with pytest.raises(PipelineError, match=r"'purple'.*'prompts'.*\['wrist'\]"):
+        pipe.run_factor(typed)
+
+
+def test_run_factor_with_a_typed_factor(tmp_path, sets):
+    pipe, editor, *_ = _pipe(tmp_path, sets, n_per_factor=4)
+    pipe.run(factors=["light_red"])
+    typed = make_factor({"name": "light_green_typed", "category": "lighting", "params": {"target_color": "green"},
+                         "prompts": {"overhead": "green light", "wrist": "green light"},
+                         "instruction": "Green light"}, ["overhead", "wrist"])
+    res = pipe.run_factor(typed)["toy"]
+    assert set(res["factors"]) == {"light_red", "light_green_typed"}  # earlier factors stay in predictions
+    assert pipe.store.factor("light_green_typed").prompts["wrist"] == "green light"
+    assert len(editor.calls) == 2 * 4 * 2
+
+
+def test_rescore_uses_stored_embeddings_only(tmp_path, sets):
+    pipe, *_ = _pipe(tmp_path, sets)
+    base = pipe.run()["toy"]
+
+    class NoEmbedder(FakeEmbedder):
+        def embed(self, observations):
+            raise AssertionError("rescore must not embed")
+
+    cfg = RunConfig.from_json(pipe.store.config)
+    again = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+                     embedders={"toy": NoEmbedder()})
+    low = again.rescore("toy", r_nom=0.3)
+    assert low["r_nom"] == 0.3 and low["tau"] <= base["tau"]
+    k1 = again.rescore("toy", k=1)
+    assert k1["k"] == 1 and k1["r_nom"] == 0.75
+    assert [t["r_nom"] for t in again.store.thresholds("toy")][-2:] == [0.3, 0.75]
+    assert json.loads((tmp_path / "run" / "predictions.json").read_text())["policies"]["toy"] == k1
+    with pytest.raises(PipelineError, match="no stored nominal/val embeddings for policy 'other'"):
+        again.rescore("other")
+
+
+def test_r_nom_from_truth_and_evaluation(tmp_path, sets):
+    truth = {"factors": {"nominal": {"success_rate": 0.8, "trials": 50},
+                         "light_red": {"success_rate": 0.2, "trials": 20},
+                         "mat_blue": {"success_rate": 0.5, "trials": 20}}}
+    (tmp_path / "truth.json").write_text(json.dumps(truth))
+    path = write_config(tmp_path, sets["clean"], extra='[truth]\ntoy = "truth.json"\n')
+    text = path.read_text().replace("r_nom = 0.75", "")
+    path.write_text(text)
+    pipe, *_ = _pipe(tmp_path, sets, config=RunConfig.load(path))
+    pred = pipe.run()["toy"]
+    assert pred["r_nom"] == 0.8 and "truth file" in pred["r_nom_source"]
+    ev = pred["evaluation"]
+    assert set(ev) >= {"spearman", "mean_abs_error"}
+    assert "Spearman" in (tmp_path / "run" / "report.md").read_text()
+
+
+# --- resume after SIGKILL -------------------------------------------------------------------
+_CHILD = """
+import sys
+sys.path.insert(0, {here!r})
+from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder
+from roboart.core.config import RunConfig
+from roboart.core.pipeline import Pipeline
+from roboart.core.runstore import RunStore
+pipe = Pipeline(RunConfig.load({cfg!r}), RunStore.open({run!r}), quiet=True,
+                editor=FakeEditor(delay=0.05, log={log!r}), critic=FakeCritic(),
+                embedders={{"toy": FakeEmbedder()}})
+pipe.run()
+print("finished")
+"""
+
+
+def test_resume_after_sigkill_mid_editing(tmp_path, sets):
+    cfg = write_config(tmp_path, sets["clean"])
+    run, log = tmp_path / "run", tmp_path / "edits.log"
+    code = _CHILD.format(here=str(HERE), cfg=str(cfg), run=str(run), log=str(log))
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if log.exists() and len(log.read_text().splitlines()) >= 8:
+            break
+        if child.poll() is not None:
+            pytest.fail(f"child ended early: {child.communicate()}")
+        time.sleep(0.01)
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait(30)
+    assert child.returncode == -signal.SIGKILL
+    called_before = len(log.read_text().splitlines())
+
+    store = RunStore.open(run)
+    assert store.check_integrity() == []  # no half-written record: every candidate's blob exists and decodes
+    rows = store._query("SELECT cache_key, idx, blob FROM candidates")
+    for r in rows:
+        assert store.load_image(r["blob"]).shape == (16, 16, 3)
+    edits = store._query("SELECT factor, camera, seed, n FROM edits")
+    assert 1 <= len(edits) <= called_before < 48
+    for e in edits:  # every finished edit has all its candidates
+        assert len(store._query("SELECT 1 FROM candidates c JOIN edits e ON c.cache_key = e.cache_key "
+                                "WHERE e.factor = ? AND e.camera = ? AND e.seed = ?",
+                                (e["factor"], e["camera"], e["seed"]))) == e["n"]
+    finished = {(e["factor"], e["camera"], e["seed"]) for e in edits}
+
+    pipe, editor, critic, emb = _pipe(tmp_path, sets, config=RunConfig.load(cfg))
+    res = pipe.run()
+    assert finished.isdisjoint(editor.calls)  # the editor is not called again for a finished edit
+    assert len(editor.calls) == 48 - len(finished)
+    assert res["toy"]["factors"]["light_red"]["n_kept"] == 12
+    assert store.check_integrity() == []
