@@ -8,7 +8,8 @@ B = |S_nom| 500, 1300 queries, D 264,195, k 10 (the diffusion policy's 515 x 513
 
 Each method runs in a fresh subprocess that loads the same float32 .npy files fully into memory,
 so that peak memory (the kernel's RSS high-water mark, VmHWM) is its own. Reported per method:
-- time: best of --repeat runs of the whole job (fit + search of all queries; FAISS includes the
+- time: best (and median) of --repeat rounds, methods run round robin so that each sees the
+  same spread of machine load; one run is the whole job (fit + search of all queries; FAISS includes the
   L2-normalised copies it needs, since its inner product is only a cosine on unit vectors and the
   caller's arrays must survive; scikit-learn is NearestNeighbors(metric="cosine",
   algorithm="brute").fit().kneighbors()),
@@ -17,8 +18,8 @@ so that peak memory (the kernel's RSS high-water mark, VmHWM) is its own. Report
   data, so library start-up is not counted), relative to the embeddings' own size (nominal +
   queries bytes): 1.0x means nothing beyond the data itself,
 - max |distance - ours| as an agreement check.
-The machine's fp32 matrix-product rate is torch.mm on case B's shapes, (1300 x D) @ (D x 500),
-best of --repeat, in its own subprocess. Ratios are against FAISS.
+The machine's fp32 matrix-product rate is torch.mm on case B's data, (1300 x D) @ (D x 500),
+in the same round robin. Ratios are against FAISS.
 """
 from __future__ import annotations
 
@@ -83,10 +84,9 @@ def job(method: str, nominal: np.ndarray, queries: np.ndarray, k: int):
 def worker(method: str, folder: Path, k: int, repeat: int) -> dict:
     import torch
 
-    meta = json.loads((folder / "meta.json").read_text())
-    if method == "matmul":
-        a = torch.randn(meta["n_q"], meta["dim"])
-        b = torch.randn(meta["n_nom"], meta["dim"])
+    if method == "matmul":  # the bare product of case B's shapes, on the same data
+        a = torch.from_numpy(np.load(folder / "queries.npy"))
+        b = torch.from_numpy(np.load(folder / "nominal.npy"))
         torch.mm(a[:64], b[:64].T)     # warm-up
         times = []
         for _ in range(repeat):
@@ -168,14 +168,19 @@ def main() -> None:
             folder.mkdir()
             emb_bytes = make_case(folder, **c)
             flops = 2.0 * c["n_q"] * c["n_nom"] * c["dim"]
-            rows = {}
-            for method in METHODS:
-                rows[method] = run_worker(method, folder, c["k"], repeat)
+            methods = METHODS + (("matmul",) if name == "B" else ())
+            rows = {m: {"times": []} for m in methods}
+            for _ in range(repeat):  # round robin: each method sees the same spread of machine load
+                for method in methods:
+                    res = run_worker(method, folder, c["k"], 1)
+                    rows[method]["times"] += res["times"]
+                    rows[method]["time"] = min(rows[method]["times"])
+                    if "peak_extra_bytes" in res:
+                        rows[method]["peak_extra_bytes"] = max(res["peak_extra_bytes"],
+                                                               rows[method].get("peak_extra_bytes", 0))
             ours = np.load(folder / "dist_roboart.npy")
             for method in METHODS:
                 rows[method]["max_abs_diff"] = float(np.abs(np.load(folder / f"dist_{method}.npy") - ours).max())
-            if name == "B":
-                rows["matmul"] = run_worker("matmul", folder, c["k"], repeat)
             results[name] = dict(case=c, emb_bytes=emb_bytes, flops=flops, rows=rows)
             for f in folder.glob("*.npy"):
                 f.unlink()
@@ -184,19 +189,21 @@ def main() -> None:
         c, rows = r["case"], r["rows"]
         print(f"\nCase {name}: |S_nom| {c['n_nom']}, {c['n_q']} queries, D {c['dim']:,}, k {c['k']}; "
               f"embeddings {r['emb_bytes'] / 2**20:,.1f} MiB")
-        print(f"{'method':<24} {'time s':>8} {'vs FAISS':>9} {'GFLOP/s':>8} {'peak/emb':>9} {'max|d-ours|':>12}")
+        print(f"{'method':<24} {'best s':>8} {'median s':>9} {'vs FAISS':>9} {'GFLOP/s':>8} {'peak/emb':>9} "
+              f"{'max|d-ours|':>12}")
         faiss_t = rows["faiss"]["time"]
         for method in METHODS:
             row = rows[method]
             label = {"roboart": "roboart KNNScorer", "faiss": "FAISS IndexFlatIP",
                      "sklearn": "sklearn brute cosine"}[method]
-            print(f"{label:<24} {row['time']:>8.3f} {faiss_t / row['time']:>8.2f}x "
+            print(f"{label:<24} {row['time']:>8.3f} {np.median(row['times']):>9.3f} {faiss_t / row['time']:>8.2f}x "
                   f"{r['flops'] / row['time'] / 1e9:>8.1f} {row['peak_extra_bytes'] / r['emb_bytes']:>8.2f}x "
                   f"{row['max_abs_diff']:>12.2e}")
         if "matmul" in rows:
             mm = r["flops"] / rows["matmul"]["time"] / 1e9
             ours = r["flops"] / rows["roboart"]["time"] / 1e9
-            print(f"{'torch.mm fp32 (rate)':<24} {rows['matmul']['time']:>8.3f} {'':>9} {mm:>8.1f}")
+            print(f"{'torch.mm fp32 (rate)':<24} {rows['matmul']['time']:>8.3f} "
+                  f"{np.median(rows['matmul']['times']):>9.3f} {'':>9} {mm:>8.1f}")
             print(f"roboart achieves {100 * ours / mm:.0f}% of the measured fp32 matrix-product rate")
     print("\n(vs FAISS = FAISS time / method time: > 1 is faster than FAISS; peak/emb = peak RSS above "
           "the post-import baseline / embeddings' bytes)")

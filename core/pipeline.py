@@ -18,9 +18,11 @@ order or the subset of work. ``n_per_factor`` observations are edited per factor
 edit set drawn with the run seed (kept in file order), the whole set when it is smaller.
 
 A critic exception or malformed answer is recorded as a ``critic-failure`` decision (counted,
-the observation discarded) and retried on the next run; an editor exception other than a
-``RoboartError`` is counted as an edit failure, the observation is discarded for that factor, and
-it is retried next run. ``Pipeline.stats`` counts calls, cache hits and failures.
+the observation discarded) and retried on the next run. An editor exception or malformed output
+is counted as an edit failure, the observation is discarded for that factor, and it is retried
+next run; only a ``BackendError`` (missing extra, weights, key) or an editor that fails
+``MAX_FAILURES_WITHOUT_SUCCESS`` times before any success stops the run (finished work is kept).
+``Pipeline.stats`` counts calls, cache hits and failures.
 
 Use::
 
@@ -51,11 +53,15 @@ from .errors import RoboartError
 from .factors import Factor, FactorLibrary
 from .observations import Instruction, Observation, ObservationSet
 from .progress import progress
+from .registry import BackendError
 from .runstore import RunStore, cache_key, canonical_json, sha256_bytes
 
 log = logging.getLogger("roboart.pipeline")
 
 ProgressCallback = Callable[[str, int, int], None]
+# an editor that fails this often before its first success is misconfigured: stop instead of
+# burning through every observation (single failures are counted and retried next run)
+MAX_FAILURES_WITHOUT_SUCCESS = 5
 
 
 class PipelineError(RoboartError):
@@ -104,8 +110,8 @@ class Pipeline:
 
     def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,
                  editor: Editor | None = None, critic: Critic | None = None,
-                 embedders: Mapping[str, PolicyEmbedder] | None = None) -> None:
-        self.config, self.store, self.quiet = config, store, quiet
+                 embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True) -> None:
+        self.config, self.store, self.quiet, self.audit = config, store, quiet, audit
         self._editor, self._critic = editor, critic
         self._embedders: dict[str, PolicyEmbedder] = dict(embedders or {})
         self._sets: dict[str, _SetInfo] = {}
@@ -192,13 +198,11 @@ class Pipeline:
         """
         with self._lock:
             self.store.save_config(self.config.to_json())
-            todo = [f if isinstance(f, Factor) else None for f in (factors or [])]
             if factors:
-                named = [f for f in factors if not isinstance(f, Factor)]
-                lib = {f.name: f for f in self.selected_factors(named)} if named else {}
-                todo = [f if isinstance(f, Factor) else lib[f] for f in factors]
+                todo = [f if isinstance(f, Factor) else self.library[f] for f in factors]
             else:
                 todo = self.selected_factors()
+            self.check_cameras()
             for f in todo:
                 self._edit_and_critique(f, on_progress)
             return self._predict_and_save(on_progress)
@@ -263,6 +267,14 @@ class Pipeline:
                          candidates=list(blobs), instruction=factor.instruction, critic=self.critic.config(),
                          context=dict(context))
 
+    def check_cameras(self) -> list[str]:
+        """The cameras of the run; S_nom, S_val and the edit set must all have the same ones."""
+        cams = {n: self.observation_set(n).data.cameras for n in ("nominal", "val", "edit")}
+        if len({tuple(sorted(c)) for c in cams.values()}) != 1:
+            detail = "; ".join(f"{n} ({self.observation_set(n).data.root}): {c}" for n, c in cams.items())
+            raise PipelineError(f"the observation sets have different cameras: {detail}")
+        return cams["edit"]
+
     def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None) -> None:
         s = self.observation_set("edit")
         missing = set(s.data.cameras) - set(factor.prompts)
@@ -280,37 +292,43 @@ class Pipeline:
                 obs_cache.clear()  # cells are ordered by observation: memory stays at one observation
                 obs = obs_cache[i] = s.data[i]
             key, seed = self.edit_key(factor, i, cam)
-            cands = self.store.find_edit(key)
+            cands, images = self.store.find_edit(key), None
             if cands is None:
-                cands = self._edit_one(factor, obs, i, cam, key, seed)
+                cands, images = self._edit_one(factor, obs, i, cam, key, seed)
             else:
                 self.stats["edit_cache_hits"] += 1
             if cands is not None:
-                self._critique_one(factor, obs, i, cam, key, cands)
+                self._critique_one(factor, obs, i, cam, key, cands, images)
             if on_progress:
                 on_progress("edit", done, total)
 
     def _edit_one(self, factor: Factor, obs: Observation, i: int, cam: str, key: str,
-                  seed: int) -> list[tuple[int, str, dict]] | None:
+                  seed: int) -> tuple[list[tuple[int, str, dict]] | None, list[np.ndarray] | None]:
+        """Edit one cell and store it; returns (candidate rows, their images) or (None, None) on failure."""
         n = self.config.edit.n_candidates
         image = obs.images[cam]
+        editor = self.editor
         self.stats["editor_calls"] += 1
         try:
-            out = self.editor.edit(image, factor, cam, n, seed, obs.instruction)
-            cands = _check_candidates(out, image, f"editor {self.editor.name!r} on {obs.id}/{factor.name}/{cam}")
-        except RoboartError:
-            raise
-        except Exception as exc:  # one failed edit must not cost the finished ones
+            out = editor.edit(image, factor, cam, n, seed, obs.instruction)
+            cands = _check_candidates(out, image, f"editor {editor.name!r} on {obs.id}/{factor.name}/{cam}")
+        except BackendError:
+            raise  # a missing extra, weights or key: the user's to fix, not one bad image
+        except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
             self.stats["edit_failures"] += 1
-            log.warning("edit failed for %s/%s/%s (retried next run): %s: %s", obs.id, factor.name, cam,
-                        type(exc).__name__, exc)
-            return None
-        return self.store.save_edit(key, obs.id, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
-                                    factor.prompt(cam), self.editor.config(), n, seed,
-                                    [(c.image, c.params) for c in cands])
+            msg = exc if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}"
+            log.warning("edit failed for %s/%s/%s (retried next run): %s", obs.id, factor.name, cam, msg)
+            if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not self.stats["edit_successes"]:
+                raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
+                                    f"last: {msg}") from None
+            return None, None
+        self.stats["edit_successes"] += 1
+        rows = self.store.save_edit(key, obs.id, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
+                                    factor.prompt(cam), editor.config(), n, seed, [(c.image, c.params) for c in cands])
+        return rows, [c.image for c in cands]
 
     def _critique_one(self, factor: Factor, obs: Observation, i: int, cam: str, edit_key: str,
-                      cands: Sequence[tuple[int, str, dict]]) -> Decision:
+                      cands: Sequence[tuple[int, str, dict]], images: list[np.ndarray] | None = None) -> Decision:
         ctx = self._context(factor, cam, obs.instruction)
         blobs = [h for _, h, _ in cands]
         key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
@@ -318,14 +336,15 @@ class Pipeline:
         if found is not None and found.source != "critic-failure":
             self.stats["critic_cache_hits"] += 1
             return found
-        images = [self.store.load_image(h) for h in blobs]
+        if images is None:  # a cached edit: decode its candidates (fresh ones are still in memory)
+            images = [self.store.load_image(h) for h in blobs]
         self.stats["critic_calls"] += 1
         try:
             decision = self.critic.judge(obs.images[cam], images, factor.instruction, ctx)
             decision = _check_decision(decision, len(images))
+        except BackendError:
+            raise  # a missing extra, weights or key is the user's to fix, not a verdict
         except RoboartError as exc:
-            if "needs the package" in str(exc):  # a missing extra is the user's to fix, not a verdict
-                raise
             decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
         except Exception as exc:
             decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
@@ -610,6 +629,8 @@ class Pipeline:
         from .report import render_report
 
         self.store.write_file("report.md", render_report(self.store, stats=dict(self.stats)))
+        if not self.audit:
+            return
         try:
             from . import audit  # noqa: F401  (written by the dashboard issue)
         except ModuleNotFoundError as exc:

@@ -15,6 +15,7 @@ Layout::
 Crash safety: a stage writes its blob or array file first (temporary name, then an atomic
 rename) and only then its rows, in one transaction. A crash (even SIGKILL) therefore leaves a
 finished record or none; a file without a row is harmless (content-addressed, rewritten next time).
+``RunStore.open(dir, durable=True)`` also fsyncs files before their rows (power-loss safety).
 
 Caching: every stage record carries ``cache_key(**parts)``, the sha256 of the canonical JSON of
 its inputs (image hashes, prompt, backend ``config()``, n, seed, ...). The pipeline looks a key up
@@ -48,6 +49,22 @@ Public read API (used by the dashboard; everything returns plain Python / numpy 
     store.latest_predictions(policy) -> dict | None
     store.policies() -> list[str]                   # policies with predictions or embeddings
     store.counts() -> dict                          # rows per table (for reports and tests)
+
+Write API (the pipeline; each call is one transaction, files before rows)::
+
+    store.save_config(config_json)                 store.save_factor(factor)
+    store.record_observations(set_name, source_dir, [(obs_id, index, {camera: hash}, fingerprint)])
+    store.put_png_bytes(data) / store.put_image(img) -> blob hash
+    store.find_edit(key) / store.save_edit(key, obs_id, factor, camera, original, prompt, editor_config,
+                                           n, seed, [(image, params)]) -> [(index, blob, params)]
+    store.find_decision(key) / store.save_decision(key, edit_key, obs_id, factor, camera, decision, critic_config)
+    store.find_embeddings(key) / store.save_embeddings(key, policy, policy_config, set_name, ids,
+                                                       fingerprints, batches) -> (N, D) array
+    store.find_scores(key) / store.save_scores(key, policy, set_name, embedding_key, nominal_key, score,
+                                               k, n_nom, seed, ids, scores)
+    store.write_file(name, text)                   store.check_integrity() -> [problems]
+
+``find_*`` marks a record as the latest used, so the read API shows what the last run used.
 
 A human override refers to the candidates it was made on: ``set_override`` records the key of the
 latest edit of that observation x factor x camera, and ``effective_decision`` (and the pipeline)
@@ -136,16 +153,17 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="microseconds")
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the whole file or none (tmp + fsync + rename)."""
+def _atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` so that readers see the whole file or none (tmp + rename; fsync optional)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
     try:
         os.fchmod(fd, 0o644)  # mkstemp makes 0600; run files are meant to be shared like any output
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -205,8 +223,9 @@ CREATE TABLE IF NOT EXISTS counters (name TEXT PRIMARY KEY, value INTEGER NOT NU
 class RunStore:
     """A run directory (see the module docstring). Safe to share between threads and processes."""
 
-    def __init__(self, root: str | os.PathLike) -> None:
+    def __init__(self, root: str | os.PathLike, durable: bool = False) -> None:
         self.root = Path(root).resolve()
+        self.durable = bool(durable)
         if self.root.exists() and not self.root.is_dir():
             raise RunStoreError(f"{self.root}: a run must be a directory")
         self.root.mkdir(parents=True, exist_ok=True)
@@ -222,9 +241,14 @@ class RunStore:
             con.execute("INSERT OR IGNORE INTO counters VALUES ('clock', 0)")
 
     @classmethod
-    def open(cls, root: str | os.PathLike) -> "RunStore":
-        """Open the run directory ``root``, creating it (and its schema) if missing."""
-        return cls(root)
+    def open(cls, root: str | os.PathLike, durable: bool = False) -> "RunStore":
+        """Open the run directory ``root``, creating it (and its schema) if missing.
+
+        Every record survives a killed process (SIGKILL included). ``durable=True`` also survives
+        a power loss: blobs are fsync'ed before their rows and SQLite runs ``synchronous=FULL``
+        (about 5 ms more per image on an ordinary disk).
+        """
+        return cls(root, durable=durable)
 
     # --- connections and transactions -------------------------------------------------------
     def _con(self) -> sqlite3.Connection:
@@ -235,7 +259,8 @@ class RunStore:
                                       check_same_thread=False)
                 con.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
                 con.execute("PRAGMA journal_mode=WAL")
-                con.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: commits survive a process kill
+                # WAL + NORMAL: a commit survives a killed process; FULL also a power loss
+                con.execute(f"PRAGMA synchronous={'FULL' if self.durable else 'NORMAL'}")
             except sqlite3.DatabaseError as exc:
                 raise RunStoreError(f"{self.db_path}: not a usable run database ({exc})") from None
             con.row_factory = sqlite3.Row
@@ -307,7 +332,7 @@ class RunStore:
         h = sha256_bytes(data)
         path = self.blob_path(h)
         if not path.is_file() or path.stat().st_size != len(data):
-            _atomic_write(path, data)
+            _atomic_write(path, data, fsync=self.durable)
         return h
 
     def put_image(self, img: np.ndarray) -> str:
@@ -553,8 +578,9 @@ class RunStore:
             dim = int(arr.shape[1])
             arr.flush()
             del arr
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
+            if self.durable:
+                with open(tmp, "rb+") as fh:
+                    os.fsync(fh.fileno())
             os.replace(tmp, path)
         finally:
             with contextlib.suppress(FileNotFoundError):

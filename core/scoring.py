@@ -15,7 +15,7 @@ the distances come from torch matrix products of raw blocks, ``dots = Q_b @ N_b.
 the row norms (computed once, block by block) -- a normalised copy of a (N, D) matrix is never
 made. A float32, C-contiguous numpy array (an ``np.memmap`` included) is wrapped by
 ``torch.from_numpy`` without a copy; other dtypes or layouts are converted one block at a time.
-The distance block is bounded to ``_BLOCK_ELEMENTS`` floats; a running top-k per query is merged
+The distance block is bounded (``_BLOCK_MIN`` .. ``_BLOCK_MAX`` floats); a running top-k per query is merged
 across nominal blocks with ``torch.topk``. All work runs under ``torch.inference_mode()``.
 Cosine arithmetic is float32 (the embeddings' own precision; distances agree with a float64
 reference to ~1e-6); Euclidean accumulates in float64 (see ``KNNScorer._dtype``). Distances are
@@ -34,9 +34,11 @@ from .errors import RoboartError
 SCORERS = ("knn-cosine", "knn-euclidean", "mahalanobis")
 METRICS = ("cosine", "euclidean")
 
-# One distance block holds at most this many float32 values (4 MiB): large enough for efficient
-# matrix products, small against any embedding set worth chunking.
-_BLOCK_ELEMENTS = 1 << 20
+# One distance block holds between 2**18 (1 MiB) and 2**22 (16 MiB) float32 values, and about
+# 1/64 of the input embeddings in between: large enough for efficient matrix products (a single
+# product for the paper's 1300 x 500 diffusion case), small against the data (peak memory stays
+# near the embeddings' own size; see benchmarks/bench_scoring.py).
+_BLOCK_MIN, _BLOCK_MAX = 1 << 18, 1 << 22
 # When a block must be converted (not float32 / not C-contiguous), at most this many bytes per copy.
 _COPY_BYTES = 64 << 20
 
@@ -143,10 +145,11 @@ def _subsample(n: int, n_nom: int | None, seed: int) -> np.ndarray:
 
 
 def _take_rows(X: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """X itself when index is all rows (no copy), else a float32 copy of those rows."""
+    """X itself when index is all rows (no copy), else a contiguous float copy of those rows."""
     if len(index) == X.shape[0]:
         return X
-    return np.ascontiguousarray(X[index], dtype=np.float32)
+    dtype = X.dtype if X.dtype in (np.float32, np.float64) else np.float32
+    return np.ascontiguousarray(X[index], dtype=dtype)
 
 
 # --------------------------------------------------------------------------------------------
@@ -164,8 +167,9 @@ class KNNScorer:
     n_nom : if set, S_nom is a seeded random subsample of this many rows of ``X_nom`` (app. D
         varies |S_nom|); None keeps every row.
     seed : seed of that subsample.
-    chunk_size : at most this many rows per block of queries and of nominal rows (None: automatic,
-        whole arrays for zero-copy float32 inputs, the distance block bounded to 2**20 floats).
+    chunk_size : at most this many rows per block of queries and of nominal rows (None: automatic:
+        zero-copy inputs are not split by row size, converted blocks hold <= 64 MiB, and the
+        distance block holds 2**18 .. 2**22 floats).
 
     Fitted attributes: ``n_nom_`` (rows kept), ``dim_`` (D), ``nominal_index_`` (indices of the kept
     rows in the original ``X_nom``). ``fit`` keeps a reference to ``X_nom`` (no copy unless
@@ -246,9 +250,11 @@ class KNNScorer:
         q_norms = _row_norms(Q, "query embeddings", self.chunk_size, cosine, dtype=dtype)
 
         # blocks: nominal rows first (all of them when it keeps the distance block small)
+        budget = min(_BLOCK_MAX, max(_BLOCK_MIN, (self.n_nom_ + nq) * self.dim_ // 64))
         n_rows = _block_rows(self._nominal, self.chunk_size, dtype)
-        n_rows = min(n_rows, self.n_nom_, max(k, _BLOCK_ELEMENTS // max(1, min(nq, 256))))
-        q_rows = min(_block_rows(Q, self.chunk_size, dtype), nq, max(1, _BLOCK_ELEMENTS // n_rows))
+        n_rows = min(n_rows, self.n_nom_, max(k, budget // max(1, min(nq, 256))))
+        q_rows = min(_block_rows(Q, self.chunk_size, dtype), nq, max(1, budget // n_rows))
+        buf = torch.empty(q_rows * n_rows, dtype=torch.float64 if dtype == np.float64 else torch.float32)
 
         out_d = np.empty((nq, k), dtype=np.float64)
         out_i = np.empty((nq, k), dtype=np.int64)
@@ -258,12 +264,13 @@ class KNNScorer:
                 best_k = best_i = None
                 for na, nb in _spans(self.n_nom_, n_rows):
                     nom = _tensor(self._nominal, na, nb, dtype)          # (m, D)
+                    key = buf[: (qb - qa) * (nb - na)].view(qb - qa, nb - na)        # (q, m)
                     if cosine:
                         # rank by x.y / |y|: the query's own norm does not change its ranking
-                        key = torch.mm(q, nom.T).mul_(self._inv_norms[None, na:nb])   # (q, m)
+                        torch.mm(q, nom.T, out=key).mul_(self._inv_norms[None, na:nb])
                     else:
                         # rank by |y|^2 - 2 x.y (|x|^2 is constant per query), one fused product
-                        key = torch.addmm(self._sq_norms[None, na:nb], q, nom.T, alpha=-2.0)
+                        torch.addmm(self._sq_norms[None, na:nb], q, nom.T, alpha=-2.0, out=key)
                     kk = min(k, nb - na)
                     bk, bi = torch.topk(key, kk, dim=1, largest=cosine, sorted=True)  # (q, kk)
                     bi = bi + na

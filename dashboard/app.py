@@ -15,7 +15,7 @@ import time
 import traceback
 from typing import Any
 
-from roboart.layouts.dashboard import PANELS, THEME
+from roboart.layouts.dashboard import DOCK, PANELS, THEME
 
 from .model import DashboardModel
 from .panels.embedding_map import EmbeddingMapPanel
@@ -41,6 +41,9 @@ class DashboardApp:
         self.model = model
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         self.server.gui.configure_theme(**THEME)
+        main = getattr(self.server.gui, "main_panel", None)
+        if main is not None and hasattr(main, f"dock_{DOCK}"):
+            getattr(main, f"dock_{DOCK}")()
         self.renders = 0
         self.render_errors: list[str] = []
         self._stop = threading.Event()
@@ -107,7 +110,7 @@ class DashboardApp:
     def _render_header(self) -> None:
         m = self.model
         running = [j for j in m.jobs.jobs.values() if j.state in ("queued", "running")]
-        job = f" · ⏳ running {running[0].name} ({100 * running[0].progress:.0f}%)" if running else ""
+        job = f" · running {running[0].name} ({100 * running[0].progress:.0f}%)" if running else ""
         msg = f"\n\n{m.message}" if m.message else ""
         self.gui_header.content = (f"**roboart** · run `{m.store.root}` · policy **{m.current_policy or '–'}**"
                                    f" · audit writes {m.audit_writes}{job}{msg}")

@@ -566,21 +566,22 @@ class JobRunner:
                 status.message = f"{stage}: {int(done)}/{int(total or 0)}" if stage else status.message
                 self.on_change(status)
 
+            state, message = "done", ""
             try:
                 fn(on_progress)
-                status.state, status.progress = "done", 1.0
-                status.message = status.message or "done"
             except Exception as exc:  # shown in the UI; the run store keeps all finished work
-                status.state = "failed"
-                status.message = f"{type(exc).__name__}: {exc}"
+                state, message = "failed", f"{type(exc).__name__}: {exc}"
                 traceback.print_exc()
-            status.finished = time.time()
-            self.on_change(status)
-            if on_done is not None:
+            if on_done is not None:  # e.g. reload the model: done before the job counts as finished
                 try:
                     on_done(status)
                 except Exception:
                     traceback.print_exc()
+            status.state = state
+            status.progress = 1.0 if state == "done" else status.progress
+            status.message = message or status.message or "done"
+            status.finished = time.time()
+            self.on_change(status)
 
 
 class DirtyFlags:

@@ -25,10 +25,10 @@ PANELS: tuple[PanelSpec, ...] = (
     PanelSpec("policies", "Policies", "ROBOT"),
 )
 
-# The control panel is wide and fixed: tables, histograms and candidate images need the room,
-# and the 3-D embedding map fills the rest of the page.
+# The control panel is wide and docked on the right (DOCK): tables, histograms and candidate
+# images need the room, and the 3-D embedding map fills the rest of the page.
+DOCK = "right"
 THEME: dict[str, Any] = {
-    "control_layout": "fixed",
     "control_width": "large",
     "dark_mode": False,
     "show_logo": False,
@@ -38,4 +38,4 @@ THEME: dict[str, Any] = {
 
 def dashboard_layout() -> dict[str, Any]:
     """The layout as data: ``{"panels": [(key, title, icon), ...], "theme": {...}}``."""
-    return {"panels": [(p.key, p.title, p.icon) for p in PANELS], "theme": dict(THEME)}
+    return {"panels": [(p.key, p.title, p.icon) for p in PANELS], "theme": dict(THEME), "dock": DOCK}

@@ -11,6 +11,11 @@ from dataclasses import dataclass, fields
 from roboart.core.errors import RoboartError
 
 
+# Workspace of the tool centre point (x, y ranges in metres; z is bounded by the mat and Z_MAX).
+# The IIWA reaches all of it pointing down; the mat's object area must lie inside it.
+X_RANGE, Y_RANGE, Z_MAX = (0.3, 0.8), (-0.3, 0.3), 0.35
+
+
 class SimError(RoboartError, ValueError):
     """A user-caused error in the sim cell (bad config, factor, placement, policy)."""
 

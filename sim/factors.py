@@ -20,7 +20,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from .config import SimError
+from .config import X_RANGE, Y_RANGE, SimError
 
 NOMINAL = "nominal"
 SHAPES = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}  # shape -> number of size values
@@ -291,7 +291,13 @@ def _scene(raw: Any, source: str) -> SceneSpec:
     if scene.mat_size[0] > scene.table_size[0] or scene.mat_size[1] > scene.table_size[1]:
         raise RealisationError(f"{source}: [scene]: field 'mat_size' {list(scene.mat_size)} does not fit on "
                                f"the table (table_size {list(scene.table_size)})")
-    for k in (0, 1):
+    for k, (lo, hi) in enumerate((X_RANGE, Y_RANGE)):
+        a = scene.mat_center[k] - scene.mat_size[k] / 2 + scene.object_margin
+        b = scene.mat_center[k] + scene.mat_size[k] / 2 - scene.object_margin
+        if a < lo - 1e-9 or b > hi + 1e-9:
+            raise RealisationError(f"{source}: [scene]: fields 'mat_center'/'mat_size' put objects at "
+                                   f"{'xy'[k]} in [{a:.2f}, {b:.2f}] m, outside the robot's reach [{lo}, {hi}]: "
+                                   f"impossible placement")
         if 2 * scene.object_margin >= scene.mat_size[k]:
             raise RealisationError(f"{source}: [scene]: field 'object_margin' {scene.object_margin} leaves no room "
                                    f"for objects on the mat (mat_size {list(scene.mat_size)}): impossible placement")

@@ -167,20 +167,24 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     denom = 1 + z * z / n
     centre = (ph + z * z / (2 * n)) / denom
     half = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
 # --- parallel execution ---------------------------------------------------------------------------
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(config: CellConfig, factors_file: str | None, controller_spec: str | None) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")  # policies: one thread per worker process
+def _init_worker(config: CellConfig, factors_file: str | None, controller_spec: str | None,
+                 spawned: bool = True) -> None:
+    if spawned:  # policies: one thread per worker process (never changed in the caller's process)
+        os.environ["OMP_NUM_THREADS"] = "1"
     from .scene import Cell
 
     _WORKER["cell"] = Cell(config, factors_file)
     _WORKER["controller"] = load_controller(controller_spec) if controller_spec else None
-    if "torch" in sys.modules:
+    if spawned and "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
 
 
@@ -193,16 +197,18 @@ def _rollout_task(args: tuple[str, int, bool]) -> tuple[int, bool, int, Observat
 def parallel_map(fn: Callable, tasks: list, workers: int, initargs: tuple) -> Iterable:
     """Yield fn(task) for each task, in completion order, over ``workers`` spawned processes
     (``workers <= 1``: in this process)."""
+    if not tasks:
+        return
     if workers <= 1:
-        _init_worker(*initargs)
+        _init_worker(*initargs, spawned=False)
         try:
             for t in tasks:
                 yield fn(t)
         finally:
             _WORKER.pop("cell").close()
         return
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=initargs) as pool:
+    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no forked pybullet or torch state
+    with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker, initargs=initargs) as pool:
         yield from pool.imap_unordered(fn, tasks, chunksize=1)
 
 

@@ -28,7 +28,7 @@ from roboart.core.observations import Instruction, Observation
 from roboart.core.registry import require_package
 
 from . import cameras
-from .config import CellConfig, SimError
+from .config import X_RANGE, Y_RANGE, Z_MAX, CellConfig, SimError
 from .factors import (NOMINAL, DistractorSpec, ObjectSpec, Part, Realisation, RealisationLibrary,
                       load_realisations)
 
@@ -36,10 +36,9 @@ MAT_THICKNESS = 0.002
 TCP_OFFSET = 0.24  # tool centre point below the IIWA flange (link 6), between the fingertips
 EE_LINK, GRIPPER_LINK = 6, 7
 ARM_JOINTS = tuple(range(7))
+IK_TOLERANCE = 5e-4  # metres
 FINGER_OPEN = 0.3  # finger joint angle when fully open (kuka_with_gripper2)
 REST_POSE = (0.0, 0.45, 0.0, -1.55, 0.0, 1.15, 0.0)
-# Workspace of the tool centre point (x, y; z is bounded by the table surface and Z_MAX).
-X_RANGE, Y_RANGE, Z_MAX = (0.3, 0.9), (-0.35, 0.35), 0.5
 Z_ABOVE_SURFACE = 0.015  # lowest TCP height above the mat (the fingertips reach 1.5 cm below the TCP)
 YAW_RANGE = (-math.pi, math.pi)
 ROBOT_CLEARANCE = 0.3  # bodies beside the table stand at least this far from the robot base axis
@@ -202,6 +201,8 @@ class Cell:
     def reset(self, factor: str, seed: int, render: bool = True) -> Observation | None:
         """Build the scene of (factor, seed) and return the first observation."""
         real = self.lib[factor]
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise SimError(f"seed must be a non-negative integer, got {seed!r}")
         self.factor, self.seed, self.real = factor, int(seed), real
         self.layout = sample_layout(self.lib, seed)
         self.distractors = place_distractors(self.lib, real, self.layout, seed)
@@ -327,14 +328,29 @@ class Cell:
     def _apply_arm(self) -> None:
         p = self.p
         x, y, z, yaw = self.pose
-        flange = [x, y, z + TCP_OFFSET]
-        q = REST_POSE
-        for _ in range(2):  # IK from the current configuration, refined once
-            q = p.calculateInverseKinematics(self.robot, EE_LINK, flange, self._down, lowerLimits=self._ll,
-                                             upperLimits=self._ul, jointRanges=self._jr, restPoses=list(REST_POSE),
-                                             maxNumIterations=50, residualThreshold=1e-5)
-            for j in ARM_JOINTS:
-                p.resetJointState(self.robot, j, q[j])
+        flange = np.array([x, y, z + TCP_OFFSET])
+        best = None
+        for start in (None, REST_POSE):  # from the current configuration; if stuck, from the rest pose
+            if start is not None:
+                for j in ARM_JOINTS:
+                    p.resetJointState(self.robot, j, start[j])
+            for _ in range(3):
+                q = p.calculateInverseKinematics(self.robot, EE_LINK, flange.tolist(), self._down,
+                                                 lowerLimits=self._ll, upperLimits=self._ul, jointRanges=self._jr,
+                                                 restPoses=list(REST_POSE), maxNumIterations=50,
+                                                 residualThreshold=1e-5)
+                for j in ARM_JOINTS:
+                    p.resetJointState(self.robot, j, q[j])
+                err = float(np.linalg.norm(np.asarray(
+                    p.getLinkState(self.robot, EE_LINK, computeForwardKinematics=True)[4]) - flange))
+                if best is None or err < best[0]:
+                    best = (err, q[:7])
+                if err < IK_TOLERANCE:
+                    break
+            if best[0] < IK_TOLERANCE:
+                break
+        for j in ARM_JOINTS:
+            p.resetJointState(self.robot, j, best[1][j])
         p.resetJointState(self.robot, GRIPPER_LINK, self._yaw_joint(yaw))
         a = FINGER_OPEN * self.gripper
         p.resetJointState(self.robot, 8, -a)

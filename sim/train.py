@@ -33,11 +33,11 @@ class TrainConfig:
     data2: str | None = None
     mix: float = 0.0  # fraction of each batch from data2
     init: str | None = None  # start from this checkpoint
-    steps: int = 6000  # paper 500K at batch 256 on accelerators; CPU budget ~25 min
+    steps: int = 3000  # paper 500K at batch 256 on accelerators; CPU budget ~30 min on shared cores
     batch_size: int = 32  # paper 256
-    lr: float = 3e-4  # paper 1e-4 over 500K steps; higher for a 100x shorter schedule
+    lr: float = 5e-4  # paper 1e-4 over 500K steps; higher for a 100x shorter schedule
     weight_decay: float = 1e-4  # paper table 3
-    warmup: int = 300  # linear warm-up steps (paper 10K of 500K)
+    warmup: int = 200  # linear warm-up steps (paper 10K of 500K)
     seed: int = 0
     resume: bool = False
     checkpoint_every: int = 250
@@ -45,7 +45,7 @@ class TrainConfig:
     log_every: int = 25
     threads: int = 1  # torch intra-op threads (the machine is shared)
     max_episodes: int | None = None
-    d_model: int = 128
+    d_model: int = 64
     quiet: bool = False
 
     def __post_init__(self) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+import sys
 import warnings
 from pathlib import Path
 
@@ -174,9 +174,8 @@ def cmd_predict(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         threshold = ConformalThreshold(args.r_nom, method=args.threshold).conformalize(val_scores)
-    for w in caught:
-        if not args.quiet:
-            print(f"roboart: warning: {w.message}")
+    for w in caught:  # e.g. tau = +inf: too few validation scores for R_nom (always shown)
+        print(f"roboart: warning: {w.message}", file=sys.stderr)
     scores = {name: scorer.score(emb) for name, emb in factors.items()}
     preds = predict_factors(threshold.tau_, scores, ci_level=args.ci_level)
     doc = preds.to_json({

@@ -7,7 +7,8 @@ number against a threshold; a candidate passes when all its checks pass. Checks 
 * lighting: chromaticity shift of the lit region (overhead: rows below 55% of H; wrist: all)
   toward the light's colour >= ``min_light_shift``; the region's luminance structure kept
   (correlation >= ``min_structure``); overhead: the top 40% unchanged (MAE <= ``max_keep_mae``);
-  the keypoint patch's structure kept. The boost of the light's dominant channel is reported.
+  the keypoint patch's contrast kept (luminance std ratio >= ``min_contrast``: the target is not
+  washed out; a ratio, not a correlation, because the overhead light's seam may cross the patch). The boost of the light's dominant channel is reported.
 * background: the mat (found in the original) moved toward the target colour in chromaticity
   (``progress`` = 1 - d(candidate, target) / d(original, target) >= ``min_color_progress``) over
   >= ``min_recolored`` of its pixels; outside the mat and the objects on it unchanged; the hue shift
@@ -64,9 +65,10 @@ class HeuristicCritic(Critic):
     def __init__(self, min_light_shift: float = 0.05, min_structure: float = 0.5, max_keep_mae: float = 8.0,
                  min_color_progress: float = 0.6, min_recolored: float = 0.8, min_new_object: float = 0.02,
                  max_patch_changed: float = 0.02, max_objects_occluded: float = 0.15, min_zoom: float = 1.04,
-                 diff_threshold: int = 35) -> None:
+                 diff_threshold: int = 35, min_contrast: float = 0.3) -> None:
         self.min_light_shift = min_light_shift  # chromaticity units (r/(r+g+b)); a visible tint is ~0.1
         self.min_structure = min_structure  # luminance correlation: the scene is still recognisable
+        self.min_contrast = min_contrast  # the target's patch keeps 30% of its luminance contrast
         self.max_keep_mae = max_keep_mae  # mean abs error (0-255) where nothing should change
         self.min_color_progress = min_color_progress  # 60% of the way from pink to the target colour
         self.min_recolored = min_recolored  # most of the mat, not a patch of it
@@ -158,8 +160,9 @@ class HeuristicCritic(Critic):
         if keypoint is not None:
             x0, y0, x1, y1 = keypoint_box(orig.shape, keypoint)
             po, pc = luminance(orig[y0:y1, x0:x1]), luminance(cand[y0:y1, x0:x1])
-            if po.std() > 3:
-                checks.append(Check("keypoint-patch structure", _corr(po, pc), self.min_structure, True, "keep"))
+            if po.std() > 3:  # the target still stands out: its patch's contrast is not washed out
+                checks.append(Check("keypoint-patch contrast ratio", float(pc.std() / po.std()),
+                                    self.min_contrast, True, "keep"))
         return checks
 
     def _mat_color(self, orig, cand, region, factor, default) -> list[Check]:
@@ -200,17 +203,32 @@ class HeuristicCritic(Critic):
         centers = [mat.centroid, (w / 2.0, h / 2.0)]
         pink3 = np.repeat(pink[..., None].astype(np.uint8) * 255, 3, -1)
         if self._zooms is None or self._zooms[0] is not orig:  # zoomed originals, shared by the candidates
-            table = {}
-            for z in np.round(np.arange(1.0, 1.601, 0.02), 3):
-                for ci, center in enumerate(centers):
-                    zo, zparams = zoom_on(orig, center, float(z), keypoint)
-                    zp, _ = zoom_on(pink3, center, float(z))
-                    keep = ~ndimage.binary_dilation(zp[..., 0] > 64, iterations=1)
-                    if keep.mean() >= 0.05:
-                        table[(float(z), ci)] = (zo, zp[..., 0] > 160, zparams, keep)
-            self._zooms = (orig, table)
-        for key, (zo, zmask, zparams, keep) in self._zooms[1].items():
-            errors[key] = (_mae(zo[keep], cand[keep]), zo, zmask, zparams)
+            self._zooms = (orig, {})
+        table = self._zooms[1]
+
+        def entry(z: float, ci: int):
+            key = (round(float(z), 3), ci)
+            if key not in table:
+                zo, zparams = zoom_on(orig, centers[ci], key[0], keypoint)
+                zp, _ = zoom_on(pink3, centers[ci], key[0])
+                keep = ~ndimage.binary_dilation(zp[..., 0] > 64, iterations=1)
+                table[key] = (zo, zp[..., 0] > 160, zparams, keep) if keep.mean() >= 0.05 else None
+            return table[key]
+
+        def score(z: float, ci: int) -> None:
+            e = entry(z, ci)
+            if e is not None:
+                zo, zmask, zparams, keep = e
+                errors[(round(float(z), 3), ci)] = (_mae(zo[keep], cand[keep]), zo, zmask, zparams)
+
+        for z in np.arange(1.0, 1.601, 0.05):  # coarse, both centres
+            for ci in range(len(centers)):
+                score(z, ci)
+        if not errors:
+            return [Check("zoomed non-mat pixels", 0.0, 1.0, True, "change")]
+        (zc, cc) = min(errors, key=lambda k: errors[k][0])
+        for z in np.arange(max(1.0, zc - 0.04), zc + 0.041, 0.01):  # fine, around the best
+            score(z, cc)
         (z_best, _), (err_best, zo_best, zmat, zparams) = min(errors.items(), key=lambda kv: kv[1][0])
         err_none = min(v[0] for (z, _), v in errors.items() if z == 1.0)
         checks = [Check(f"estimated zoom (match MAE {err_best:.1f} vs {err_none:.1f} unzoomed)", z_best,

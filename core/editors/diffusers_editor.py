@@ -28,6 +28,7 @@ from ..factors import Factor, FactorError
 from ..registry import BackendError, require_package
 from .base import Candidate, Editor
 from .mat import MatNotFoundError, find_mat, keypoint_box, keypoint_for
+from .weights import fingerprint, weights_dir
 
 PIPELINES = {  # our name -> diffusers class names that implement it
     "instruct-pix2pix": ("StableDiffusionInstructPix2PixPipeline", "StableDiffusionXLInstructPix2PixPipeline"),
@@ -45,13 +46,7 @@ class DiffusersEditor(Editor):
                  dtype: str = "auto", resolution: int = 512, num_inference_steps: int = 30,
                  guidance_scale: float | None = None, image_guidance_scale: float = 1.5,
                  strength: float = 0.99, prompt_source: str = "auto", negative_prompt: str | None = None) -> None:
-        if weights is None:
-            raise BackendError("diffusers editor: pass weights=DIR, a local diffusers model folder "
-                               "(e.g. --editor-opt weights=/models/instruct-pix2pix); nothing is downloaded")
-        self.weights = Path(weights).expanduser()
-        if not self.weights.is_dir():
-            raise BackendError(f"diffusers editor: weights directory {str(self.weights)!r} not found "
-                               "(download the model once with its diffusers layout and pass that folder)")
+        self.weights = weights_dir(weights, "diffusers editor", "--editor-opt weights=/models/instruct-pix2pix")
         index = self.weights / "model_index.json"
         if not index.is_file():
             raise BackendError(f"diffusers editor: {str(self.weights)!r} has no model_index.json: not a diffusers pipeline folder")
@@ -94,12 +89,8 @@ class DiffusersEditor(Editor):
                 "negative_prompt": self.negative_prompt}
 
     def _fingerprint(self) -> str:
-        """Hash of model_index.json and every file's relative path and size (cheap for GB weights)."""
-        h = hashlib.sha256(json.dumps(self._index, sort_keys=True).encode())
-        for p in sorted(self.weights.rglob("*")):
-            if p.is_file():
-                h.update(f"{p.relative_to(self.weights)}:{p.stat().st_size}".encode())
-        return h.hexdigest()[:16]
+        """model_index.json plus every file's path and size (cheap for GB weights)."""
+        return hashlib.sha256((json.dumps(self._index, sort_keys=True) + fingerprint(self.weights)).encode()).hexdigest()[:16]
 
     # -- loading ----------------------------------------------------------------------------------
 

@@ -9,8 +9,9 @@ the heuristic critic measures changes on it. Pink here means, per pixel (HSV, hu
 * value >= ``PINK_MIN_VALUE`` 0.30 (deep shadow is ambiguous).
 
 The surface is the largest connected pink region plus any other pink region at least a quarter of
-its size (an arm crossing the mat splits it); ``extent`` is that surface with holes filled, so it
-includes the objects standing on the mat. A surface under ``MIN_AREA`` (2%) of the image is
+its size (an arm crossing the mat splits it); ``extent`` is the surface's filled convex hull (the mat
+is a rectangle, so its image is convex), so it includes the objects standing on the mat and the
+gripper or arm in front of it. A surface under ``MIN_AREA`` (2%) of the image is
 "mat not found".
 """
 from __future__ import annotations
@@ -46,8 +47,10 @@ class Mat:
 
     @property
     def objects(self) -> np.ndarray:
-        """(H, W) bool: things standing on the mat (inside the extent, not pink)."""
-        return self.extent & ~self.surface
+        """(H, W) bool: things on or over the mat (inside the extent, not pink; the anti-aliased rim
+        and specks under 2x2 pixels removed)."""
+        inner = ndimage.binary_erosion(self.extent, iterations=1, border_value=1)
+        return ndimage.binary_opening(inner & ~self.surface, iterations=1)
 
     @property
     def boundary(self) -> np.ndarray:
@@ -82,11 +85,31 @@ def find_mat(image: np.ndarray, camera: str = "image") -> Mat:
             f"mat not found in the {camera} image: pink pixels (hue {PINK_HUE[0]:.0f}-{PINK_HUE[1]:.0f} deg, "
             f"saturation {PINK_SAT[0]}-{PINK_SAT[1]}, value >= {PINK_MIN_VALUE}) cover "
             f"{100 * surface.mean():.1f}% of it, under the {100 * MIN_AREA:.0f}% needed")
-    closed = ndimage.binary_closing(surface, iterations=2, border_value=0) | surface
-    extent = ndimage.binary_fill_holes(closed)
+    extent = convex_fill(surface) | surface
     ys, xs = np.nonzero(extent)
     bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
     return Mat(surface, extent, bbox, (float(xs.mean()), float(ys.mean())))
+
+
+def convex_fill(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool -> the filled convex hull of its pixels. The mat is a rectangle, so its image is
+    convex: the hull adds back what stands on it or in front of it (objects, the gripper, an arm)."""
+    from PIL import Image, ImageDraw
+    from scipy.spatial import ConvexHull, QhullError
+
+    edge = mask & ~ndimage.binary_erosion(mask, iterations=1, border_value=0)  # the hull's points are on it
+    ys, xs = np.nonzero(edge)
+    h, w = mask.shape
+    # pixel corners, so that the hull covers whole pixels
+    pts = np.concatenate([np.stack([xs + dx, ys + dy], 1) for dx in (0, 1) for dy in (0, 1)]).astype(np.float64)
+    try:
+        hull = ConvexHull(pts)
+    except (QhullError, ValueError):
+        return mask.copy()
+    poly = [tuple(pts[i] - 0.5) for i in hull.vertices]
+    im = Image.new("1", (w, h), 0)
+    ImageDraw.Draw(im).polygon(poly, fill=1)
+    return np.asarray(im, dtype=bool)
 
 
 def object_boxes(mat: Mat, min_pixels: int = 4) -> list[tuple[int, int, int, int]]:

@@ -75,10 +75,11 @@ class ProceduralEditor(Editor):
              instruction: Any | None = None) -> list[Candidate]:
         img = _check(image)
         keypoint = keypoint_for(instruction, camera)
+        scene = _Scene(img, camera)  # the mat is found once for all candidates
         out = []
         for i in range(int(n)):
             rng = np.random.default_rng([int(seed), i])
-            edited, params = self._one(img, factor, camera, rng, keypoint)
+            edited, params = self._one(scene, factor, camera, rng, keypoint)
             params.update(category=factor.category, seed=int(seed), index=i)
             out.append(Candidate(edited, params))
         return out
@@ -91,18 +92,19 @@ class ProceduralEditor(Editor):
 
     # -- categories -----------------------------------------------------------------------------
 
-    def _one(self, img, factor, camera, rng, keypoint):
+    def _one(self, scene, factor, camera, rng, keypoint):
+        img = scene.image
         cat, p = factor.category, factor.params
         where = f"factor {factor.name!r}: params.target_color"
         if cat == "lighting":
             return lighting(img, _color(p, "red", where), camera, rng.uniform(*self.light_strength), rng)
         if cat == "background":
-            mat = find_mat(img, camera)
+            mat = scene.mat()
             return recolor_mat(img, mat, _color(p, "blue", where), rng.uniform(*self.mat_strength), rng)
         if cat in ("distractor", "person"):
-            return self._add_object(img, factor, camera, rng, keypoint)
+            return self._add_object(scene, factor, camera, rng, keypoint)
         if cat == "geometry":
-            mat = find_mat(img, camera)
+            mat = scene.mat()
             recolored, params = recolor_mat(img, mat, _color(p, "pale grey", where),
                                             rng.uniform(*self.mat_strength), rng)
             try:
@@ -116,7 +118,8 @@ class ProceduralEditor(Editor):
             return zoomed, {**params, **zparams}
         raise FactorError(f"factor {factor.name!r}: the procedural editor has no edit for category {cat!r}")
 
-    def _add_object(self, img, factor, camera, rng, keypoint):
+    def _add_object(self, scene, factor, camera, rng, keypoint):
+        img = scene.image
         p = factor.params
         sprite = sprite_for(p.get("target_object"), factor.category)
         entry = manifest()[sprite]
@@ -125,7 +128,7 @@ class ProceduralEditor(Editor):
             raise FactorError(f"factor {factor.name!r}: params.size must be 'large' or 'small', got {size!r}")
         color = _color(p, entry["default_color"], f"factor {factor.name!r}: params.target_color")
         try:
-            mat = find_mat(img, camera)
+            mat = scene.mat()
         except MatNotFoundError:
             mat = None  # e.g. a wrist view past the mat: place along the image's bottom edge
         h, w = img.shape[:2]
@@ -148,6 +151,24 @@ class ProceduralEditor(Editor):
                      "placement": placement}
 
 
+class _Scene:
+    """The input image and, computed on first use, its mat (or the MatNotFoundError to re-raise)."""
+
+    def __init__(self, image: np.ndarray, camera: str) -> None:
+        self.image, self.camera = image, camera
+        self._mat: Mat | MatNotFoundError | None = None
+
+    def mat(self) -> Mat:
+        if self._mat is None:
+            try:
+                self._mat = find_mat(self.image, self.camera)
+            except MatNotFoundError as exc:
+                self._mat = exc
+        if isinstance(self._mat, MatNotFoundError):
+            raise self._mat
+        return self._mat
+
+
 # -- the edits, as plain functions (the critic's tests and the benchmark call them too) ----------
 
 def lighting(img: np.ndarray, color: tuple[int, int, int], camera: str, strength: float,
@@ -158,8 +179,9 @@ def lighting(img: np.ndarray, color: tuple[int, int, int], camera: str, strength
     lum = luminance(f)[..., None] / 255.0  # (H, W, 1)
     c = np.asarray(color, dtype=np.float32)
     c = c / max(c.max(), 1.0)  # brightest channel -> 1: a light of that hue
-    gain = rng.uniform(1.1, 1.4)  # "extremely intense": brighter than the scene
-    lit = np.clip(255.0 * lum * c * gain + 40.0 * c * strength, 0, 255)  # (H, W, 3)
+    gain = rng.uniform(1.3, 2.0)  # "extremely intense": brighter than the scene
+    tone = lum * gain / (1.0 + (gain - 1.0) * lum)  # brightens, never clips: dark < light stays so
+    lit = 255.0 * c * (0.12 + 0.88 * tone)  # (H, W, 3) the scene's luminance in the light's colour
     if camera == "overhead":
         seam = rng.uniform(0.45, 0.55) * h
         feather = max(1.0, 0.06 * h)
@@ -210,6 +232,7 @@ def place(rgba: np.ndarray, shape: tuple[int, ...], mat: Mat | None, keypoint, c
     h, w = shape[:2]
     sh, sw = rgba.shape[:2]
     alpha = rgba[..., 3] > 0.3
+    visible = float(alpha.sum())
     if mat is not None and size == "small" and category != "person":
         anchors, where = np.argwhere(mat.surface), "on the mat"
     elif mat is not None:
@@ -231,16 +254,19 @@ def place(rgba: np.ndarray, shape: tuple[int, ...], mat: Mat | None, keypoint, c
             x0, y0 = int(ax - sw // 2), int(ay - sh // 2)
         x0 = int(np.clip(x0, -sw // 3, w - 2 * sw // 3))  # at most a third off the image
         y0 = int(np.clip(y0, -sh // 3, h - 2 * sh // 3))
-        cover = np.zeros((h, w), bool)
         ys0, xs0 = max(0, y0), max(0, x0)
         ys1, xs1 = min(h, y0 + sh), min(w, x0 + sw)
-        cover[ys0:ys1, xs0:xs1] = alpha[ys0 - y0: ys1 - y0, xs0 - x0: xs1 - x0]
-        if kbox is not None and cover[kbox[1]:kbox[3], kbox[0]:kbox[2]].any():
-            continue  # never hide what the policy must see
-        cost = float((cover & objects).sum()) + 0.02 * float(sw * sh - cover.sum())  # overlap, then off-image
+        win = alpha[ys0 - y0: ys1 - y0, xs0 - x0: xs1 - x0]  # the visible part of the sprite
+        if kbox is not None:
+            kx0, ky0 = max(kbox[0], xs0), max(kbox[1], ys0)
+            kx1, ky1 = min(kbox[2], xs1), min(kbox[3], ys1)
+            if kx1 > kx0 and ky1 > ky0 and win[ky0 - ys0: ky1 - ys0, kx0 - xs0: kx1 - xs0].any():
+                continue  # never hide what the policy must see
+        overlap = int((win & objects[ys0:ys1, xs0:xs1]).sum())
+        cost = overlap + 0.02 * float(visible - win.sum())  # overlap with objects, then off-image
         if cost < best_cost:
             best, best_cost = (x0, y0), cost
-            if (cover & objects).sum() == 0 and rng.random() < 0.5:
+            if overlap == 0 and rng.random() < 0.5:
                 break  # a free spot: take it (seeded) so that candidates spread out
     if best is None:
         raise EditError(f"no place for a {sw}x{sh} sprite at the {where} that leaves the target keypoint visible")

@@ -5,8 +5,8 @@
   Backends' ``config()`` names the environment variable, never the key.
 * :class:`RemoteClient` (httpx) retries 429, 5xx, timeouts and connection errors with exponential
   backoff (``backoff * 2**attempt`` seconds, or the server's ``Retry-After`` when it is smaller than
-  ``max_backoff``), up to ``max_retries`` retries; other 4xx raise at once (a wrong key or model is
-  the user's to fix). A ``BoundedSemaphore(max_concurrency)`` caps requests in flight per client.
+  ``max_backoff``), up to ``max_retries`` retries, then raise :class:`RemoteError`; other 4xx raise
+  :class:`RemoteRefused` (a ``BackendError``: a wrong key or model is the user's to fix) at once. A ``BoundedSemaphore(max_concurrency)`` caps requests in flight per client.
 """
 from __future__ import annotations
 
@@ -21,19 +21,31 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import RoboartError
 from ..registry import BackendError, require_package
 
 log = logging.getLogger("roboart.remote")
 RETRY_STATUS = {429, 500, 502, 503, 504}
 
 
-class RemoteError(BackendError):
-    """A remote call that failed after its retries, or that the server refused (the message is redacted)."""
+class RemoteError(RoboartError):
+    """A remote call that failed after its retries or whose reply is unreadable (message redacted).
 
-    def __init__(self, message: str, status: int | None = None, transient: bool = False) -> None:
+    Transient by nature (timeouts, 429/5xx that outlived the retries, malformed replies): a pipeline
+    counts it as one failed edit and retries next run; a critic records a critic failure.
+    """
+
+    transient = True
+
+    def __init__(self, message: str, status: int | None = None) -> None:
         super().__init__(message)
         self.status = status
-        self.transient = transient  # True: timeouts / 429 / 5xx that outlived the retries
+
+
+class RemoteRefused(RemoteError, BackendError):
+    """The server refused the request (bad key, unknown model, bad payload): the user's to fix."""
+
+    transient = False
 
 
 class ApiKey:
@@ -116,16 +128,17 @@ class RemoteClient:
                     attempt += 1
                     continue
                 raise RemoteError(self._clean(f"{self.backend}: POST {url} {kind} after {attempt + 1} attempts "
-                                              f"(timeout {self.timeout:g}s)"), transient=True) from None
+                                              f"(timeout {self.timeout:g}s)")) from None
             if resp.status_code in RETRY_STATUS and attempt < self.max_retries:
                 self._wait(attempt, resp.headers.get("retry-after"), f"HTTP {resp.status_code}")
                 attempt += 1
                 continue
             if resp.status_code >= 400:
                 snippet = " ".join(resp.text[:300].split())
-                raise RemoteError(self._clean(f"{self.backend}: POST {url} returned HTTP {resp.status_code}"
-                                              f"{' after ' + str(attempt + 1) + ' attempts' if attempt else ''}: {snippet}"),
-                                  status=resp.status_code, transient=resp.status_code in RETRY_STATUS)
+                cls = RemoteError if resp.status_code in RETRY_STATUS else RemoteRefused
+                raise cls(self._clean(f"{self.backend}: POST {url} returned HTTP {resp.status_code}"
+                                      f"{' after ' + str(attempt + 1) + ' attempts' if attempt else ''}: {snippet}"),
+                          status=resp.status_code)
             try:
                 return resp.json()
             except (json.JSONDecodeError, ValueError):
@@ -138,7 +151,7 @@ class RemoteClient:
             with self._slots:
                 resp = self._client.get(url)
         except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
-            raise RemoteError(self._clean(f"{self.backend}: GET {url} failed ({type(exc).__name__})"), transient=True) from None
+            raise RemoteError(self._clean(f"{self.backend}: GET {url} failed ({type(exc).__name__})")) from None
         if resp.status_code >= 400:
             raise RemoteError(self._clean(f"{self.backend}: GET {url} returned HTTP {resp.status_code}"), status=resp.status_code)
         return resp.content

@@ -49,3 +49,28 @@ def fit_image(img: np.ndarray, min_side: int = 96) -> np.ndarray:
     img = np.asarray(img)
     f = max(1, min_side // max(1, min(img.shape[:2])))
     return np.repeat(np.repeat(img, f, axis=0), f, axis=1) if f > 1 else img
+
+
+def montage(images: list[np.ndarray], labels: list[str], highlight: int | None = None,
+            color: tuple[int, int, int] = (40, 170, 60), tile: int = 128) -> np.ndarray:
+    """Images side by side with a caption under each; ``highlight`` gets a coloured frame."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    try:
+        font = ImageFont.load_default(size=14)
+    except TypeError:  # Pillow < 10.1
+        font = ImageFont.load_default()
+    pad, cap = 4, 18
+    W = len(images) * (tile + pad) + pad
+    canvas = Image.new("RGB", (max(W, 1), tile + cap + 2 * pad), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    for i, (img, label) in enumerate(zip(images, labels)):
+        im = Image.fromarray(np.asarray(img, np.uint8))
+        scale = tile / max(im.size)
+        im = im.resize((max(1, round(im.size[0] * scale)), max(1, round(im.size[1] * scale))), Image.NEAREST)
+        x = pad + i * (tile + pad)
+        canvas.paste(im, (x, pad))
+        if i == highlight:
+            draw.rectangle([x - 2, pad - 2, x + im.size[0] + 1, pad + im.size[1] + 1], outline=color, width=4)
+        draw.text((x, pad + tile + 1), label, fill=(0, 0, 0) if i != highlight else color, font=font)
+    return np.asarray(canvas)

@@ -62,7 +62,7 @@ class FactorsPanel(Panel):
         except Exception as exc:  # RoboartError: the message says what was not understood
             self._pending = None
             self.gui_new_run.disabled = True
-            self.gui_new_info.content = f"⚠ {exc}"
+            self.gui_new_info.content = f"**Not understood:** {exc}"
             return
         self._pending = factor
         self.gui_new_run.disabled = False
@@ -94,14 +94,14 @@ class FactorsPanel(Panel):
             j = running[0]
             self.gui_progress.value = 100.0 * j.progress
             self.gui_progress.animated = True
-            self.gui_job.content = f"⏳ **{j.name}**: {j.state} {j.message}" + (
+            self.gui_job.content = f"**{j.name}**: {j.state} {j.message}" + (
                 f" (+{len(running) - 1} queued)" if len(running) > 1 else "")
         else:
             self.gui_progress.animated = False
             self.gui_progress.value = 100.0 if jobs else 0.0
             last = max(jobs, key=lambda j: j.finished or 0) if jobs else None
             self.gui_job.content = "" if last is None else (
-                f"✔ **{last.name}** done" if last.state == "done" else f"✖ **{last.name}** failed: {last.message}")
+                f"**{last.name}** done" if last.state == "done" else f"**{last.name}** FAILED: {last.message}")
         done = set(th.data.factors) if th is not None else set()
         self.gui_list.content = "Factors: " + ", ".join(
             f"**{n}**" if n in done else n for n in names) + "  \n_(bold = scored for the current policy)_"

@@ -3,7 +3,7 @@ and reasoning; accept / reject / choose another (a human override, persisted and
 human); previous / next; filters (rejected only, overridden only, flagged only)."""
 from __future__ import annotations
 
-from .base import Panel, blank, fit_image, fmt
+from .base import Panel, blank, fmt, montage
 
 MAX_CANDIDATES = 8
 
@@ -23,9 +23,8 @@ class ReviewPanel(Panel):
         self.gui_decision = g.add_markdown("")
         self.gui_actions = g.add_button_group("Decision", ("Accept", "Reject"))
         self.gui_choose = g.add_button_group("Choose candidate", tuple(str(i) for i in range(4)))
-        self.gui_original = g.add_image(blank(), label="original", format="png")
-        self.gui_candidates = [g.add_image(blank(), label=f"candidate {i}", format="png", visible=False)
-                               for i in range(MAX_CANDIDATES)]
+        self.gui_images = g.add_image(blank(), label="original and candidates (framed: the kept one)",
+                                      format="png")
 
         def filt(event) -> None:
             if event.client is None:
@@ -80,9 +79,7 @@ class ReviewPanel(Panel):
             self.gui_where.content = ("_Nothing to review_" + (" with these filters." if rv.all_items else
                                                               ": no edited observations in this run yet."))
             self.gui_decision.content = ""
-            for h in self.gui_candidates:
-                h.visible = False
-            self.gui_original.visible = False
+            self.gui_images.visible = False
             return
         self.gui_where.content = (f"**{rv.position + 1} / {len(rv.visible)}** · observation **{it.obs_id}** · "
                                   f"factor **{it.factor}** · camera **{it.camera}**")
@@ -97,22 +94,19 @@ class ReviewPanel(Panel):
             verdict = "_no decision yet_"
         else:
             what = f"accepted candidate {dec.best}" if dec.accepted else "rejected all candidates"
-            who = "👤 **HUMAN override**" if dec.source == "human" else f"🤖 {dec.source}"
+            who = "**HUMAN override**" if dec.source == "human" else f"**{dec.source}**"
             verdict = f"{who}: **{what}**  \n{dec.reasoning}"
         if dec is not None and dec.source == "human" and crit is not None:
             verdict += (f"  \n_critic said: {'accept ' + str(crit.best) if crit.accepted else 'reject'} — "
                         f"{crit.reasoning}_")
         self.gui_decision.content = f"{verdict}  \n{score_txt}"
         orig = m.original(it.obs_id, it.camera)
-        self.gui_original.visible = True
-        self.gui_original.image = fit_image(orig) if orig is not None else blank()
-        cands = m.candidate_images(it)
+        cands = m.candidate_images(it)[:MAX_CANDIDATES]
         best = dec.best if dec is not None and dec.accepted else None
-        for i, h in enumerate(self.gui_candidates):
-            if i < len(cands):
-                h.visible = True
-                h.image = fit_image(cands[i])
-                h.label = f"candidate {i}" + (" ✔ chosen" + (" (human)" if dec.source == "human" else " (critic)")
-                                               if best == i else "")
-            else:
-                h.visible = False
+        human = dec is not None and dec.source == "human"
+        imgs = [orig if orig is not None else blank()] + cands
+        labels = ["original"] + [f"{i}" + (" kept (human)" if human and best == i else " kept" if best == i else "")
+                                 for i in range(len(cands))]
+        self.gui_images.visible = True
+        self.gui_images.image = montage(imgs, labels, None if best is None else best + 1,
+                                        color=(230, 120, 0) if human else (40, 170, 60))

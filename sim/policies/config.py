@@ -28,12 +28,12 @@ class PolicyConfig:
     image_size: int = 96  # the sim cell's default camera resolution (H = W)
     cameras: tuple[str, ...] = ("overhead", "wrist")  # one encoder per camera (appendix C)
     instruction_camera: str = "overhead"  # the keypoint lives in the overhead image
-    d_model: int = 128  # paper uses ViT widths; 128 keeps CPU training to minutes
+    d_model: int = 64  # paper uses ViT widths; 64 keeps CPU training on 2 shared cores to minutes
     tokens_per_camera: int = 8  # TokenLearner output; paper 128 per image at ViT resolution
     patch_size: int = 32  # keypoint patch; paper 64x64 at a larger resolution, scaled to 96x96
     proprio_dim: int = 5  # [x, y, z, yaw, gripper]
     action_dim: int = 5  # [dx, dy, dz, dyaw, grip]
-    waypoint_dim: int = 4  # [x, y, z, yaw] end-effector target pose
+    waypoint_dim: int = 4  # [x, y, z, yaw] end-effector target pose (+ 1 gripper command, predicted with it)
     horizon: int = 10  # action horizon, paper table 3 (1 s at 10 Hz, executed open loop)
     fuser_layers: int = 2  # context fuser depth (self-attention)
     denoiser_layers: int = 2  # diffusion transformer decoder depth (self + cross attention)
@@ -72,9 +72,10 @@ class PolicyConfig:
 
     @property
     def embedding_dim(self) -> int:
-        """Red-teaming embedding size: hybrid = mean-pooled fused tokens (d_model);
-        diffusion = all context tokens flattened (n_context_tokens * d_model)."""
-        return self.d_model if self.hybrid else self.n_context_tokens * self.d_model
+        """Red-teaming embedding size: hybrid = mean and max over the fused observation-instruction
+        tokens, concatenated (2 * d_model = 128); diffusion = all context tokens flattened
+        (n_context_tokens * d_model = 18 * 64 = 1152)."""
+        return 2 * self.d_model if self.hybrid else self.n_context_tokens * self.d_model
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -98,8 +99,8 @@ class Normalization:
     action_std: list[float] = field(default_factory=lambda: [1.0] * 5)
     proprio_mean: list[float] = field(default_factory=lambda: [0.0] * 5)
     proprio_std: list[float] = field(default_factory=lambda: [1.0] * 5)
-    waypoint_mean: list[float] = field(default_factory=lambda: [0.0] * 4)
-    waypoint_std: list[float] = field(default_factory=lambda: [1.0] * 4)
+    waypoint_mean: list[float] = field(default_factory=lambda: [0.0] * 5)  # pose (4) + gripper command
+    waypoint_std: list[float] = field(default_factory=lambda: [1.0] * 5)
 
     def to_json(self) -> dict[str, list[float]]:
         return {k: [float(x) for x in v] for k, v in asdict(self).items()}

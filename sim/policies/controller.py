@@ -3,7 +3,11 @@
 - ``{"type": "chunk", "actions": (horizon, 5) float32}``: executed open loop at 10 Hz before the
   cell queries again (appendix C: the whole 10-step chunk, then re-query).
 - ``{"type": "waypoint", "pose": (4,) [x, y, z, yaw], "gripper": g}`` (hybrid only, when the mode
-  head says "waypoint phase", p_dense < 0.5): executed by the cell's IK planner.
+  head says "waypoint phase", p_dense < 0.5): executed by the cell's IK planner; g (1 open, 0 closed)
+  is the waypoint head's fifth output, thresholded at 0.5.
+
+Hybrid dicts carry ``"mode"`` (0 waypoint / 1 dense), which the cell records. Only the head in use
+is sampled (10 Heun steps = 19 denoiser calls per query).
 
 Sampling is deterministic for a given ``reset(seed)``: the initial diffusion noise comes from a
 generator seeded there.
@@ -38,12 +42,17 @@ class PolicyController:
 
     def act(self, obs) -> dict[str, Any]:
         batch = batch_from_observations([obs], self.cfg, self.device)
-        out = self.model.act(batch, generator=self.generator, steps=self.ode_steps)
-        chunk = out["chunk"][0].cpu().numpy().astype(np.float32)  # (horizon, 5)
-        if self.cfg.hybrid and float(out["p_dense"][0]) < 0.5:
-            return {"type": "waypoint", "pose": out["waypoint"][0].cpu().numpy().astype(np.float32),
-                    "gripper": float(chunk[0, 4])}
-        return {"type": "chunk", "actions": chunk}
+        with torch.no_grad():
+            ctx, readout = self.model.fuse(batch)
+            if self.cfg.hybrid and float(self.model.p_dense(readout)[0]) < 0.5:  # only the head in use is sampled
+                wp = self.model.sample_waypoint(readout, self.generator, self.ode_steps)[0].cpu().numpy()
+                return {"type": "waypoint", "pose": wp[:4].astype(np.float32),
+                        "gripper": float(wp[4] >= 0.5), "mode": 0}
+            chunk = self.model.sample_chunk(ctx, self.generator, self.ode_steps)[0].cpu().numpy()
+        out = {"type": "chunk", "actions": chunk.astype(np.float32)}
+        if self.cfg.hybrid:
+            out["mode"] = 1
+        return out
 
 
 def load_policy(path: str | os.PathLike, device: str = "cpu", ode_steps: int | None = None) -> PolicyController:

@@ -63,7 +63,8 @@ class DemoData:
             for c in self.cameras:
                 imgs[c].append(ep[c])
             cols["proprio"].append(ep["proprio"].astype(np.float32))
-            cols["waypoint"].append(ep["waypoint"].astype(np.float32))
+            # waypoint label: target pose (4) + the gripper command of that step (applied on arrival)
+            cols["waypoint"].append(np.concatenate([ep["waypoint"], ep["action"][:, 4:5]], axis=1).astype(np.float32))
             cols["mode"].append(ep["mode"].astype(np.float32))
             cols["keypoint"].append(np.repeat(ep["keypoint"].astype(np.float32)[None], t, axis=0))
             cols["chunk"].append(action_chunks(ep["action"].astype(np.float32), self.horizon))
@@ -72,7 +73,7 @@ class DemoData:
             raise PolicyError(f"{self.root}: no successful demonstrations among {len(files)} episodes")
         self.images = {c: np.concatenate(v) for c, v in imgs.items()}  # (N, H, W, 3) uint8
         self.proprio = np.concatenate(cols["proprio"])  # (N, 5)
-        wp = np.concatenate(cols["waypoint"])  # (N, 4); NaN where a step had no waypoint (chunk actions)
+        wp = np.concatenate(cols["waypoint"])  # (N, 5); NaN where a step had no waypoint (chunk actions)
         self.waypoint_valid = np.isfinite(wp).all(axis=1).astype(np.float32)  # (N,)
         self.waypoint = np.where(np.isfinite(wp), wp, 0.0).astype(np.float32)
         self.mode = np.concatenate(cols["mode"])  # (N,)
@@ -94,7 +95,7 @@ class DemoData:
         am, asd = ms(self.chunk)
         pm, psd = ms(self.proprio)
         valid = self.waypoint_valid > 0
-        wm, wsd = ms(self.waypoint[valid]) if valid.any() else ([0.0] * 4, [1.0] * 4)
+        wm, wsd = ms(self.waypoint[valid]) if valid.any() else ([0.0] * 5, [1.0] * 5)
         return Normalization(am, asd, pm, psd, wm, wsd)
 
     def batch(self, idx: np.ndarray) -> dict[str, torch.Tensor]:

@@ -3,9 +3,9 @@
 It is the representation the policy's diffusion head is conditioned on, computed by the model's
 own forward path (``PolicyNet.embedding``):
 
-- hybrid: mean of the fused observation-instruction tokens -> D = d_model (128 by default;
-  the paper's pi_hyb embedding is in R^512);
-- diffusion: all fused context tokens flattened -> D = n_tokens * d_model (18 * 128 = 2304 by
+- hybrid: mean and max over the fused observation-instruction tokens, concatenated ->
+  D = 2 * d_model (128 by default; the paper's pi_hyb embedding is in R^512);
+- diffusion: all fused context tokens flattened -> D = n_tokens * d_model (18 * 64 = 1152 by
   default; the paper's pi_dfn embedding is 515 x 513).
 """
 from __future__ import annotations

@@ -29,7 +29,7 @@ class TokenLearner(nn.Module):
 
     def __init__(self, channels: int, n_tokens: int) -> None:
         super().__init__()
-        self.attn = nn.Sequential(nn.Conv2d(channels, channels, 1), nn.GELU(), nn.Conv2d(channels, n_tokens, 1))
+        self.attn = nn.Conv2d(channels, n_tokens, 1)
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
         # feats (B, C, h, w) -> tokens (B, S, C)
@@ -38,15 +38,15 @@ class TokenLearner(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """CoordConv net: (B, 3, 96, 96) -> 12x12 feature map -> TokenLearner -> (B, S, d)."""
+    """CoordConv net: (B, 3, 96, 96) -> 8x8 patch embedding (as a ViT's stem) -> a 3x3 conv ->
+    12x12 feature map -> TokenLearner -> (B, S, d)."""
 
     def __init__(self, d_model: int, n_tokens: int) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(5, 32, 4, stride=4), nn.GroupNorm(8, 32), nn.GELU(),        # 96 -> 24
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GroupNorm(8, 64), nn.GELU(),  # 24 -> 12
-            nn.Conv2d(64, 64, 3, padding=1), nn.GroupNorm(8, 64), nn.GELU(),
-            nn.Conv2d(64, d_model, 1),
+            nn.Conv2d(5, 48, 8, stride=8), nn.GroupNorm(8, 48), nn.GELU(),           # 96 -> 12
+            nn.Conv2d(48, 48, 3, padding=1), nn.GroupNorm(8, 48), nn.GELU(),          # 12 -> 12
+            nn.Conv2d(48, d_model, 1),
         )
         self.tokens = TokenLearner(d_model, n_tokens)
 

@@ -6,13 +6,14 @@ Token layout in the context fuser (N = n_cameras * S + 2, plus the readout token
 
 - ``hybrid`` (pi_hyb): the fused observation-instruction tokens (all but the readout) condition
   the trajectory diffusion head; the readout (waypoint-mode) token conditions the waypoint
-  diffusion head and the mode classifier. Embedding: mean over the fused observation-instruction
-  tokens, (B, d_model).
+  diffusion head and the mode classifier. Embedding: mean and max over the fused
+  observation-instruction tokens, concatenated, (B, 2 * d_model).
 - ``diffusion`` (pi_dfn): no readout token; only the trajectory head. Embedding: all fused
   context tokens flattened, (B, N * d_model).
 
 Inputs (a "batch" dict): overhead/wrist (B, 3, H, W) float in [0, 1], proprio (B, 5) raw,
-keypoint (B, 2) overhead pixels. Training targets: action (B, horizon, 5) raw, waypoint (B, 4) raw,
+keypoint (B, 2) overhead pixels. Training targets: action (B, horizon, 5) raw, waypoint (B, 5) raw
+([x, y, z, yaw] target pose + the gripper command at that step),
 mode (B,) 1 = dense (near-object) phase, 0 = waypoint phase.
 """
 from __future__ import annotations
@@ -46,7 +47,8 @@ class PolicyNet(nn.Module):
                       rho=cfg.rho, p_mean=cfg.p_mean, p_std=cfg.p_std)
         self.trajectory = EDM(Denoiser(cfg.action_dim, cfg.horizon, d, cfg.denoiser_layers, cfg.heads), **edm_kw)
         if cfg.hybrid:
-            self.waypoint = EDM(Denoiser(cfg.waypoint_dim, 1, d, cfg.denoiser_layers, cfg.heads), **edm_kw)
+            # the waypoint target is the pose plus the gripper command to apply on arrival
+            self.waypoint = EDM(Denoiser(cfg.waypoint_dim + 1, 1, d, cfg.denoiser_layers, cfg.heads), **edm_kw)
             self.mode_head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 1))
         self.set_normalization(norm or Normalization())
 
@@ -72,9 +74,12 @@ class PolicyNet(nn.Module):
         return h[:, :n], (h[:, n:] if self.cfg.hybrid else None)
 
     def embedding(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The red-teaming embedding: hybrid (B, d) mean of fused tokens; diffusion (B, N*d)."""
+        """The red-teaming embedding: hybrid (B, 2d) mean || max over the fused observation-instruction
+        tokens; diffusion (B, N*d) all of them flattened."""
         ctx, _ = self.fuse(batch)
-        return ctx.mean(dim=1) if self.cfg.hybrid else ctx.flatten(1)
+        if self.cfg.hybrid:
+            return torch.cat([ctx.mean(dim=1), ctx.amax(dim=1)], dim=-1)
+        return ctx.flatten(1)
 
     # --- training --------------------------------------------------------------------------
     def loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -82,7 +87,7 @@ class PolicyNet(nn.Module):
         act = (batch["action"] - self.action_mean) / self.action_std  # (B, H, 5)
         out = {"trajectory": self.trajectory.loss(act, ctx)}
         if self.cfg.hybrid:
-            wp = ((batch["waypoint"] - self.waypoint_mean) / self.waypoint_std)[:, None, :]  # (B, 1, 4)
+            wp = ((batch["waypoint"] - self.waypoint_mean) / self.waypoint_std)[:, None, :]  # (B, 1, 5)
             out["waypoint"] = self.waypoint.loss(wp, readout, batch.get("waypoint_valid"))
             logit = self.mode_head(readout[:, 0]).squeeze(-1)  # (B,)
             out["mode"] = F.binary_cross_entropy_with_logits(logit, batch["mode"].float())
@@ -90,16 +95,27 @@ class PolicyNet(nn.Module):
         return out
 
     # --- inference -------------------------------------------------------------------------
+    def sample_chunk(self, ctx: torch.Tensor, generator=None, steps: int | None = None) -> torch.Tensor:
+        """Context tokens (B, N, d) -> raw action chunk (B, horizon, 5)."""
+        x = self.trajectory.sample(ctx, (self.cfg.horizon, self.cfg.action_dim), steps or self.cfg.ode_steps, generator)
+        return x * self.action_std + self.action_mean
+
+    def sample_waypoint(self, readout: torch.Tensor, generator=None, steps: int | None = None) -> torch.Tensor:
+        """Readout token (B, 1, d) -> raw [x, y, z, yaw, gripper] (B, 5)."""
+        x = self.waypoint.sample(readout, (1, self.cfg.waypoint_dim + 1), steps or self.cfg.ode_steps, generator)[:, 0]
+        return x * self.waypoint_std + self.waypoint_mean
+
+    def p_dense(self, readout: torch.Tensor) -> torch.Tensor:
+        """Readout token (B, 1, d) -> probability of the dense (near-object) mode (B,)."""
+        return torch.sigmoid(self.mode_head(readout[:, 0]).squeeze(-1))
+
     @torch.no_grad()
     def act(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None,
             steps: int | None = None) -> dict[str, torch.Tensor]:
-        """-> chunk (B, horizon, 5) raw actions; hybrid adds waypoint (B, 4) and p_dense (B,)."""
-        steps = steps or self.cfg.ode_steps
+        """-> chunk (B, horizon, 5) raw actions; hybrid adds waypoint (B, 5) and p_dense (B,)."""
         ctx, readout = self.fuse(batch)
-        chunk = self.trajectory.sample(ctx, (self.cfg.horizon, self.cfg.action_dim), steps, generator)
-        out = {"chunk": chunk * self.action_std + self.action_mean}
+        out = {"chunk": self.sample_chunk(ctx, generator, steps)}
         if self.cfg.hybrid:
-            wp = self.waypoint.sample(readout, (1, self.cfg.waypoint_dim), steps, generator)[:, 0]
-            out["waypoint"] = wp * self.waypoint_std + self.waypoint_mean
-            out["p_dense"] = torch.sigmoid(self.mode_head(readout[:, 0]).squeeze(-1))
+            out["waypoint"] = self.sample_waypoint(readout, generator, steps)
+            out["p_dense"] = self.p_dense(readout)
         return out

@@ -28,15 +28,16 @@ def sets(tmp_path_factory):
             "marked": make_sets(root / "marked", markers={1: REJECT, 2: RAISE, 3: MALFORMED})}
 
 
-def _pipe(tmp_path, sets, kind="clean", run="run", config=None, **cfg):
+def _pipe(tmp_path, sets, kind="clean", run="run", config=None, audit=False, **cfg):
     config = config or RunConfig.load(write_config(tmp_path, sets[kind], **cfg))
     editor, critic, emb = FakeEditor(), FakeCritic(), FakeEmbedder(batch_size=5)
     store = RunStore.open(tmp_path / run)
-    return Pipeline(config, store, quiet=True, editor=editor, critic=critic, embedders={"toy": emb}), editor, critic, emb
+    pipe = Pipeline(config, store, quiet=True, editor=editor, critic=critic, embedders={"toy": emb}, audit=audit)
+    return pipe, editor, critic, emb
 
 
 def test_run_end_to_end(tmp_path, sets):
-    pipe, editor, critic, emb = _pipe(tmp_path, sets, kind="marked")
+    pipe, editor, critic, emb = _pipe(tmp_path, sets, kind="marked", audit=True)
     events = []
     res = pipe.run(on_progress=lambda stage, done, total: events.append((stage, done, total)))
     pred = res["toy"]
@@ -100,7 +101,8 @@ def test_critic_failures_are_retried_next_run(tmp_path, sets):
 
 def test_override_wins_over_the_critic_in_predictions(tmp_path, sets):
     pipe, *_ = _pipe(tmp_path, sets, kind="marked")
-    before = pipe.run()["toy"]["factors"]["light_red"]
+    first = pipe.run()["toy"]["factors"]
+    before = first["light_red"]
     store = pipe.store
     ids = store.observation_ids("edit")
     rejected, kept = ids[1], ids[0]
@@ -119,13 +121,10 @@ def test_override_wins_over_the_critic_in_predictions(tmp_path, sets):
     assert rejected in kept_idx and kept not in kept_idx and ids[4] in kept_idx
     chosen = dict(asm.kept)[1]["overhead"]
     assert chosen == store.candidates(rejected, "light_red", "overhead")[2][1]  # the human's choice
-    assert after["mat_blue"] == before_other(tmp_path, sets)
-    # only the changed observation is embedded anew; the others reuse stored rows
-    assert emb.rows == 1
-
-
-def before_other(tmp_path, sets):
-    return RunStore.open(tmp_path / "run").latest_predictions("toy")["factors"]["mat_blue"]
+    assert after["mat_blue"] == first["mat_blue"]  # overrides are per factor
+    # only the changed observations (the accepted one, and ids[4]'s other wrist candidate) are
+    # embedded anew; the others reuse stored rows
+    assert emb.rows == 2
 
 
 def test_seeds_are_deterministic_and_runs_reproducible(tmp_path, sets):
@@ -173,8 +172,10 @@ class _BadEditor(FakeEditor):
 def test_malformed_editor_output_is_a_clear_error(tmp_path, sets):
     pipe, *_ = _pipe(tmp_path, sets)
     pipe._editor = _BadEditor()
-    with pytest.raises(PipelineError, match=r"editor 'fake-editor' on .*light_red/overhead: candidate 0"):
+    with pytest.raises(PipelineError, match=r"5 edits failed and none succeeded; last: editor 'fake-editor' on "
+                                            r".*light_red/\w+: candidate 0 must be a \(16, 16, 3\) uint8 image"):
         pipe.run()
+    assert pipe.stats["editor_calls"] == 5 and pipe.store.counts()["edits"] == 0
 
 
 def test_factor_without_a_prompt_for_a_camera(tmp_path, sets):
@@ -286,3 +287,15 @@ def test_resume_after_sigkill_mid_editing(tmp_path, sets):
     assert len(editor.calls) == 48 - len(finished)
     assert res["toy"]["factors"]["light_red"]["n_kept"] == 12
     assert store.check_integrity() == []
+
+
+def test_observation_sets_with_different_cameras(tmp_path, sets):
+    from roboart.core.observations import Observation, ObservationSet
+
+    one_cam = tmp_path / "one_cam"
+    ObservationSet.write(one_cam, [Observation("e", i, {"overhead": np.zeros((16, 16, 3), np.uint8)})
+                                   for i in range(3)])
+    pipe, editor, *_ = _pipe(tmp_path, {"x": {"nominal": one_cam, "val": sets["clean"]["val"]}}, kind="x")
+    with pytest.raises(PipelineError, match=r"different cameras: nominal .*\['overhead'\]; val"):
+        pipe.run()
+    assert editor.calls == []

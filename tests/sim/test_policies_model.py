@@ -23,7 +23,7 @@ def small(arch: str) -> PolicyConfig:
                         ode_steps=4)
 
 
-@pytest.mark.parametrize("arch,dim", [("hybrid", 32), ("diffusion", (2 * 4 + 2) * 32)])
+@pytest.mark.parametrize("arch,dim", [("hybrid", 64), ("diffusion", (2 * 4 + 2) * 32)])
 def test_embedding_shapes_and_determinism(arch, dim):
     torch.manual_seed(0)
     model = PolicyNet(small(arch)).eval()
@@ -40,7 +40,7 @@ def test_embedding_shapes_and_determinism(arch, dim):
 
 def test_default_dimensions_documented():
     assert PolicyConfig(arch="hybrid").embedding_dim == 128
-    assert PolicyConfig(arch="diffusion").embedding_dim == 18 * 128 == 2304
+    assert PolicyConfig(arch="diffusion").embedding_dim == 18 * 64 == 1152
 
 
 def test_keypoint_patch_is_centred_and_carries_coordinates():

@@ -1,0 +1,188 @@
+"""Dashboard latency: R_nom slider -> recomputed predictions, and first paint of the sample.
+
+1. Slider: ``DashboardModel.set_r_nom`` (tau from eq. 4, flags, predictions with Wilson
+   intervals, ranking, Spearman rho and mean abs error against a truth file) for 12 factors x
+   100 edited observations, n_val = 200, |S_nom| = 3000, D = 512. Target < 50 ms. Named peer:
+   recomputing the kNN scores of every edited and validation observation (what a dashboard that
+   did not keep scores would do per move), with the project's own KNNScorer.
+2. First paint: ``roboart dashboard`` in a subprocess on the bundled sample (a fresh run
+   directory = cold, then the same one again = warm), Debian's Chromium headless via Playwright;
+   time from process start until the Threshold panel's text is on the page. Target < 5 s.
+   Without sample_data/ it measures the same on a synthetic 12-factor run and says so.
+
+    python benchmarks/bench_dashboard.py [--repeats 50] [--skip-paint]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "dashboard"))
+
+
+def build_store(root: Path, n_factors=12, n_obs=100, n_val=200, n_nom=3000, d=512, seed=0):
+    """A run store with the pipeline's records for 2 policies (written through the RunStore API)."""
+    import json
+
+    from dash_synthetic import CAMERAS, add_factor_edits
+    from roboart.core.factors import PAPER_FACTORS
+    from roboart.core.runstore import RunStore, cache_key
+    from roboart.core.scoring import KNNScorer
+
+    rng = np.random.default_rng(seed)
+    store = RunStore.open(root)
+    names = list(PAPER_FACTORS[:n_factors])
+    truth = {"nominal": {"success_rate": 0.65, "trials": 100},
+             "factors": {n: {"success_rate": float(rng.uniform(0.1, 0.7)), "trials": 50} for n in names}}
+    (root / "truth.json").write_text(json.dumps(truth))
+    store.save_config({"policies": [{"name": "hybrid", "embedder": "x", "params": {}, "r_nom": None}],
+                       "scoring": {"score": "knn-cosine", "k": 5, "n_nom": None, "r_nom": 0.65,
+                                   "threshold": "conformal", "seed": 0}, "truth": {"hybrid": "truth.json"}})
+    img = {c: store.put_image(rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)) for c in CAMERAS}
+    for set_name, n in (("nominal", n_nom), ("val", n_val), ("edit", n_obs)):
+        store.record_observations(set_name, root, [(f"{set_name}_{i:04d}", i, img, f"{set_name}{i}") for i in range(n)])
+    center = rng.normal(size=d)
+    nominal = (center + rng.normal(size=(n_nom, d))).astype(np.float32)
+    ids = store.observation_ids("nominal")
+    store.save_embeddings("nom", "hybrid", {}, "nominal", ids, ids, [nominal])
+    scorer = KNNScorer(k=5).fit(nominal)
+    val = (center + rng.normal(size=(n_val, d))).astype(np.float32)
+    vids = store.observation_ids("val")
+    store.save_embeddings("val", "hybrid", {}, "val", vids, vids, [val])
+    store.save_scores("sval", "hybrid", "val", "val", "nom", "knn-cosine", 5, None, 0, vids, scorer.score(val))
+    edit_ids = store.observation_ids("edit")
+    queries = [val]
+    for j, name in enumerate(names):
+        _f, kept = add_factor_edits(store, rng, name, "lighting", edit_ids, rejected_every=10**9)
+        emb = (center + (1 + 0.1 * j) * rng.normal(size=(len(kept), d))).astype(np.float32)
+        store.save_embeddings(f"e{j}", "hybrid", {}, name, kept, kept, [emb])
+        store.save_scores(f"s{j}", "hybrid", name, f"e{j}", "nom", "knn-cosine", 5, None, 0, kept, scorer.score(emb))
+        queries.append(emb)
+    store.add_threshold("hybrid", 0.65, 5, None, "knn-cosine", 0.0, n_val=n_val)
+    return store, nominal, np.concatenate(queries)
+
+
+def bench_slider(repeats: int) -> dict:
+    from roboart.core.scoring import KNNScorer
+    from roboart.dashboard.model import DashboardModel
+
+    tmp = Path(tempfile.mkdtemp(prefix="roboart-bench-"))
+    try:
+        store, nominal, queries = build_store(tmp / "run")
+        model = DashboardModel(store, audit=False)
+        th = model.threshold
+        assert len(th.data.factors) == 12 and all(len(f.scores) == 100 for f in th.data.factors.values())
+        values = np.round(np.linspace(0.30, 0.95, repeats), 4)
+        times = []
+        for v in values:
+            t = time.perf_counter()
+            model.set_r_nom(float(v))
+            times.append(time.perf_counter() - t)
+        assert th.metrics is not None  # truth was evaluated on every move
+        model.dirty.take()
+        t = time.perf_counter()
+        KNNScorer(k=5).fit(nominal).score(queries)
+        peer = time.perf_counter() - t
+        store.close()
+        return {"median_ms": 1e3 * float(np.median(times)), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+                "max_ms": 1e3 * float(np.max(times)), "peer_ms": 1e3 * peer, "n": len(times)}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60.0) -> dict:
+    """Seconds from `roboart dashboard` start until the Threshold panel's text shows in Chromium."""
+    from playwright.sync_api import sync_playwright
+
+    port = _free_port()
+    cmd = [sys.executable, "-m", "roboart.core.cli", "dashboard", "--port", str(port)]
+    if run_dir is not None:
+        cmd.insert(4, str(run_dir))
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium",
+                                    args=["--headless", "--no-sandbox", "--disable-gpu",
+                                          "--disable-background-networking"])
+        page = browser.new_page()
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            url = f"http://127.0.0.1:{port}"
+            while time.perf_counter() - t0 < timeout:
+                try:
+                    page.goto(url, timeout=2000)
+                    break
+                except Exception:
+                    time.sleep(0.05)
+            served = time.perf_counter() - t0
+            page.get_by_text("roboart").first.wait_for(timeout=timeout * 1000)
+            page.locator("text=/quantile level|No scored policy/").first.wait_for(timeout=timeout * 1000)
+            painted = time.perf_counter() - t0
+            numbers = page.get_by_text("quantile level").count() > 0
+        finally:
+            proc.terminate()
+            proc.wait(10)
+            browser.close()
+    return {"label": label, "served_s": served, "paint_s": painted, "with_numbers": numbers}
+
+
+def bench_paint() -> list[dict]:
+    from roboart.core.commands.dashboard import sample_data_dir
+
+    results = []
+    tmp = Path(tempfile.mkdtemp(prefix="roboart-bench-paint-"))
+    try:
+        env = dict(os.environ, ROBOART_SAMPLE_RUN=str(tmp / "sample-run"))
+        if (sample_data_dir() / "observations" / "nominal").is_dir():
+            results.append(first_paint(None, env, "sample, cold run directory"))
+            time.sleep(1)
+            results.append(first_paint(None, env, "sample, warm run directory"))
+        else:
+            store, _n, _q = build_store(tmp / "synthetic")
+            store.close()
+            results.append(first_paint(tmp / "synthetic", env, "synthetic 12x100 run (no sample_data/)"))
+        return results
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--skip-paint", action="store_true")
+    args = ap.parse_args()
+    r = bench_slider(args.repeats)
+    print("slider -> predictions (12 factors x 100 obs, n_val 200, |S_nom| 3000, D 512, with truth metrics)")
+    print(f"  DashboardModel.set_r_nom: median {r['median_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms, "
+          f"max {r['max_ms']:.2f} ms over {r['n']} moves")
+    print(f"  target 50 ms: median is {50 / r['median_ms']:.0f}x under it")
+    print(f"  peer, re-scoring all 1400 embeddings with KNNScorer: {r['peer_ms']:.1f} ms "
+          f"-> keeping scores is {r['peer_ms'] / r['median_ms']:.0f}x faster")
+    if args.skip_paint:
+        return
+    if not Path("/usr/bin/chromium").exists():
+        print("first paint: skipped (needs /usr/bin/chromium)")
+        return
+    for p in bench_paint():
+        print(f"first paint, {p['label']}: page served {p['served_s']:.2f} s, Threshold panel painted "
+              f"{p['paint_s']:.2f} s ({'with predictions' if p['with_numbers'] else 'run still filling in'}); "
+              f"target 5 s: {5 / p['paint_s']:.1f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,179 @@
+"""``roboart dashboard [RUN_DIR]`` and ``roboart audit RUN [--web]``.
+
+``roboart dashboard`` with no RUN_DIR opens the bundled sample: the run directory is
+``~/.cache/roboart/sample-run`` (override with ``ROBOART_SAMPLE_RUN``), configured by
+``core/data/example_run.toml`` over ``sample_data/``. The page is served at once and the factors
+fill in as a background pipeline run finishes them (cached: a second start recomputes nothing).
+Without ``sample_data/`` the dashboard still opens, with a message saying what is missing.
+
+Both commands bind 127.0.0.1 unless ``--host`` says otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from ..errors import RoboartError
+from . import COMMON
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dashboard", parents=[COMMON], help="interactive red-teaming dashboard (viser)",
+                       description="Serve the dashboard for a run directory (default: the bundled sample).")
+    p.add_argument("run_dir", nargs="?", default=None, metavar="RUN_DIR",
+                   help="a run directory made by `roboart run` (default: the bundled sample run)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1; 0.0.0.0 exposes this machine to the network)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.set_defaults(func=run_dashboard)
+
+    a = sub.add_parser("audit", parents=[COMMON], help="open a run's audit recording in the Rerun viewer",
+                       description="Open RUN/audit.rrd (written if missing) in the Rerun viewer with the default layout.")
+    a.add_argument("run_dir", metavar="RUN", help="a run directory")
+    a.add_argument("--web", action="store_true", help="serve Rerun's web viewer instead of the native viewer")
+    a.add_argument("--host", default="127.0.0.1", help="address the web viewer binds (default 127.0.0.1)")
+    a.add_argument("--port", type=int, default=9090, help="web viewer port (default 9090)")
+    a.add_argument("--rewrite", action="store_true", help="re-write audit.rrd from the run store first")
+    a.set_defaults(func=run_audit)
+
+
+# --- the bundled sample ---------------------------------------------------------------------
+def repo_root() -> Path:
+    import roboart.core
+
+    return Path(roboart.core.__file__).resolve().parent.parent
+
+
+def sample_data_dir() -> Path:
+    return Path(os.environ.get("ROBOART_SAMPLE_DATA") or repo_root() / "sample_data")
+
+
+def sample_run_dir() -> Path:
+    return Path(os.environ.get("ROBOART_SAMPLE_RUN") or Path.home() / ".cache" / "roboart" / "sample-run")
+
+
+def example_config_path() -> Path:
+    return Path(os.environ.get("ROBOART_SAMPLE_CONFIG") or repo_root() / "core" / "data" / "example_run.toml")
+
+
+def load_sample_config():
+    """(RunConfig, None) for the bundled sample, or (None, a message saying what is missing)."""
+    cfg_path = example_config_path()
+    data = sample_data_dir()
+    if not (data / "observations" / "nominal").is_dir():
+        return None, (f"**The bundled sample is not there yet** (`{data}/observations/nominal` is missing), "
+                      f"so this run is empty. Make a run with `roboart run CONFIG` and open it with "
+                      f"`roboart dashboard RUN_DIR`.")
+    if not cfg_path.is_file():
+        return None, f"**The sample configuration `{cfg_path}` is missing**, so this run is empty."
+    from ..config import RunConfig
+
+    try:
+        return RunConfig.load(cfg_path), None
+    except RoboartError as exc:
+        return None, f"**The sample configuration cannot be used:** {exc}"
+
+
+def open_sample(quiet: bool = True):
+    """A DashboardModel on the sample run, with a background job per factor still to compute."""
+    from ..runstore import RunStore
+    from roboart.dashboard.model import DashboardModel
+
+    store = RunStore.open(sample_run_dir())
+    config, message = load_sample_config()
+    model = DashboardModel(store, message=message or "")
+    if config is not None:
+        fill_in_background(model, config, quiet=quiet)
+    return model
+
+
+def fill_in_background(model, config, quiet: bool = True) -> None:
+    """Queue the pipeline factor by factor, so that each factor appears as soon as it is done."""
+    from ..pipeline import Pipeline
+
+    pipe = Pipeline(config, model.store, quiet=quiet)
+    model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
+    names = config.factors.names or pipe.library.names
+    scored = [n for n in names if model.policies and all(n in d.factors for d in model.policies.values())]
+    todo = [n for n in names if n not in scored]
+    if not todo:
+        return
+    model.message = (f"Filling in the sample run in the background ({len(todo)} factor(s) to compute; "
+                     f"cached results are reused).")
+
+    def work(name):
+        def job(on_progress):
+            pipe.run([name], on_progress=on_progress)
+        return job
+
+    def done_cb(_status):
+        model.reload()
+        if sum(j.state in ("queued", "running") for j in model.jobs.jobs.values()) <= 1:
+            model.message = ""  # this was the last one
+        model.dirty.mark("status")
+
+    for n in todo:
+        model.jobs.submit(n, work(n), on_done=done_cb)
+
+
+# --- handlers --------------------------------------------------------------------------------
+def _open_run_dir(path: str):
+    from ..runstore import RunStore
+
+    p = Path(path).expanduser()
+    if not p.is_dir():
+        raise RoboartError(f"{p}: no such run directory (make one with `roboart run CONFIG`)")
+    if not (p / "run.sqlite").is_file():
+        raise RoboartError(f"{p}: not a run directory (no run.sqlite; make one with `roboart run CONFIG`)")
+    return RunStore.open(p)
+
+
+def run_dashboard(args: argparse.Namespace) -> int:
+    from roboart.dashboard.app import serve
+    from roboart.dashboard.model import DashboardModel
+
+    if args.run_dir is None:
+        model = open_sample(quiet=True)
+    else:
+        store = _open_run_dir(args.run_dir)
+        model = DashboardModel(store)
+        try:
+            from ..config import RunConfig
+
+            config = RunConfig.from_json(store.config)
+            from ..pipeline import Pipeline
+
+            pipe = Pipeline(config, store, quiet=True)
+            model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
+        except Exception as exc:  # a run without a usable config can still be reviewed
+            model.message = f"This run's configuration cannot run new factors here: {exc}"
+    try:
+        serve(model, host=args.host, port=args.port, block=True)
+    except OSError as exc:
+        raise RoboartError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
+    return 0
+
+
+def run_audit(args: argparse.Namespace) -> int:
+    from ..audit import write_run_recording
+
+    store = _open_run_dir(args.run_dir)
+    path = store.root / "audit.rrd"
+    if args.rewrite or not path.is_file():
+        write_run_recording(store, path)
+        if not args.quiet:
+            print(f"wrote {path}")
+    cmd = [sys.executable, "-m", "rerun", str(path)]
+    if args.web:
+        cmd += ["--web-viewer", "--bind", args.host, "--web-viewer-port", str(args.port)]
+        if not args.quiet:
+            print(f"serving the Rerun web viewer on http://{args.host}:{args.port} (Ctrl+C to stop)")
+    try:
+        return subprocess.call(cmd)
+    except KeyboardInterrupt:
+        return 0
+    except OSError as exc:
+        raise RoboartError(f"cannot start the Rerun viewer ({exc}); open {path} with `rerun {path}`") from None

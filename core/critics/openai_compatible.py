@@ -1,0 +1,58 @@
+"""A chat VLM over the OpenAI chat-completions wire format: OpenAI itself, or a local vLLM / Ollama.
+
+``base_url`` picks the server (``https://api.openai.com/v1`` by default; a local vLLM is e.g.
+``http://127.0.0.1:8000/v1``, Ollama ``http://127.0.0.1:11434/v1``). The key is read from
+``api_key_env`` (``OPENAI_API_KEY``); it is required for api.openai.com and optional elsewhere.
+Images go as ``data:image/png;base64`` URLs in appendix B's interleaved order.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from ..editors.remote import RemoteClient, RemoteError, api_key, png_b64
+from .vlm import Part, VLMCritic
+
+
+class OpenAICompatibleCritic(VLMCritic):
+    name = "openai-compatible"
+
+    def __init__(self, model: str = "gpt-4o", base_url: str = "https://api.openai.com/v1",
+                 api_key_env: str = "OPENAI_API_KEY", timeout: float = 60.0, max_retries: int = 4,
+                 backoff: float = 1.0, max_concurrency: int = 4, temperature: float = 0.0,
+                 max_tokens: int = 1024, format_hint: bool = True) -> None:
+        self.model = model
+        self.base_url = base_url.rstrip("/")
+        self.api_key_env = api_key_env
+        self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
+        self.max_concurrency = int(max_concurrency)
+        self.temperature = float(temperature)  # 0: the same answer for the same images (cacheable)
+        self.max_tokens = int(max_tokens)  # room for the chain of thought
+        self.format_hint = bool(format_hint)
+        needs_key = "api.openai.com" in self.base_url
+        key = api_key(api_key_env, f"critic {self.name}", required=needs_key)
+        headers = {"Authorization": f"Bearer {key.value}"} if key else {}
+        self._client = RemoteClient(self.base_url, headers, timeout=self.timeout, max_retries=self.max_retries,
+                                    backoff=self.backoff, max_concurrency=self.max_concurrency,
+                                    backend=f"critic {self.name}", secrets=(key,))
+
+    def __repr__(self) -> str:
+        return f"OpenAICompatibleCritic(model={self.model!r}, base_url={self.base_url!r})"
+
+    def config(self) -> dict[str, Any]:
+        return {"name": self.name, "model": self.model, "base_url": self.base_url, "api_key_env": self.api_key_env,
+                "temperature": self.temperature, "max_tokens": self.max_tokens, "format_hint": self.format_hint}
+
+    def ask(self, parts: list[Part]) -> str:
+        content = [{"type": "text", "text": p} if kind == "text"
+                   else {"type": "image_url", "image_url": {"url": f"data:image/png;base64,{png_b64(p)}"}}
+                   for kind, p in parts]
+        body = {"model": self.model, "messages": [{"role": "user", "content": content}],
+                "temperature": self.temperature, "max_tokens": self.max_tokens}
+        reply = self._client.post("chat/completions", json_body=body)
+        try:
+            message = reply["choices"][0]["message"]["content"]
+        except (KeyError, IndexError, TypeError):
+            raise RemoteError(f"critic {self.name}: reply has no choices[0].message.content") from None
+        if isinstance(message, list):  # some servers return content parts
+            message = "".join(part.get("text", "") for part in message if isinstance(part, dict))
+        return str(message or "")

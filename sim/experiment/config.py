@@ -1,0 +1,299 @@
+"""Configuration of ``roboart experiment``: validated dataclasses with a ``tiny`` and a ``full`` preset.
+
+The full preset follows the paper's section 5 and appendices D-E; every default says where it
+comes from. The tiny preset is the same experiment shrunk until it runs end to end in seconds
+(CI). Errors name the field: ``experiment config field 'truth.episodes' must be >= 1, got 0``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from roboart.core.errors import RoboartError
+from roboart.core.factors import PAPER_FACTORS
+
+PRESETS = ("tiny", "full")
+STEPS = ("truth", "predict", "real", "ablation", "targeted", "report")
+POLICY_NAMES = ("hybrid", "diffusion")
+
+
+class ExperimentError(RoboartError, ValueError):
+    """A bad experiment configuration or a missing input; the message names the field or file."""
+
+
+def _bad(name: str, why: str) -> ExperimentError:
+    return ExperimentError(f"experiment config field {name!r} {why}")
+
+
+def _int(obj: Any, name: str, minimum: int = 1) -> None:
+    v = getattr(obj, name)
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+        raise _bad(f"{obj._where}.{name}", f"must be an integer >= {minimum}, got {v!r}")
+
+
+def _float(obj: Any, name: str, lo: float, hi: float, open_lo: bool = True, open_hi: bool = True) -> None:
+    v = getattr(obj, name)
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (v > lo if open_lo else v >= lo) and (v < hi if open_hi else v <= hi)
+    if not ok:
+        raise _bad(f"{obj._where}.{name}", f"must be a number in {'(' if open_lo else '['}{lo}, {hi}"
+                                           f"{')' if open_hi else ']'}, got {v!r}")
+
+
+@dataclass
+class PolicySpec:
+    """One policy under test: its checkpoint and the detector the paper found best for it."""
+
+    name: str
+    path: Path
+    k: int  # neighbours in the kNN score (section 5.1: 5 for pi_hyb, 10 for pi_dfn)
+    n_nom: int | None  # |S_nom| (section 5.1: 3000 for pi_hyb, 500 for pi_dfn); None = all of S_nom
+    truth: Path | None = None  # a truth.json to reuse (default: beside the checkpoint)
+    r_nom: float | None = None  # override R_nom (default: the nominal success measured in the cell)
+    _where: str = field(default="policies", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._where = f"policies.{self.name}"
+        if not self.name or not isinstance(self.name, str):
+            raise _bad("policies", f"names a policy without a name: {self.name!r}")
+        self.path = Path(self.path)
+        _int(self, "k")
+        if self.n_nom is not None:
+            _int(self, "n_nom")
+        if self.r_nom is not None:
+            _float(self, "r_nom", 0.0, 1.0)
+        if self.truth is not None:
+            self.truth = Path(self.truth)
+
+
+@dataclass
+class TruthConfig:
+    """Step 1: success rates measured by rollouts in the cell (the paper's hardware trials)."""
+
+    episodes: int = 50  # issue 7: >= 50 matched-seed episodes per condition (the paper ran 20+)
+    seed: int = 0  # seeds seed .. seed + episodes - 1 under every condition (matched-seed control)
+    reuse: bool = True  # reuse a policy's truth.json when it covers the factors with enough trials
+    _where: str = field(default="truth", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _int(self, "episodes")
+        _int(self, "seed", 0)
+
+
+@dataclass
+class PredictConfig:
+    """Step 2: Algorithm 1 through the pipeline (editor, critic, embeddings, kNN, conformal tau)."""
+
+    n_edit: int = 100  # section 5.1: 100 edited observations per factor, from S_val
+    n_candidates: int = 4  # section 4.1: four candidate edits per input, the critic picks one
+    editor: str = "procedural"  # the offline default editor (issue 5)
+    critic: str = "heuristic"  # the offline default critic (issue 5)
+    score: str = "knn-cosine"  # eq. 2 generalised to the mean of k distances (section 5.1)
+    threshold: str = "conformal"  # eq. 4
+    seed: int = 0  # edit seed and S_nom subsample seed
+    _where: str = field(default="predict", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _int(self, "n_edit")
+        _int(self, "n_candidates")
+        _int(self, "seed", 0)
+        if self.threshold not in ("conformal", "empirical"):
+            raise _bad("predict.threshold", f"must be 'conformal' or 'empirical', got {self.threshold!r}")
+
+
+@dataclass
+class RealConfig:
+    """Step 4 (section 5.3, appendix E): the detector on real first frames rendered under each factor."""
+
+    episodes: int | None = None  # first frames per factor; None = the truth seeds (the paper's 20+)
+    _where: str = field(default="real", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.episodes is not None:
+            _int(self, "episodes")
+
+
+@dataclass
+class AblationConfig:
+    """Step 5 (appendix D): k x |S_nom| grid; cells beyond the data are reported as skipped."""
+
+    ks: tuple[int, ...] = (1, 5, 10, 25, 50, 100)  # appendix D's k values
+    n_noms: tuple[int, ...] = (200, 500, 1000, 2000, 3000)  # appendix D's |S_nom| values
+    scores: tuple[str, ...] = ("knn-cosine", "knn-euclidean", "mahalanobis")  # remedies: other scores
+    _where: str = field(default="ablation", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.ks, self.n_noms, self.scores = tuple(self.ks), tuple(self.n_noms), tuple(self.scores)
+        if not self.ks or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in self.ks):
+            raise _bad("ablation.ks", f"must be a non-empty list of integers >= 1, got {list(self.ks)}")
+        if not self.n_noms or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in self.n_noms):
+            raise _bad("ablation.n_noms", f"must be a non-empty list of integers >= 1, got {list(self.n_noms)}")
+
+
+@dataclass
+class TargetedConfig:
+    """Step 6 (section 5.2): targeted data under the factors predicted worst, co-fine-tuning."""
+
+    policy: str = "hybrid"  # the paper fine-tunes pi_hyb
+    n_factors: int = 3  # the three factors predicted worst
+    demos: int = 100  # ~100 demonstrations (one hour of data) per factor
+    seed: int = 700_000  # demonstration seeds: disjoint from training (0..) and truth seeds
+    original_data: Path | None = None  # the original training demos; None = re-collected with the
+    original_episodes: int = 400  # ... training seeds recorded in the checkpoint (this many)
+    steps: int = 1500  # paper: 20K steps; CPU budget
+    batch_size: int = 32  # as the sample policies' training
+    lr: float = 3e-5  # reduced: paper 5e-6 against 1e-4 for training; here 1/10 of training's 3e-4
+    warmup: int = 150  # linear warm-up (the reduced rate is reached after 10% of the steps)
+    mix: float = 0.2  # each batch 80% original, 20% new data (section 5.2)
+    threads: int = 2
+    _where: str = field(default="targeted", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("n_factors", "demos", "original_episodes", "steps", "batch_size", "threads"):
+            _int(self, name)
+        _int(self, "seed", 0)
+        _int(self, "warmup", 0)
+        _float(self, "lr", 0.0, 1.0)
+        _float(self, "mix", 0.0, 1.0)
+        if self.original_data is not None:
+            self.original_data = Path(self.original_data)
+
+
+@dataclass
+class ExperimentConfig:
+    out: Path
+    preset: str
+    policies: list[PolicySpec]
+    nominal: Path  # S_nom: first frames of training episodes
+    val: Path  # S_val: first frames of held-out episodes (calibration, and the images edited)
+    work: Path | None = None  # run store, rollouts, real frames, targeted data; None = OUT/work
+    factors: tuple[str, ...] = tuple(PAPER_FACTORS)  # the paper's twelve factors
+    steps: tuple[str, ...] = STEPS
+    workers: int = 2  # rollout / collect processes (this machine has 2 cores)
+    resolution: int = 96  # the cell's default camera resolution (the policies' input size)
+    max_queries: int = 30  # the paper's cap on policy queries per episode
+    max_steps: int = 150  # the cell's default episode cap (15 s at 10 Hz)
+    truth: TruthConfig = field(default_factory=TruthConfig)
+    predict: PredictConfig = field(default_factory=PredictConfig)
+    real: RealConfig = field(default_factory=RealConfig)
+    ablation: AblationConfig = field(default_factory=AblationConfig)
+    targeted: TargetedConfig = field(default_factory=TargetedConfig)
+    quiet: bool = False
+    _where: str = field(default="experiment", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise _bad("preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        self.out, self.nominal, self.val = Path(self.out), Path(self.nominal), Path(self.val)
+        self.work = Path(self.work) if self.work is not None else self.out / "work"
+        self.factors, self.steps = tuple(self.factors), tuple(self.steps)
+        if not self.policies:
+            raise _bad("policies", "must name at least one policy")
+        names = [p.name for p in self.policies]
+        if len(set(names)) != len(names):
+            raise _bad("policies", f"names a policy twice: {names}")
+        if not self.factors or "nominal" in self.factors or len(set(self.factors)) != len(self.factors):
+            raise _bad("factors", f"must be distinct off-nominal factor names, got {list(self.factors)}")
+        if len(self.factors) < 2:
+            raise _bad("factors", "needs at least 2 factors (Spearman rho compares rankings)")
+        unknown = [s for s in self.steps if s not in STEPS]
+        if unknown or not self.steps:
+            raise _bad("steps", f"must be a subset of {', '.join(STEPS)}, got {list(self.steps)}")
+        _int(self, "workers")
+        _int(self, "max_queries")
+        _int(self, "max_steps")
+        if not 16 <= self.resolution <= 1024:
+            raise _bad("resolution", f"must be in [16, 1024], got {self.resolution}")
+        if "targeted" in self.steps and self.targeted.policy not in names:
+            raise _bad("targeted.policy", f"{self.targeted.policy!r} is not among the policies {names}")
+        self.targeted.n_factors = min(self.targeted.n_factors, len(self.factors))
+
+    def policy(self, name: str) -> PolicySpec:
+        for p in self.policies:
+            if p.name == name:
+                return p
+        raise ExperimentError(f"unknown policy {name!r}; the experiment has {[p.name for p in self.policies]}")
+
+    def cell_config(self):
+        from roboart.sim.config import CellConfig
+
+        return CellConfig(resolution=self.resolution, max_queries=self.max_queries, max_steps=self.max_steps)
+
+    def to_json(self) -> dict[str, Any]:
+        def clean(obj: Any) -> Any:
+            if isinstance(obj, Path):
+                return str(obj)
+            if isinstance(obj, dict):
+                return {k: clean(v) for k, v in obj.items() if not k.startswith("_")}
+            if isinstance(obj, (list, tuple)):
+                return [clean(v) for v in obj]
+            return obj
+
+        return clean(asdict(self))
+
+
+# Detector defaults per policy: section 5.1 (k = 5, |S_nom| = 3000 for pi_hyb; k = 10, |S_nom| = 500
+# for pi_dfn). Another policy name gets the hybrid's.
+PAPER_DETECTOR = {"hybrid": (5, 3000), "diffusion": (10, 500)}
+
+
+def default_sample_root() -> Path:
+    """``sample_data`` in the working directory, else beside the installed ``sim`` package."""
+    cwd = Path("sample_data")
+    if cwd.is_dir():
+        return cwd
+    return Path(__file__).resolve().parents[2] / "sample_data"
+
+
+def make_config(preset: str, out: str | Path, policies: dict[str, str | Path] | None = None,
+                names: tuple[str, ...] | list[str] = POLICY_NAMES, **overrides: Any) -> ExperimentConfig:
+    """A preset with overrides: top-level fields by name, sub-configs as dicts (``truth={"episodes": 5}``).
+
+    ``policies`` maps a policy name to its checkpoint; the default is ``sample_data/policies/<name>``.
+    """
+    if preset not in PRESETS:
+        raise _bad("preset", f"must be one of {', '.join(PRESETS)}, got {preset!r}")
+    root = default_sample_root()
+    paths = {n: Path(p) for n, p in (policies or {}).items()}
+    names = list(names) if names else list(paths) or list(POLICY_NAMES)
+    tiny = preset == "tiny"
+    specs = []
+    for n in names:
+        k, n_nom = PAPER_DETECTOR.get(n, PAPER_DETECTOR["hybrid"])
+        if tiny:
+            k, n_nom = 2, None
+        specs.append(PolicySpec(n, paths.get(n, root / "policies" / n), k, n_nom))
+    base: dict[str, Any] = dict(nominal=root / "observations" / "nominal", val=root / "observations" / "val")
+    if tiny:
+        # Everything shrunk to seconds: two factors, a handful of episodes and edits, short episodes.
+        base.update(factors=("light_blue", "mat_red"), max_queries=3, max_steps=12, workers=1,
+                    truth=TruthConfig(episodes=2, reuse=False), predict=PredictConfig(n_edit=3, n_candidates=2),
+                    ablation=AblationConfig(ks=(1, 2), n_noms=(2, 4, 1000), scores=("knn-cosine", "mahalanobis")),
+                    targeted=TargetedConfig(n_factors=2, demos=1, original_episodes=2, steps=3, batch_size=4,
+                                            warmup=1, lr=1e-4, threads=1))
+    subs = {"truth": TruthConfig, "predict": PredictConfig, "real": RealConfig, "ablation": AblationConfig,
+            "targeted": TargetedConfig}
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        if key in subs:
+            cur = base.get(key) or subs[key]()
+            valid = {f.name for f in fields(subs[key]) if not f.name.startswith("_")}
+            bad = set(value) - valid
+            if bad:
+                raise _bad(key, f"has unknown field(s) {sorted(bad)}")
+            base[key] = replace(cur, **value)
+        elif key == "policy_overrides":
+            for name, over in value.items():
+                spec = next((s for s in specs if s.name == name), None)
+                if spec is None:
+                    raise _bad("policies", f"override for unknown policy {name!r}")
+                specs[specs.index(spec)] = replace(spec, **over)
+        else:
+            valid = {f.name for f in fields(ExperimentConfig)}
+            if key not in valid or key.startswith("_"):
+                raise _bad(key, "is not a field of the experiment config")
+            base[key] = value
+    return ExperimentConfig(out=Path(out), preset=preset, policies=specs, **base)

@@ -1,0 +1,152 @@
+"""Step 6 (section 5.2): targeted data collection under the factors predicted worst, co-fine-tuning.
+
+1. The ``n_factors`` factors the step-2 predictions rank most adverse for the policy (pi_hyb).
+2. ``demos`` scripted demonstrations under each (``roboart sim collect``; seeds disjoint from
+   training and truth), linked into one dataset.
+3. Co-fine-tuning from the checkpoint: each batch ``1 - mix`` = 80% original training data and
+   ``mix`` = 20% new data, a reduced learning rate with linear warm-up (``roboart train --init
+   --data --data2 --mix``). The original data is the checkpoint's training directory when it still
+   exists, else ``original_episodes`` nominal demonstrations re-collected with the training seeds
+   recorded in the checkpoint (collection is deterministic per seed).
+4. Re-measured under nominal and every factor with the truth seeds; improvement factor =
+   fine-tuned / original success rate (None where the original is 0).
+
+Every stage resumes: collection skips finished episodes, training resumes from its checkpoint,
+each re-measured condition is cached.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from .config import ExperimentConfig, ExperimentError, PolicySpec
+from .results import load_step, policy_digest, read_json, save_step, write_json
+from .truth import rollout_condition
+
+log = logging.getLogger("roboart.experiment")
+
+
+def _collect(cfg: ExperimentConfig, out: Path, n: int, factor: str, seed_offset: int) -> Path:
+    from roboart.sim.collect import collect
+    from roboart.sim.config import CellConfig
+
+    # demonstrations always use the cell's full episode caps (the demonstrator needs them)
+    collect(out, n, factor=factor, workers=cfg.workers, seed_offset=seed_offset,
+            config=CellConfig(resolution=cfg.resolution), quiet=cfg.quiet)
+    return out
+
+
+def _link_dataset(sources: list[Path], out: Path) -> Path:
+    """One collect-style directory whose episodes/ links every episode of ``sources``."""
+    ep = out / "episodes"
+    if ep.exists():
+        shutil.rmtree(ep)
+    ep.mkdir(parents=True)
+    for src in sources:
+        for f in sorted((src / "episodes").glob("ep_*.npz")):
+            dst = ep / f.name
+            if dst.exists():
+                raise ExperimentError(f"{f}: seed collides with another targeted dataset ({dst})")
+            try:
+                os.symlink(f.resolve(), dst)
+            except OSError:
+                shutil.copy2(f, dst)
+    return out
+
+
+def original_data(cfg: ExperimentConfig, spec: PolicySpec) -> tuple[Path, str]:
+    from roboart.sim.policies import read_meta
+
+    if cfg.targeted.original_data is not None:
+        if not (cfg.targeted.original_data / "episodes").is_dir():
+            raise ExperimentError(f"{cfg.targeted.original_data}: field 'targeted.original_data' must be a "
+                                  f"`roboart sim collect` directory (episodes/ is missing)")
+        return cfg.targeted.original_data, "given"
+    train = read_meta(spec.path).get("train") or {}
+    data = train.get("data")
+    if data and (Path(data) / "episodes").is_dir() and any((Path(data) / "episodes").glob("ep_*.npz")):
+        return Path(data), f"the checkpoint's training data {data}"
+    lo = int((train.get("train_seeds") or [0])[0])
+    n = cfg.targeted.original_episodes
+    out = cfg.work / "targeted" / "original"
+    _collect(cfg, out, n, "nominal", lo)
+    return out, f"re-collected: {n} nominal demonstrations, training seeds {lo}..{lo + n - 1}"
+
+
+def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any],
+                  pred: dict[str, Any]) -> dict[str, Any]:
+    t = cfg.targeted
+    worst = [f for f in (pred.get("ranking") or []) if f in cfg.factors][:t.n_factors]
+    if not worst:
+        raise ExperimentError(f"policy {spec.name!r}: the predictions rank no factor (every edit discarded?)")
+    tj = cfg.to_json()["targeted"]
+    inputs = {"step": "targeted", "policy": policy_digest(spec.path), "worst": worst, "targeted": tj,
+              "factors": list(cfg.factors), "truth_seed": cfg.truth.seed, "episodes": cfg.truth.episodes,
+              "cell": cfg.cell_config().to_json(), "resolution": cfg.resolution}
+    path = cfg.out / "targeted.json"
+    hit = load_step(path, inputs)
+    if hit is not None:
+        return hit
+
+    from roboart.sim.policies import read_meta
+    from roboart.sim.train import TrainConfig, train
+
+    root = cfg.work / "targeted"
+    sources = []
+    for i, f in enumerate(worst):
+        sources.append(_collect(cfg, root / "demos" / f, t.demos, f, t.seed + i * max(t.demos, 1000)))
+    demo_stats = {f: read_json(s / "collect.json") for f, s in zip(worst, sources)}
+    new_data = _link_dataset(sources, root / "demos" / "combined")
+    orig, orig_src = original_data(cfg, spec)
+
+    ck = root / "finetuned"
+    key = {k: v for k, v in inputs.items()}
+    key["original"] = str(orig)
+    stamp = root / "finetuned.key.json"
+    if ck.exists() and (not stamp.is_file() or read_json(stamp) != key):
+        shutil.rmtree(ck)  # a fine-tune from other inputs: start again
+    write_json(stamp, key)
+    arch = read_meta(spec.path)["config"]["arch"]
+    tc = TrainConfig(arch=arch, data=str(orig), data2=str(new_data), mix=t.mix, init=str(spec.path), out=str(ck),
+                     steps=t.steps, batch_size=t.batch_size, lr=t.lr, warmup=t.warmup, seed=0, resume=True,
+                     checkpoint_every=max(1, min(250, t.steps)), snapshot_every=10 ** 9,
+                     log_every=max(1, min(25, t.steps)), threads=t.threads, quiet=cfg.quiet)
+    train(tc)
+    losses = [read_json_line(x) for x in (ck / "loss_log.jsonl").read_text().splitlines() if x.strip()]
+
+    conditions: dict[str, Any] = {}
+    for c in ("nominal", *cfg.factors):
+        entry = truth["nominal"] if c == "nominal" else truth["factors"][c]
+        seed, n = _seed_range(entry, cfg)
+        res = rollout_condition(cfg, ck, c, seed, n, root / "rollouts" / f"{c}.json", f"{spec.name}-ft")
+        before = float(entry["success_rate"])
+        after = float(res["success_rate"])
+        conditions[c] = {"kind": "nominal" if c == "nominal" else ("targeted" if c in worst else "other"),
+                         "before": before, "after": after, "trials": int(res["episodes"]),
+                         "after_ci_low": res["ci_low"], "after_ci_high": res["ci_high"],
+                         "before_ci_low": entry.get("ci_low"), "before_ci_high": entry.get("ci_high"),
+                         "improvement_factor": (after / before) if before > 0 else None,
+                         "delta": after - before}
+    out = {"policy": spec.name, "worst_predicted": worst, "demos": demo_stats, "original_data": orig_src,
+           "finetune": {"steps": t.steps, "lr": t.lr, "warmup": t.warmup, "mix": t.mix, "batch_size": t.batch_size,
+                        "first_loss": losses[0]["loss"] if losses else None,
+                        "last_loss": losses[-1]["loss"] if losses else None, "checkpoint": str(ck)},
+           "conditions": conditions}
+    return save_step(path, inputs, out)
+
+
+def read_json_line(line: str) -> dict[str, Any]:
+    import json
+
+    return json.loads(line)
+
+
+def _seed_range(entry: dict[str, Any], cfg: ExperimentConfig) -> tuple[int, int]:
+    """The truth episodes' seeds as (first, count) when contiguous (rollout seeds are a range)."""
+    seeds = [int(s) for s in (entry.get("seeds") or [])]
+    if seeds and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return seeds[0], len(seeds)
+    return cfg.truth.seed, int(entry.get("trials") or cfg.truth.episodes)

@@ -1,0 +1,100 @@
+"""The audit recording, read back through Rerun's own API (rerun.chunk.RrdReader)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "dashboard"))
+from dash_synthetic import make_synthetic_run  # noqa: E402
+
+rr = pytest.importorskip("rerun")
+from roboart.core.audit import write_run_recording  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    store = make_synthetic_run(tmp_path_factory.mktemp("audit") / "run", n_nom=20, n_val=20, n_edit=6)
+    obs = store.observation_ids("edit")
+    store.set_override(obs[4], "laptop", "wrist", True, 3, "the laptop is clearly there")
+    store.add_threshold("hybrid", 0.8, 3, None, "knn-cosine", 0.2, n_val=20, source="dashboard")
+    path = write_run_recording(store, store.root / "audit.rrd")
+    reader = rr.chunk.RrdReader(path)
+    chunks = list(reader.stream())
+    yield store, path, reader, chunks
+    store.close()
+
+
+def _entities(chunks):
+    out = {}
+    for c in chunks:
+        out.setdefault(c.entity_path, set()).update(c.timeline_names)
+    return out
+
+
+def test_recording_has_per_observation_timelines(recorded):
+    store, path, reader, chunks = recorded
+    assert path.is_file() and not list(path.parent.glob(".audit.rrd.tmp*"))
+    [rec] = reader.recordings()
+    assert rec.application_id == "roboart"
+    ents = _entities(chunks)
+    obs = store.observation_ids("edit")[0]
+    base = f"/edits/laptop/{obs}"
+    for cam in ("overhead", "wrist"):
+        assert {"stage", "observation"} <= ents[f"{base}/{cam}/original"]
+        for i in range(4):
+            assert "stage" in ents[f"{base}/{cam}/candidates/{i}"]
+        assert "stage" in ents[f"{base}/{cam}/decision"]
+    for policy in ("hybrid", "diffusion"):
+        assert "stage" in ents[f"{base}/embedding/{policy}"]
+        assert "stage" in ents[f"{base}/score/{policy}"]
+        assert "stage" in ents[f"{base}/flag/{policy}"]
+    # static documents: configuration and prompts
+    static = {c.entity_path for c in chunks if c.is_static}
+    assert "/run/config" in static and "/factors/laptop/prompt/overhead" in static
+
+
+def test_stages_are_in_order(recorded):
+    _store, _path, _reader, chunks = recorded
+    stage_of = {}
+    for c in chunks:
+        if "stage" not in c.timeline_names:
+            continue
+        col = c.to_record_batch().column("stage").to_pylist()
+        stage_of.setdefault(c.entity_path.rsplit("/", 1)[-1] if "/candidates/" not in c.entity_path else "candidates",
+                            set()).update(col)
+    assert stage_of["original"] == {0} and stage_of["candidates"] == {1} and stage_of["decision"] == {2}
+    assert stage_of["hybrid"] >= {3, 4, 5}  # embedding, score, flag paths end in the policy name
+
+
+def test_overrides_and_thresholds_have_time_stamps(recorded):
+    store, _path, _reader, chunks = recorded
+    ents = _entities(chunks)
+    obs = store.observation_ids("edit")[4]
+    assert "time" in ents[f"/edits/laptop/{obs}/wrist/override"]
+    assert "time" in ents["/thresholds/hybrid/tau"] and "time" in ents["/thresholds/hybrid/r_nom"]
+    n_tau = sum(c.num_rows for c in chunks if c.entity_path == "/thresholds/hybrid/r_nom")
+    assert n_tau == len(store.thresholds("hybrid")) == 2
+
+
+def test_scores_in_recording_equal_run_store(recorded):
+    store, _path, _reader, chunks = recorded
+    ids, scores = store.scores("hybrid", "mat_blue")
+    want = dict(zip(ids, scores))
+    got = {}
+    for c in chunks:
+        if c.entity_path.startswith("/edits/mat_blue/") and c.entity_path.endswith("/score/hybrid"):
+            obs = c.entity_path.split("/")[3]
+            batch = c.to_record_batch()
+            col = [n for n in batch.schema.names if "Scalars" in n][0]
+            got[obs] = float(np.ravel(batch.column(col).to_pylist()[0])[0])
+    assert got.keys() == want.keys()
+    for k in want:
+        assert got[k] == pytest.approx(want[k])
+
+
+def test_default_blueprint_is_stored(recorded):
+    _store, _path, reader, _chunks = recorded
+    assert reader.blueprints(), "the default layout from roboart.layouts travels with the recording"

@@ -1,0 +1,93 @@
+"""The transformers critic on a tiny random-weight LLaVA built from small configs (offline)."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from http_fakes import scene  # noqa: E402
+
+from roboart.core.critics import CRITICS, Decision  # noqa: E402
+from roboart.core.registry import BackendError  # noqa: E402
+
+transformers = pytest.importorskip("transformers")  # the [vlm] extra
+
+WORDS = ["<unk>", "<s>", "</s>", "<pad>", "<image>", "True", "False", "Answer", ":", ",", "index", "Image",
+         "0", "1", "2", "3", "the", "best", "is", "USER", "ASSISTANT", "."]
+TEMPLATE = ("{% for m in messages %}{{ m['role'].upper() }}: {% for c in m['content'] %}"
+            "{% if c['type'] == 'image' %}<image> {% else %}{{ c['text'] }} {% endif %}{% endfor %}{% endfor %}ASSISTANT:")
+
+
+def build_tiny_llava(root: Path) -> Path:
+    import torch
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
+    from transformers import (CLIPVisionConfig, LlamaConfig, LlavaConfig, LlavaForConditionalGeneration,
+                              LlavaProcessor, PreTrainedTokenizerFast)
+    try:
+        from transformers import CLIPImageProcessorPil as ImageProcessor  # no torchvision needed
+    except ImportError:
+        from transformers import CLIPImageProcessor as ImageProcessor
+
+    vocab = {w: i for i, w in enumerate(WORDS)}
+    backend = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
+    backend.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
+    backend.decoder = decoders.WordPiece(prefix="##")
+    tokenizer = PreTrainedTokenizerFast(tokenizer_object=backend, unk_token="<unk>", bos_token="<s>", eos_token="</s>",
+                                        pad_token="<pad>", extra_special_tokens={"image_token": "<image>"})
+    processor = LlavaProcessor(image_processor=ImageProcessor(size={"shortest_edge": 16}, crop_size={"height": 16, "width": 16}),
+                               tokenizer=tokenizer, patch_size=8, vision_feature_select_strategy="default",
+                               chat_template=TEMPLATE, num_additional_image_tokens=1)
+    config = LlavaConfig(
+        vision_config=CLIPVisionConfig(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2,
+                                       image_size=16, patch_size=8, projection_dim=16),
+        text_config=LlamaConfig(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2,
+                                num_key_value_heads=2, vocab_size=len(vocab), max_position_embeddings=512,
+                                bos_token_id=1, eos_token_id=2, pad_token_id=3),
+        image_token_index=vocab["<image>"], vision_feature_layer=-1, vision_feature_select_strategy="default")
+    torch.manual_seed(0)
+    model = LlavaForConditionalGeneration(config)
+    out = root / "tiny-llava"
+    model.save_pretrained(out)
+    processor.save_pretrained(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_llava(tmp_path_factory):
+    return build_tiny_llava(tmp_path_factory.mktemp("vlm"))
+
+
+def test_random_vlm_answer_is_parsed_or_recorded_as_failure(tiny_llava):
+    img, _ = scene()
+    cands = [np.roll(img, k, axis=0) for k in range(1, 5)]
+    critic = CRITICS.create("transformers", weights=str(tiny_llava), device="cpu", max_new_tokens=12)
+    decisions = [critic.judge(img, cands, "Change the color of the pink mat to blue") for _ in range(2)]
+    for d in decisions:
+        assert isinstance(d, Decision)
+        assert d.source in ("critic", "critic-failure")
+        if d.source == "critic-failure":
+            assert not d.accepted and d.best is None and d.reasoning.startswith("transformers:")
+        elif d.accepted:
+            assert d.best in range(4)
+    assert decisions[0] == decisions[1], "greedy decoding: the same verdict for the same images"
+    cfg = critic.config()
+    assert cfg["weights_fingerprint"] and cfg["max_new_tokens"] == 12
+
+
+def test_the_prompt_reaches_the_model_with_every_image(tiny_llava):
+    img, _ = scene()
+    critic = CRITICS.create("transformers", weights=str(tiny_llava), device="cpu", max_new_tokens=2)
+    from roboart.core.critics.vlm import build_prompt
+    parts = build_prompt(img, [img, img], "x")
+    assert sum(k == "image" for k, _ in parts) == 3
+    assert isinstance(critic.ask(parts), str)
+
+
+def test_missing_weights_are_a_clear_error(tmp_path):
+    with pytest.raises(BackendError, match="weights directory .* not found"):
+        CRITICS.create("transformers", weights=str(tmp_path / "nope"))
+    with pytest.raises(BackendError, match="pass weights=DIR"):
+        CRITICS.create("transformers")
+    with pytest.raises(BackendError, match="no config.json"):
+        CRITICS.create("transformers", weights=str(tmp_path))

@@ -1,0 +1,61 @@
+"""`roboart dashboard` and `roboart audit`: arguments, safe defaults, and clear errors."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from roboart.core.cli import build_parser, main
+
+
+def test_dashboard_defaults_bind_localhost():
+    args = build_parser().parse_args(["dashboard"])
+    assert args.host == "127.0.0.1" and args.port == 8080 and args.run_dir is None
+    args = build_parser().parse_args(["dashboard", "runs/x", "--host", "0.0.0.0", "--port", "9000"])
+    assert (args.run_dir, args.host, args.port) == ("runs/x", "0.0.0.0", 9000)
+    a = build_parser().parse_args(["audit", "runs/x", "--web"])
+    assert a.web and a.host == "127.0.0.1" and a.port == 9090
+
+
+def test_missing_or_bad_run_dir_is_one_clear_line(tmp_path, capsys):
+    assert main(["dashboard", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such run directory" in err[0]
+    (tmp_path / "empty").mkdir()
+    assert main(["audit", str(tmp_path / "empty")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    assert not (tmp_path / "empty" / "run.sqlite").exists()  # nothing created by a typo
+
+
+def test_sample_without_sample_data_opens_with_a_message(tmp_path, monkeypatch):
+    from roboart.core.commands import dashboard as cmd
+
+    monkeypatch.setenv("ROBOART_SAMPLE_DATA", str(tmp_path / "no-sample-data"))
+    monkeypatch.setenv("ROBOART_SAMPLE_RUN", str(tmp_path / "sample-run"))
+    model = cmd.open_sample()
+    assert "not there yet" in model.message
+    assert model.policies == {} and model.threshold is None
+    assert model.store.root == (tmp_path / "sample-run").resolve()
+    assert "light_red" in model.library_names()  # the library is still there to look at
+
+
+def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
+    from roboart.core.commands import dashboard as cmd
+
+    calls = []
+    monkeypatch.setattr(cmd.subprocess, "call", lambda c: calls.append(c) or 0)
+    path = synthetic_run.root / "audit.rrd"
+    assert not path.exists()
+    assert main(["audit", str(synthetic_run.root), "--web", "--quiet"]) == 0
+    assert path.is_file() and path.stat().st_size > 0
+    [c] = calls
+    assert c[:3] == [sys.executable, "-m", "rerun"] and c[3] == str(path)
+    assert c[c.index("--bind") + 1] == "127.0.0.1" and "--web-viewer" in c
+
+
+def test_help_is_fast_and_imports_nothing_heavy():
+    code = ("import sys; from roboart.core.cli import build_parser; build_parser(); "
+            "print([m for m in ('viser', 'rerun', 'torch', 'matplotlib') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "viser" not in out and "rerun" not in out and "matplotlib" not in out

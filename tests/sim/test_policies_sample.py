@@ -1,0 +1,66 @@
+"""The shipped sample policies and observation sets (sample_data/): load, embed, act in the cell."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roboart.core.factors import PAPER_FACTORS
+from roboart.core.observations import ObservationSet
+
+SAMPLE = Path(__file__).resolve().parents[2] / "sample_data"
+DIMS = {"hybrid": 128, "diffusion": 18 * 64}
+
+
+def test_sample_data_layout():
+    for arch in DIMS:
+        d = SAMPLE / "policies" / arch
+        assert (d / "config.json").is_file() and (d / "model.safetensors").is_file(), d
+        assert not (d / "train_state.pt").exists()  # optimizer state is not shipped
+    assert len(ObservationSet(SAMPLE / "observations" / "nominal")) >= 100
+    assert len(ObservationSet(SAMPLE / "observations" / "val")) >= 100
+
+
+@pytest.mark.parametrize("arch", list(DIMS))
+def test_sample_policy_embeds_with_documented_shape(arch):
+    from roboart.sim.policies import PolicyCheckpointEmbedder
+
+    emb = PolicyCheckpointEmbedder(SAMPLE / "policies" / arch, batch_size=4)
+    assert emb.dim == DIMS[arch] and emb.arch == arch
+    obs = ObservationSet(SAMPLE / "observations" / "val")[:6]
+    e = emb.embed(obs)
+    assert e.shape == (6, DIMS[arch]) and e.dtype == np.float32 and np.isfinite(e).all()
+    assert np.array_equal(e, emb.embed(obs))
+    assert not np.allclose(e[0], e[1])  # different scenes embed differently
+
+
+@pytest.mark.parametrize("arch", list(DIMS))
+def test_sample_policy_acts_in_the_cell(arch):
+    pytest.importorskip("pybullet")
+    from roboart.sim.config import CellConfig
+    from roboart.sim.policies import load_policy
+    from roboart.sim.rollout import run_episode
+
+    ctl = load_policy(SAMPLE / "policies" / arch)
+    res = run_episode(ctl, "nominal", 123456, config=CellConfig(max_steps=12))
+    assert res.steps >= 1 and res.queries >= 1
+
+
+@pytest.mark.parametrize("arch", list(DIMS))
+def test_truth_files(arch):
+    path = SAMPLE / "policies" / arch / "truth.json"
+    if not path.is_file():
+        pytest.fail(f"{path} is missing (see sample_data/README.md)")
+    truth = json.loads(path.read_text())
+    assert truth["policy"] == arch
+    entries = [truth["nominal"], *truth["factors"].values()]
+    assert set(truth["factors"]) == set(PAPER_FACTORS)
+    for e in entries:
+        assert e["trials"] == len(e["seeds"]) >= 50
+        assert e["success_rate"] == pytest.approx(e["successes"] / e["trials"])
+        assert e["ci_low"] <= e["success_rate"] <= e["ci_high"]
+    nominal_seeds = set(truth["nominal"]["seeds"])
+    for e in truth["factors"].values():
+        assert set(e["seeds"]) <= nominal_seeds  # matched seeds
