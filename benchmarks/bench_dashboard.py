@@ -106,14 +106,23 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60.0) -> dict:
-    """Seconds from `roboart dashboard` start until the Threshold panel's text shows in Chromium."""
+PEER = ("import time, viser; s = viser.ViserServer(host='127.0.0.1', port={port}); "
+        "s.gui.add_markdown('roboart: quantile level'); time.sleep(600)")
+
+
+def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60.0, peer: bool = False) -> dict:
+    """Seconds from `roboart dashboard` start until the Threshold panel's text shows in Chromium.
+
+    ``peer=True`` measures the same for viser's minimal page (one markdown element): the floor.
+    """
     from playwright.sync_api import sync_playwright
 
     port = _free_port()
     cmd = [sys.executable, "-m", "roboart.core.cli", "dashboard", "--port", str(port)]
     if run_dir is not None:
         cmd.insert(4, str(run_dir))
+    if peer:
+        cmd = [sys.executable, "-c", PEER.format(port=port)]
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path="/usr/bin/chromium",
                                     args=["--headless", "--no-sandbox", "--disable-gpu",
@@ -148,6 +157,7 @@ def bench_paint() -> list[dict]:
     tmp = Path(tempfile.mkdtemp(prefix="roboart-bench-paint-"))
     try:
         env = dict(os.environ, ROBOART_SAMPLE_RUN=str(tmp / "sample-run"))
+        results.append(first_paint(None, env, "peer: viser's minimal page", peer=True))
         if (sample_data_dir() / "observations" / "nominal").is_dir():
             results.append(first_paint(None, env, "sample, cold run directory"))
             time.sleep(1)
@@ -178,10 +188,13 @@ def main() -> None:
     if not Path("/usr/bin/chromium").exists():
         print("first paint: skipped (needs /usr/bin/chromium)")
         return
-    for p in bench_paint():
-        print(f"first paint, {p['label']}: page served {p['served_s']:.2f} s, Threshold panel painted "
-              f"{p['paint_s']:.2f} s ({'with predictions' if p['with_numbers'] else 'run still filling in'}); "
-              f"target 5 s: {5 / p['paint_s']:.1f}x")
+    results = bench_paint()
+    floor = results[0]["paint_s"]
+    for p in results:
+        print(f"first paint, {p['label']}: page served {p['served_s']:.2f} s, painted {p['paint_s']:.2f} s "
+              f"({'with predictions' if p['with_numbers'] else 'run still filling in'}); "
+              f"target 5 s: {5 / p['paint_s']:.2f}x; vs viser's minimal page: {p['paint_s'] / floor:.2f}x")
+    print(f"(machine load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ def main() -> None:
     args = ap.parse_args()
     lib = FactorLibrary.load()
     editor, critic = EDITORS.create("procedural"), CRITICS.create("heuristic")
-    print(f"{'size':>5} {'category':<20} {'edits/s':>9} {'png/s':>9} {'edit/png':>9} {'critic ms/cand':>15}")
+    print(f"{'size':>5} {'category':<20} {'images/s':>9} {'png/s':>9} {'edit/png':>9} {'critic ms/cand':>15}")
     for size in args.sizes:
         img, kp = scene(size=size)
         inst = Instruction("overhead", kp)
@@ -56,7 +56,8 @@ def main() -> None:
         for category, name in FACTORS.items():
             factor = lib[name]
             seeds = iter(range(10 ** 9))
-            rate = per_second(lambda: editor.edit(img, factor, "overhead", 1, next(seeds), inst), args.repeat)
+            # images per second: one call makes the paper's 4 candidates (the mat is found once per call)
+            rate = 4 * per_second(lambda: editor.edit(img, factor, "overhead", 4, next(seeds), inst), args.repeat)
             cands = [c.image for c in editor.edit(img, factor, "overhead", 4, 0, inst)]
             ctx = {"factor": factor, "camera": "overhead", "keypoint": kp}
             judge_rate = per_second(lambda: critic.judge(img, cands, factor.instruction, ctx), max(2, args.repeat // 4))

@@ -168,6 +168,7 @@ def main() -> None:
             folder.mkdir()
             emb_bytes = make_case(folder, **c)
             flops = 2.0 * c["n_q"] * c["n_nom"] * c["dim"]
+            load_before = os.getloadavg()[0]
             methods = METHODS + (("matmul",) if name == "B" else ())
             rows = {m: {"times": []} for m in methods}
             for _ in range(repeat):  # round robin: each method sees the same spread of machine load
@@ -181,14 +182,16 @@ def main() -> None:
             ours = np.load(folder / "dist_roboart.npy")
             for method in METHODS:
                 rows[method]["max_abs_diff"] = float(np.abs(np.load(folder / f"dist_{method}.npy") - ours).max())
-            results[name] = dict(case=c, emb_bytes=emb_bytes, flops=flops, rows=rows)
+            results[name] = dict(case=c, emb_bytes=emb_bytes, flops=flops, rows=rows,
+                                 load=(load_before, os.getloadavg()[0]))
             for f in folder.glob("*.npy"):
                 f.unlink()
 
     for name, r in results.items():
         c, rows = r["case"], r["rows"]
         print(f"\nCase {name}: |S_nom| {c['n_nom']}, {c['n_q']} queries, D {c['dim']:,}, k {c['k']}; "
-              f"embeddings {r['emb_bytes'] / 2**20:,.1f} MiB")
+              f"embeddings {r['emb_bytes'] / 2**20:,.1f} MiB; 1-min load average {r['load'][0]:.1f} -> "
+              f"{r['load'][1]:.1f} on {os.cpu_count()} CPUs")
         print(f"{'method':<24} {'best s':>8} {'median s':>9} {'vs FAISS':>9} {'GFLOP/s':>8} {'peak/emb':>9} "
               f"{'max|d-ours|':>12}")
         faiss_t = rows["faiss"]["time"]

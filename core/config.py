@@ -12,12 +12,16 @@ reads it back (``roboart rescore`` uses that).
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import RoboartError
+
+# parameter names that hold a secret: the configuration is stored verbatim in the run store
+_SECRET = re.compile(r"(api_?key|secret|token|password)$")
 
 
 class ConfigError(RoboartError, ValueError):
@@ -94,6 +98,10 @@ class _Reader:
         v = self.get(key, {})
         if not isinstance(v, Mapping):
             raise ConfigError(f"config field '{self.name(key)}' must be a table")
+        for k in v:
+            if _SECRET.search(str(k).lower()):
+                raise ConfigError(f"config field '{self.name(key)}.{k}': secrets never go in a config (it is "
+                                  f"stored in the run); backends read API keys from the environment")
         return {k: (_resolve(x, self.base) if _path_like_key(k) else x) for k, x in v.items()}
 
     def done(self) -> None:

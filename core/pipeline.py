@@ -15,7 +15,7 @@ Every stage looks its cache key up in the store first (``runstore.cache_key`` of
 re-running an unchanged run recomputes nothing and a killed run resumes where it stopped.
 Per-edit seeds derive from (run seed, obs id, factor, camera), so an edit does not depend on the
 order or the subset of work. ``n_per_factor`` observations are edited per factor: a subset of the
-edit set drawn with the run seed (kept in file order), the whole set when it is smaller.
+edit set drawn with the run seed (nested: raising it reuses earlier edits), the whole set when smaller.
 
 A critic exception or malformed answer is recorded as a ``critic-failure`` decision (counted,
 the observation discarded) and retried on the next run. An editor exception or malformed output
@@ -41,7 +41,7 @@ import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -116,6 +116,8 @@ class Pipeline:
         self._embedders: dict[str, PolicyEmbedder] = dict(embedders or {})
         self._sets: dict[str, _SetInfo] = {}
         self._policy_keys: dict[str, dict[str, Any]] = {}
+        self._editor_cfg: dict[str, Any] | None = None
+        self._critic_cfg: dict[str, Any] | None = None
         self._library: FactorLibrary | None = None
         self._lock = threading.RLock()
         self.stats: Counter[str] = Counter()
@@ -138,6 +140,17 @@ class Pipeline:
             pc = self.config.policy(policy)
             self._embedders[policy] = EMBEDDERS.create(pc.embedder, **pc.params)
         return self._embedders[policy]
+
+    def editor_config(self) -> dict[str, Any]:
+        """The editor's ``config()``, taken once per pipeline (it enters every edit's cache key)."""
+        if self._editor_cfg is None:
+            self._editor_cfg = self.editor.config()
+        return self._editor_cfg
+
+    def critic_config(self) -> dict[str, Any]:
+        if self._critic_cfg is None:
+            self._critic_cfg = self.critic.config()
+        return self._critic_cfg
 
     def policy_key(self, policy: str) -> dict[str, Any]:
         """The policy's identity in cache keys; taken once, before anything is embedded (an
@@ -181,13 +194,17 @@ class Pipeline:
         return self._sets[name]
 
     def edit_indices(self) -> list[int]:
-        """Which observations of the edit set are edited: n_per_factor of them, seeded, file order."""
+        """Which observations of the edit set are edited: n_per_factor of them, seeded, file order.
+
+        The first n_per_factor of a seeded permutation: subsets are nested, so raising
+        n_per_factor later reuses every edit already made.
+        """
         n = len(self.observation_set("edit").data)
         m = self.config.edit.n_per_factor
         if m >= n:
             return list(range(n))
-        rng = np.random.default_rng(self.config.edit.seed)
-        return sorted(int(i) for i in rng.choice(n, size=m, replace=False))
+        perm = np.random.default_rng(self.config.edit.seed).permutation(n)
+        return sorted(int(i) for i in perm[:m])
 
     # --- running ----------------------------------------------------------------------------
     def run(self, factors: Sequence[str | Factor] | None = None,
@@ -249,7 +266,7 @@ class Pipeline:
         seed = derive_seed(self.config.edit.seed, obs_id, factor.name, camera)
         key = cache_key(stage="edit", original=s.image_hashes[obs_index][camera], prompt=factor.prompt(camera),
                         factor={"name": factor.name, "category": factor.category, "params": factor.params},
-                        camera=camera, editor=self.editor.config(), n=self.config.edit.n_candidates, seed=seed,
+                        camera=camera, editor=self.editor_config(), n=self.config.edit.n_candidates, seed=seed,
                         instruction=s.data.entry(obs_index).get("instruction"))
         return key, seed
 
@@ -264,7 +281,7 @@ class Pipeline:
                      blobs: Sequence[str], context: Mapping[str, Any]) -> str:
         s = self.observation_set("edit")
         return cache_key(stage="critique", edit=edit_key, original=s.image_hashes[obs_index][camera],
-                         candidates=list(blobs), instruction=factor.instruction, critic=self.critic.config(),
+                         candidates=list(blobs), instruction=factor.instruction, critic=self.critic_config(),
                          context=dict(context))
 
     def check_cameras(self) -> list[str]:
@@ -285,20 +302,24 @@ class Pipeline:
         cells = [(i, cam) for i in self.edit_indices() for cam in s.data.cameras]
         total = len(cells)
         obs_cache: dict[int, Observation] = {}
+
+        def load(i: int) -> Observation:
+            """Decode observation i only when a stage must run (a cached rerun decodes nothing)."""
+            if i not in obs_cache:
+                obs_cache.clear()  # cells are ordered by observation: memory stays at one observation
+                obs_cache[i] = s.data[i]
+            return obs_cache[i]
+
         for done, (i, cam) in enumerate(progress(cells, desc=f"edit+critique {factor.name}", total=total,
                                                  quiet=self.quiet), 1):
-            obs = obs_cache.get(i)
-            if obs is None:
-                obs_cache.clear()  # cells are ordered by observation: memory stays at one observation
-                obs = obs_cache[i] = s.data[i]
             key, seed = self.edit_key(factor, i, cam)
             cands, images = self.store.find_edit(key), None
             if cands is None:
-                cands, images = self._edit_one(factor, obs, i, cam, key, seed)
+                cands, images = self._edit_one(factor, load(i), i, cam, key, seed)
             else:
                 self.stats["edit_cache_hits"] += 1
             if cands is not None:
-                self._critique_one(factor, obs, i, cam, key, cands, images)
+                self._critique_one(factor, load, i, cam, key, cands, images)
             if on_progress:
                 on_progress("edit", done, total)
 
@@ -324,12 +345,13 @@ class Pipeline:
             return None, None
         self.stats["edit_successes"] += 1
         rows = self.store.save_edit(key, obs.id, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
-                                    factor.prompt(cam), editor.config(), n, seed, [(c.image, c.params) for c in cands])
+                                    factor.prompt(cam), self.editor_config(), n, seed, [(c.image, c.params) for c in cands])
         return rows, [c.image for c in cands]
 
-    def _critique_one(self, factor: Factor, obs: Observation, i: int, cam: str, edit_key: str,
+    def _critique_one(self, factor: Factor, load: Callable[[int], Observation], i: int, cam: str, edit_key: str,
                       cands: Sequence[tuple[int, str, dict]], images: list[np.ndarray] | None = None) -> Decision:
-        ctx = self._context(factor, cam, obs.instruction)
+        s = self.observation_set("edit")
+        ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
         blobs = [h for _, h, _ in cands]
         key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
         found = self.store.find_decision(key)
@@ -338,6 +360,7 @@ class Pipeline:
             return found
         if images is None:  # a cached edit: decode its candidates (fresh ones are still in memory)
             images = [self.store.load_image(h) for h in blobs]
+        obs = load(i)
         self.stats["critic_calls"] += 1
         try:
             decision = self.critic.judge(obs.images[cam], images, factor.instruction, ctx)
@@ -350,7 +373,7 @@ class Pipeline:
             decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
         if decision.source == "critic-failure":
             self.stats["critic_failures"] += 1
-        self.store.save_decision(key, edit_key, obs.id, factor.name, cam, decision, self.critic.config())
+        self.store.save_decision(key, edit_key, obs.id, factor.name, cam, decision, self.critic_config())
         return decision
 
     # --- assemble ---------------------------------------------------------------------------
@@ -438,11 +461,10 @@ class Pipeline:
         """fingerprint -> (memory-mapped array, row) from earlier embeddings with the same policy config."""
         found: dict[str, tuple[np.ndarray, int]] = {}
         text = canonical_json(pkey)
-        for rec in self.store._query("SELECT cache_key, policy_config, fingerprints FROM embeddings WHERE policy = ? "
-                                     "ORDER BY last_used DESC", (policy,)):
-            if canonical_json(json.loads(rec["policy_config"])) != text:
+        for rec in self.store.embedding_records(policy):
+            if canonical_json(rec["policy_config"]) != text:
                 continue
-            fps = json.loads(rec["fingerprints"])
+            fps = rec["fingerprints"]
             if not wanted.intersection(fps):
                 continue
             got = self.store.find_embeddings(rec["cache_key"], touch=False)
@@ -497,11 +519,8 @@ class Pipeline:
 
     def _active_factor_names(self, factors: Sequence[Factor]) -> set[str]:
         """Factors with at least one edit in this run (typed dashboard factors included)."""
-        names = set()
-        for f in factors:
-            if self.store._query("SELECT 1 FROM edits WHERE factor = ? LIMIT 1", (f.name,)):
-                names.add(f.name)
-        return names
+        edited = set(self.store.edited_factors())
+        return {f.name for f in factors if f.name in edited}
 
     def _stored_assemblies(self, policy: str) -> dict[str, dict[str, int]]:
         """Kept / discarded counts of the last predictions (rescore does not re-assemble)."""
@@ -593,8 +612,12 @@ class Pipeline:
         self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, method=sc.threshold,
                                  n_val=len(val_scores), source=source)
         pred = predict_factors(tau, factor_scores, discarded)
+        n_set = len(nom[1])
+        rec = self.store.embedding_record(policy, nom_key)
         extra = {"policy": policy, "r_nom": r_nom, "r_nom_source": r_src, "k": k, "n_val": int(len(val_scores)),
-                 "n_nom": n_nom, "n_nominal_set": len(nom[1]), "score": sc.score, "threshold": sc.threshold,
+                 "score": sc.score, "threshold": sc.threshold, "rank": getattr(thr, "rank_", None),
+                 "n_nom": n_set if n_nom is None else min(int(n_nom), n_set),  # |S_nom| used, as `roboart predict`
+                 "n_nominal_set": n_set, "seed": sc.seed, "dim": None if rec is None else rec["dim"],
                  "val_anomaly_rate": float(np.mean(val_scores > tau)) if len(val_scores) else None}
         out = pred.to_json(extra)
         for name, v in out["factors"].items():

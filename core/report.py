@@ -22,7 +22,7 @@ def render_policy(name: str, pred: Mapping[str, Any], truth: Mapping[str, Any] |
     tau = "+inf (nothing flagged: n_val too small for R_nom)" if pred.get("tau_infinite") else _num(pred.get("tau"))
     lines = [f"## Policy `{name}`", "",
              f"- R_nom = {pred.get('r_nom')} ({pred.get('r_nom_source', 'given')}), score `{pred.get('score')}`, "
-             f"k = {pred.get('k')}, |S_nom| used = {pred.get('n_nom') or pred.get('n_nominal_set')}, "
+             f"k = {pred.get('k')}, |S_nom| used = {pred.get('n_nom')} of {pred.get('n_nominal_set')}, "
              f"n_val = {pred.get('n_val')}",
              f"- threshold ({pred.get('threshold', 'conformal')}): tau = {tau}; "
              f"S_val anomaly rate {_pct(pred.get('val_anomaly_rate'))}", ""]

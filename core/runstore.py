@@ -42,6 +42,8 @@ Public read API (used by the dashboard; everything returns plain Python / numpy 
     store.overrides(obs_id=None, factor=None, camera=None, latest_only=False) -> list[dict]
     store.embeddings(policy, key) -> (ids, (N, D) array)  # key: "nominal" | "val" | factor name | cache key
     store.embedding_sets(policy) -> list[str]
+    store.embedding_records(policy) -> list[dict]    # cache_key, set_name, ids, fingerprints, dim, file, ...
+    store.edited_factors() -> list[str]             # factors with at least one finished edit
     store.scores(policy, set_name) -> (ids, scores) | None                         # latest
     store.add_threshold(policy, r_nom, k, n_nom, score, tau, method="conformal", n_val=None, source="cli") -> int
     store.thresholds(policy) -> list[dict]          # history, oldest first
@@ -235,6 +237,7 @@ class RunStore:
         self._local = threading.local()
         self._conns: list[sqlite3.Connection] = []
         self._conns_lock = threading.Lock()
+        self._source_sets: dict[str, Any] = {}
         self._con().executescript(_SCHEMA)
         with self.transaction() as con:
             con.execute("INSERT OR IGNORE INTO counters VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
@@ -382,9 +385,13 @@ class RunStore:
         h = rec["images"].get(camera)
         if h and self.has_blob(h):
             return self.load_image(h)
-        from .observations import ObservationSet
+        from .observations import ObservationSet, load_png
 
-        return ObservationSet(rec["source_dir"])[rec["idx"]].images[camera]
+        with self._conns_lock:  # the index of a large set is read once, not per image
+            data = self._source_sets.get(rec["source_dir"])
+            if data is None:
+                data = self._source_sets[rec["source_dir"]] = ObservationSet(rec["source_dir"])
+        return load_png(data.image_path(rec["idx"], camera), where=f"observation {obs_id} camera {camera!r}")
 
     # --- factors ----------------------------------------------------------------------------
     def save_factor(self, factor: Factor) -> None:
@@ -433,6 +440,10 @@ class RunStore:
             con.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [(key, obs_id, factor, camera, i, h, cfg, canonical_json(p), int(seed)) for i, h, p in out])
         return out
+
+    def edited_factors(self) -> list[str]:
+        """Names of the factors with at least one finished edit."""
+        return [r["factor"] for r in self._query("SELECT DISTINCT factor FROM edits")]
 
     def latest_edit_key(self, obs_id: str, factor: str, camera: str) -> str | None:
         rows = self._query("SELECT cache_key FROM edits WHERE obs_id = ? AND factor = ? AND camera = ? "
@@ -611,6 +622,16 @@ class RunStore:
             return rec["ids"], np.load(path, mmap_mode="r", allow_pickle=False)
         except FileNotFoundError:
             raise RunStoreError(f"{path}: embedding file is missing") from None
+
+    def embedding_records(self, policy: str) -> list[dict[str, Any]]:
+        """Every embedding set of a policy, latest used first (policy_config and fingerprints parsed)."""
+        out = []
+        for r in self._query("SELECT * FROM embeddings WHERE policy = ? ORDER BY last_used DESC", (policy,)):
+            d = dict(r)
+            for f in ("policy_config", "ids", "fingerprints"):
+                d[f] = json.loads(d[f])
+            out.append(d)
+        return out
 
     def embedding_sets(self, policy: str) -> list[str]:
         return [r["set_name"] for r in self._query(

@@ -30,6 +30,9 @@ PANEL_CLASSES = {c.key: c for c in (ThresholdPanel, FactorsPanel, ReviewPanel, N
 
 THRESHOLD_SETTLE_S = 0.5  # a threshold is recorded once the slider rests this long
 AUDIT_SETTLE_S = 2.0  # the audit recording is re-written once changes rest this long
+# Figures (matplotlib) hold the GIL for a while: they wait this long after start-up and after a
+# browser connects, so that the page (viser's client bundle and the numbers) is served first.
+QUIET_AFTER_CONNECT_S = 2.5
 
 
 class DashboardApp:
@@ -48,7 +51,12 @@ class DashboardApp:
         self.render_errors: list[str] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
+        self.server.on_client_connect(self._on_connect)
         self._build()
+
+    def _on_connect(self, _client: Any) -> None:
+        self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
 
     @property
     def url(self) -> str:
@@ -65,7 +73,7 @@ class DashboardApp:
         import viser
 
         for spec in PANELS:
-            with tabs.add_tab(spec.title, getattr(viser.Icon, spec.icon, None)):
+            with tabs.add_tab(spec.title, getattr(viser.Icon, spec.icon) if spec.icon else None):
                 panel = PANEL_CLASSES[spec.key](self.server, m)
                 panel.build()
                 self.panels[spec.key] = panel
@@ -122,7 +130,7 @@ class DashboardApp:
             names = m.dirty.take()
             if names:
                 self.render(names)
-            if self._slow:
+            if self._slow and time.time() >= self._quiet_until:
                 self.render_slow()
             try:
                 m.flush_thresholds(THRESHOLD_SETTLE_S)
@@ -148,8 +156,8 @@ class DashboardApp:
         finally:
             self.server.stop()
 
-    def serve_forever(self) -> None:
-        self.start()
+    def wait(self) -> None:
+        """Block until Ctrl+C, then stop (threshold changes still pending are recorded)."""
         try:
             while True:
                 time.sleep(1.0)
@@ -157,6 +165,10 @@ class DashboardApp:
             pass
         finally:
             self.stop()
+
+    def serve_forever(self) -> None:
+        self.start()
+        self.wait()
 
 
 def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, block: bool = True) -> DashboardApp:

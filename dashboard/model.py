@@ -126,6 +126,7 @@ class DashboardModel:
         self.map_color_mode = "factor"
         self.jobs = JobRunner(on_change=lambda s: self.dirty.mark("factors", "status"))
         self.job_fn = job_fn  # (model, factor, on_progress) -> None; default: the core pipeline
+        self.sample_config: Any = None  # the bundled sample's RunConfig, when this is the sample run
         self.audit_enabled = audit
         self.review = ReviewState(store, [], self._is_flagged)
         self._pending_threshold: dict[str, float] = {}  # policy -> time of the last slider move
@@ -335,7 +336,12 @@ class DashboardModel:
 
     # -- review and overrides -----------------------------------------------------------------
     def override(self, action: str, index: int | None = None) -> None:
-        """accept | reject | choose (with ``index``): a human override, persisted in the run store."""
+        """accept | reject | choose (with ``index``): a human override, persisted in the run store.
+
+        With a pipeline attached (``job_fn``), the factor is then re-assembled, re-embedded where
+        needed and re-scored in the background, so that the override shows in the predictions.
+        """
+        item = self.review.current
         with self.lock:
             if action == "accept":
                 self.review.accept(index)
@@ -347,6 +353,20 @@ class DashboardModel:
                 raise ValueError(f"unknown review action {action!r}")
         self.schedule_audit()
         self.dirty.mark("review", "status")
+        if self.job_fn is not None and item is not None:
+            self.apply_overrides(item.factor)
+
+    def apply_overrides(self, factor_name: str) -> Any:
+        """Re-run one factor through the (cached) pipeline so that human overrides count."""
+        factor = self.store.factor(factor_name)
+        if factor is None or self.job_fn is None:
+            return None
+        fn = self.job_fn
+
+        def work(on_progress: Callable[..., None]) -> None:
+            fn(self, factor, on_progress)
+
+        return self.jobs.submit(f"{factor_name} (overrides)", work, on_done=lambda _s: self.reload())
 
     # -- images -------------------------------------------------------------------------------
     def original(self, obs_id: str, camera: str, set_name: str = "edit") -> np.ndarray | None:

@@ -286,7 +286,7 @@ def factor_color(factors: Sequence[str], name: str) -> np.ndarray:
 class EmbeddingMap:
     """3-D PCA of nominal and edited embeddings of one policy (fit on S_nom, applied to all)."""
 
-    def __init__(self, data: PolicyData, max_nominal: int = 1000, seed: int = 0) -> None:
+    def __init__(self, data: PolicyData, max_nominal: int = 500, seed: int = 0) -> None:
         self.data, self.max_nominal, self.seed = data, max_nominal, seed
         self.points: np.ndarray = np.zeros((0, 3), np.float32)  # (M, 3) in a unit-ish box
         self.labels: list[tuple[str, str]] = []  # (factor or "nominal", obs_id) per point
@@ -308,14 +308,16 @@ class EmbeddingMap:
         nom = X[: len(nom_rows)]
         mean = nom.mean(0)
         if len(nom) >= 4:
-            # (N, D) -> top-3 right singular vectors of centred S_nom; Gram trick when D >> N.
-            C = nom - mean
+                # (N, D) -> top-3 principal axes (3, D) from the smaller of the two Gram matrices
+            C = (nom - mean).astype(np.float64)
             if C.shape[1] > C.shape[0]:
                 w, U = np.linalg.eigh(C @ C.T)  # (N, N)
                 U = U[:, ::-1][:, :3]
-                comps = (U.T @ C) / np.sqrt(np.maximum(w[::-1][:3], 1e-12))[:, None]  # (3, D)
+                comps = (U.T @ C) / np.sqrt(np.maximum(w[::-1][:3], 1e-12))[:, None]
             else:
-                comps = np.linalg.svd(C, full_matrices=False)[2][:3]
+                w, V = np.linalg.eigh(C.T @ C)  # (D, D)
+                comps = V[:, ::-1][:, :3].T
+            comps = comps.astype(X.dtype)
             if len(comps) < 3:
                 comps = np.vstack([comps, np.zeros((3 - len(comps), X.shape[1]), X.dtype)])
         else:

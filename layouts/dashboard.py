@@ -12,17 +12,17 @@ from typing import Any
 class PanelSpec:
     key: str  # module name in roboart.dashboard.panels
     title: str  # tab label
-    icon: str  # viser Icon name (tabler icons)
+    icon: str | None = None  # optional viser Icon name (each costs ~0.1 s at start-up: none by default)
 
 
 # Order of the tabs in the control panel: the workflow of section 4 (factors -> edits -> scores).
 PANELS: tuple[PanelSpec, ...] = (
-    PanelSpec("threshold", "Threshold", "ADJUSTMENTS"),
-    PanelSpec("factors", "Factors", "LIST"),
-    PanelSpec("review", "Review", "EYE_CHECK"),
-    PanelSpec("neighbours", "Neighbours", "USERS"),
-    PanelSpec("embedding_map", "Map", "CHART_DOTS_3"),
-    PanelSpec("policies", "Policies", "ROBOT"),
+    PanelSpec("threshold", "Threshold"),
+    PanelSpec("factors", "Factors"),
+    PanelSpec("review", "Review"),
+    PanelSpec("neighbours", "Neighbours"),
+    PanelSpec("embedding_map", "Map"),
+    PanelSpec("policies", "Policies"),
 )
 
 # The control panel is wide and docked on the right (DOCK): tables, histograms and candidate

@@ -77,15 +77,16 @@ def load_sample_config():
         return None, f"**The sample configuration cannot be used:** {exc}"
 
 
-def open_sample(quiet: bool = True):
-    """A DashboardModel on the sample run, with a background job per factor still to compute."""
+def open_sample(quiet: bool = True, fill: bool = True):
+    """A DashboardModel on the sample run (and, with ``fill``, a background job per missing factor)."""
     from ..runstore import RunStore
     from roboart.dashboard.model import DashboardModel
 
     store = RunStore.open(sample_run_dir())
     config, message = load_sample_config()
     model = DashboardModel(store, message=message or "")
-    if config is not None:
+    model.sample_config = config
+    if config is not None and fill:
         fill_in_background(model, config, quiet=quiet)
     return model
 
@@ -136,25 +137,34 @@ def run_dashboard(args: argparse.Namespace) -> int:
     from roboart.dashboard.model import DashboardModel
 
     if args.run_dir is None:
-        model = open_sample(quiet=True)
+        model = open_sample(quiet=True, fill=False)
     else:
-        store = _open_run_dir(args.run_dir)
-        model = DashboardModel(store)
-        try:
-            from ..config import RunConfig
-
-            config = RunConfig.from_json(store.config)
-            from ..pipeline import Pipeline
-
-            pipe = Pipeline(config, store, quiet=True)
-            model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
-        except Exception as exc:  # a run without a usable config can still be reviewed
-            model.message = f"This run's configuration cannot run new factors here: {exc}"
+        model = DashboardModel(_open_run_dir(args.run_dir))
     try:
-        serve(model, host=args.host, port=args.port, block=True)
+        app = serve(model, host=args.host, port=args.port, block=False)  # first paint before the heavy imports
     except OSError as exc:
         raise RoboartError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
+    if args.run_dir is None:
+        if model.sample_config is not None:
+            fill_in_background(model, model.sample_config, quiet=True)
+    else:
+        attach_pipeline(model)
+    model.dirty.mark("status", "factors")
+    app.wait()
     return 0
+
+
+def attach_pipeline(model) -> None:
+    """Let the dashboard run new factors with the run's own configuration (when it is usable)."""
+    try:
+        from ..config import RunConfig
+        from ..pipeline import Pipeline
+
+        pipe = Pipeline(RunConfig.from_json(model.store.config), model.store, quiet=True)
+    except Exception as exc:  # a run without a usable config can still be reviewed
+        model.message = f"This run's configuration cannot run new factors here ({exc}); review works."
+        return
+    model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
 
 
 def run_audit(args: argparse.Namespace) -> int:

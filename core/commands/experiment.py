@@ -46,6 +46,10 @@ def register(sub) -> None:
     p.add_argument("--n-nom", action="append", default=[], metavar="NAME=N", help="override a policy's |S_nom|")
     p.add_argument("--targeted-steps", type=int, default=None, help="co-fine-tuning steps")
     p.add_argument("--targeted-demos", type=int, default=None, help="demonstrations per targeted factor")
+    p.add_argument("--targeted-episodes", type=int, default=None,
+                   help="re-measure on the first N truth seeds, re-running the original policy too (cheaper)")
+    p.add_argument("--targeted-measure", choices=("all", "paper"), default=None,
+                   help="re-measure every factor (all) or nominal, targeted, lighting and background (paper)")
     p.add_argument("--original-data", default=None, metavar="DIR",
                    help="the policy's original training demos (default: re-collected with its training seeds)")
     p.set_defaults(func=cmd_experiment, _parser=p)
@@ -107,6 +111,10 @@ def cmd_experiment(args) -> int:
         targeted["steps"] = args.targeted_steps
     if args.targeted_demos is not None:
         targeted["demos"] = args.targeted_demos
+    if args.targeted_episodes is not None:
+        targeted["episodes"] = args.targeted_episodes
+    if args.targeted_measure is not None:
+        targeted["measure"] = args.targeted_measure
     if args.original_data is not None:
         targeted["original_data"] = args.original_data
     steps = _csv(args.steps)

@@ -272,7 +272,7 @@ class HeuristicCritic(Critic):
             around = np.zeros_like(obj)
             around[max(0, ys.min() - 2): ys.max() + 3, max(0, xs.min() - 2): xs.max() + 3] = True
             rest = ~around
-            checks.append(Check("MAE outside the new object", _mae(orig[rest], cand[rest]), self.max_keep_mae / 2, False, "keep"))
+            checks.append(Check("MAE outside the new object", _mae(orig[rest], cand[rest]), self.max_keep_mae, False, "keep"))
         if keypoint is not None:
             x0, y0, x1, y1 = keypoint_box(orig.shape, keypoint)
             patch = diff[y0:y1, x0:x1] > self.diff_threshold

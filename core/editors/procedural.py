@@ -252,8 +252,8 @@ def place(rgba: np.ndarray, shape: tuple[int, ...], mat: Mat | None, keypoint, c
             x0, y0 = int(ax - sw // 2), int(ay - sh + sh // 4)  # standing behind the edge
         else:
             x0, y0 = int(ax - sw // 2), int(ay - sh // 2)
-        x0 = int(np.clip(x0, -sw // 3, w - 2 * sw // 3))  # at most a third off the image
-        y0 = int(np.clip(y0, -sh // 3, h - 2 * sh // 3))
+        x0 = min(max(x0, -(sw // 3)), w - 2 * sw // 3)  # at most a third off the image
+        y0 = min(max(y0, -(sh // 3)), h - 2 * sh // 3)
         ys0, xs0 = max(0, y0), max(0, x0)
         ys1, xs1 = min(h, y0 + sh), min(w, x0 + sw)
         win = alpha[ys0 - y0: ys1 - y0, xs0 - x0: xs1 - x0]  # the visible part of the sprite

@@ -33,6 +33,9 @@ class EmbeddingMapPanel(Panel):
             self.gui_info.content = f"Selected **{hit[1]}** ({hit[0]}) — see Review and Neighbours."
 
     def render(self) -> None:
+        pass  # everything here is drawn by render_slow, after the numbers of the other panels
+
+    def render_slow(self) -> None:
         m = self.model
         emap = m.embedding_map()
         scene = self.server.scene

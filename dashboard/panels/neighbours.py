@@ -2,7 +2,7 @@
 cosine distances) and its anomaly score against tau."""
 from __future__ import annotations
 
-from .base import Panel, blank, fit_image, fmt
+from .base import Panel, blank, fmt, montage
 
 MAX_NEIGHBOURS = 10
 
@@ -14,8 +14,9 @@ class NeighboursPanel(Panel):
         g = self.gui
         self.gui_camera = g.add_dropdown("Camera", tuple(self.model.cameras), initial_value=self.model.cameras[0])
         self.gui_summary = g.add_markdown("_Select an observation in Review or click a point in the Map._")
-        self.gui_query = g.add_image(blank(), label="selected", format="png", visible=False)
-        self.gui_images = [g.add_image(blank(), label="", format="png", visible=False) for _ in range(MAX_NEIGHBOURS)]
+        self.gui_images = g.add_image(blank(), label="selected (framed) and its nearest S_nom observations",
+                                      format="png", visible=False)
+        self.gui_ids = g.add_markdown("")
 
         @self.gui_camera.on_update
         def _(event) -> None:
@@ -31,9 +32,7 @@ class NeighboursPanel(Panel):
         if nb.get("missing"):
             self.gui_summary.content = (f"**{nb['obs_id']}** ({nb['factor']}) has no embedding for "
                                         f"{m.current_policy}: the critic discarded it, or it is not embedded yet.")
-            self.gui_query.visible = False
-            for h in self.gui_images:
-                h.visible = False
+            self.gui_images.visible = False
             return
         verdict = "ANOMALOUS" if nb["flagged"] else "nominal"
         self.gui_summary.content = (
@@ -41,18 +40,15 @@ class NeighboursPanel(Panel):
             f"vs τ **{fmt(nb['tau'], 4)}** → **{verdict}**  \n"
             f"mean of the k = {len(nb['ids'])} nearest cosine distances to S_nom")
         img = self._query_image(nb["factor"], nb["obs_id"], cam)
-        self.gui_query.visible = img is not None
-        if img is not None:
-            self.gui_query.image = fit_image(img)
-            self.gui_query.label = f"selected ({nb['factor']}, {cam})"
-        for i, h in enumerate(self.gui_images):
-            if i < len(nb["ids"]):
-                nimg = m.original(nb["ids"][i], cam, set_name="nominal")
-                h.visible = True
-                h.image = fit_image(nimg) if nimg is not None else blank()
-                h.label = f"#{i + 1} {nb['ids'][i]} · d = {nb['distances'][i]:.4f}"
-            else:
-                h.visible = False
+        imgs, labels = [img if img is not None else blank()], ["selected"]
+        for i, (oid, d) in enumerate(zip(nb["ids"][:MAX_NEIGHBOURS], nb["distances"])):
+            nimg = m.original(oid, cam, set_name="nominal")
+            imgs.append(nimg if nimg is not None else blank())
+            labels.append(f"#{i + 1} d={d:.3f}")
+        self.gui_images.visible = True
+        self.gui_images.image = montage(imgs, labels, 0, color=(200, 40, 60), tile=96)
+        self.gui_ids.content = "  \n".join(f"#{i + 1} **{oid}** · cosine distance {d:.4f}"
+                                           for i, (oid, d) in enumerate(zip(nb["ids"], nb["distances"])))
 
     def _query_image(self, factor: str, obs_id: str, cam: str):
         m = self.model

@@ -52,7 +52,8 @@ class ReviewPanel(Panel):
 
         @self.gui_choose.on_click
         def _(event) -> None:
-            self._act("choose", int(event.target.value))
+            if event.target.value.isdigit():
+                self._act("choose", int(event.target.value))
 
     def _act(self, action: str, index: int | None = None) -> None:
         try:
@@ -102,6 +103,9 @@ class ReviewPanel(Panel):
         self.gui_decision.content = f"{verdict}  \n{score_txt}"
         orig = m.original(it.obs_id, it.camera)
         cands = m.candidate_images(it)[:MAX_CANDIDATES]
+        opts = tuple(str(i) for i in range(len(cands))) or ("–",)
+        if tuple(self.gui_choose.options) != opts:
+            self.gui_choose.options = opts
         best = dec.best if dec is not None and dec.accepted else None
         human = dec is not None and dec.source == "human"
         imgs = [orig if orig is not None else blank()] + cands

@@ -54,14 +54,21 @@ def ablation_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
     # remedies at the default detector: other scores, the empirical quantile
     variants = []
     n_nom = [int(pred["n_nom"])]
+    # calibration: the measured R_nom, and appendix E's higher estimate 0.8 (used there for pi_dfn)
+    r_noms = [r_nom] + ([0.8] if abs(r_nom - 0.8) > 1e-9 else [])
     for score in cfg.ablation.scores:
         for threshold in ("conformal", "empirical"):
-            for source, emb in (("edited", fe), ("real", fr)):
-                rows = grid(emb, ks=[int(pred["k"])], n_noms=n_nom, score=score, threshold=threshold)
-                if rows:
+            for rn in r_noms:
+                if rn != r_nom and (score != cfg.predict.score or threshold != cfg.predict.threshold):
+                    continue  # the R_nom variant only at the default score and threshold
+                for source, emb in (("edited", fe), ("real", fr)):
+                    if len(emb) < 2:
+                        continue
+                    rows = ablation_grid(edited["nominal"], edited["val"], emb, et, [int(pred["k"])], n_nom, rn,
+                                         seed=cfg.predict.seed, score=score, threshold=threshold, quiet=True)
                     r = rows[0]
-                    variants.append({"score": score, "threshold": threshold, "source": source, "k": r["k"],
-                                     "n_nom": r["n_nom"], "spearman": r.get("spearman"),
+                    variants.append({"score": score, "threshold": threshold, "r_nom": rn, "source": source,
+                                     "k": r["k"], "n_nom": r["n_nom"], "spearman": r.get("spearman"),
                                      "mean_abs_error": r.get("mean_abs_error"), "skipped": r.get("skipped")})
     out["variants"] = variants
     out["best_edited"] = best(out["edited"])

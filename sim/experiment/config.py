@@ -148,6 +148,12 @@ class TargetedConfig:
     warmup: int = 150  # linear warm-up (the reduced rate is reached after 10% of the steps)
     mix: float = 0.2  # each batch 80% original, 20% new data (section 5.2)
     threads: int = 2
+    # re-measured conditions: "all" = nominal and every factor; "paper" = nominal, the targeted
+    # factors and the other lighting and background factors (what section 5.2 measured)
+    measure: str = "all"
+    # episodes per re-measured condition: None = the truth seeds, compared with the truth itself;
+    # N = the first N truth seeds, rolling out the original policy on them too (a cheaper matched pair)
+    episodes: int | None = None
     _where: str = field(default="targeted", repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -159,6 +165,10 @@ class TargetedConfig:
         _float(self, "mix", 0.0, 1.0)
         if self.original_data is not None:
             self.original_data = Path(self.original_data)
+        if self.episodes is not None:
+            _int(self, "episodes")
+        if self.measure not in ("all", "paper"):
+            raise _bad("targeted.measure", f"must be 'all' or 'paper', got {self.measure!r}")
 
 
 @dataclass

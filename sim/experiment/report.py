@@ -257,9 +257,11 @@ def markdown(s: dict[str, Any], results: dict[str, Any]) -> str:
                 L += ["Real first frames:", "", "```", a["real_table"], "```", ""]
             if a.get("variants"):
                 L += ["Other scores and thresholds at the default detector:", "",
-                      "| score | threshold | source | k | abs(S_nom) | rho | error |", "|---|---|---|---|---|---|---|"]
+                      "| score | threshold | R_nom | source | k | abs(S_nom) | rho | error |",
+                      "|---|---|---|---|---|---|---|---|"]
                 for v in a["variants"]:
-                    L.append(f"| {v['score']} | {v['threshold']} | {v['source']} | {v['k']} | {v['n_nom']} | "
+                    L.append(f"| {v['score']} | {v['threshold']} | {_fmt(v.get('r_nom'))} | {v['source']} | {v['k']} | "
+                             f"{v['n_nom']} | "
                              f"{_fmt(v.get('spearman'))} | {_fmt(v.get('mean_abs_error'))} |"
                              + (f" skipped: {v['skipped']}" if v.get("skipped") else ""))
                 L.append("")
@@ -273,11 +275,16 @@ def markdown(s: dict[str, Any], results: dict[str, Any]) -> str:
               f"{tg['finetune']['batch_size']} ({round((1 - tg['finetune']['mix']) * 100)}% original / "
               f"{round(tg['finetune']['mix'] * 100)}% new), lr {tg['finetune']['lr']} with {tg['finetune']['warmup']} "
               f"warm-up steps; loss {_fmt(tg['finetune']['first_loss'], 3)} -> {_fmt(tg['finetune']['last_loss'], 3)}.", ""]
+        L += [f"'before' = {tg.get('before_source', 'truth (step 1)')}.", ""]
         if "targeted" in s.get("figures", {}):
             L += [f"![targeted]({s['figures']['targeted']})", ""]
         L += ["| condition | kind | before | after [95% CI] | trials | improvement factor |", "|---|---|---|---|---|---|"]
         for c, r in tg["conditions"].items():
             L.append(f"| {c} | {r['kind']} | {_fmt(r['before'])} | {_fmt(r['after'])} [{_fmt(r['after_ci_low'])}, "
                      f"{_fmt(r['after_ci_high'])}] | {r['trials']} | {_fmt(r['improvement_factor'])} |")
+        L.append("")
+        for kind, r in (tg.get("by_kind") or {}).items():
+            L.append(f"- {kind} ({r['n_conditions']} condition(s)): mean success {_fmt(r['mean_before'])} -> "
+                     f"{_fmt(r['mean_after'])}, improvement factor {_fmt(r['improvement_factor'])}")
         L.append("")
     return "\n".join(L) + "\n"

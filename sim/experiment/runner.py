@@ -77,6 +77,7 @@ def run_experiment(cfg: ExperimentConfig, command: str) -> dict[str, Any]:
     cfg.out.mkdir(parents=True, exist_ok=True)
     cfg.work.mkdir(parents=True, exist_ok=True)
     write_json(cfg.out / "experiment.json", {"command": command, "config": cfg.to_json()})
+    (cfg.out / "COMMAND.txt").write_text(command + "\n")
     steps = _Steps(cfg)
     results: dict[str, Any] = {"truth": {}, "real": {}, "ablation": {}}
 

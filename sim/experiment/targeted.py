@@ -118,9 +118,12 @@ def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
     losses = [read_json_line(x) for x in (ck / "loss_log.jsonl").read_text().splitlines() if x.strip()]
 
     conditions: dict[str, Any] = {}
-    for c in ("nominal", *cfg.factors):
+    for c in measured_conditions(cfg, worst):
         entry = truth["nominal"] if c == "nominal" else truth["factors"][c]
         seed, n = _seed_range(entry, cfg)
+        if t.episodes is not None:  # a cheaper matched pair: both policies on the first N truth seeds
+            n = min(n, t.episodes)
+            entry = rollout_condition(cfg, spec.path, c, seed, n, root / "rollouts_original" / f"{c}.json", spec.name)
         res = rollout_condition(cfg, ck, c, seed, n, root / "rollouts" / f"{c}.json", f"{spec.name}-ft")
         before = float(entry["success_rate"])
         after = float(res["success_rate"])
@@ -130,12 +133,32 @@ def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
                          "before_ci_low": entry.get("ci_low"), "before_ci_high": entry.get("ci_high"),
                          "improvement_factor": (after / before) if before > 0 else None,
                          "delta": after - before}
-    out = {"policy": spec.name, "worst_predicted": worst, "demos": demo_stats, "original_data": orig_src,
+    by_kind: dict[str, Any] = {}
+    for kind in ("nominal", "targeted", "other"):
+        rows = [r for r in conditions.values() if r["kind"] == kind]
+        if rows:
+            b = sum(r["before"] for r in rows) / len(rows)
+            a = sum(r["after"] for r in rows) / len(rows)
+            by_kind[kind] = {"n_conditions": len(rows), "mean_before": b, "mean_after": a,
+                             "improvement_factor": (a / b) if b > 0 else None}
+    out = {"policy": spec.name, "worst_predicted": worst, "by_kind": by_kind,
+           "before_source": "truth (step 1)" if t.episodes is None else
+           f"the original policy re-run on the first {t.episodes} truth seeds", "demos": demo_stats, "original_data": orig_src,
            "finetune": {"steps": t.steps, "lr": t.lr, "warmup": t.warmup, "mix": t.mix, "batch_size": t.batch_size,
                         "first_loss": losses[0]["loss"] if losses else None,
                         "last_loss": losses[-1]["loss"] if losses else None, "checkpoint": str(ck)},
            "conditions": conditions}
     return save_step(path, inputs, out)
+
+
+def measured_conditions(cfg: ExperimentConfig, worst: list[str]) -> list[str]:
+    if cfg.targeted.measure == "all":
+        return ["nominal", *cfg.factors]
+    from roboart.core.factors import FactorLibrary
+
+    lib = FactorLibrary.load(None)
+    keep = [f for f in cfg.factors if f in worst or (f in lib.names and lib[f].category in ("lighting", "background"))]
+    return ["nominal", *keep]
 
 
 def read_json_line(line: str) -> dict[str, Any]:

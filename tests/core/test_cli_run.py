@@ -73,7 +73,7 @@ def _base(tmp_path):
 
 
 def _load(tmp_path, data):
-    import tomllib  # noqa: F401  (the file is TOML; we build it from a dict for readability)
+    """Write ``data`` as a TOML file (built from a dict for readability) and load it."""
 
     def toml(d, prefix=""):
         lines, tables = [], []
@@ -136,6 +136,8 @@ def test_config_defaults_and_paths_relative_to_the_file(tmp_path):
     (lambda d: d.update(truth={"other": "t.json"}), "config field 'truth.other' names no policy"),
     (lambda d: d.update(editor={"name": ""}), "config field 'editor.name' must be a non-empty string"),
     (lambda d: d.update(colour="red"), "unknown field(s) 'colour'"),
+    (lambda d: d.update(critic={"name": "gemini", "params": {"api_key": "sk-123"}}),
+     "config field 'critic.params.api_key': secrets never go in a config"),
 ])
 def test_config_errors_name_the_field(tmp_path, change, field):
     data = _base(tmp_path)

@@ -87,7 +87,18 @@ def test_bad_scores_and_method():
         ConformalThreshold(0.5).predict([1.0])
 
 
-def test_unseen_nominal_exceedance_is_bounded():
+@pytest.fixture()
+def one_thread():
+    """Hundreds of tiny products: threads only add barrier waits (badly so on a shared machine)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_unseen_nominal_exceedance_is_bounded(one_thread):
     """Over many seeded draws, P(unseen nominal score > tau) <= 1 - R_nom (+ sampling slack)."""
     rng = np.random.default_rng(12345)
     r_nom, n_val, n_test, draws = 0.65, 30, 200, 300
@@ -98,9 +109,9 @@ def test_unseen_nominal_exceedance_is_bounded():
         nominal = rng.standard_normal((150, dim)) * scale + 1.0
         val = rng.standard_normal((n_val, dim)) * scale + 1.0
         test = rng.standard_normal((n_test, dim)) * scale + 1.0
-        scorer = KNNScorer(k=3).fit(nominal.astype(np.float32))
-        tau = conformal_threshold(scorer.score(val.astype(np.float32)), r_nom)
-        exceed.append(np.mean(scorer.score(test.astype(np.float32)) > tau))
+        scores = KNNScorer(k=3).fit(nominal.astype(np.float32)).score(np.vstack([val, test]).astype(np.float32))
+        tau = conformal_threshold(scores[:n_val], r_nom)
+        exceed.append(np.mean(scores[n_val:] > tau))
     exceed = np.asarray(exceed)
     mean, se = exceed.mean(), exceed.std(ddof=1) / math.sqrt(draws)
     # guarantee: E[exceedance] <= 1 - R_nom; and >= 1 - R_nom - 1/(n_val + 1) without ties

@@ -112,3 +112,19 @@ def test_factor_as_the_pipeline_passes_it(critic):
            "keypoint": [kp[0], kp[1]]}
     d = critic.judge(img, [c.image for c in cands], f.instruction, ctx)
     assert d.accepted and "keypoint patch covered" in d.reasoning
+
+
+def test_rejects_a_light_that_washes_out_the_scene(critic):
+    img, kp = scene(seed=5)
+    flat = img.copy()
+    flat[48:] = (220, 30, 30)  # red, but nothing is left to see
+    d = _judge(critic, img, [flat], "light_red", kp)
+    assert not d.accepted and "lit-region structure" in d.reasoning and "FAIL" in d.reasoning
+
+
+def test_on_sim_like_wrist_views_without_a_keypoint(critic):
+    img, _ = scene(seed=6)
+    cands = EDITORS.create("procedural").edit(img, LIB["person"], "wrist", 3, 2)
+    d = critic.judge(img, [c.image for c in cands], LIB["person"].instruction,
+                     {"factor": LIB["person"], "camera": "wrist", "keypoint": None})
+    assert d.accepted and "keypoint" not in d.reasoning

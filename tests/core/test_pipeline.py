@@ -5,7 +5,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,6 +61,14 @@ def test_run_end_to_end(tmp_path, sets):
     d = store.critic_decision(store.observation_ids("edit")[2], "light_red", "overhead")
     assert d.source == "critic-failure" and "timed out" in d.reasoning
     assert store.latest_predictions("toy") == pred
+    # originals: the edited set's travel with the run as blobs, S_nom's are read from its folder
+    from roboart.core.observations import ObservationSet
+
+    for set_name, path, as_blob in (("edit", sets["marked"]["val"], True),
+                                    ("nominal", sets["marked"]["nominal"], False)):
+        src = ObservationSet(path)
+        np.testing.assert_array_equal(store.original_image(src.ids[3], "wrist", set_name), src[3].images["wrist"])
+        assert store.has_blob(store.observation(set_name, src.ids[0])["images"]["overhead"]) is as_blob
     assert store.thresholds("toy")[-1]["tau"] == pytest.approx(pred["tau"])
 
 
@@ -142,7 +149,12 @@ def test_n_per_factor_edits_a_seeded_subset(tmp_path, sets):
     pipe, editor, *_ = _pipe(tmp_path, sets, n_per_factor=5)
     res = pipe.run()
     assert res["toy"]["factors"]["light_red"]["n_kept"] == 5 and len(editor.calls) == 2 * 5 * 2
-    assert pipe.edit_indices() == sorted(pipe.edit_indices()) and len(set(pipe.edit_indices())) == 5
+    five = pipe.edit_indices()
+    assert five == sorted(five) and len(set(five)) == 5
+    more, editor, *_ = _pipe(tmp_path, sets, n_per_factor=8)
+    assert set(five) <= set(more.edit_indices())  # nested: raising n_per_factor reuses the edits made
+    more.run()
+    assert len(editor.calls) == 2 * 3 * 2
 
 
 class _FlakyEditor(FakeEditor):
@@ -243,18 +255,19 @@ from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder
 from roboart.core.config import RunConfig
 from roboart.core.pipeline import Pipeline
 from roboart.core.runstore import RunStore
-pipe = Pipeline(RunConfig.load({cfg!r}), RunStore.open({run!r}), quiet=True,
-                editor=FakeEditor(delay=0.05, log={log!r}), critic=FakeCritic(),
+pipe = Pipeline(RunConfig.load({cfg!r}), RunStore.open({run!r}), quiet=True, audit=False,
+                editor=FakeEditor(delay={delay}, log={log!r}), critic=FakeCritic(),
                 embedders={{"toy": FakeEmbedder()}})
 pipe.run()
 print("finished")
 """
 
 
-def test_resume_after_sigkill_mid_editing(tmp_path, sets):
+@pytest.mark.parametrize("delay", [0.05, 0.005])  # killed mostly while editing / mostly while writing
+def test_resume_after_sigkill_mid_editing(tmp_path, sets, delay):
     cfg = write_config(tmp_path, sets["clean"])
     run, log = tmp_path / "run", tmp_path / "edits.log"
-    code = _CHILD.format(here=str(HERE), cfg=str(cfg), run=str(run), log=str(log))
+    code = _CHILD.format(here=str(HERE), cfg=str(cfg), run=str(run), log=str(log), delay=delay)
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -299,3 +312,33 @@ def test_observation_sets_with_different_cameras(tmp_path, sets):
     with pytest.raises(PipelineError, match=r"different cameras: nominal .*\['overhead'\]; val"):
         pipe.run()
     assert editor.calls == []
+
+
+def test_a_background_run_while_another_thread_reads_and_overrides(tmp_path, sets):
+    import threading
+
+    pipe, editor, *_ = _pipe(tmp_path, sets)
+    pipe._editor = FakeEditor(delay=0.002)
+    reader = RunStore.open(tmp_path / "run")  # the dashboard's own handle on the same run
+    errors, result = [], {}
+
+    def job():
+        try:
+            result.update(pipe.run_factor(pipe.library["light_red"]))
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    t = threading.Thread(target=job)
+    t.start()
+    reads = 0
+    while t.is_alive():
+        for oid in reader.observation_ids("edit")[:3]:
+            for _, blob, _ in reader.candidates(oid, "light_red", "overhead"):
+                assert reader.load_image(blob).shape == (16, 16, 3)
+            if reader.candidates(oid, "light_red", "wrist"):
+                reader.effective_decision(oid, "light_red", "wrist")
+                reader.set_override(oid, "light_red", "wrist", False, None, "reviewed while running")
+            reads += 1
+    t.join()
+    assert errors == [] and reads > 0 and "toy" in result
+    assert reader.overrides(latest_only=True)

@@ -23,14 +23,14 @@ def _sklearn(X, Q, k, metric):
 
 
 @pytest.mark.parametrize("metric", ["cosine", "euclidean"])
-@pytest.mark.parametrize("k", [1, 5, 17])
-@pytest.mark.parametrize("chunk_size", [None, 7])
+@pytest.mark.parametrize("k,chunk_size", [(1, None), (5, None), (17, None), (1, 7), (5, 16), (17, 13)])
 def test_knn_matches_sklearn_brute_force(metric, k, chunk_size):
-    X, Q = _data(300, 60, 48, seed=k, near=10)
+    # chunked runs (blocks smaller than k, uneven last blocks) on fewer rows, to stay fast
+    X, Q = _data(300 if chunk_size is None else 60, 60 if chunk_size is None else 20, 48, seed=k, near=10)
     scorer = KNNScorer(k=k, metric=metric, chunk_size=chunk_size).fit(X)
     dist, idx = scorer.kneighbors(Q)
     ref_d, ref_i = _sklearn(X, Q, k, metric)
-    assert dist.dtype == np.float64 and dist.shape == (60, k)
+    assert dist.dtype == np.float64 and dist.shape == (len(Q), k)
     np.testing.assert_allclose(dist, ref_d, atol=1e-5, rtol=1e-5 if metric == "euclidean" else 0)
     np.testing.assert_array_equal(idx, ref_i)
     np.testing.assert_allclose(scorer.score(Q), ref_d.mean(1), atol=1e-5)
@@ -166,7 +166,7 @@ def test_make_scorer_names():
 
 
 @pytest.mark.parametrize("n_nom,dim", [(200, 8), (60, 300)])  # primal (D <= N) and dual (D > N)
-@pytest.mark.parametrize("chunk_size", [None, 7])
+@pytest.mark.parametrize("chunk_size", [None, 16])
 def test_mahalanobis_equals_sklearn_ledoit_wolf(n_nom, dim, chunk_size):
     rng = np.random.default_rng(dim)
     X = (rng.standard_normal((n_nom, dim)) * rng.uniform(0.5, 3.0, dim) + 1.0).astype(np.float32)

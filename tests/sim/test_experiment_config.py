@@ -82,3 +82,37 @@ def test_cli_reports_a_missing_checkpoint_in_one_line(tmp_path, capsys):
     assert rc == 2 and "ghost" in capsys.readouterr().err
     rc = main(["experiment", "--out", str(tmp_path / "o"), "--r-nom", "hybrid=2", "--quiet"])
     assert rc == 2 and "policies.hybrid.r_nom" in capsys.readouterr().err
+
+
+def test_truth_step_reuses_the_truth_file_beside_the_checkpoint(tmp_path):
+    from roboart.sim.experiment.truth import truth_step
+
+    ck = tmp_path / "hybrid"
+    ck.mkdir()
+    (ck / "config.json").write_text("{}")
+    (ck / "model.safetensors").write_bytes(b"weights")
+    e = lambda r: {"success_rate": r, "trials": 50, "successes": int(50 * r), "ci_low": r - 0.1,  # noqa: E731
+                   "ci_high": r + 0.1, "seeds": list(range(50))}
+    (ck / "truth.json").write_text(json.dumps({"policy": "hybrid", "nominal": e(0.7),
+                                               "factors": {f: e(0.5) for f in ("light_blue", "laptop")}}))
+    cfg = make_config("full", tmp_path / "out", policies={"hybrid": ck}, names=["hybrid"],
+                      factors=("light_blue", "laptop"))
+    t = truth_step(cfg, cfg.policy("hybrid"))
+    assert t["source"].startswith("reused") and t["nominal"]["success_rate"] == 0.7
+    assert set(t["factors"]) == {"light_blue", "laptop"} and t["factors"]["laptop"]["seeds"] == list(range(50))
+    assert (tmp_path / "out" / "truth" / "hybrid.json").is_file()
+    # the preset asks for more trials than the file has -> it would roll out instead (not reusable)
+    cfg = make_config("full", tmp_path / "out", policies={"hybrid": ck}, names=["hybrid"],
+                      factors=("light_blue", "laptop"), truth={"episodes": 60})
+    from roboart.sim.experiment.truth import reusable
+
+    assert "50 trials < 60" in reusable(json.loads((ck / "truth.json").read_text()), cfg.factors, 60)
+
+
+def test_targeted_paper_conditions(tmp_path):
+    from roboart.sim.experiment.targeted import measured_conditions
+
+    cfg = make_config("full", tmp_path, targeted={"measure": "paper"})
+    got = measured_conditions(cfg, ["light_blue", "table_height", "mat_blue"])
+    assert got[0] == "nominal" and "table_height" in got and "laptop" not in got and "light_red" in got
+    assert len(measured_conditions(make_config("full", tmp_path), ["laptop"])) == 13

@@ -157,3 +157,13 @@ def test_bad_config_field_is_named():
         CellConfig(resolution=3)
     with pytest.raises(SimError, match="field 'max_translation'"):
         CellConfig(max_translation=-1)
+
+
+def test_missing_pybullet_is_one_line(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pybullet", None)  # import pybullet -> ImportError
+    code, _, err = run(capsys, "sim", "render", "--out", str(tmp_path / "img"))
+    assert code == 2 and "roboart[sim]" in one_line_error(err)
+    code, out, _ = run(capsys, "sim", "factors")  # listing factors needs no pybullet
+    assert code == 0 and "table_height" in out

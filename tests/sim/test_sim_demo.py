@@ -143,3 +143,25 @@ def test_collect_in_parallel_matches_serial(tmp_path):
         a, b = load_episode(episode_path(tmp_path / "p", s)), load_episode(episode_path(tmp_path / "s", s))
         np.testing.assert_array_equal(a["wrist"], b["wrist"])
         np.testing.assert_array_equal(a["action"], b["action"])
+
+
+def test_waypoint_controller_from_observations_only():
+    """A controller that sees only observations (keypoint + proprio) drives the planner; modes are recorded."""
+
+    class Hover:
+        def reset(self, seed):
+            self.n = 0
+
+        def act(self, obs):
+            self.n += 1
+            x, y, z, yaw, _ = obs.proprio
+            return {"type": "waypoint", "pose": [x + 0.1, y, z - 0.05, yaw + 0.5], "gripper": 0.0}
+
+    res = run_episode(Hover(), "nominal", 1, CellConfig(max_queries=2), record=True)
+    traj = res.trajectory
+    assert not res.success and res.queries == 2
+    # first waypoint: reached within the action limits (0.04 m / step), then the gripper closes
+    np.testing.assert_allclose(traj["waypoint"][0], [0.55, 0.0, 0.25, 0.5], atol=1e-3)
+    assert np.all(np.abs(traj["action"][:, :3]) <= 0.04 + 1e-6) and np.all(np.abs(traj["action"][:, 3]) <= 0.25 + 1e-6)
+    assert traj["action"][0, 4] == 1.0 and 0.0 in traj["action"][:, 4]
+    assert set(np.unique(traj["mode"])) <= {0, 1}

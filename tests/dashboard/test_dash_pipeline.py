@@ -1,0 +1,67 @@
+"""The dashboard on a run made by the real pipeline (with the core's test doubles for backends)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+import pipeline_doubles as doubles  # noqa: E402
+
+from roboart.core.config import RunConfig  # noqa: E402
+from roboart.core.pipeline import Pipeline  # noqa: E402
+from roboart.core.runstore import RunStore  # noqa: E402
+from roboart.dashboard.model import DashboardModel  # noqa: E402
+
+
+@pytest.fixture
+def pipeline_run(tmp_path):
+    doubles.register_doubles()
+    sets = doubles.make_sets(tmp_path, n_nom=24, n_val=16)
+    cfg = RunConfig.load(doubles.write_config(tmp_path, sets, r_nom=0.75))
+    store = RunStore.open(tmp_path / "run")
+    pipe = Pipeline(cfg, store, quiet=True)
+    pipe.run()
+    yield store, pipe
+    store.close()
+
+
+def test_pipeline_run_opens_in_the_dashboard_and_overrides_count(pipeline_run):
+    store, pipe = pipeline_run
+    assert (store.root / "audit.rrd").is_file()  # the pipeline wrote the audit through core/audit.py
+    jobs = []
+
+    def job(model, factor, on_progress):
+        jobs.append(factor.name)
+        pipe.run_factor(factor, on_progress=on_progress)
+
+    m = DashboardModel(store, job_fn=job, audit=False)
+    assert list(m.policies) == ["toy"]
+    th = m.threshold
+    assert set(th.data.factors) == {"light_red", "mat_blue"}
+    pred = store.latest_predictions("toy")
+    assert th.tau == pytest.approx(pred["tau"])
+    assert th.ranking == pred["ranking"]
+    n_kept = th.predictions.factors["mat_blue"].n
+    # reject one kept observation by hand: after the background re-run it no longer counts
+    m.review.set_filters(factor="mat_blue")
+    it = m.review.current
+    assert store.effective_decision(it.obs_id, it.factor, it.camera).accepted
+    m.override("reject")
+    assert m.jobs.wait(60)
+    assert jobs == ["mat_blue"]
+    assert all(j.state == "done" for j in m.jobs.jobs.values()), [j.message for j in m.jobs.jobs.values()]
+    fp = m.threshold.predictions.factors["mat_blue"]
+    assert fp.n == n_kept - 1 and fp.n_discarded == th.predictions.factors["mat_blue"].n_discarded + 1
+    assert it.obs_id not in m.threshold.data.factors["mat_blue"].obs_ids
+
+
+def test_typed_factor_runs_through_the_pipeline(pipeline_run):
+    store, pipe = pipeline_run
+    m = DashboardModel(store, job_fn=lambda model, f, p: pipe.run_factor(f, on_progress=p), audit=False)
+    factor, _why = m.interpret("green light")
+    st = m.run_factor(factor)
+    assert m.jobs.wait(60) and st.state == "done", st.message
+    assert factor.name in m.threshold.data.factors
+    assert factor.name in (store.latest_predictions("toy") or {})["factors"]
