@@ -3,8 +3,8 @@
 ``write_run_recording(store, path)`` reads a run store and writes everything a reviewer needs to
 audit a prediction, through an explicit ``rr.RecordingStream`` (never Rerun's global one):
 
-- per observation x factor x camera, on the sequence timeline ``stage``: the original (0), the
-  candidates (1), the critic's (or a human's) decision with its reasoning and the chosen
+- per edited observation its original (``/observations/<obs>/<camera>``, stage 0), and per
+  observation x factor x camera, on the sequence timeline ``stage``: the candidates (1), the critic's (or a human's) decision with its reasoning and the chosen
   candidate (2), and per policy the embedding (3), the anomaly score (4) and the flag (5);
   the sequence timeline ``observation`` is the observation's index in the edited set;
 - human overrides at their time stamps, on the timestamp timeline ``time``;
@@ -12,8 +12,8 @@ audit a prediction, through an explicit ``rr.RecordingStream`` (never Rerun's gl
 - the run configuration, factor prompts and latest predictions as static documents.
 
 The entity tree and the default viewer layout are documented in ``roboart.layouts.audit``. One
-function logs each entity subtree. Images are logged as the run store's PNG blobs (no
-re-encoding). The file is written to a temporary name and renamed, so a reader sees the old or
+function logs each entity subtree. Originals are the run store's PNG blobs as they are;
+candidates are JPEG thumbnails cached in ``RUN/audit-cache/``. The file is written to a temporary name and renamed, so a reader sees the old or
 the new recording, never a half-written one. API keys never enter the run store, hence never the
 recording. Rerun is imported inside the functions (``roboart --help`` stays fast).
 """
@@ -30,6 +30,11 @@ import numpy as np
 
 APP_ID = "roboart"
 EMBEDDING_DIMS_SHOWN = 64  # a bar chart of the first dims: enough to see a change, small on disk
+# Candidates are logged as JPEG thumbnails (12 factors x 100 observations x 2 cameras x 4
+# candidates are ~10k images): at most this many pixels a side, cached by blob hash in
+# RUN/audit-cache/ so that re-writing the recording re-encodes nothing.
+THUMB_SIDE = 128
+THUMB_QUALITY = 85
 
 
 def _part(name: str) -> str:
@@ -56,6 +61,34 @@ def _png(store: Any, blob: str | None) -> Any | None:
     if not path.is_file():
         return None
     return rr.EncodedImage(contents=path.read_bytes(), media_type="image/png")
+
+
+def _thumb(store: Any, blob: str | None, side: int = THUMB_SIDE) -> Any | None:
+    """A JPEG of a blob (at most ``side`` pixels a side), cached in RUN/audit-cache/<hash>-<side>.jpg."""
+    import io
+
+    import rerun as rr
+
+    if not blob:
+        return None
+    cache = store.root / "audit-cache" / f"{blob}-{side}.jpg"
+    if not cache.is_file():
+        try:
+            img = store.load_image(blob)
+        except Exception:
+            return None
+        from PIL import Image
+
+        im = Image.fromarray(img)
+        if max(im.size) > side:
+            im.thumbnail((side, side))
+        buf = io.BytesIO()
+        im.save(buf, format="JPEG", quality=THUMB_QUALITY)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
+        tmp.write_bytes(buf.getvalue())
+        os.replace(tmp, cache)
+    return rr.EncodedImage(contents=cache.read_bytes(), media_type="image/jpeg")
 
 
 def _at(rec: Any, *, stage: int | None = None, observation: int | None = None, time: float | None = None) -> None:
@@ -110,6 +143,20 @@ def _policy_tables(store: Any) -> dict[str, dict[str, Any]]:
     return out
 
 
+def log_observations(rec: Any, store: Any) -> int:
+    """/observations/<obs>/<camera>: each edited observation's original, once (stage 0)."""
+    n = 0
+    for i, obs in enumerate(store.observation_ids("edit")):
+        rec_obs = store.observation("edit", obs) or {"images": {}}
+        for cam, blob in rec_obs["images"].items():
+            img = _png(store, blob)
+            if img is not None:
+                _at(rec, stage=0, observation=i)
+                rec.log(f"observations/{_part(obs)}/{_part(cam)}", img)
+                n += 1
+    return n
+
+
 def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = None,
               candidates: str = "all") -> int:
     """/edits/<factor>/<obs>/...: the per-observation timelines (stages 0..5). Returns cells logged.
@@ -128,7 +175,6 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
                     for p, t in tables.items()}
         for i, obs in enumerate(obs_ids):
             base = f"edits/{_part(f.name)}/{_part(obs)}"
-            rec_obs = store.observation("edit", obs) or {"images": {}}
             logged_any = False
             for cam in cams:
                 cands = store.candidates(obs, f.name, cam)
@@ -137,16 +183,12 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
                 logged_any = True
                 cells += 1
                 cbase = f"{base}/{_part(cam)}"
-                img = _png(store, rec_obs["images"].get(cam))
-                if img is not None:
-                    _at(rec, stage=0, observation=i)
-                    rec.log(f"{cbase}/original", img)
                 dec = store.critic_decision(obs, f.name, cam)
                 eff = store.effective_decision(obs, f.name, cam)
                 _at(rec, stage=1, observation=i)
                 for idx, blob, _params in cands:
                     if candidates == "all" or (eff is not None and eff.best == idx):
-                        im = _png(store, blob)
+                        im = _thumb(store, blob)
                         if im is not None:
                             rec.log(f"{cbase}/candidates/{idx}", im)
                 _at(rec, stage=2, observation=i)
@@ -157,7 +199,7 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
                     rec.log(f"{cbase}/log", rr.TextLog(f"{dec.source}: {verdict}", level="INFO"))
                 if eff is not None and eff.accepted and eff.best is not None:
                     blob = next((b for idx, b, _ in cands if idx == eff.best), None)
-                    im = _png(store, blob)
+                    im = _thumb(store, blob, side=1024)  # full size (small images), JPEG
                     if im is not None:
                         rec.log(f"{cbase}/chosen", im)
             if not logged_any:
@@ -257,6 +299,7 @@ def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "
         rec.save(tmp, default_blueprint=blueprint)
         log_run(rec, store)
         log_factors(rec, store)
+        log_observations(rec, store)
         log_edits(rec, store, candidates=candidates)
         log_overrides(rec, store)
         log_thresholds(rec, store)

@@ -70,6 +70,8 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
                 index: int | None = None) -> Factor:
     """Validate one raw factor table (as read from TOML or typed in the dashboard) into a Factor."""
     templates = templates or {}
+    if not isinstance(raw, Mapping):
+        raise FactorError(f"factor #{index}: must be a table with name, category, params, prompts, instruction")
     name = raw.get("name")
     label = f"factor {name!r}" if name else f"factor #{index}"
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
@@ -79,7 +81,10 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
     category = raw.get("category")
     if category not in CATEGORIES:
         raise FactorError(f"{label}: field 'category' is {category!r}; expected one of {', '.join(CATEGORIES)}")
-    params = dict(raw.get("params") or {})
+    params = raw.get("params") or {}
+    if not isinstance(params, Mapping):
+        raise FactorError(f"{label}: field 'params' must be a table of template variables, got {params!r}")
+    params = dict(params)
     prompts_raw = raw.get("prompts")
     if not isinstance(prompts_raw, Mapping):
         raise FactorError(f"{label}: field 'prompts' must map each camera to a prompt")

@@ -4,8 +4,8 @@ The entity tree they lay out is the one ``roboart.core.audit`` writes::
 
     /run/config                                    static TextDocument
     /factors/<factor>/prompt/<camera>              static TextDocument
-    /edits/<factor>/<obs>/<camera>/original        Image       stage 0
-    /edits/<factor>/<obs>/<camera>/candidates/<i>  Image       stage 1
+    /observations/<obs>/<camera>                   Image       stage 0 (the original, once)
+    /edits/<factor>/<obs>/<camera>/candidates/<i>  Image       stage 1 (JPEG thumbnails)
     /edits/<factor>/<obs>/<camera>/decision        TextDocument stage 2 (critic), "time" (human)
     /edits/<factor>/<obs>/<camera>/chosen          Image       stage 2
     /edits/<factor>/<obs>/<camera>/override        TextLog     "time" (each human override)
@@ -33,7 +33,7 @@ def observation_blueprint(factor: str, obs_id: str, cameras: Sequence[str] = ("o
     base = f"/edits/{factor}/{obs_id}"
     camera_rows = [
         rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"{base}/{cam}/original", name=f"{cam}: original"),
+            rrb.Spatial2DView(origin=f"/observations/{obs_id}/{cam}", name=f"{cam}: original"),
             rrb.Spatial2DView(origin=f"{base}/{cam}/candidates", name=f"{cam}: candidates"),
             rrb.Spatial2DView(origin=f"{base}/{cam}/chosen", name=f"{cam}: chosen"),
             rrb.TextDocumentView(origin=f"{base}/{cam}/decision", name=f"{cam}: decision"),

@@ -36,6 +36,9 @@ def ablation_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
     et = evaluation_truth(truth)
     r_nom = float(pred["r_nom"])
     ks, n_noms = list(cfg.ablation.ks), list(cfg.ablation.n_noms)
+    available = int(len(edited["nominal"]))
+    if available < max(n_noms) and available not in n_noms:
+        n_noms = sorted(n_noms + [available])  # "as far as the data allows": the whole set is a row too
     out: dict[str, Any] = {"ks": ks, "n_noms": n_noms, "n_nominal_set": int(len(edited["nominal"]))}
 
     def grid(factor_emb: dict[str, np.ndarray], **kw: Any) -> list[dict]:

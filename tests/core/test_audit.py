@@ -43,7 +43,7 @@ def test_recording_has_per_observation_timelines(recorded):
     obs = store.observation_ids("edit")[0]
     base = f"/edits/laptop/{obs}"
     for cam in ("overhead", "wrist"):
-        assert {"stage", "observation"} <= ents[f"{base}/{cam}/original"]
+        assert {"stage", "observation"} <= ents[f"/observations/{obs}/{cam}"]
         for i in range(4):
             assert "stage" in ents[f"{base}/{cam}/candidates/{i}"]
         assert "stage" in ents[f"{base}/{cam}/decision"]
@@ -63,8 +63,9 @@ def test_stages_are_in_order(recorded):
         if "stage" not in c.timeline_names:
             continue
         col = c.to_record_batch().column("stage").to_pylist()
-        stage_of.setdefault(c.entity_path.rsplit("/", 1)[-1] if "/candidates/" not in c.entity_path else "candidates",
-                            set()).update(col)
+        key = ("original" if c.entity_path.startswith("/observations/") else
+               "candidates" if "/candidates/" in c.entity_path else c.entity_path.rsplit("/", 1)[-1])
+        stage_of.setdefault(key, set()).update(col)
     assert stage_of["original"] == {0} and stage_of["candidates"] == {1} and stage_of["decision"] == {2}
     assert stage_of["hybrid"] >= {3, 4, 5}  # embedding, score, flag paths end in the policy name
 
@@ -98,3 +99,16 @@ def test_scores_in_recording_equal_run_store(recorded):
 def test_default_blueprint_is_stored(recorded):
     _store, _path, reader, _chunks = recorded
     assert reader.blueprints(), "the default layout from roboart.layouts travels with the recording"
+
+
+def test_blueprints_are_pure_functions_returning_blueprints():
+    import rerun.blueprint as rrb
+
+    from roboart.layouts.audit import observation_blueprint, run_blueprint
+    from roboart.layouts.dashboard import PANELS, dashboard_layout
+
+    bp = run_blueprint(["light_red", "laptop"], ["overhead", "wrist"], ["hybrid"])
+    assert isinstance(bp, rrb.Blueprint)
+    assert isinstance(observation_blueprint("laptop", "val_001", ["overhead"], ["hybrid"]), rrb.Blueprint)
+    assert [p[0] for p in dashboard_layout()["panels"]] == [p.key for p in PANELS]
+    assert {p.key for p in PANELS} == {"threshold", "factors", "review", "neighbours", "embedding_map", "policies"}

@@ -80,6 +80,11 @@ def test_other_factor_errors():
         make_factor(_raw(instruction=""), cams)
     with pytest.raises(FactorError, match=r"prompts.wrist.*unknown template '@nope'"):
         make_factor(_raw(prompts={"overhead": "x", "wrist": "@nope"}), cams)
+    # (bugs fixed here: a non-table factor or params raised AttributeError / ValueError, not FactorError)
+    with pytest.raises(FactorError, match="light_yellow.*'params' must be a table"):
+        make_factor(_raw(params="yellow"), cams)
+    with pytest.raises(FactorError, match="factor #2: must be a table"):
+        make_factor(["light_yellow"], cams, index=2)
     with pytest.raises(FactorError, match=r"prompts.wrist.*non-empty"):
         make_factor(_raw(prompts={"overhead": "x", "wrist": "  "}), cams)
 
