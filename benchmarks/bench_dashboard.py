@@ -36,7 +36,7 @@ def build_store(root: Path, n_factors=12, n_obs=100, n_val=200, n_nom=3000, d=51
 
     from dash_synthetic import CAMERAS, add_factor_edits
     from roboart.core.factors import PAPER_FACTORS
-    from roboart.core.runstore import RunStore, cache_key
+    from roboart.core.runstore import RunStore
     from roboart.core.scoring import KNNScorer
 
     rng = np.random.default_rng(seed)

@@ -113,10 +113,14 @@ def worker(method: str, folder: Path, k: int, repeat: int) -> dict:
             "peak_extra_bytes": (_status_kib("VmHWM") - base_kib) * 1024}
 
 
-def run_worker(method: str, folder: Path, k: int, repeat: int) -> dict:
+def run_worker(method: str, folder: Path, k: int, repeat: int, threads: int | None) -> dict:
     cmd = [sys.executable, __file__, "--worker", method, "--folder", str(folder), "--k", str(k),
            "--repeat", str(repeat)]
-    out = subprocess.run(cmd, capture_output=True, text=True)
+    env = dict(os.environ)
+    if threads:  # every BLAS / OpenMP runtime of every method gets the same count
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            env[var] = str(threads)
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if out.returncode != 0:
         raise SystemExit(f"{method} worker failed:\n{out.stderr}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -145,6 +149,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="small smoke run (case B at D = 26,420)")
     ap.add_argument("--repeat", type=int, default=None, help="runs per method (best is reported)")
     ap.add_argument("--cases", default="A,B")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads for every method (OMP/MKL/OPENBLAS_NUM_THREADS); default: libraries' own")
     ap.add_argument("--worker", choices=METHODS + ("matmul",), help=argparse.SUPPRESS)
     ap.add_argument("--folder", help=argparse.SUPPRESS)
     ap.add_argument("--k", type=int, help=argparse.SUPPRESS)
@@ -158,8 +164,9 @@ def main() -> None:
     repeat = args.repeat or (1 if args.quick else 3)
     import torch
 
-    print(f"# bench_scoring: torch {torch.__version__}, {os.cpu_count()} CPUs, "
-          f"torch threads {torch.get_num_threads()}, repeat {repeat}{' (quick)' if args.quick else ''}")
+    threads = args.threads or f"default ({torch.get_num_threads()})"
+    print(f"# bench_scoring: torch {torch.__version__}, {os.cpu_count()} CPUs, threads {threads}, "
+          f"repeat {repeat}{' (quick)' if args.quick else ''}")
     results = {}
     with tempfile.TemporaryDirectory(prefix="bench_scoring_") as tmp:
         for name in args.cases.split(","):
@@ -173,7 +180,7 @@ def main() -> None:
             rows = {m: {"times": []} for m in methods}
             for _ in range(repeat):  # round robin: each method sees the same spread of machine load
                 for method in methods:
-                    res = run_worker(method, folder, c["k"], 1)
+                    res = run_worker(method, folder, c["k"], 1, args.threads)
                     rows[method]["times"] += res["times"]
                     rows[method]["time"] = min(rows[method]["times"])
                     if "peak_extra_bytes" in res:

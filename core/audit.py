@@ -4,18 +4,20 @@
 audit a prediction, through an explicit ``rr.RecordingStream`` (never Rerun's global one):
 
 - per edited observation its original (``/observations/<obs>/<camera>``, stage 0), and per
-  observation x factor x camera, on the sequence timeline ``stage``: the candidates (1), the critic's (or a human's) decision with its reasoning and the chosen
-  candidate (2), and per policy the embedding (3), the anomaly score (4) and the flag (5);
-  the sequence timeline ``observation`` is the observation's index in the edited set;
+  observation x factor x camera, on the sequence timeline ``stage``: the candidates (1), the
+  critic's (or a human's) decision with its reasoning and the chosen candidate (2), and per
+  policy the embedding (3), the anomaly score (4) and the flag (5); the sequence timeline
+  ``observation`` is the observation's index in the edited set;
 - human overrides at their time stamps, on the timestamp timeline ``time``;
 - the threshold history (R_nom and tau per policy) on ``time``;
 - the run configuration, factor prompts and latest predictions as static documents.
 
 The entity tree and the default viewer layout are documented in ``roboart.layouts.audit``. One
-function logs each entity subtree. Originals are the run store's PNG blobs as they are;
-candidates are JPEG thumbnails cached in ``RUN/audit-cache/``. The file is written to a temporary name and renamed, so a reader sees the old or
-the new recording, never a half-written one. API keys never enter the run store, hence never the
-recording. Rerun is imported inside the functions (``roboart --help`` stays fast).
+function logs each entity subtree. Originals are the run store's PNG blobs as they are; the
+candidates of an edit are one JPEG strip, cached in ``RUN/audit-cache/`` so that a re-write
+re-encodes nothing. The file is written to a temporary name and renamed, so a reader sees the
+old or the new recording, never a half-written one. API keys never enter the run store, hence
+never the recording. Rerun is imported inside the functions (``roboart --help`` stays fast).
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ import datetime as _dt
 import json
 import math
 import os
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -63,25 +66,18 @@ def _png(store: Any, blob: str | None) -> Any | None:
     return rr.EncodedImage(contents=path.read_bytes(), media_type="image/png")
 
 
-def _thumb(store: Any, blob: str | None, side: int = THUMB_SIDE) -> Any | None:
-    """A JPEG of a blob (at most ``side`` pixels a side), cached in RUN/audit-cache/<hash>-<side>.jpg."""
+def _jpeg_cached(store: Any, key: str, make: Any) -> Any | None:
+    """An EncodedImage of JPEG bytes cached in RUN/audit-cache/<key>.jpg (``make()`` -> PIL image)."""
     import io
 
     import rerun as rr
 
-    if not blob:
-        return None
-    cache = store.root / "audit-cache" / f"{blob}-{side}.jpg"
+    cache = store.root / "audit-cache" / f"{key}.jpg"
     if not cache.is_file():
         try:
-            img = store.load_image(blob)
+            im = make()
         except Exception:
             return None
-        from PIL import Image
-
-        im = Image.fromarray(img)
-        if max(im.size) > side:
-            im.thumbnail((side, side))
         buf = io.BytesIO()
         im.save(buf, format="JPEG", quality=THUMB_QUALITY)
         cache.parent.mkdir(parents=True, exist_ok=True)
@@ -89,6 +85,49 @@ def _thumb(store: Any, blob: str | None, side: int = THUMB_SIDE) -> Any | None:
         tmp.write_bytes(buf.getvalue())
         os.replace(tmp, cache)
     return rr.EncodedImage(contents=cache.read_bytes(), media_type="image/jpeg")
+
+
+def _thumb(store: Any, blob: str | None, side: int = THUMB_SIDE) -> Any | None:
+    """A JPEG of one blob, at most ``side`` pixels a side."""
+    if not blob:
+        return None
+
+    def make():
+        from PIL import Image
+
+        im = Image.fromarray(store.load_image(blob))
+        if max(im.size) > side:
+            im.thumbnail((side, side))
+        return im
+
+    return _jpeg_cached(store, f"{blob}-{side}", make)
+
+
+def _strip(store: Any, blobs: list[str], side: int = THUMB_SIDE) -> Any | None:
+    """All candidates of one edit side by side (index order, 2 px gaps), as one JPEG."""
+    if not blobs:
+        return None
+    import hashlib
+
+    def make():
+        from PIL import Image
+
+        ims = []
+        for b in blobs:
+            im = Image.fromarray(store.load_image(b))
+            if max(im.size) > side:
+                im.thumbnail((side, side))
+            ims.append(im)
+        h = max(im.size[1] for im in ims)
+        canvas = Image.new("RGB", (sum(im.size[0] for im in ims) + 2 * (len(ims) - 1), h), (255, 255, 255))
+        x = 0
+        for im in ims:
+            canvas.paste(im, (x, 0))
+            x += im.size[0] + 2
+        return canvas
+
+    key = hashlib.sha256(",".join(blobs).encode()).hexdigest()[:32]
+    return _jpeg_cached(store, f"strip-{key}-{side}", make)
 
 
 def _at(rec: Any, *, stage: int | None = None, observation: int | None = None, time: float | None = None) -> None:
@@ -159,9 +198,10 @@ def log_observations(rec: Any, store: Any) -> int:
 
 def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = None,
               candidates: str = "all") -> int:
-    """/edits/<factor>/<obs>/...: the per-observation timelines (stages 0..5). Returns cells logged.
+    """/edits/<factor>/<obs>/...: the per-observation timelines (stages 1..5). Returns cells logged.
 
-    ``candidates``: "all" logs every candidate, "chosen" only the kept one (smaller recordings).
+    ``candidates``: "all" logs every candidate (one strip image per edit, left to right in index
+    order), "chosen" only the kept one (smaller recordings).
     """
     import rerun as rr
 
@@ -186,17 +226,15 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
                 dec = store.critic_decision(obs, f.name, cam)
                 eff = store.effective_decision(obs, f.name, cam)
                 _at(rec, stage=1, observation=i)
-                for idx, blob, _params in cands:
-                    if candidates == "all" or (eff is not None and eff.best == idx):
-                        im = _thumb(store, blob)
-                        if im is not None:
-                            rec.log(f"{cbase}/candidates/{idx}", im)
+                if candidates == "all":  # one image: the candidates left to right, index order
+                    im = _strip(store, [blob for _idx, blob, _p in sorted(cands)])
+                    if im is not None:
+                        rec.log(f"{cbase}/candidates", im)
                 _at(rec, stage=2, observation=i)
                 if dec is not None:
                     verdict = f"accepted, candidate {dec.best}" if dec.accepted else "rejected all candidates"
                     rec.log(f"{cbase}/decision", rr.TextDocument(
                         f"**{dec.source}**: {verdict}\n\n{dec.reasoning}", media_type="text/markdown"))
-                    rec.log(f"{cbase}/log", rr.TextLog(f"{dec.source}: {verdict}", level="INFO"))
                 if eff is not None and eff.accepted and eff.best is not None:
                     blob = next((b for idx, b, _ in cands if idx == eff.best), None)
                     im = _thumb(store, blob, side=1024)  # full size (small images), JPEG
@@ -288,7 +326,7 @@ def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
     cameras = list((store.config or {}).get("cameras") or [])
     factors = store.factors()
     if not cameras and factors:

@@ -135,7 +135,7 @@ class DashboardApp:
             try:
                 m.flush_thresholds(THRESHOLD_SETTLE_S)
                 force = bool(getattr(m, "_audit_force", False))
-                if m.flush_audit(AUDIT_SETTLE_S, force=force):
+                if m.flush_audit(AUDIT_SETTLE_S, force=force, wait=False):
                     m._audit_force = False
                     m.dirty.mark("status")
             except Exception:
@@ -153,6 +153,10 @@ class DashboardApp:
             self._thread.join(timeout=5)
         try:
             self.model.flush_thresholds(0.0)
+            t = self.model._audit_thread
+            if t is not None:
+                t.join(timeout=60)
+            self.model.flush_audit(0.0, force=True, wait=True)  # leave a complete audit behind
         finally:
             self.server.stop()
 
@@ -174,6 +178,8 @@ class DashboardApp:
 def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, block: bool = True) -> DashboardApp:
     app = DashboardApp(model, host=host, port=port)
     print(f"roboart dashboard: {app.url}  (Ctrl+C to stop)", flush=True)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"roboart dashboard: note: bound to {host}, so other machines can reach this page", flush=True)
     if block:
         app.serve_forever()
     else:

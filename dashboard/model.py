@@ -132,6 +132,7 @@ class DashboardModel:
         self._pending_threshold: dict[str, float] = {}  # policy -> time of the last slider move
         self._audit_due: float | None = None
         self._audit_force = False  # the "Write audit recording now" button
+        self._audit_thread: threading.Thread | None = None
         self.audit_writes = 0
         self.reload()
 
@@ -405,16 +406,36 @@ class DashboardModel:
         if self.audit_enabled:
             self._audit_due = time.time()
 
-    def flush_audit(self, settle_s: float = 2.0, force: bool = False) -> bool:
-        """Re-write audit.rrd once changes rested ``settle_s`` (the render loop calls this)."""
+    def flush_audit(self, settle_s: float = 2.0, force: bool = False, wait: bool = True) -> bool:
+        """Re-write audit.rrd once changes rested ``settle_s`` (the render loop calls this).
+
+        ``wait=False`` writes in a background thread (a large run takes seconds); returns whether
+        a write was started.
+        """
         due = self._audit_due
         if due is None or (not force and time.time() - due < settle_s) or self.jobs.busy:
             return False
+        if self._audit_thread is not None and self._audit_thread.is_alive():
+            return False
         self._audit_due = None
-        from roboart.core.audit import write_run_recording
 
-        write_run_recording(self.store, self.store.root / "audit.rrd")
-        self.audit_writes += 1
+        def write() -> None:
+            from roboart.core.audit import write_run_recording
+
+            try:
+                write_run_recording(self.store, self.store.root / "audit.rrd")
+                self.audit_writes += 1
+            except Exception:
+                import traceback
+
+                traceback.print_exc()
+            self.dirty.mark("status")
+
+        if wait:
+            write()
+        else:
+            self._audit_thread = threading.Thread(target=write, name="roboart-audit", daemon=True)
+            self._audit_thread.start()
         return True
 
 

@@ -32,8 +32,10 @@ def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
     data = th.data
     names = list(data.factors)
     n = len(names) + 1
+    columns = min(columns, n)
     rows = max(1, math.ceil(n / columns))
-    fig = _figure(6.4, 1.45 * rows + 0.2)
+    height = 1.5 * rows + 0.45
+    fig = _figure(6.4, height)
     axes = fig.subplots(rows, columns, squeeze=False, sharex=True)
     allv = [data.val_scores] + [f.scores for f in data.factors.values()]
     allv = np.concatenate([v for v in allv if len(v)]) if any(len(v) for v in allv) else np.zeros(1)
@@ -59,9 +61,9 @@ def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
         ax.set_title(title, fontsize=8)
         ax.tick_params(labelsize=6)
         ax.set_yticks([])
-    fig.suptitle(f"anomaly scores, τ = {th.tau:.4f} (red line)", fontsize=9)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.12 / rows, top=1 - 0.3 / (1.45 * rows + 0.2),
-                        hspace=0.55, wspace=0.08)
+    fig.suptitle(f"anomaly scores, τ = {th.tau:.4f} (red line)", fontsize=9, y=0.995)
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.3 / height, top=1 - 0.5 / height,
+                        hspace=0.6, wspace=0.08)
     return _render(fig)
 
 

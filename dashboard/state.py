@@ -286,6 +286,8 @@ def factor_color(factors: Sequence[str], name: str) -> np.ndarray:
 class EmbeddingMap:
     """3-D PCA of nominal and edited embeddings of one policy (fit on S_nom, applied to all)."""
 
+    MAX_DIM = 8192  # above this, PCA runs on a seeded subset of coordinates (memory stays small)
+
     def __init__(self, data: PolicyData, max_nominal: int = 500, seed: int = 0) -> None:
         self.data, self.max_nominal, self.seed = data, max_nominal, seed
         self.points: np.ndarray = np.zeros((0, 3), np.float32)  # (M, 3) in a unit-ish box
@@ -297,11 +299,20 @@ class EmbeddingMap:
         nom_rows = np.arange(len(d.nominal_ids))
         if len(nom_rows) > self.max_nominal:
             nom_rows = np.sort(rng.choice(nom_rows, self.max_nominal, replace=False))
-        blocks = [np.asarray(d.nominal_embeddings[nom_rows], np.float32)]
+        dim = int(np.shape(d.nominal_embeddings)[1])
+        cols = None  # e.g. the diffusion policy's flattened tokens: D in the 100k
+        if dim > self.MAX_DIM:
+            cols = np.sort(rng.choice(dim, self.MAX_DIM, replace=False))
+
+        def take(E: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+            E = E if rows is None else E[rows]
+            return np.asarray(E if cols is None else E[:, cols], np.float32)
+
+        blocks = [take(d.nominal_embeddings, nom_rows)]
         labels = [(NOMINAL, d.nominal_ids[i]) for i in nom_rows]
         for name, f in d.factors.items():
             if f.embeddings is not None and len(f.obs_ids):
-                blocks.append(np.asarray(f.embeddings, np.float32))
+                blocks.append(take(f.embeddings))
                 labels += [(name, o) for o in f.obs_ids]
         X = np.concatenate(blocks).reshape(sum(len(b) for b in blocks), -1)  # (M, D)
         X = X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-12)  # cosine geometry
@@ -363,7 +374,11 @@ def neighbours(data: PolicyData, query: np.ndarray, k: int | None = None) -> tup
     n_used = min(data.n_nom or len(data.nominal_ids), len(data.nominal_ids))
     k = min(k or data.k, n_used)
     metric = "euclidean" if data.score_name == "knn-euclidean" else "cosine"
-    scorer = KNNScorer(k=k, metric=metric, n_nom=data.n_nom, seed=data.seed).fit(data.nominal_embeddings)
+    cache = data.__dict__.setdefault("_scorers", {})
+    key = (metric, data.n_nom, data.seed)
+    if key not in cache:  # fitting reads all of S_nom once (row norms): keep it per policy
+        cache[key] = KNNScorer(k=1, metric=metric, n_nom=data.n_nom, seed=data.seed).fit(data.nominal_embeddings)
+    scorer = cache[key]
     dist, idx = scorer.kneighbors(np.asarray(query, np.float32).reshape(1, -1), k)
     dist, idx = np.asarray(dist).reshape(-1), np.asarray(idx).reshape(-1)
     return dist, [data.nominal_ids[int(i)] for i in idx]

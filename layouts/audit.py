@@ -5,7 +5,7 @@ The entity tree they lay out is the one ``roboart.core.audit`` writes::
     /run/config                                    static TextDocument
     /factors/<factor>/prompt/<camera>              static TextDocument
     /observations/<obs>/<camera>                   Image       stage 0 (the original, once)
-    /edits/<factor>/<obs>/<camera>/candidates/<i>  Image       stage 1 (JPEG thumbnails)
+    /edits/<factor>/<obs>/<camera>/candidates      Image       stage 1 (all candidates, left to right)
     /edits/<factor>/<obs>/<camera>/decision        TextDocument stage 2 (critic), "time" (human)
     /edits/<factor>/<obs>/<camera>/chosen          Image       stage 2
     /edits/<factor>/<obs>/<camera>/override        TextLog     "time" (each human override)

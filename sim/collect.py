@@ -49,8 +49,16 @@ def _collect_task(args: tuple[str, int, str]) -> tuple[int, bool, int]:
 
 def load_episode(path: str | Path) -> dict:
     """One episode as a dict of arrays (strings and scalars as Python values)."""
-    with np.load(path, allow_pickle=False) as z:
-        d = {k: z[k] for k in z.files}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise SimError(f"{path}: episode file is missing") from None
+    except Exception as exc:  # zipfile / numpy raise many types for corrupt data
+        raise SimError(f"{path}: corrupt episode file ({exc}); delete it and rerun collect") from None
+    missing = [k for k in EPISODE_KEYS if k not in d]
+    if missing:
+        raise SimError(f"{path}: episode file lacks field(s) {', '.join(missing)}")
     for k in ("success", "seed", "factor", "target", "resolution"):
         if k in d:
             d[k] = d[k].item()

@@ -53,6 +53,12 @@ class CellConfig:
     max_steps: int = 150
     # A waypoint query is executed by the IK planner for at most this many steps, then re-queried.
     waypoint_max_steps: int = 15
+    # Tool centre point (TCP) in the gripper frame: this far below the IIWA flange (link 6) and this
+    # far beside its axis (perpendicular to the closing direction). The defaults (0.24, 0) are the
+    # flange axis, which the collected demonstrations use; (0.26, 0.024) centres the TCP between the
+    # finger pads, just above the fingertips (a more faithful grasp picture; changes the data).
+    tcp_offset: float = 0.24
+    tcp_lateral: float = 0.0
     # Start pose of the tool centre point [x, y, z, yaw] (above the near edge of the mat).
     start_pose: tuple[float, float, float, float] = (0.45, 0.0, 0.30, 0.0)
 
@@ -69,6 +75,10 @@ class CellConfig:
                 raise bad(name, f"must be a positive number, got {v!r}")
         if self.physics_hz < self.control_hz:
             raise bad("physics_hz", "must be >= control_hz")
+        if not isinstance(self.tcp_offset, (int, float)) or not 0.15 <= self.tcp_offset <= 0.35:
+            raise bad("tcp_offset", f"must be a number in [0.15, 0.35] metres, got {self.tcp_offset!r}")
+        if not isinstance(self.tcp_lateral, (int, float)) or not -0.05 <= self.tcp_lateral <= 0.05:
+            raise bad("tcp_lateral", f"must be a number in [-0.05, 0.05] metres, got {self.tcp_lateral!r}")
         for name in ("success_hold_steps", "max_queries", "max_steps", "waypoint_max_steps"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:

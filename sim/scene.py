@@ -19,7 +19,7 @@ import contextlib
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,6 @@ from .factors import (NOMINAL, DistractorSpec, ObjectSpec, Part, Realisation, Re
                       load_realisations)
 
 MAT_THICKNESS = 0.002
-TCP_OFFSET = 0.24  # tool centre point below the IIWA flange (link 6), between the fingertips
 EE_LINK, GRIPPER_LINK = 6, 7
 ARM_JOINTS = tuple(range(7))
 IK_TOLERANCE = 5e-4  # metres
@@ -328,7 +327,7 @@ class Cell:
     def _apply_arm(self) -> None:
         p = self.p
         x, y, z, yaw = self.pose
-        flange = np.array([x, y, z + TCP_OFFSET])
+        flange = np.array([x, y, z + self.config.tcp_offset]) - self._lateral(yaw)
         best = None
         for start in (None, REST_POSE):  # from the current configuration; if stuck, from the rest pose
             if start is not None:
@@ -356,6 +355,11 @@ class Cell:
         p.resetJointState(self.robot, 8, -a)
         p.resetJointState(self.robot, 11, a)
 
+    def _lateral(self, yaw: float) -> np.ndarray:
+        """World offset of the TCP from the flange axis (``tcp_lateral`` along the gripper's y)."""
+        d = self.config.tcp_lateral
+        return np.array([-d * math.sin(yaw), d * math.cos(yaw), 0.0])
+
     def _yaw_joint(self, yaw: float) -> float:
         # with link 6 pointing down (euler [0, -pi, 0]), a rotation of the gripper joint by +a turns
         # the gripper by -a about the world z axis
@@ -368,9 +372,9 @@ class Cell:
         orn = ls[5]
         rot = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
         flange = np.asarray(p.getLinkState(self.robot, EE_LINK, computeForwardKinematics=True)[4])
-        tcp = flange + rot @ np.array([0.0, 0.0, TCP_OFFSET])
         finger_axis = rot @ np.array([-1.0, 0.0, 0.0])  # world yaw = commanded yaw
         yaw = math.atan2(finger_axis[1], finger_axis[0])
+        tcp = flange + rot @ np.array([0.0, 0.0, self.config.tcp_offset]) + self._lateral(yaw)
         return np.array([tcp[0], tcp[1], tcp[2], yaw])
 
     # --- control ------------------------------------------------------------------------------

@@ -150,8 +150,20 @@ def run_dashboard(args: argparse.Namespace) -> int:
     else:
         attach_pipeline(model)
     model.dirty.mark("status", "factors")
-    app.wait()
+    _sigterm_as_interrupt()
+    app.wait()  # Ctrl+C (or SIGTERM): pending threshold changes and the audit are written first
     return 0
+
+
+def _sigterm_as_interrupt() -> None:
+    import signal
+    import threading
+
+    def handler(_signum, _frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
 
 
 def attach_pipeline(model) -> None:
@@ -180,10 +192,23 @@ def run_audit(args: argparse.Namespace) -> int:
     if args.web:
         cmd += ["--web-viewer", "--bind", args.host, "--web-viewer-port", str(args.port)]
         if not args.quiet:
-            print(f"serving the Rerun web viewer on http://{args.host}:{args.port} (Ctrl+C to stop)")
+            from urllib.parse import quote
+
+            grpc = quote(f"rerun+http://{args.host}:9876/proxy", safe="")
+            print(f"serving the Rerun web viewer: open http://{args.host}:{args.port}?url={grpc} (Ctrl+C to stop)")
+    _sigterm_as_interrupt()
     try:
-        return subprocess.call(cmd)
-    except KeyboardInterrupt:
-        return 0
+        proc = subprocess.Popen(cmd)
     except OSError as exc:
         raise RoboartError(f"cannot start the Rerun viewer ({exc}); open {path} with `rerun {path}`") from None
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if proc.poll() is None:  # the viewer goes when we go (Ctrl+C or SIGTERM)
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()

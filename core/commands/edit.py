@@ -49,6 +49,16 @@ def _options(pairs: list[str], flag: str) -> dict[str, Any]:
     return opts
 
 
+def _create(registry, name: str, opts: dict[str, Any], flag: str):
+    """registry.create with a one-line error for an option the backend does not take."""
+    from ..errors import RoboartError
+    cls = registry.get(name)
+    try:
+        return cls(**opts)
+    except TypeError as exc:
+        raise RoboartError(f"{flag}: {registry.kind} {name!r} does not take these options ({exc})") from None
+
+
 def _keypoint(text: str | None) -> tuple[float, float] | None:
     from ..errors import RoboartError
     if text is None:
@@ -96,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         factor = library[args.factor]
         if args.camera not in factor.prompts:
             raise RoboartError(f"--camera {args.camera!r}: the library's cameras are {', '.join(library.cameras)}")
-    editor = EDITORS.create(args.editor, **_options(args.editor_opt, "--editor-opt"))
+    editor = _create(EDITORS, args.editor, _options(args.editor_opt, "--editor-opt"), "--editor-opt")
     instruction = Instruction(camera=args.camera, keypoint=keypoint) if keypoint else None
     candidates = editor.edit(image, factor, args.camera, args.n, args.seed, instruction)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -108,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     if args.critic == "none":
         decision = {"accepted": None, "best": None, "reasoning": "no critic (--critic none)", "source": "none"}
     else:
-        critic = CRITICS.create(args.critic, **_options(args.critic_opt, "--critic-opt"))
+        critic = _create(CRITICS, args.critic, _options(args.critic_opt, "--critic-opt"), "--critic-opt")
         context = {"factor": factor, "camera": args.camera, "keypoint": keypoint}
         decision = critic.judge(image, [c.image for c in candidates], factor.instruction, context).to_json()
     record = {**decision, "factor": factor.to_json(), "understood": understood, "editor": editor.config(),

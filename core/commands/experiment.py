@@ -48,8 +48,9 @@ def register(sub) -> None:
     p.add_argument("--targeted-demos", type=int, default=None, help="demonstrations per targeted factor")
     p.add_argument("--targeted-episodes", type=int, default=None,
                    help="re-measure on the first N truth seeds, re-running the original policy too (cheaper)")
-    p.add_argument("--targeted-measure", choices=("all", "paper"), default=None,
-                   help="re-measure every factor (all) or nominal, targeted, lighting and background (paper)")
+    p.add_argument("--targeted-measure", choices=("all", "paper", "targeted"), default=None,
+                   help="re-measure nominal and every factor (all), the targeted, lighting and background "
+                        "factors (paper), or the targeted ones only (targeted)")
     p.add_argument("--original-data", default=None, metavar="DIR",
                    help="the policy's original training demos (default: re-collected with its training seeds)")
     p.set_defaults(func=cmd_experiment, _parser=p)

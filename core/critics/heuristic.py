@@ -77,10 +77,9 @@ class HeuristicCritic(Critic):
         self.max_objects_occluded = max_objects_occluded
         self.min_zoom = min_zoom
         self.diff_threshold = diff_threshold  # per-pixel max channel change that counts as "changed"
-        self._zooms = None  # (original, {(zoom, centre): zoomed original, ...}) for the current judge()
 
     def config(self) -> dict[str, Any]:
-        return {"name": self.name, **{k: v for k, v in vars(self).items() if not k.startswith("_")}}
+        return {"name": self.name, **vars(self)}
 
     def judge(self, original: np.ndarray, candidates: Sequence[np.ndarray], instruction: str,
               context: dict[str, Any] | None = None) -> Decision:
@@ -93,7 +92,7 @@ class HeuristicCritic(Critic):
         kp = context.get("keypoint")
         keypoint = (float(kp[0]), float(kp[1])) if kp is not None else None
         orig = np.asarray(original)
-        self._zooms = None
+        zooms: dict = {}  # (zoom, centre) -> zoomed original, shared by this call's candidates
         if not candidates:
             return Decision(False, None, "heuristic critic: no candidates to judge")
         mat = None
@@ -110,7 +109,7 @@ class HeuristicCritic(Critic):
                 lines.append(f"candidate {i}: FAIL size {cand.shape} != original {orig.shape}")
                 results.append((False, -np.inf))
                 continue
-            checks = self._checks(orig, cand, factor, camera, keypoint, mat)
+            checks = self._checks(orig, cand, factor, camera, keypoint, mat, zooms)
             ok = all(c.passed for c in checks)
             score = _score(checks) if ok else -np.inf
             head = f"candidate {i}: {'PASS score ' + format(score, '.3f') if ok else 'FAIL'}"
@@ -127,14 +126,14 @@ class HeuristicCritic(Critic):
 
     # -- checks per category ---------------------------------------------------------------------
 
-    def _checks(self, orig, cand, factor, camera, keypoint, mat) -> list[Check]:
+    def _checks(self, orig, cand, factor, camera, keypoint, mat, zooms) -> list[Check]:
         cat = factor.category
         if cat == "lighting":
             return self._lighting(orig, cand, factor, camera, keypoint)
         if cat == "background":
             return self._background(orig, cand, factor, keypoint, mat)
         if cat == "geometry":
-            return self._geometry(orig, cand, factor, keypoint, mat)
+            return self._geometry(orig, cand, factor, keypoint, mat, zooms)
         return self._new_object(orig, cand, factor, keypoint, mat)
 
     def _lighting(self, orig, cand, factor, camera, keypoint) -> list[Check]:
@@ -195,17 +194,13 @@ class HeuristicCritic(Critic):
                                     1.5 * self.max_keep_mae, False, "keep"))
         return checks
 
-    def _geometry(self, orig, cand, factor, keypoint, mat) -> list[Check]:
+    def _geometry(self, orig, cand, factor, keypoint, mat, table) -> list[Check]:
         from ..editors.procedural import zoom_on
         pink = pink_mask(orig)
         h, w = orig.shape[:2]
         errors = {}
         centers = [mat.centroid, (w / 2.0, h / 2.0)]
         pink3 = np.repeat(pink[..., None].astype(np.uint8) * 255, 3, -1)
-        if self._zooms is None or self._zooms[0] is not orig:  # zoomed originals, shared by the candidates
-            self._zooms = (orig, {})
-        table = self._zooms[1]
-
         def entry(z: float, ci: int):
             key = (round(float(z), 3), ci)
             if key not in table:
@@ -275,7 +270,7 @@ class HeuristicCritic(Critic):
             checks.append(Check("MAE outside the new object", _mae(orig[rest], cand[rest]), self.max_keep_mae, False, "keep"))
         if keypoint is not None:
             x0, y0, x1, y1 = keypoint_box(orig.shape, keypoint)
-            patch = diff[y0:y1, x0:x1] > self.diff_threshold
+            patch = changed[y0:y1, x0:x1]  # opened: a 1-pixel halo of a nearby edit is not a cover
             checks.append(Check("keypoint patch covered (fraction changed)", float(patch.mean()),
                                 self.max_patch_changed, False, "keep"))
         if mat is not None and mat.objects.any():

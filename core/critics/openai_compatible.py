@@ -1,8 +1,10 @@
 """A chat VLM over the OpenAI chat-completions wire format: OpenAI itself, or a local vLLM / Ollama.
 
 ``base_url`` picks the server (``https://api.openai.com/v1`` by default; a local vLLM is e.g.
-``http://127.0.0.1:8000/v1``, Ollama ``http://127.0.0.1:11434/v1``). The key is read from
-``api_key_env`` (``OPENAI_API_KEY``); it is required for api.openai.com and optional elsewhere.
+``http://127.0.0.1:8000/v1``, Ollama ``http://127.0.0.1:11434/v1``). The key is read from the
+environment variable ``api_key_env``: by default ``OPENAI_API_KEY`` for api.openai.com (required)
+and none for any other server, so that an OpenAI key is never sent to a server it was not meant for
+(name one, e.g. ``api_key_env=VLLM_API_KEY``, for a server that wants a key).
 Images go as ``data:image/png;base64`` URLs in appendix B's interleaved order.
 """
 from __future__ import annotations
@@ -17,19 +19,19 @@ class OpenAICompatibleCritic(VLMCritic):
     name = "openai-compatible"
 
     def __init__(self, model: str = "gpt-4o", base_url: str = "https://api.openai.com/v1",
-                 api_key_env: str = "OPENAI_API_KEY", timeout: float = 60.0, max_retries: int = 4,
+                 api_key_env: str | None = None, timeout: float = 60.0, max_retries: int = 4,
                  backoff: float = 1.0, max_concurrency: int = 4, temperature: float = 0.0,
                  max_tokens: int = 1024, format_hint: bool = True) -> None:
         self.model = model
         self.base_url = base_url.rstrip("/")
-        self.api_key_env = api_key_env
+        openai_host = "api.openai.com" in self.base_url
+        self.api_key_env = api_key_env or ("OPENAI_API_KEY" if openai_host else None)
         self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
         self.max_concurrency = int(max_concurrency)
         self.temperature = float(temperature)  # 0: the same answer for the same images (cacheable)
         self.max_tokens = int(max_tokens)  # room for the chain of thought
         self.format_hint = bool(format_hint)
-        needs_key = "api.openai.com" in self.base_url
-        key = api_key(api_key_env, f"critic {self.name}", required=needs_key)
+        key = api_key(self.api_key_env, f"critic {self.name}", required=openai_host) if self.api_key_env else None
         headers = {"Authorization": f"Bearer {key.value}"} if key else {}
         self._client = RemoteClient(self.base_url, headers, timeout=self.timeout, max_retries=self.max_retries,
                                     backoff=self.backoff, max_concurrency=self.max_concurrency,

@@ -43,9 +43,10 @@ class DiffusersEditor(Editor):
     name = "diffusers"
 
     def __init__(self, weights: str | Path | None = None, pipeline: str = "auto", device: str = "auto",
-                 dtype: str = "auto", resolution: int = 512, num_inference_steps: int = 30,
+                 dtype: str = "auto", resolution: int | None = None, num_inference_steps: int = 30,
                  guidance_scale: float | None = None, image_guidance_scale: float = 1.5,
-                 strength: float = 0.99, prompt_source: str = "auto", negative_prompt: str | None = None) -> None:
+                 strength: float = 0.99, prompt_source: str = "auto", negative_prompt: str | None = None,
+                 max_sequence_length: int = 512) -> None:
         self.weights = weights_dir(weights, "diffusers editor", "--editor-opt weights=/models/instruct-pix2pix")
         index = self.weights / "model_index.json"
         if not index.is_file():
@@ -62,14 +63,17 @@ class DiffusersEditor(Editor):
                                    f"{', '.join(n for names in PIPELINES.values() for n in names)}; pass pipeline=...")
         if pipeline not in PIPELINES:
             raise BackendError(f"diffusers editor: pipeline {pipeline!r}; expected auto or one of {', '.join(PIPELINES)}")
-        if resolution % 8 or resolution < 8:
-            raise FactorError(f"diffusers editor: field 'resolution' must be a positive multiple of 8, got {resolution}")
+        if resolution is None:  # the models' training resolutions
+            resolution = 512 if pipeline in SHORT_PROMPT else 1024
+        if resolution % 16 or resolution < 16:
+            raise FactorError(f"diffusers editor: field 'resolution' must be a positive multiple of 16, got {resolution}")
         if prompt_source not in ("auto", "prompt", "instruction"):
             raise FactorError(f"diffusers editor: field 'prompt_source' must be auto, prompt or instruction, got {prompt_source!r}")
         self.pipeline = pipeline
         self.device = device  # "auto": cuda, then mps, then cpu
         self.dtype = dtype  # "auto": float16 on cuda, float32 elsewhere
-        self.resolution = int(resolution)  # SD 1.5 models are trained at 512
+        self.resolution = int(resolution)  # default: 512 for SD-based pipelines, 1024 for FLUX / Qwen
+        self.max_sequence_length = int(max_sequence_length)  # FLUX / Qwen text encoders (T5 / Qwen2.5-VL)
         self.num_inference_steps = int(num_inference_steps)
         # guidance defaults per pipeline (the model cards' values)
         default_guidance = {"instruct-pix2pix": 7.5, "inpaint": 7.5, "flux-kontext": 2.5, "qwen-image-edit": 4.0}
@@ -86,7 +90,7 @@ class DiffusersEditor(Editor):
                 "resolution": self.resolution, "num_inference_steps": self.num_inference_steps,
                 "guidance_scale": self.guidance_scale, "image_guidance_scale": self.image_guidance_scale,
                 "strength": self.strength, "prompt_source": self.prompt_source,
-                "negative_prompt": self.negative_prompt}
+                "negative_prompt": self.negative_prompt, "max_sequence_length": self.max_sequence_length}
 
     def _fingerprint(self) -> str:
         """model_index.json plus every file's path and size (cheap for GB weights)."""
@@ -174,11 +178,14 @@ class DiffusersEditor(Editor):
                 if self.pipeline == "instruct-pix2pix":
                     call.update(guidance_scale=self.guidance_scale, image_guidance_scale=self.image_guidance_scale)
                 elif self.pipeline == "flux-kontext":
-                    call.update(guidance_scale=self.guidance_scale, height=r, width=r)
+                    # we resized the input to r x r: keep that size (Kontext would snap it to ~1 MP)
+                    call.update(guidance_scale=self.guidance_scale, height=r, width=r, max_area=r * r,
+                                _auto_resize=False, max_sequence_length=self.max_sequence_length)
                 else:  # qwen-image-edit: classifier-free guidance through true_cfg_scale
                     call.update(true_cfg_scale=self.guidance_scale, height=r, width=r,
-                                negative_prompt=self.negative_prompt or " ")
-                outs = pipe(**call).images
+                                negative_prompt=self.negative_prompt or " ",
+                                max_sequence_length=self.max_sequence_length)
+                outs = pipe(**_supported(pipe, call)).images
         cands = []
         for i, (s, out) in enumerate(zip(seeds, outs)):
             arr = np.asarray(out.convert("RGB").resize((w, h), Image.BICUBIC), dtype=np.uint8).copy()
@@ -192,6 +199,15 @@ class DiffusersEditor(Editor):
                 params.update(zparams)
             cands.append(Candidate(arr, params))
         return cands
+
+
+def _supported(pipe, call: dict[str, Any]) -> dict[str, Any]:
+    """Drop keyword arguments this diffusers version's pipeline does not take (``max_area`` is new)."""
+    import inspect
+    params = inspect.signature(pipe.__call__).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return call
+    return {k: v for k, v in call.items() if k in params}
 
 
 def inpaint_mask(image: np.ndarray, factor: Factor, camera: str, keypoint, seed: int) -> np.ndarray:

@@ -30,7 +30,7 @@ from .base import Candidate, Editor
 from .colors import luminance, parse_color, rgb_to_hsv
 from .mat import EditError, Mat, MatNotFoundError, find_mat, keypoint_box, keypoint_for, object_boxes
 from .prompt_parser import PromptError, interpret_prompt, parse_prompt
-from .sprites import manifest, render, sprite_aspect, sprite_for
+from .sprites import manifest, render, sprite_aspect, sprite_for, sprites_hash
 
 __all__ = ["ProceduralEditor", "interpret_prompt", "parse_prompt", "PromptError", "EditError",
            "MatNotFoundError"]
@@ -67,7 +67,7 @@ class ProceduralEditor(Editor):
         return {"name": self.name, "version": VERSION, "light_strength": list(self.light_strength),
                 "mat_strength": list(self.mat_strength), "large_size": list(self.large_size),
                 "person_size": list(self.person_size), "zoom_jitter": self.zoom_jitter,
-                "sprites": sorted(manifest())}
+                "sprites": sprites_hash()}
 
     # -- entry points ---------------------------------------------------------------------------
 
@@ -243,7 +243,7 @@ def place(rgba: np.ndarray, shape: tuple[int, ...], mat: Mat | None, keypoint, c
     else:
         anchors = np.array([[h - 1, x] for x in range(w)])
         where = "image bottom edge (mat not found)"
-    kbox = keypoint_box(shape, keypoint, margin=1) if keypoint is not None else None
+    kbox = keypoint_box(shape, keypoint, margin=2) if keypoint is not None else None  # 2 px clearance
     objects = mat.objects if mat is not None else np.zeros((h, w), bool)
     picks = anchors[rng.choice(len(anchors), size=min(tries, len(anchors)), replace=False)]
     best, best_cost = None, np.inf

@@ -11,6 +11,7 @@ Rules, first match wins:
 2. a known object (the sprite set's words: trash can, laptop, candle, cup, bottle, box, ball, plant,
    book, ...) -> ``distractor`` with ``target_object``, ``size`` (large/big/huge vs small/tiny/little;
    otherwise the object's usual size) and the colour if one is named;
+   (an add/put/place/insert prompt naming no known object is an error, not a mat or light change);
 3. a height/zoom word (height, zoom, taller, higher, lower, raise, closer) -> ``geometry`` with ``zoom``
    (a number like ``1.3``, ``1.3x`` or ``30%``; default 1.15) and the colour (default pale grey);
 4. a lighting word (light, lighting, lamp, illumination, hue, tint, glow, colorize) -> ``lighting``;
@@ -135,6 +136,9 @@ def interpret_prompt(text: str, cameras: Sequence[str] = ("overhead", "wrist"),
         if color:
             params["target_color"] = color
         default_name = _slug(obj, color)
+    elif re.search(r"\b(add|put|place|insert)\b", low) and not _lighting_word(words):
+        known = ", ".join(n.replace("_", " ") for n in manifest() if n != "person")
+        raise PromptError(f"cannot interpret {clean!r}: no known object to add (known: {known}, or a person)")
     elif _has(words, GEOMETRY_WORDS):
         category = "geometry"
         params = {"target_color": color or "pale grey", "zoom": _find_zoom(words) or 1.15}

@@ -24,6 +24,18 @@ def manifest() -> dict[str, dict]:
     return json.loads(text)
 
 
+@lru_cache(maxsize=1)
+def sprites_hash() -> str:
+    """Hash of sprites.json and every sprite PNG (enters the editor's config, hence the cache key)."""
+    import hashlib
+    h = hashlib.sha256()
+    root = resources.files("roboart.core").joinpath("data/sprites")
+    h.update(root.joinpath("sprites.json").read_bytes())
+    for name in sorted(manifest()):
+        h.update(root.joinpath(manifest()[name]["file"]).read_bytes())
+    return h.hexdigest()[:16]
+
+
 @lru_cache(maxsize=None)
 def _load(name: str) -> np.ndarray:
     entry = manifest()[name]

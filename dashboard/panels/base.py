@@ -44,13 +44,6 @@ def blank(h: int = 8, w: int = 8) -> np.ndarray:
     return np.full((h, w, 3), 235, np.uint8)
 
 
-def fit_image(img: np.ndarray, min_side: int = 96) -> np.ndarray:
-    """Upscale tiny images (nearest) so that they stay crisp in the browser."""
-    img = np.asarray(img)
-    f = max(1, min_side // max(1, min(img.shape[:2])))
-    return np.repeat(np.repeat(img, f, axis=0), f, axis=1) if f > 1 else img
-
-
 def montage(images: list[np.ndarray], labels: list[str], highlight: int | None = None,
             color: tuple[int, int, int] = (40, 170, 60), tile: int = 128) -> np.ndarray:
     """Images side by side with a caption under each; ``highlight`` gets a coloured frame."""

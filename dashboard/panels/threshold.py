@@ -5,7 +5,7 @@ vs true)."""
 from __future__ import annotations
 
 from .. import plots
-from .base import Panel, fmt, pct
+from .base import Panel, blank, fmt, pct
 
 
 class ThresholdPanel(Panel):
@@ -20,9 +20,10 @@ class ThresholdPanel(Panel):
         self.gui_metrics = g.add_markdown("")
         self.gui_table = g.add_markdown("")
         with g.add_folder("Score histograms"):
-            self.gui_hist = g.add_image(plots_blank(), label="scores per factor; red line = tau", format="png")
-        with g.add_folder("Predicted vs true (figure 6)"):
-            self.gui_fig6 = g.add_image(plots_blank(), label="rank vs rank, predicted vs true", format="png")
+            self.gui_hist = g.add_image(blank(), label="scores per factor; red line = tau", format="png")
+        self.gui_fig6_folder = g.add_folder("Predicted vs true (figure 6)")
+        with self.gui_fig6_folder:
+            self.gui_fig6 = g.add_image(blank(), label="rank vs rank, predicted vs true", format="png")
 
         @self.gui_r_nom.on_update
         def _(event) -> None:
@@ -81,11 +82,7 @@ class ThresholdPanel(Panel):
             self.gui_hist.image = plots.histograms(th)
         fig6 = plots.figure6(th)
         self.gui_fig6.visible = fig6 is not None
+        self.gui_fig6_folder.visible = fig6 is not None
         if fig6 is not None:
             self.gui_fig6.image = fig6
 
-
-def plots_blank():
-    from .base import blank
-
-    return blank()

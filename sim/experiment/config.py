@@ -149,7 +149,8 @@ class TargetedConfig:
     mix: float = 0.2  # each batch 80% original, 20% new data (section 5.2)
     threads: int = 2
     # re-measured conditions: "all" = nominal and every factor; "paper" = nominal, the targeted
-    # factors and the other lighting and background factors (what section 5.2 measured)
+    # factors and the other lighting and background factors (what section 5.2 measured);
+    # "targeted" = nominal and the targeted factors only (the cheapest)
     measure: str = "all"
     # episodes per re-measured condition: None = the truth seeds, compared with the truth itself;
     # N = the first N truth seeds, rolling out the original policy on them too (a cheaper matched pair)
@@ -167,8 +168,8 @@ class TargetedConfig:
             self.original_data = Path(self.original_data)
         if self.episodes is not None:
             _int(self, "episodes")
-        if self.measure not in ("all", "paper"):
-            raise _bad("targeted.measure", f"must be 'all' or 'paper', got {self.measure!r}")
+        if self.measure not in ("all", "paper", "targeted"):
+            raise _bad("targeted.measure", f"must be 'all', 'paper' or 'targeted', got {self.measure!r}")
 
 
 @dataclass

@@ -116,8 +116,22 @@ def real_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any], pr
                n_frames={c: len(seeds[c]) for c in conditions},
                nominal_real={"anomaly_rate": nom_rate, "predicted_success": 1 - nom_rate,
                              "true_success": truth["nominal"]["success_rate"]})
+    rec["seed_overlap_with_s_nom"] = _seed_overlap(cfg.nominal, seeds)
     rec["diagnostics"] = diagnostics(cfg, embeddings, real, scores, val_scores, tau, rec, pred, k)
     return save_step(path, inputs, rec)
+
+
+def _seed_overlap(nominal_dir: Path, seeds: dict[str, list[int]]) -> int:
+    """How many truth seeds are also scenes of S_nom (their nominal first frames are then in S_nom)."""
+    import json
+
+    nom = set()
+    with open(Path(nominal_dir) / "observations.jsonl") as fh:
+        for line in fh:
+            s = (json.loads(line).get("metadata") or {}).get("seed")
+            if isinstance(s, int):
+                nom.add(s)
+    return len(nom & set(seeds["nominal"]))
 
 
 def _emb_path(cfg: ExperimentConfig, policy: str, condition: str) -> Path:

@@ -131,7 +131,8 @@ def build_summary(command: str, cfg_json: dict[str, Any], results: dict[str, Any
         if real:
             rec["real_frames"] = {"spearman": real["spearman"], "mean_abs_error": real["mean_abs_error"],
                                   "tau": real.get("tau"), "nominal": real.get("nominal_real"),
-                                  "n_frames": real.get("n_frames")}
+                                  "n_frames": real.get("n_frames"),
+                                  "seed_overlap_with_s_nom": real.get("seed_overlap_with_s_nom")}
             rec["diagnostics"] = real.get("diagnostics")
         ab = (results.get("ablation") or {}).get(name)
         if ab:
@@ -206,6 +207,8 @@ def markdown(s: dict[str, Any], results: dict[str, Any]) -> str:
         L.append("| paper: rho / error | " + " | ".join(
             f"{_fmt((p.get('paper') or {}).get('real_spearman'))} / {_fmt((p.get('paper') or {}).get('real_mean_abs_error'))}"
             for p in pols.values()) + " |")
+        L.append("| truth seeds whose scene is also in S_nom | " + " | ".join(
+            str((p.get("real_frames") or {}).get("seed_overlap_with_s_nom")) for p in pols.values()) + " |")
         L.append("| real nominal frames: predicted / true success | " + " | ".join(
             f"{_fmt(((p.get('real_frames') or {}).get('nominal') or {}).get('predicted_success'))} / "
             f"{_fmt(((p.get('real_frames') or {}).get('nominal') or {}).get('true_success'))}" for p in pols.values()) + " |")

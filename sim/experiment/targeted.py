@@ -154,6 +154,8 @@ def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
 def measured_conditions(cfg: ExperimentConfig, worst: list[str]) -> list[str]:
     if cfg.targeted.measure == "all":
         return ["nominal", *cfg.factors]
+    if cfg.targeted.measure == "targeted":
+        return ["nominal", *[f for f in cfg.factors if f in worst]]
     from roboart.core.factors import FactorLibrary
 
     lib = FactorLibrary.load(None)

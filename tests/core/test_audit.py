@@ -44,8 +44,7 @@ def test_recording_has_per_observation_timelines(recorded):
     base = f"/edits/laptop/{obs}"
     for cam in ("overhead", "wrist"):
         assert {"stage", "observation"} <= ents[f"/observations/{obs}/{cam}"]
-        for i in range(4):
-            assert "stage" in ents[f"{base}/{cam}/candidates/{i}"]
+        assert "stage" in ents[f"{base}/{cam}/candidates"]  # the 4 candidates as one strip
         assert "stage" in ents[f"{base}/{cam}/decision"]
     for policy in ("hybrid", "diffusion"):
         assert "stage" in ents[f"{base}/embedding/{policy}"]
@@ -64,7 +63,7 @@ def test_stages_are_in_order(recorded):
             continue
         col = c.to_record_batch().column("stage").to_pylist()
         key = ("original" if c.entity_path.startswith("/observations/") else
-               "candidates" if "/candidates/" in c.entity_path else c.entity_path.rsplit("/", 1)[-1])
+               "candidates" if c.entity_path.endswith("/candidates") else c.entity_path.rsplit("/", 1)[-1])
         stage_of.setdefault(key, set()).update(col)
     assert stage_of["original"] == {0} and stage_of["candidates"] == {1} and stage_of["decision"] == {2}
     assert stage_of["hybrid"] >= {3, 4, 5}  # embedding, score, flag paths end in the policy name

@@ -47,6 +47,7 @@ def test_edit_prompt_says_what_it_understood(image, tmp_path, capsys):
     (["--factor", "no_such"], "unknown factor 'no_such'"),
     (["--factor", "mat_red", "--keypoint", "x"], "--keypoint 'x': expected U,V"),
     (["--factor", "mat_red", "--editor", "nope"], "unknown editor 'nope'"),
+    (["--factor", "mat_red", "--editor-opt", "colour=1"], "--editor-opt: editor 'procedural' does not take"),
 ])
 def test_user_errors_are_one_line(image, tmp_path, capsys, argv, message):
     path, _ = image
@@ -62,3 +63,15 @@ def test_missing_image_and_missing_mat(tmp_path, capsys):
     Image.new("RGB", (64, 64), (120, 120, 120)).save(grey)
     assert main(["edit", "--factor", "mat_red", "--image", str(grey), "--camera", "wrist", "--out", str(tmp_path / "g")]) == 2
     assert "mat not found in the wrist image" in capsys.readouterr().err
+
+
+def test_backend_options_are_parsed_as_json(image, tmp_path):
+    path, _ = image
+    out = tmp_path / "opt"
+    rc = main(["edit", "--factor", "light_green", "--image", str(path), "--n", "1", "--editor-opt",
+               "light_strength=[0.3, 0.35]", "--critic-opt", "min_light_shift=0.01", "--out", str(out), "-q"])
+    assert rc == 0
+    d = json.loads((out / "decision.json").read_text())
+    assert d["editor"]["light_strength"] == [0.3, 0.35] and d["accepted"]
+    assert main(["edit", "--factor", "light_green", "--image", str(path), "--editor-opt", "oops",
+                 "--out", str(out)]) == 2

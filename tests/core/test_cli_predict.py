@@ -91,7 +91,12 @@ def test_predict_options_and_infinite_tau(files):
     doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
     assert doc["tau"] is None and doc["tau_infinite"] is True
     assert all(f["predicted_success"] == 1.0 for f in doc["factors"].values())
-    assert main(_predict_args(paths, out, "--score", "mahalanobis", "-q")) == 0
+    # a factor whose edits were all rejected: an empty (0, D) array has no prediction, no crash
+    np.save(tmp / "none.npy", np.zeros((0, 24), np.float32))
+    assert main(_predict_args(paths, out, "--score", "mahalanobis", "--factor", f"person={tmp / 'none.npy'}", "-q")) == 0
+    doc = json.loads(out.read_text())
+    assert doc["factors"]["person"]["empty"] is True and doc["factors"]["person"]["predicted_success"] is None
+    assert "person" not in doc["ranking"] and doc["unranked"] == ["person"]
 
 
 def test_ablate_prints_tables(files, capsys):

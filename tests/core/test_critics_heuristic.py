@@ -10,7 +10,6 @@ from http_fakes import scene  # noqa: E402
 
 from roboart.core.critics import CRITICS, Decision  # noqa: E402
 from roboart.core.editors import EDITORS  # noqa: E402
-from roboart.core.editors.mat import keypoint_box  # noqa: E402
 from roboart.core.editors.procedural import composite  # noqa: E402
 from roboart.core.editors.sprites import render  # noqa: E402
 from roboart.core.factors import FactorLibrary  # noqa: E402
@@ -128,3 +127,23 @@ def test_on_sim_like_wrist_views_without_a_keypoint(critic):
     d = critic.judge(img, [c.image for c in cands], LIB["person"].instruction,
                      {"factor": LIB["person"], "camera": "wrist", "keypoint": None})
     assert d.accepted and "keypoint" not in d.reasoning
+
+
+def _vae_like(a, rng):
+    """What a generative editor's decoder does to the whole image: upsample, blur, noise, downsample."""
+    from PIL import Image, ImageFilter
+    h, w = a.shape[:2]
+    b = Image.fromarray(a).resize((4 * w, 4 * h), Image.BICUBIC).filter(ImageFilter.GaussianBlur(1.5))
+    b = np.asarray(b.resize((w, h), Image.BICUBIC)).astype(float) + rng.normal(0, 3, a.shape)
+    return np.clip(b, 0, 255).astype(np.uint8)
+
+
+def test_tolerates_generative_noise_but_not_an_unchanged_image(critic):
+    rng = np.random.default_rng(0)
+    img, kp = scene(seed=7)
+    ed = EDITORS.create("procedural")
+    for f in LIB:
+        noisy = [_vae_like(c.image, rng) for c in ed.edit(img, f, "overhead", 2, 0, Instruction("overhead", kp))]
+        ctx = {"factor": f, "camera": "overhead", "keypoint": kp}
+        assert critic.judge(img, noisy, f.instruction, ctx).accepted, f.name
+        assert not critic.judge(img, [_vae_like(img, rng)], f.instruction, ctx).accepted, f.name

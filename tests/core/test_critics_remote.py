@@ -47,7 +47,8 @@ def test_openai_compatible_429_then_success_and_wire_format(images, caplog):
     caplog.set_level(logging.DEBUG)
     with FakeServer([json_reply({"error": "slow down"}, 429),
                      chat("Image 2 keeps the scene and has a red light.\nAnswer: True, index 2")]) as srv:
-        critic = CRITICS.create("openai-compatible", base_url=srv.url + "/v1", model="tiny-vlm", **FAST)
+        critic = CRITICS.create("openai-compatible", base_url=srv.url + "/v1", model="tiny-vlm",
+                                api_key_env="OPENAI_API_KEY", **FAST)
         d = critic.judge(orig, cands, "Change the lighting to an intense red light")
     assert d.accepted and d.best == 2 and d.source == "critic" and "red light" in d.reasoning
     assert len(srv.requests) == 2 and srv.requests[1]["path"] == "/v1/chat/completions"
@@ -92,7 +93,7 @@ def test_malformed_replies_are_critic_failures_not_crashes(images, reply, why):
 def test_refused_request_raises_one_redacted_line(images, caplog):
     orig, cands = images
     with FakeServer([json_reply({"error": f"invalid api key {KEY}"}, 401)]) as srv:
-        critic = CRITICS.create("openai-compatible", base_url=srv.url, **FAST)
+        critic = CRITICS.create("openai-compatible", base_url=srv.url, api_key_env="OPENAI_API_KEY", **FAST)
         with pytest.raises(BackendError) as info:
             critic.judge(orig, cands, "x")
     msg = str(info.value)
@@ -125,7 +126,15 @@ def test_missing_key_is_a_clear_error(monkeypatch):
     with pytest.raises(BackendError, match="OPENAI_API_KEY"):
         CRITICS.create("openai-compatible")
     # a local server (vLLM / Ollama) needs no key
-    assert CRITICS.create("openai-compatible", base_url="http://127.0.0.1:9/v1").config()["api_key_env"] == "OPENAI_API_KEY"
+    assert CRITICS.create("openai-compatible", base_url="http://127.0.0.1:9/v1").config()["api_key_env"] is None
+
+
+def test_an_openai_key_is_not_sent_to_another_server(images):
+    orig, cands = images
+    with FakeServer([chat("Answer: False")]) as srv:
+        d = CRITICS.create("openai-compatible", base_url=srv.url).judge(orig, cands, "x")  # OPENAI_API_KEY is set
+    assert not d.accepted and d.source == "critic"
+    assert "Authorization" not in srv.requests[0]["headers"]
 
 
 @pytest.mark.parametrize("text, n, expected", [

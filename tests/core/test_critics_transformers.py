@@ -53,6 +53,46 @@ def build_tiny_llava(root: Path) -> Path:
     return out
 
 
+def build_tiny_idefics3(root: Path) -> Path:
+    """Idefics3 (the SmolVLM family) from small configs: 32x32 images, 4 tokens per image, no splitting."""
+    import torch
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
+    from transformers import (Idefics3Config, Idefics3ForConditionalGeneration, Idefics3Processor,
+                              Idefics3VisionConfig, LlamaConfig, PreTrainedTokenizerFast)
+    try:
+        from transformers import Idefics3ImageProcessorPil as ImageProcessor
+    except ImportError:
+        from transformers import Idefics3ImageProcessor as ImageProcessor
+
+    special = ["<image>", "<fake_token_around_image>", "<global-img>", "<end_of_utterance>"]
+    rows = [f"<row_{r}_col_{c}>" for r in range(1, 7) for c in range(1, 7)]
+    words = ["<unk>", "<s>", "</s>", "<pad>"] + special + WORDS[5:] + rows
+    vocab = {w: i for i, w in enumerate(dict.fromkeys(words))}
+    backend = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
+    backend.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
+    backend.decoder = decoders.WordPiece(prefix="##")
+    tokenizer = PreTrainedTokenizerFast(tokenizer_object=backend, unk_token="<unk>", bos_token="<s>", eos_token="</s>",
+                                        pad_token="<pad>", additional_special_tokens=special + rows)
+    template = ("{% for m in messages %}{{ m['role'] | capitalize }}:{% for c in m['content'] %}"
+                "{% if c['type'] == 'image' %}<image>{% else %} {{ c['text'] }}{% endif %}{% endfor %}"
+                "<end_of_utterance>\n{% endfor %}Assistant:")
+    processor = Idefics3Processor(image_processor=ImageProcessor(do_image_splitting=False, size={"longest_edge": 32},
+                                                                 max_image_size={"longest_edge": 32}),
+                                  tokenizer=tokenizer, image_seq_len=4, chat_template=template)
+    vision = Idefics3VisionConfig(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2,
+                                  image_size=32, patch_size=8)
+    text = LlamaConfig(hidden_size=16, intermediate_size=32, num_hidden_layers=1, num_attention_heads=2,
+                       num_key_value_heads=2, vocab_size=len(vocab), max_position_embeddings=512,
+                       bos_token_id=1, eos_token_id=2, pad_token_id=3)
+    torch.manual_seed(0)
+    model = Idefics3ForConditionalGeneration(Idefics3Config(vision_config=vision.to_dict(), text_config=text.to_dict(),
+                                                            image_token_id=vocab["<image>"], scale_factor=2))
+    out = root / "tiny-idefics3"
+    model.save_pretrained(out)
+    processor.save_pretrained(out)
+    return out
+
+
 @pytest.fixture(scope="module")
 def tiny_llava(tmp_path_factory):
     return build_tiny_llava(tmp_path_factory.mktemp("vlm"))
@@ -82,6 +122,14 @@ def test_the_prompt_reaches_the_model_with_every_image(tiny_llava):
     parts = build_prompt(img, [img, img], "x")
     assert sum(k == "image" for k, _ in parts) == 3
     assert isinstance(critic.ask(parts), str)
+
+
+def test_idefics3_family_runs_too(tmp_path):
+    img, _ = scene(seed=1)
+    critic = CRITICS.create("transformers", weights=str(build_tiny_idefics3(tmp_path)), device="cpu", max_new_tokens=8)
+    d = critic.judge(img, [img, np.flipud(img).copy()], "Add a person close to the table")
+    assert d.source in ("critic", "critic-failure")
+    assert d.best is None or d.best in (0, 1)
 
 
 def test_missing_weights_are_a_clear_error(tmp_path):

@@ -61,6 +61,41 @@ def build_tiny_pipeline(root: Path, kind: str) -> Path:
     return out
 
 
+def build_tiny_kontext(root: Path) -> Path:
+    """FLUX.1 Kontext from small configs: CLIP + T5 text encoders, a 1+1-layer transformer, a tiny VAE."""
+    import torch
+    from diffusers import AutoencoderKL, FlowMatchEulerDiscreteScheduler, FluxKontextPipeline, FluxTransformer2DModel
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import (CLIPTextConfig, CLIPTextModel, CLIPTokenizer, PreTrainedTokenizerFast, T5Config,
+                              T5EncoderModel)
+
+    torch.manual_seed(0)
+    vocab, merges = _tokenizer_files(root / "tok")
+    tokenizer = CLIPTokenizer(str(vocab), str(merges), model_max_length=16)
+    text = CLIPTextModel(CLIPTextConfig(bos_token_id=0, eos_token_id=1, pad_token_id=1, hidden_size=16,
+                                        intermediate_size=32, num_attention_heads=2, num_hidden_layers=1,
+                                        vocab_size=len(tokenizer), max_position_embeddings=16, projection_dim=16))
+    words = ["<pad>", "</s>", "<unk>"] + list("abcdefghijklmnopqrstuvwxyz")
+    wordlevel = Tokenizer(models.WordLevel({w: i for i, w in enumerate(words)}, unk_token="<unk>"))
+    wordlevel.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
+    tokenizer_2 = PreTrainedTokenizerFast(tokenizer_object=wordlevel, pad_token="<pad>", eos_token="</s>",
+                                          unk_token="<unk>", model_max_length=16)
+    t5 = T5EncoderModel(T5Config(vocab_size=len(words), d_model=16, d_ff=32, d_kv=8, num_layers=1, num_heads=2,
+                                 decoder_start_token_id=0, pad_token_id=0, eos_token_id=1))
+    transformer = FluxTransformer2DModel(patch_size=1, in_channels=16, num_layers=1, num_single_layers=1,
+                                         attention_head_dim=8, num_attention_heads=2, joint_attention_dim=16,
+                                         pooled_projection_dim=16, axes_dims_rope=[2, 2, 4])
+    vae = AutoencoderKL(in_channels=3, out_channels=3, block_out_channels=(8, 16), norm_num_groups=8, layers_per_block=1,
+                        down_block_types=("DownEncoderBlock2D",) * 2, up_block_types=("UpDecoderBlock2D",) * 2,
+                        latent_channels=4, sample_size=16, use_quant_conv=False, use_post_quant_conv=False,
+                        shift_factor=0.0609, scaling_factor=1.5035)
+    pipe = FluxKontextPipeline(scheduler=FlowMatchEulerDiscreteScheduler(), vae=vae, text_encoder=text,
+                               tokenizer=tokenizer, text_encoder_2=t5, tokenizer_2=tokenizer_2, transformer=transformer)
+    out = root / "kontext"
+    pipe.save_pretrained(out)
+    return out
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny_sd")
@@ -101,6 +136,19 @@ def test_inpaint_end_to_end_keeps_the_outside_and_the_keypoint(tiny):
             assert np.array_equal(c.image[y0:y1, x0:x1], img[y0:y1, x0:x1])
             changed = (c.image != img).any(-1)
             assert changed.any() and not changed.all()
+
+
+@pytest.mark.skipif(not hasattr(diffusers, "FluxKontextPipeline"), reason="this diffusers has no FLUX.1 Kontext")
+def test_flux_kontext_end_to_end(tmp_path):
+    img, _ = scene(seed=2)
+    weights = build_tiny_kontext(tmp_path)
+    ed = EDITORS.create("diffusers", weights=str(weights), device="cpu", resolution=32, num_inference_steps=1,
+                        max_sequence_length=16)
+    assert ed.pipeline == "flux-kontext" and ed.guidance_scale == 2.5
+    cands = ed.edit(img, LIB["mat_green"], "wrist", 2, 1)
+    assert [c.image.shape for c in cands] == [img.shape, img.shape]
+    assert not np.array_equal(cands[0].image, cands[1].image)
+    assert cands[0].params["prompt"] == LIB["mat_green"].prompt("wrist")  # T5 reads the full prompt
 
 
 def test_missing_or_wrong_weights_are_clear_errors(tmp_path):

@@ -170,3 +170,11 @@ def test_bad_image_is_a_clear_error(editor):
     from roboart.core.editors.mat import EditError
     with pytest.raises(EditError, match="uint8"):
         editor.edit(np.zeros((8, 8, 3), np.float32), LIB["light_red"], "overhead", 1, 0)
+
+
+def test_config_changes_with_every_output_affecting_parameter():
+    base = ProceduralEditor().config()
+    for kw in ({"light_strength": (0.3, 0.4)}, {"mat_strength": (0.5, 0.6)}, {"large_size": (0.2, 0.3)},
+               {"person_size": (0.3, 0.4)}, {"zoom_jitter": 0.0}):
+        assert ProceduralEditor(**kw).config() != base, kw
+    assert base["sprites"] and len(base["sprites"]) == 16  # a hash of the sprite files

@@ -8,6 +8,7 @@ from roboart.core.editors.procedural import PromptError, interpret_prompt, parse
     ("yellow light", "lighting", {"target_color": "yellow"}),
     ("Make the lighting an intense purple", "lighting", {"target_color": "purple"}),
     ("orange lamp from the left", "lighting", {"target_color": "orange"}),
+    ("add an intense cyan light", "lighting", {"target_color": "cyan"}),
     ("purple mat", "background", {"target_color": "purple"}),
     ("change the table to light blue", "background", {"target_color": "light blue"}),
     ("a pale grey background", "background", {"target_color": "pale grey"}),
@@ -44,6 +45,8 @@ def test_message_format_and_name():
     ("brighter light", "a lighting change needs a colour"),
     ("change the mat", "a mat/background change needs a colour"),
     ("", "empty prompt"),
+    ("add a red dog", "no known object to add (known: trash can, laptop"),
+    ("add a red dog on the table", "no known object to add"),
 ])
 def test_unknown_is_a_clear_one_line_message(text, why):
     with pytest.raises(PromptError) as info:
@@ -79,3 +82,19 @@ def test_the_pink_of_the_pink_mat_is_not_a_request():
     assert "target_color" not in parse_prompt("Add a small scented candle on the pink mat").params
     with pytest.raises(PromptError, match="needs a colour"):
         parse_prompt("recolour the pink mat")
+
+
+def test_the_procedural_editor_takes_a_typed_prompt():
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from http_fakes import scene
+
+    from roboart.core.editors.colors import rgb_to_hsv
+    from roboart.core.editors.mat import find_mat
+    from roboart.core.editors.procedural import ProceduralEditor
+    img, _ = scene()
+    cands, factor, understood = ProceduralEditor().edit_prompt(img, "make the mat purple", "overhead", n=2, seed=0)
+    assert understood == "understood: background, target_color=purple" and len(cands) == 2
+    hue = rgb_to_hsv(cands[0].image[find_mat(img).surface].mean(0))[0]
+    assert 260 < hue < 300  # purple

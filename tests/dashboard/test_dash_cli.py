@@ -4,7 +4,6 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import pytest
 
 from roboart.core.cli import build_parser, main
 
@@ -44,7 +43,18 @@ def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
     from roboart.core.commands import dashboard as cmd
 
     calls = []
-    monkeypatch.setattr(cmd.subprocess, "call", lambda c: calls.append(c) or 0)
+
+    class FakeViewer:  # stands in for the Rerun viewer process
+        def __init__(self, c):
+            calls.append(c)
+
+        def wait(self, timeout=None):
+            return 0
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(cmd.subprocess, "Popen", FakeViewer)
     path = synthetic_run.root / "audit.rrd"
     assert not path.exists()
     assert main(["audit", str(synthetic_run.root), "--web", "--quiet"]) == 0

@@ -65,3 +65,32 @@ def test_typed_factor_runs_through_the_pipeline(pipeline_run):
     assert m.jobs.wait(60) and st.state == "done", st.message
     assert factor.name in m.threshold.data.factors
     assert factor.name in (store.latest_predictions("toy") or {})["factors"]
+
+
+def test_sample_fills_in_factor_by_factor_in_the_background(tmp_path, monkeypatch):
+    """`roboart dashboard` with no RUN_DIR: the page model exists at once, factors fill in."""
+    from roboart.core.commands import dashboard as cmd
+
+    doubles.register_doubles()
+    data = tmp_path / "sample_data"
+    sets = doubles.make_sets(data / "observations", n_nom=24, n_val=16)
+    config = doubles.write_config(tmp_path, sets, r_nom=0.75)
+    monkeypatch.setenv("ROBOART_SAMPLE_DATA", str(data))
+    monkeypatch.setenv("ROBOART_SAMPLE_CONFIG", str(config))
+    monkeypatch.setenv("ROBOART_SAMPLE_RUN", str(tmp_path / "sample-run"))
+    seen = []
+    model = cmd.open_sample(fill=False)
+    assert model.policies == {} and model.message == ""
+    model.jobs.on_change = lambda s: seen.append((s.name, s.state, sorted(model.threshold.data.factors)
+                                                  if model.threshold else []))
+    cmd.fill_in_background(model, model.sample_config)
+    assert "background" in model.message
+    assert model.jobs.wait(120)
+    assert all(j.state == "done" for j in model.jobs.jobs.values()), [j.message for j in model.jobs.jobs.values()]
+    assert set(model.threshold.data.factors) == {"light_red", "mat_blue"}
+    # the first factor was on the page before the second was done
+    assert ("mat_blue", "running", ["light_red"]) in seen
+    assert model.message == ""
+    # a second start finds everything cached: nothing to fill in
+    again = cmd.open_sample(fill=True)
+    assert not again.jobs.jobs and set(again.threshold.data.factors) == {"light_red", "mat_blue"}

@@ -173,10 +173,9 @@ def test_review_filters_navigation_and_overrides_win(synthetic_run):
     assert {i.factor for i in rv.visible} == {"light_red"}
     assert rv.go_to(obs[4], "laptop", "wrist") and rv.current == ReviewItem(obs[4], "laptop", "wrist")
     rv.set_filters(rejected_only=True, factor=None)
-    while rv.visible:
-        rv.reject()  # rejecting a rejected one keeps it visible: it's an override now
-        break
-    assert rv.current is not None
+    again = rv.current
+    rv.reject("still bad")  # a human confirms the critic: still rejected, so still shown
+    assert rv.current == again and store.effective_decision(again.obs_id, again.factor, again.camera).source == "human"
 
 
 def test_job_runner_runs_in_background_with_progress():
@@ -200,3 +199,13 @@ def test_job_runner_runs_in_background_with_progress():
     bad = runner.submit("b", lambda p: 1 / 0)
     runner.wait(5)
     assert bad.state == "failed" and "ZeroDivisionError" in bad.message
+
+
+def test_embedding_map_for_very_high_dimensional_embeddings():
+    """The diffusion policy's flattened tokens: PCA on a seeded coordinate subset, small memory."""
+    rng = np.random.default_rng(6)
+    data = _policy(rng, n_nom=30, n=10, d=EmbeddingMap.MAX_DIM + 500, truth=False)
+    emap = EmbeddingMap(data).fit()
+    assert emap.points.shape == (30 + 30, 3) and np.isfinite(emap.points).all()
+    again = EmbeddingMap(data).fit()
+    np.testing.assert_array_equal(emap.points, again.points)  # seeded: the same map every time

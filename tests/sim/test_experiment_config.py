@@ -116,3 +116,5 @@ def test_targeted_paper_conditions(tmp_path):
     got = measured_conditions(cfg, ["light_blue", "table_height", "mat_blue"])
     assert got[0] == "nominal" and "table_height" in got and "laptop" not in got and "light_red" in got
     assert len(measured_conditions(make_config("full", tmp_path), ["laptop"])) == 13
+    cfg = make_config("full", tmp_path, targeted={"measure": "targeted"})
+    assert measured_conditions(cfg, ["laptop", "candle"]) == ["nominal", "laptop", "candle"]

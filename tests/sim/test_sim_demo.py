@@ -128,6 +128,13 @@ def test_collect_is_resumable_and_writes_the_documented_format(tmp_path):
     assert len(obs) == 3 and obs.ids[0] == "nominal-s000007-t0000"
     np.testing.assert_array_equal(obs[2].images["overhead"], ep["overhead"][0])
     assert obs[2].instruction.keypoint == pytest.approx(tuple(ep["keypoint"]))
+    # a corrupt episode file is one clear error naming it
+    bad = episode_path(out, 8)
+    bad.write_bytes(b"not a zip")
+    from roboart.sim.config import SimError
+
+    with pytest.raises(SimError, match="ep_000008.npz: corrupt episode file"):
+        collect(out, 3, seed_offset=7)
     # same seed, collected again elsewhere: identical data
     again = collect(tmp_path / "again", 1, seed_offset=9)
     assert again["collected"] == 1
@@ -165,3 +172,20 @@ def test_waypoint_controller_from_observations_only():
     assert np.all(np.abs(traj["action"][:, :3]) <= 0.04 + 1e-6) and np.all(np.abs(traj["action"][:, 3]) <= 0.25 + 1e-6)
     assert traj["action"][0, 4] == 1.0 and 0.0 in traj["action"][:, 4]
     assert set(np.unique(traj["mode"])) <= {0, 1}
+
+
+def test_tcp_between_the_finger_pads_when_configured():
+    """tcp_lateral=0.024 puts the TCP midway between the fingertips; the demonstrator still succeeds."""
+    from roboart.sim import Cell
+
+    with Cell(CellConfig(tcp_lateral=0.024)) as c:
+        c.reset("nominal", 0, render=False)
+        for yaw in (0.0, 0.7, -2.0):
+            c.pose = np.array([0.6, 0.1, 0.05, yaw])
+            c.gripper = 0.0
+            c._apply_arm()
+            tcp = c.tcp_pose()
+            np.testing.assert_allclose(tcp, c.pose, atol=1e-3)
+            tips = [np.array(c.p.getLinkState(c.robot, i, computeForwardKinematics=True)[0]) for i in (10, 13)]
+            np.testing.assert_allclose((tips[0] + tips[1])[:2] / 2, tcp[:2], atol=2e-3)
+        assert all(_run(c, ScriptedController(), "nominal", s, False, False).success for s in range(2))
