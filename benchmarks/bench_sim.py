@@ -26,6 +26,26 @@ def measure(episodes: int, workers: int, factor: str, resolution: int, shadows: 
     return time.perf_counter() - t0, res
 
 
+def breakdown(resolution: int, shadows: bool, n: int = 20) -> dict[str, float]:
+    """Milliseconds per reset, per control step without rendering, per two-camera observation."""
+    from roboart.sim import Cell, CellConfig
+
+    with Cell(CellConfig(resolution=resolution, shadows=shadows)) as cell:
+        t0 = time.perf_counter()
+        for s in range(n):
+            cell.reset("nominal", s, render=False)
+        reset = (time.perf_counter() - t0) / n
+        t0 = time.perf_counter()
+        for _ in range(n):
+            cell.step([0.005, 0.0, -0.005, 0.0, 1.0], render=False)
+        step = (time.perf_counter() - t0) / n
+        t0 = time.perf_counter()
+        for _ in range(n):
+            cell.observe()
+        obs = (time.perf_counter() - t0) / n
+    return {"reset": reset * 1e3, "step": step * 1e3, "observe": obs * 1e3}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=60)
@@ -36,6 +56,9 @@ def main() -> None:
     args = ap.parse_args()
     print(f"cpus={os.cpu_count()} load_avg={os.getloadavg()[0]:.2f} resolution={args.resolution} "
           f"shadows={args.shadows} factor={args.factor} episodes={args.episodes}")
+    b = breakdown(args.resolution, args.shadows)
+    print(f"one process: reset {b['reset']:.1f} ms, step (IK + 24 physics sub-steps) {b['step']:.1f} ms, "
+          f"observation (overhead + wrist render) {b['observe']:.1f} ms")
     base = None
     for w in args.workers:
         secs, res = measure(args.episodes, w, args.factor, args.resolution, args.shadows)

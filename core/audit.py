@@ -264,6 +264,39 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
     return cells
 
 
+def log_overview(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = None) -> int:
+    """/overview/<factor>/<camera> (kept edit) and /overview/<factor>/score/<policy>, on the
+    ``observation`` timeline only: scrub through a factor's observations in one view."""
+    import rerun as rr
+
+    tables = _policy_tables(store) if tables is None else tables
+    obs_ids = store.observation_ids("edit")
+    n = 0
+    for f in store.factors():
+        fbase = f"overview/{_part(f.name)}"
+        for i, obs in enumerate(obs_ids):
+            logged = False
+            for cam in f.prompts:
+                eff = store.effective_decision(obs, f.name, cam)
+                if eff is None or not eff.accepted or eff.best is None:
+                    continue
+                cands = store.candidates(obs, f.name, cam)
+                blob = next((b for idx, b, _ in cands if idx == eff.best), None)
+                im = _thumb(store, blob)
+                if im is not None:
+                    _at(rec, observation=i)
+                    rec.log(f"{fbase}/{_part(cam)}", im)
+                    logged = True
+            for p, t in tables.items():
+                score = t["scores"].get(f.name, {}).get(obs)
+                if score is not None:
+                    _at(rec, observation=i)
+                    rec.log(f"{fbase}/score/{_part(p)}", rr.Scalars(float(score)))
+                    logged = True
+            n += logged
+    return n
+
+
 def log_overrides(rec: Any, store: Any) -> int:
     """/edits/<factor>/<obs>/<camera>/override: every human override at its time stamp."""
     import rerun as rr
@@ -338,7 +371,9 @@ def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "
         log_run(rec, store)
         log_factors(rec, store)
         log_observations(rec, store)
-        log_edits(rec, store, candidates=candidates)
+        tables = _policy_tables(store)
+        log_edits(rec, store, tables, candidates=candidates)
+        log_overview(rec, store, tables)
         log_overrides(rec, store)
         log_thresholds(rec, store)
         log_predictions(rec, store)

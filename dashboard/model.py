@@ -193,6 +193,9 @@ class DashboardModel:
                 self.current_policy = next(iter(self.policies), None)
             self.selection.policy = self.current_policy
             self._rebuild_review()
+            it = self.review.current
+            if self.selection.obs_id is None and it is not None:  # something to show from the start
+                self.selection.select(factor=it.factor, obs_id=it.obs_id, camera=it.camera)
         self.dirty.mark(*PANELS)
 
     def _rebuild_review(self) -> None:

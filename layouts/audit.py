@@ -12,11 +12,14 @@ The entity tree they lay out is the one ``roboart.core.audit`` writes::
     /edits/<factor>/<obs>/embedding/<policy>       BarChart    stage 3
     /edits/<factor>/<obs>/score/<policy>           Scalars     stage 4
     /edits/<factor>/<obs>/flag/<policy>            TextLog     stage 5
+    /overview/<factor>/<camera>                    Image       "observation" (the kept edits)
+    /overview/<factor>/score/<policy>              Scalars     "observation"
     /thresholds/<policy>/tau, /r_nom               Scalars     "time" (threshold history)
 
 Timelines: ``stage`` (sequence 0..5: original -> candidates -> decision -> embedding -> score ->
-flag), ``observation`` (sequence: the observation's index in its factor) and ``time`` (wall-clock
-timestamps of human overrides and threshold changes).
+flag; select one observation's subtree to follow it), ``observation`` (sequence: the
+observation's index in the edited set; scrub it to walk a factor's edits) and ``time``
+(wall-clock timestamps of human overrides and threshold changes).
 """
 from __future__ import annotations
 
@@ -54,24 +57,26 @@ def observation_blueprint(factor: str, obs_id: str, cameras: Sequence[str] = ("o
 
 def run_blueprint(factors: Sequence[str] = (), cameras: Sequence[str] = ("overhead", "wrist"),
                   policies: Sequence[str] = ()) -> Any:
-    """The default layout of ``roboart audit``: one tab per factor, thresholds and overrides beside."""
+    """The default layout of ``roboart audit``: one tab per factor (scrub its observations on the
+    ``observation`` timeline: kept edits per camera and scores), thresholds and decisions beside."""
     import rerun.blueprint as rrb
 
     factor_tabs = [
         rrb.Vertical(
-            *[rrb.Spatial2DView(origin=f"/edits/{f}", contents=[f"/edits/{f}/**/{cam}/chosen"],
-                                name=f"{f}: {cam} chosen edits") for cam in cameras],
-            rrb.TimeSeriesView(origin=f"/edits/{f}", contents=[f"/edits/{f}/**/score/**"], name=f"{f}: scores"),
+            rrb.Horizontal(*[rrb.Spatial2DView(origin=f"/overview/{f}/{cam}", name=f"{f}: {cam} (kept edit)")
+                             for cam in cameras]),
+            rrb.TimeSeriesView(origin=f"/overview/{f}/score", name=f"{f}: anomaly score per observation"),
             name=f,
         )
         for f in factors
     ]
-    threshold_view = rrb.TimeSeriesView(origin="/thresholds", name="threshold history (tau, R_nom)")
-    overrides = rrb.TextLogView(origin="/edits", name="decisions, flags and human overrides")
+    threshold_view = rrb.TimeSeriesView(origin="/thresholds", name="threshold history (tau, R_nom; timeline: time)")
+    overrides = rrb.TextLogView(origin="/edits", name="flags and human overrides")
     config = rrb.TextDocumentView(origin="/run", name="run configuration")
-    main = rrb.Tabs(*factor_tabs, name="factors") if factor_tabs else rrb.Spatial2DView(origin="/edits", name="edits")
+    main = rrb.Tabs(*factor_tabs, name="factors") if factor_tabs else rrb.Spatial2DView(origin="/observations",
+                                                                                         name="observations")
     return rrb.Blueprint(
         rrb.Horizontal(main, rrb.Vertical(threshold_view, overrides, config), column_shares=[3, 2]),
-        rrb.TimePanel(timeline="stage", expanded=True),
+        rrb.TimePanel(timeline="observation", expanded=True),
         collapse_panels=False,
     )

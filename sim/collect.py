@@ -22,8 +22,8 @@ from .rollout import _WORKER, _run, parallel_map, wilson_interval
 EPISODE_KEYS = ("overhead", "wrist", "proprio", "action", "waypoint", "mode", "keypoint", "success", "seed", "factor")
 
 
-def episode_path(out: Path, seed: int) -> Path:
-    return out / "episodes" / f"ep_{seed:06d}.npz"
+def episode_path(out: str | Path, seed: int) -> Path:
+    return Path(out) / "episodes" / f"ep_{seed:06d}.npz"
 
 
 def _collect_task(args: tuple[str, int, str]) -> tuple[int, bool, int]:

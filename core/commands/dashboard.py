@@ -11,6 +11,7 @@ Both commands bind 127.0.0.1 unless ``--host`` says otherwise.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -198,7 +199,7 @@ def run_audit(args: argparse.Namespace) -> int:
             print(f"serving the Rerun web viewer: open http://{args.host}:{args.port}?url={grpc} (Ctrl+C to stop)")
     _sigterm_as_interrupt()
     try:
-        proc = subprocess.Popen(cmd)
+        proc = subprocess.Popen(cmd, start_new_session=True)  # its own group: `python -m rerun` forks the viewer
     except OSError as exc:
         raise RoboartError(f"cannot start the Rerun viewer ({exc}); open {path} with `rerun {path}`") from None
     try:
@@ -206,9 +207,21 @@ def run_audit(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        if proc.poll() is None:  # the viewer goes when we go (Ctrl+C or SIGTERM)
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        _stop_group(proc)  # the viewer goes when we go (Ctrl+C or SIGTERM)
+
+
+def _stop_group(proc) -> None:
+    import signal
+
+    pid = getattr(proc, "pid", None)
+    if pid is None:
+        return
+    try:
+        os.killpg(pid, signal.SIGTERM)
+    except (ProcessLookupError, PermissionError):
+        return
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pid, signal.SIGKILL)

@@ -8,7 +8,8 @@ number against a threshold; a candidate passes when all its checks pass. Checks 
   toward the light's colour >= ``min_light_shift``; the region's luminance structure kept
   (correlation >= ``min_structure``); overhead: the top 40% unchanged (MAE <= ``max_keep_mae``);
   the keypoint patch's contrast kept (luminance std ratio >= ``min_contrast``: the target is not
-  washed out; a ratio, not a correlation, because the overhead light's seam may cross the patch). The boost of the light's dominant channel is reported.
+  washed out; a ratio, not a correlation, because the overhead light's seam may cross the patch).
+  The boost of the light's dominant channel is reported.
 * background: the mat (found in the original) moved toward the target colour in chromaticity
   (``progress`` = 1 - d(candidate, target) / d(original, target) >= ``min_color_progress``) over
   >= ``min_recolored`` of its pixels; outside the mat and the objects on it unchanged; the hue shift
@@ -251,7 +252,7 @@ class HeuristicCritic(Critic):
         diff = np.abs(orig.astype(np.int16) - cand.astype(np.int16)).max(-1)
         changed = ndimage.binary_opening(diff > self.diff_threshold, iterations=1)
         labels, count = ndimage.label(changed)
-        small = factor.category != "person" and str(factor.params.get("size", "large")).lower() == "small"
+        small = factor.category != "person" and _size(factor) == "small"
         min_area = self.min_new_object / (10.0 if small else 1.0)
         if count:
             sizes = np.bincount(labels.ravel())[1:]
@@ -286,6 +287,14 @@ def _factor(raw: Any, instruction: str) -> Factor:
         return Factor.from_json(raw)
     from ..editors.prompt_parser import interpret_prompt
     return interpret_prompt(instruction)[0]
+
+
+def _size(factor: Factor) -> str:
+    """params.size, else the named object's usual size (as the procedural editor decides it)."""
+    if factor.params.get("size"):
+        return str(factor.params["size"]).lower()
+    from ..editors.sprites import manifest, sprite_for
+    return manifest()[sprite_for(factor.params.get("target_object"), factor.category)]["size"]
 
 
 def _score(checks: list[Check]) -> float:

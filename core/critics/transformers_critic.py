@@ -35,9 +35,10 @@ class TransformersCritic(VLMCritic):
         self.do_sample = bool(do_sample)
         self.format_hint = bool(format_hint)
         self._model = None
+        self._weights_fingerprint = fingerprint(self.weights)  # once: config() enters every cache key
 
     def config(self) -> dict[str, Any]:
-        return {"name": self.name, "weights": str(self.weights), "weights_fingerprint": fingerprint(self.weights),
+        return {"name": self.name, "weights": str(self.weights), "weights_fingerprint": self._weights_fingerprint,
                 "dtype": self.dtype, "max_new_tokens": self.max_new_tokens, "do_sample": self.do_sample,
                 "format_hint": self.format_hint}
 

@@ -11,7 +11,7 @@ Supported pipelines (``pipeline="auto"`` reads ``model_index.json``'s ``_class_n
   installed diffusers has them).
 
 Images are resized to ``resolution`` (a multiple of 8) for the pipeline and back to the input size.
-Candidate ``i`` of seed ``s`` uses ``torch.Generator("cpu").manual_seed(s * 1000 + i)``. Table
+Candidate ``i`` of seed ``s`` uses ``torch.Generator("cpu").manual_seed((s * 1000 + i) mod 2**63)``. Table
 height (geometry) gets appendix A's zoom on the table after the colour edit.
 """
 from __future__ import annotations
@@ -83,9 +83,10 @@ class DiffusersEditor(Editor):
         self.prompt_source = prompt_source
         self.negative_prompt = negative_prompt
         self._pipe = None
+        self._weights_fingerprint = self._fingerprint()  # once: config() is called for every cache key
 
     def config(self) -> dict[str, Any]:
-        return {"name": self.name, "weights": str(self.weights), "weights_fingerprint": self._fingerprint(),
+        return {"name": self.name, "weights": str(self.weights), "weights_fingerprint": self._weights_fingerprint,
                 "pipeline": self.pipeline, "class": self.class_name, "dtype": self.dtype, "device": self.device,
                 "resolution": self.resolution, "num_inference_steps": self.num_inference_steps,
                 "guidance_scale": self.guidance_scale, "image_guidance_scale": self.image_guidance_scale,
@@ -154,7 +155,7 @@ class DiffusersEditor(Editor):
         src = Image.fromarray(image).resize((r, r), Image.BICUBIC)
         prompt = self._text(factor, camera)
         keypoint = keypoint_for(instruction, camera)
-        seeds = [int(seed) * 1000 + i for i in range(int(n))]
+        seeds = [(int(seed) * 1000 + i) % 2 ** 63 for i in range(int(n))]
         common: dict[str, Any] = {"num_inference_steps": self.num_inference_steps, "output_type": "pil"}
         if self.negative_prompt is not None:
             common["negative_prompt"] = self.negative_prompt

@@ -3,7 +3,7 @@
 Wire format (what the google-genai SDK sends): ``POST {base_url}/v1beta/models/{model}:generateContent``
 with the key in the ``x-goog-api-key`` header; the request's parts are the camera's prompt and the
 image (``inline_data``); the reply's ``inlineData`` part is the edit. One request per candidate,
-at most ``max_concurrency`` at once, each with ``generationConfig.seed = seed * 1000 + i``.
+at most ``max_concurrency`` at once, each with ``generationConfig.seed = (seed * 1000 + i) mod 2**31`` (an int32).
 We use httpx rather than the SDK so that retries, redaction and a local test server are ours.
 """
 from __future__ import annotations
@@ -50,7 +50,7 @@ class GeminiEditor(Editor):
         big = np.asarray(Image.fromarray(image).resize((self.resolution, self.resolution), Image.BICUBIC))
         prompt = factor.prompt(camera)
         parts = gemini_parts([("text", prompt), ("image", big)])
-        seeds = [int(seed) * 1000 + i for i in range(int(n))]
+        seeds = [(int(seed) * 1000 + i) % 2 ** 31 for i in range(int(n))]  # the API's seed is an int32
 
         def one(s: int) -> Candidate:
             body = {"contents": [{"role": "user", "parts": parts}],

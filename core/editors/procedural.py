@@ -27,7 +27,7 @@ from PIL import Image
 
 from ..factors import Factor, FactorError
 from .base import Candidate, Editor
-from .colors import luminance, parse_color, rgb_to_hsv
+from .colors import luminance, parse_color
 from .mat import EditError, Mat, MatNotFoundError, find_mat, keypoint_box, keypoint_for, object_boxes
 from .prompt_parser import PromptError, interpret_prompt, parse_prompt
 from .sprites import manifest, render, sprite_aspect, sprite_for, sprites_hash
@@ -78,7 +78,7 @@ class ProceduralEditor(Editor):
         scene = _Scene(img, camera)  # the mat is found once for all candidates
         out = []
         for i in range(int(n)):
-            rng = np.random.default_rng([int(seed), i])
+            rng = np.random.default_rng([int(seed) % 2 ** 63, i])  # any int seed, negative ones too
             edited, params = self._one(scene, factor, camera, rng, keypoint)
             params.update(category=factor.category, seed=int(seed), index=i)
             out.append(Candidate(edited, params))
@@ -199,7 +199,7 @@ def recolor_mat(img: np.ndarray, mat: Mat, color: tuple[int, int, int], strength
                 rng: np.random.Generator) -> tuple[np.ndarray, dict]:
     """Recolour the visible mat to ``color`` (brightness-jittered per candidate), keeping its shading."""
     f = img.astype(np.float32)
-    val = rgb_to_hsv(img)[..., 2]
+    val = img.max(-1).astype(np.float32) / 255.0  # HSV value
     surf = mat.surface
     shade = val / max(float(np.median(val[surf])), 1e-3)  # (H, W) 1 at the mat's typical brightness
     shade = np.clip(shade, 0.3, 1.6)[..., None]
@@ -270,7 +270,7 @@ def place(rgba: np.ndarray, shape: tuple[int, ...], mat: Mat | None, keypoint, c
                 break  # a free spot: take it (seeded) so that candidates spread out
     if best is None:
         raise EditError(f"no place for a {sw}x{sh} sprite at the {where} that leaves the target keypoint visible")
-    return best[0], best[1], where
+    return int(best[0]), int(best[1]), where
 
 
 def composite(img: np.ndarray, rgba: np.ndarray, x0: int, y0: int) -> np.ndarray:

@@ -4,9 +4,10 @@
   ``repr``/``str`` are ``***``; every error message and log line goes through :func:`redact`.
   Backends' ``config()`` names the environment variable, never the key.
 * :class:`RemoteClient` (httpx) retries 429, 5xx, timeouts and connection errors with exponential
-  backoff (``backoff * 2**attempt`` seconds, or the server's ``Retry-After`` when it is smaller than
-  ``max_backoff``), up to ``max_retries`` retries, then raise :class:`RemoteError`; other 4xx raise
-  :class:`RemoteRefused` (a ``BackendError``: a wrong key or model is the user's to fix) at once. A ``BoundedSemaphore(max_concurrency)`` caps requests in flight per client.
+  backoff (``backoff * 2**attempt`` seconds, or the server's longer ``Retry-After``, capped at
+  ``max_backoff``), up to ``max_retries`` retries, then raises :class:`RemoteError`; other 4xx
+  raise :class:`RemoteRefused` (a ``BackendError``: a wrong key or model is the user's to fix) at
+  once. A ``BoundedSemaphore(max_concurrency)`` caps the requests in flight per client.
 """
 from __future__ import annotations
 

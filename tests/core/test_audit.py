@@ -50,6 +50,9 @@ def test_recording_has_per_observation_timelines(recorded):
         assert "stage" in ents[f"{base}/embedding/{policy}"]
         assert "stage" in ents[f"{base}/score/{policy}"]
         assert "stage" in ents[f"{base}/flag/{policy}"]
+    # the per-factor overview, on the observation timeline
+    for e in ("/overview/laptop/score/hybrid", "/overview/laptop/overhead"):
+        assert "observation" in ents[e] and "stage" not in ents[e]
     # static documents: configuration and prompts
     static = {c.entity_path for c in chunks if c.is_static}
     assert "/run/config" in static and "/factors/laptop/prompt/overhead" in static

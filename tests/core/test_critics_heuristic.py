@@ -147,3 +147,14 @@ def test_tolerates_generative_noise_but_not_an_unchanged_image(critic):
         ctx = {"factor": f, "camera": "overhead", "keypoint": kp}
         assert critic.judge(img, noisy, f.instruction, ctx).accepted, f.name
         assert not critic.judge(img, [_vae_like(img, rng)], f.instruction, ctx).accepted, f.name
+
+
+def test_object_size_defaults_like_the_editor(critic):
+    from roboart.core.factors import make_factor
+    img, kp = scene(seed=8)
+    cup = make_factor({"name": "cup", "category": "distractor", "params": {"target_object": "cup"},
+                       "prompts": {"overhead": "add a cup"}, "instruction": "add a cup"}, ["overhead"])
+    cands = EDITORS.create("procedural").edit(img, cup, "overhead", 2, 0, Instruction("overhead", kp))
+    assert cands[0].params["size"] == "small"
+    d = critic.judge(img, [c.image for c in cands], cup.instruction, {"factor": cup, "camera": "overhead", "keypoint": kp})
+    assert d.accepted, d.reasoning

@@ -18,6 +18,16 @@ diffusers = pytest.importorskip("diffusers")  # the [diffusers] extra; CI instal
 LIB = FactorLibrary.load()
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """Tiny models gain nothing from threads, and on a busy CI machine oversubscription costs 10x."""
+    import torch
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _tokenizer_files(root: Path) -> tuple[Path, Path]:
     """A CLIP BPE vocabulary of single letters plus one merged word ("light")."""
     vocab = {"<|startoftext|>": 0, "<|endoftext|>": 1}

@@ -178,3 +178,11 @@ def test_config_changes_with_every_output_affecting_parameter():
                {"person_size": (0.3, 0.4)}, {"zoom_jitter": 0.0}):
         assert ProceduralEditor(**kw).config() != base, kw
     assert base["sprites"] and len(base["sprites"]) == 16  # a hash of the sprite files
+
+
+def test_candidate_params_are_plain_json(editor):
+    import json
+    img, kp = scene()
+    for f in LIB:
+        for c in editor.edit(img, f, "overhead", 2, 0, Instruction("overhead", kp)):
+            json.dumps(c.params)  # no numpy scalars: the run store writes them as JSON

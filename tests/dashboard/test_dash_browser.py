@@ -42,6 +42,35 @@ def _wait(pred, timeout=15.0):
     return False
 
 
+def _screen_points(app, points):
+    """Project world points to the (only) client's canvas pixels with its reported camera."""
+    import numpy as np
+    import viser.transforms as tf
+
+    [client] = app.server.get_clients().values()
+    cam = client.camera
+    R = tf.SO3(np.asarray(cam.wxyz)).as_matrix()  # world <- camera (OpenCV: +z forward, +y down)
+    pc = (np.asarray(points, float) - np.asarray(cam.position)) @ R  # (M, 3) in camera frame
+    f = (cam.image_height / 2) / np.tan(cam.fov / 2)
+    uv = f * pc[:, :2] / pc[:, 2:3] + [cam.image_width / 2, cam.image_height / 2]
+    return uv, (cam.image_width, cam.image_height), pc[:, 2]
+
+
+def _click_a_point(app, model, page):
+    """Click the map point that stands furthest from the others on screen; return its label."""
+    import numpy as np
+
+    emap = model.embedding_map()
+    uv, (w, h), depth = _screen_points(app, emap.points)
+    inside = (depth > 0) & (uv[:, 0] > 20) & (uv[:, 0] < w - 20) & (uv[:, 1] > 20) & (uv[:, 1] < h - 20)
+    d = np.linalg.norm(uv[:, None] - uv[None], axis=2) + np.eye(len(uv)) * 1e9
+    score = np.where(inside & np.array([f != "nominal" for f, _ in emap.labels]), d.min(1), -1)
+    i = int(np.argmax(score))
+    box = page.locator("canvas").first.bounding_box()
+    page.mouse.click(box["x"] + uv[i, 0] * box["width"] / w, box["y"] + uv[i, 1] * box["height"] / h)
+    return emap.labels[i]
+
+
 def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
     from playwright.sync_api import sync_playwright
 
@@ -84,6 +113,15 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
             page2.get_by_text("quantile level").first.wait_for(timeout=30_000)
             assert _tau_text(page2) == tau1
             page2.close()
+
+            # click a point of the 3-D embedding map: its observation becomes the selection
+            page.get_by_role("tab", name=re.compile("Map")).click()
+            time.sleep(2.0)  # the map (a slow render) and the client's camera report
+            assert _wait(lambda: len(app.server.get_clients()) == 1)
+            label = _click_a_point(app, model, page)
+            assert _wait(lambda: (model.selection.factor, model.selection.obs_id) == label), \
+                (label, model.selection)
+            page.get_by_text(f"Selected {label[1]}").first.wait_for(timeout=10_000)
 
             # review: accept the current candidate -> a human override in the run store
             page.get_by_role("tab", name=re.compile("Review")).click()

@@ -45,7 +45,9 @@ def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
     calls = []
 
     class FakeViewer:  # stands in for the Rerun viewer process
-        def __init__(self, c):
+        pid = None
+
+        def __init__(self, c, **kw):
             calls.append(c)
 
         def wait(self, timeout=None):
