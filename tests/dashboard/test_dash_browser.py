@@ -117,7 +117,8 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
             # click a point of the 3-D embedding map: its observation becomes the selection
             page.get_by_role("tab", name=re.compile("Map")).click()
             time.sleep(2.0)  # the map (a slow render) and the client's camera report
-            assert _wait(lambda: len(app.server.get_clients()) == 1)
+            assert _wait(lambda: len(app.server.get_clients()) == 1 and all(
+                c.camera.update_timestamp > 0 for c in app.server.get_clients().values()))
             label = _click_a_point(app, model, page)
             assert _wait(lambda: (model.selection.factor, model.selection.obs_id) == label), \
                 (label, model.selection)
