@@ -39,8 +39,15 @@ METRICS = ("cosine", "euclidean")
 # product for the paper's 1300 x 500 diffusion case), small against the data (peak memory stays
 # near the embeddings' own size; see benchmarks/bench_scoring.py).
 _BLOCK_MIN, _BLOCK_MAX = 1 << 18, 1 << 22
+_Q_ROWS = 256  # queries per block when the nominal set must be split
 # When a block must be converted (not float32 / not C-contiguous), at most this many bytes per copy.
 _COPY_BYTES = 64 << 20
+
+
+# torch warns once when it wraps a read-only array (np.load(..., mmap_mode="r")); this module only
+# reads through such tensors. A module-scoped filter, set once (and a local one in ``_tensor``).
+warnings.filterwarnings("ignore", message=".*not writable.*", category=UserWarning,
+                        module=r"roboart\.core\.scoring")
 
 
 class ScoringError(RoboartError):
@@ -93,9 +100,10 @@ def _tensor(X: np.ndarray, start: int, stop: int, dtype=np.float32):
     block = X[start:stop]
     if block.dtype != dtype or not block.flags.c_contiguous:
         block = np.ascontiguousarray(block, dtype=dtype)  # copies this block only
-    with warnings.catch_warnings():
-        # read-only memmaps: we never write through the tensor
-        warnings.filterwarnings("ignore", message=".*not writable.*")
+    if block.flags.writeable:
+        return torch.from_numpy(block)
+    with warnings.catch_warnings():  # a read-only memmap: we never write through the tensor
+        warnings.simplefilter("ignore", UserWarning)
         return torch.from_numpy(block)
 
 
@@ -252,7 +260,7 @@ class KNNScorer:
         # blocks: nominal rows first (all of them when it keeps the distance block small)
         budget = min(_BLOCK_MAX, max(_BLOCK_MIN, (self.n_nom_ + nq) * self.dim_ // 64))
         n_rows = _block_rows(self._nominal, self.chunk_size, dtype)
-        n_rows = min(n_rows, self.n_nom_, max(k, budget // max(1, min(nq, 256))))
+        n_rows = min(n_rows, self.n_nom_, max(k, budget // max(1, min(nq, _Q_ROWS))))
         q_rows = min(_block_rows(Q, self.chunk_size, dtype), nq, max(1, budget // n_rows))
         buf = torch.empty(q_rows * n_rows, dtype=torch.float64 if dtype == np.float64 else torch.float32)
 

@@ -201,7 +201,9 @@ class DashboardModel:
     def _rebuild_review(self) -> None:
         cams = self.cameras
         obs = self.store.observation_ids("edit")
-        items = [ReviewItem(o, f, c) for f in self.factor_names() for o in obs for c in cams]
+        # only cells that were edited (a run edits n_per_factor of the edit set per factor)
+        items = [ReviewItem(o, f, c) for f in self.factor_names() for o in obs for c in cams
+                 if self.store.latest_edit_key(o, f, c) is not None]
         pos = self.review.current
         filters, factor = self.review.filters, self.review.factor
         self.review = ReviewState(self.store, items, self._is_flagged)

@@ -49,6 +49,7 @@ class FactorsPanel(Panel):
             if self._pending is not None:
                 self.model.run_factor(self._pending)
                 self.gui_new_info.content = f"Running **{self._pending.name}** in the background."
+                self._launched = self._pending.name
                 self._pending = None
                 self.gui_new_run.disabled = True
 
@@ -89,6 +90,12 @@ class FactorsPanel(Panel):
                     h.value = f.prompts.get(cam, "")
                 self._shown = f.name
         jobs = list(m.jobs.jobs.values())
+        launched = getattr(self, "_launched", None)
+        st = m.jobs.jobs.get(launched) if launched else None
+        if st is not None and st.state in ("done", "failed"):
+            self.gui_new_info.content = (f"**{launched}** is scored: see Threshold and Review." if st.state == "done"
+                                         else f"**{launched}** FAILED: {st.message}")
+            self._launched = None
         running = [j for j in jobs if j.state in ("queued", "running")]
         if running:
             j = running[0]

@@ -24,6 +24,9 @@ class NeighboursPanel(Panel):
                 self.model.dirty.mark("neighbours")
 
     def render(self) -> None:
+        pass  # the kNN search (torch) runs in render_slow, after the page is served
+
+    def render_slow(self) -> None:
         m = self.model
         nb = m.neighbours()
         if nb is None:

@@ -38,6 +38,7 @@ class PolicyConfig:
     fuser_layers: int = 2  # context fuser depth (self-attention)
     denoiser_layers: int = 2  # diffusion transformer decoder depth (self + cross attention)
     heads: int = 4
+    execute_steps: int = 10  # actions of each chunk executed open loop before re-querying (paper: all 10)
     ode_steps: int = 10  # Heun steps at inference (19 network calls); paper uses 30, CPU budget
     sigma_data: float = 1.0  # actions are standardised to unit variance
     sigma_min: float = 0.002  # Karras et al. 2022 (EDM) defaults
@@ -53,9 +54,11 @@ class PolicyConfig:
         if self.instruction_camera not in self.cameras:
             raise PolicyError(f"config field 'instruction_camera': {self.instruction_camera!r} not in cameras")
         for name in ("image_size", "d_model", "tokens_per_camera", "patch_size", "horizon",
-                     "fuser_layers", "denoiser_layers", "heads", "ode_steps"):
+                     "fuser_layers", "denoiser_layers", "heads", "ode_steps", "execute_steps"):
             if int(getattr(self, name)) < 1:
                 raise PolicyError(f"config field {name!r} must be >= 1, got {getattr(self, name)!r}")
+        if self.execute_steps > self.horizon:
+            raise PolicyError(f"config field 'execute_steps' ({self.execute_steps}) exceeds 'horizon' ({self.horizon})")
         if self.d_model % self.heads:
             raise PolicyError(f"config field 'heads': d_model {self.d_model} is not divisible by {self.heads}")
         if self.patch_size % 8:

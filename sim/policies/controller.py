@@ -1,7 +1,8 @@
 """A trained policy as a sim-cell Controller: ``reset(seed)`` then ``act(obs) -> action dict``.
 
-- ``{"type": "chunk", "actions": (horizon, 5) float32}``: executed open loop at 10 Hz before the
-  cell queries again (appendix C: the whole 10-step chunk, then re-query).
+- ``{"type": "chunk", "actions": (execute_steps, 5) float32}``: the first ``execute_steps`` actions
+  of the predicted 10-step chunk, executed open loop at 10 Hz before the cell queries again
+  (appendix C executes the whole chunk: ``execute_steps = horizon = 10``, the default).
 - ``{"type": "waypoint", "pose": (4,) [x, y, z, yaw], "gripper": g}`` (hybrid only, when the mode
   head says "waypoint phase", p_dense < 0.5): executed by the cell's IK planner; g (1 open, 0 closed)
   is the waypoint head's fifth output, thresholded at 0.5.
@@ -49,7 +50,7 @@ class PolicyController:
                 return {"type": "waypoint", "pose": wp[:4].astype(np.float32),
                         "gripper": float(wp[4] >= 0.5), "mode": 0}
             chunk = self.model.sample_chunk(ctx, self.generator, self.ode_steps)[0].cpu().numpy()
-        out = {"type": "chunk", "actions": chunk.astype(np.float32)}
+        out = {"type": "chunk", "actions": chunk[:self.cfg.execute_steps].astype(np.float32)}
         if self.cfg.hybrid:
             out["mode"] = 1
         return out

@@ -77,8 +77,24 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
     from roboart.dashboard.app import DashboardApp
     from roboart.dashboard.model import DashboardModel
 
+    import numpy as np
+
+    from dash_synthetic import add_factor_edits, add_policy_factor
+
     store = synthetic_run
-    model = DashboardModel(store, audit=False)
+    rng = np.random.default_rng(3)
+
+    def fake_pipeline(model, factor, on_progress):  # a test double for the core pipeline
+        _f, kept = add_factor_edits(store, rng, factor.name, factor.category, store.observation_ids("edit"),
+                                    factor=factor)
+        on_progress("edit", 1, 2)
+        time.sleep(0.5)
+        for pol in ("hybrid", "diffusion"):
+            add_policy_factor(store, pol, factor.name, kept, 1.0, np.asarray(store.embeddings(pol, "nominal")[1]),
+                              3, rng)
+        on_progress("score", 2, 2)
+
+    model = DashboardModel(store, audit=False, job_fn=fake_pipeline)
     app = DashboardApp(model, host="127.0.0.1", port=_free_port()).start()
     try:
         assert app.server.get_host() == "127.0.0.1"
@@ -138,6 +154,19 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
             page.get_by_text("HUMAN override").first.wait_for(timeout=10_000)
             time.sleep(0.5)
             page.screenshot(path=str(artifacts_dir / "dashboard-review.png"))
+
+            # factors: type a prompt, see what it was understood as, run it in the background
+            page.get_by_role("tab", name=re.compile("Factors")).click()
+            box = page.locator("xpath=//*[normalize-space(text())='Prompt']/following::input[1]").first
+            box.fill("purple mat")
+            box.press("Enter")
+            page.get_by_role("button", name="Interpret").click()
+            page.get_by_text("understood").first.wait_for(timeout=10_000)
+            page.get_by_role("button", name="Add and run").click()
+            assert _wait(lambda: store.factor("mat_purple") is not None and "mat_purple" in model.threshold.data.factors,
+                         timeout=30)
+            page.get_by_text("mat_purple done").first.wait_for(timeout=10_000)
+            page.screenshot(path=str(artifacts_dir / "dashboard-factors.png"))
             browser.close()
         assert not app.render_errors, app.render_errors
     finally:
