@@ -90,12 +90,24 @@ def bench_slider(repeats: int) -> dict:
             times.append(time.perf_counter() - t)
         assert th.metrics is not None  # truth was evaluated on every move
         model.dirty.take()
+        # and the panel update that follows (table and numbers into viser; figures come later)
+        from roboart.dashboard.app import DashboardApp
+
+        app = DashboardApp(model, port=_free_port())
+        render = []
+        for v in values[: max(5, len(values) // 5)]:
+            model.set_r_nom(float(v) / 2 + 0.2)
+            t = time.perf_counter()
+            app.render(model.dirty.take())
+            render.append(time.perf_counter() - t)
+        app.server.stop()
         t = time.perf_counter()
         KNNScorer(k=5).fit(nominal).score(queries)
         peer = time.perf_counter() - t
         store.close()
         return {"median_ms": 1e3 * float(np.median(times)), "p95_ms": 1e3 * float(np.percentile(times, 95)),
-                "max_ms": 1e3 * float(np.max(times)), "peer_ms": 1e3 * peer, "n": len(times)}
+                "max_ms": 1e3 * float(np.max(times)), "peer_ms": 1e3 * peer, "n": len(times),
+                "render_ms": 1e3 * float(np.median(render))}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -181,6 +193,8 @@ def main() -> None:
     print(f"  DashboardModel.set_r_nom: median {r['median_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms, "
           f"max {r['max_ms']:.2f} ms over {r['n']} moves")
     print(f"  target 50 ms: median is {50 / r['median_ms']:.0f}x under it")
+    print(f"  then the fast panel update (tables, numbers, review; figures follow when the slider rests): "
+          f"median {r['render_ms']:.1f} ms")
     print(f"  peer, re-scoring all 1400 embeddings with KNNScorer: {r['peer_ms']:.1f} ms "
           f"-> keeping scores is {r['peer_ms'] / r['median_ms']:.0f}x faster")
     if args.skip_paint:

@@ -18,6 +18,10 @@ so that peak memory (the kernel's RSS high-water mark, VmHWM) is its own. Report
   data, so library start-up is not counted), relative to the embeddings' own size (nominal +
   queries bytes): 1.0x means nothing beyond the data itself,
 - max |distance - ours| as an agreement check.
+On a machine shared with other busy processes, run it with OMP_WAIT_POLICY=PASSIVE (inherited by
+every worker): OpenMP threads that spin at barriers while their peers are descheduled make
+torch's many short parallel regions very slow (case A: 0.55 s instead of 0.06 s here at a load
+average of 3.5 on 2 CPUs); FAISS, with fewer and longer regions, is hardly affected.
 The machine's fp32 matrix-product rate is torch.mm on case B's data, (1300 x D) @ (D x 500),
 in the same round robin. Ratios are against FAISS.
 """
@@ -166,6 +170,7 @@ def main() -> None:
 
     threads = args.threads or f"default ({torch.get_num_threads()})"
     print(f"# bench_scoring: torch {torch.__version__}, {os.cpu_count()} CPUs, threads {threads}, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}, "
           f"repeat {repeat}{' (quick)' if args.quick else ''}")
     results = {}
     with tempfile.TemporaryDirectory(prefix="bench_scoring_") as tmp:

@@ -20,6 +20,10 @@ across nominal blocks with ``torch.topk``. All work runs under ``torch.inference
 Cosine arithmetic is float32 (the embeddings' own precision; distances agree with a float64
 reference to ~1e-6); Euclidean accumulates in float64 (see ``KNNScorer._dtype``). Distances are
 returned as float64.
+
+Threads: torch's own intra-op threads. On a machine shared with other busy processes, start Python
+with ``OMP_WAIT_POLICY=PASSIVE``: spinning OpenMP threads otherwise stall every short parallel
+region (measured 9x slower for |S_nom| 3000 x 1300 queries x D 512; benchmarks/README_scoring.md).
 """
 from __future__ import annotations
 
@@ -39,7 +43,7 @@ METRICS = ("cosine", "euclidean")
 # product for the paper's 1300 x 500 diffusion case), small against the data (peak memory stays
 # near the embeddings' own size; see benchmarks/bench_scoring.py).
 _BLOCK_MIN, _BLOCK_MAX = 1 << 18, 1 << 22
-_Q_ROWS = 256  # queries per block when the nominal set must be split
+_Q_ROWS = 512  # queries per block when the nominal set must be split (MKL likes ~square blocks)
 # When a block must be converted (not float32 / not C-contiguous), at most this many bytes per copy.
 _COPY_BYTES = 64 << 20
 

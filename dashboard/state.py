@@ -165,9 +165,14 @@ class ThresholdState:
             if len(common) >= 2:
                 pred = dict(pred, factors={f: pred["factors"][f] for f in common},
                             ranking=[f for f in pred["ranking"] if f in common])
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # constant inputs make rho nan: shown as "n/a"
-                    self.metrics = evaluate(pred, {"factors": {f: truth["factors"][f] for f in common}})
+                from roboart.core.errors import RoboartError
+
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")  # constant inputs make rho nan: shown as "n/a"
+                        self.metrics = evaluate(pred, {"factors": {f: truth["factors"][f] for f in common}})
+                except RoboartError as exc:  # a malformed truth file: predictions still shown
+                    self.warning = f"truth file not usable: {exc}"
         self.history.append((time.time(), self.r_nom, self.tau))
 
     def predictions_json(self) -> dict[str, Any]:

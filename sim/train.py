@@ -178,16 +178,46 @@ def train(cfg: TrainConfig) -> Path:
     return out
 
 
-def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
-    """Copy only the files a user of the policy needs (config.json, model.safetensors)."""
-    from roboart.sim.policies.checkpoint import read_meta
+def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, execute_steps: int | None = None) -> Path:
+    """Copy only the files a user of the policy needs (config.json, model.safetensors), optionally
+    setting how many actions of each chunk the controller executes before re-querying."""
+    import json
 
-    read_meta(src)
+    from roboart.sim.policies.checkpoint import read_meta
+    from roboart.sim.policies.config import PolicyConfig
+
+    meta = read_meta(src)
     dst = Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
-    for name in ("config.json", "model.safetensors"):
-        shutil.copy2(Path(src) / name, dst / name)
+    shutil.copy2(Path(src) / "model.safetensors", dst / "model.safetensors")
+    if execute_steps is not None:
+        meta["config"]["execute_steps"] = int(execute_steps)
+        PolicyConfig.from_json(meta["config"])  # validate
+    (dst / "config.json").write_text(json.dumps(meta, indent=2))
     return dst
 
 
 __all__ = ["TrainConfig", "train", "export_checkpoint", "RoboartError"]
+
+
+def add_fourier_features(src: str | os.PathLike, dst: str | os.PathLike, freqs: int = 6) -> Path:
+    """Copy a checkpoint trained without Fourier keypoint/proprio features (``fourier_freqs = 0``)
+    into one with them; the new projections start at zero, so the policy is unchanged until it is
+    fine-tuned (``roboart train --init DST``). This is how the shipped sample policies were made
+    (sample_data/README.md)."""
+    import json
+
+    import torch
+    from safetensors.torch import load_file
+
+    from roboart.sim.policies.checkpoint import save_checkpoint
+    from roboart.sim.policies.config import Normalization, PolicyConfig
+    from roboart.sim.policies.model import PolicyNet
+
+    src = Path(src)
+    meta = json.loads((src / "config.json").read_text())
+    cfg = dict(meta["config"], fourier_freqs=freqs)
+    torch.manual_seed(0)
+    model = PolicyNet(PolicyConfig.from_json(cfg), Normalization.from_json(meta["normalization"]))
+    model.load_state_dict(load_file(str(src / "model.safetensors")), strict=False)
+    return save_checkpoint(model, dst, meta["step"], {"converted_from": str(src), "from_step": meta["step"]})

@@ -54,15 +54,26 @@ class EmbeddingMapPanel(Panel):
                 h.remove()
             self._clouds = {}
             self._shown_policy = m.current_policy
+        fresh: dict[str, object] = {}
+        size = self.gui_size.value
         for f, rows in groups.items():
             if f == NOMINAL and not self.gui_nominal.value:
-                if f in self._clouds:
-                    self._clouds.pop(f).remove()
                 continue
             idx = np.asarray(rows)
-            self._clouds[f] = scene.add_point_cloud(
-                f"/map/{f}", points=emap.points[idx], colors=colors[idx],
-                point_size=self.gui_size.value * (0.7 if f == NOMINAL else 1.0), point_shape="circle")
+            if f == NOMINAL or flags is None or f not in flags:
+                parts = {f"/map/{f}": (idx, size * (0.7 if f == NOMINAL else 1.0))}
+            else:  # both at once: colour = factor (or flag), size = flag (anomalous points are larger)
+                row_of = {o: i for i, o in enumerate(th.data.factors[f].obs_ids)}
+                flagged = np.array([bool(flags[f][row_of[emap.labels[i][1]]]) for i in idx])
+                parts = {f"/map/{f}-anomalous": (idx[flagged], size * 1.6), f"/map/{f}-ok": (idx[~flagged], size)}
+            for name, (sub, sz) in parts.items():
+                if len(sub):
+                    fresh[name] = scene.add_point_cloud(name, points=emap.points[sub], colors=colors[sub],
+                                                        point_size=sz, point_shape="circle")
+        for name, h in self._clouds.items():
+            if name not in fresh:
+                h.remove()
+        self._clouds = fresh
         sel = m.selection
         pos = None
         if sel.obs_id is not None:
@@ -83,4 +94,4 @@ class EmbeddingMapPanel(Panel):
             items = [("S_nom", NOMINAL_COLOR)] + [(n, factor_color(names, n)) for n in names]
         self.gui_legend.content = "<div style='font-size:0.8em'>" + " ".join(
             f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> {n}</span>"
-            for n, c in items) + "</div>"
+            for n, c in items) + "<br>large points: anomalous (score &gt; τ)</div>"

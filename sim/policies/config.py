@@ -31,6 +31,7 @@ class PolicyConfig:
     d_model: int = 64  # paper uses ViT widths; 64 keeps CPU training on 2 shared cores to minutes
     tokens_per_camera: int = 8  # TokenLearner output; paper 128 per image at ViT resolution
     patch_size: int = 32  # keypoint patch; paper 64x64 at a larger resolution, scaled to 96x96
+    fourier_freqs: int = 6  # sin/cos frequencies added to the keypoint and proprio tokens (0 = off)
     proprio_dim: int = 5  # [x, y, z, yaw, gripper]
     action_dim: int = 5  # [dx, dy, dz, dyaw, grip]
     waypoint_dim: int = 4  # [x, y, z, yaw] end-effector target pose (+ 1 gripper command, predicted with it)
@@ -57,6 +58,8 @@ class PolicyConfig:
                      "fuser_layers", "denoiser_layers", "heads", "ode_steps", "execute_steps"):
             if int(getattr(self, name)) < 1:
                 raise PolicyError(f"config field {name!r} must be >= 1, got {getattr(self, name)!r}")
+        if int(self.fourier_freqs) < 0:
+            raise PolicyError(f"config field 'fourier_freqs' must be >= 0, got {self.fourier_freqs}")
         if self.execute_steps > self.horizon:
             raise PolicyError(f"config field 'execute_steps' ({self.execute_steps}) exceeds 'horizon' ({self.horizon})")
         if self.d_model % self.heads:

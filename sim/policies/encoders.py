@@ -12,6 +12,8 @@ Images enter as float tensors (B, 3, H, W) in [0, 1].
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -74,10 +76,31 @@ def crop_patches(img: torch.Tensor, keypoint: torch.Tensor, size: int) -> torch.
     return torch.cat([rgb.permute(0, 3, 1, 2), gx[:, None], gy[:, None]], dim=1)
 
 
+def fourier(x: torch.Tensor, n_freq: int) -> torch.Tensor:
+    """(B, k) values in about [-1, 1] -> (B, 2 k n_freq) sin/cos at frequencies pi * 2^i."""
+    f = math.pi * 2.0 ** torch.arange(n_freq, device=x.device, dtype=x.dtype)  # (F,)
+    ang = (x[..., None] * f).flatten(-2)  # (B, k F)
+    return torch.cat([ang.sin(), ang.cos()], dim=-1)
+
+
+class FourierFeatures(nn.Module):
+    """Multi-frequency sin/cos of coordinates -> d, zero-initialised (adds precision to a token)."""
+
+    def __init__(self, k: int, d_model: int, n_freq: int) -> None:
+        super().__init__()
+        self.n_freq = n_freq
+        self.proj = nn.Linear(2 * k * n_freq, d_model)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.proj(fourier(x, self.n_freq))
+
+
 class KeypointPatchEncoder(nn.Module):
     """Coordinate convolution on the keypoint patch -> one instruction token (B, 1, d)."""
 
-    def __init__(self, d_model: int, patch_size: int) -> None:
+    def __init__(self, d_model: int, patch_size: int, n_freq: int = 0) -> None:
         super().__init__()
         self.patch_size = patch_size
         self.net = nn.Sequential(
@@ -86,22 +109,32 @@ class KeypointPatchEncoder(nn.Module):
             nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.GELU(),  # -> P/8
             nn.Flatten(), nn.Linear(64 * (patch_size // 8) ** 2, d_model),
         )
-        # the keypoint itself, so the location survives even when the patch is mostly off-image
+        # the keypoint itself, so the location survives even when the patch is mostly off-image;
+        # Fourier features of it give the token sub-pixel precision
         self.where = nn.Linear(2, d_model)
+        self.where_ff = FourierFeatures(2, d_model, n_freq) if n_freq else None
 
     def forward(self, img: torch.Tensor, keypoint: torch.Tensor) -> torch.Tensor:
         _, _, h, w = img.shape
         patch = crop_patches(img, keypoint, self.patch_size)  # (B, 5, P, P)
         kp = keypoint / torch.tensor([max(w - 1, 1), max(h - 1, 1)], device=img.device) * 2.0 - 1.0
-        return (self.net(patch) + self.where(kp)).unsqueeze(1)  # (B, 1, d)
+        tok = self.net(patch) + self.where(kp)
+        if self.where_ff is not None:
+            tok = tok + self.where_ff(kp)
+        return tok.unsqueeze(1)  # (B, 1, d)
 
 
 class ProprioEncoder(nn.Module):
     """MLP with a single hidden layer (appendix C): (B, P) normalised -> (B, 1, d)."""
 
-    def __init__(self, proprio_dim: int, d_model: int) -> None:
+    def __init__(self, proprio_dim: int, d_model: int, n_freq: int = 0) -> None:
         super().__init__()
         self.net = nn.Sequential(nn.Linear(proprio_dim, 2 * d_model), nn.GELU(), nn.Linear(2 * d_model, d_model))
+        # Fourier features of the (standardised, scaled to ~[-1, 1]) proprio for precision
+        self.ff = FourierFeatures(proprio_dim, d_model, n_freq) if n_freq else None
 
     def forward(self, proprio: torch.Tensor) -> torch.Tensor:
-        return self.net(proprio).unsqueeze(1)
+        tok = self.net(proprio)
+        if self.ff is not None:
+            tok = tok + self.ff(proprio / 3.0)
+        return tok.unsqueeze(1)

@@ -33,8 +33,8 @@ class PolicyNet(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         self.image_encoders = nn.ModuleDict({c: ImageEncoder(d, cfg.tokens_per_camera) for c in cfg.cameras})
-        self.instruction = KeypointPatchEncoder(d, cfg.patch_size)
-        self.proprio = ProprioEncoder(cfg.proprio_dim, d)
+        self.instruction = KeypointPatchEncoder(d, cfg.patch_size, cfg.fourier_freqs)
+        self.proprio = ProprioEncoder(cfg.proprio_dim, d, cfg.fourier_freqs)
         n = cfg.n_context_tokens + (1 if cfg.hybrid else 0)
         self.pos = nn.Parameter(torch.randn(1, n, d) * 0.02)  # token type / slot embedding
         if cfg.hybrid:

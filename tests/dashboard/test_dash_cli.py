@@ -71,3 +71,19 @@ def test_help_is_fast_and_imports_nothing_heavy():
             "print([m for m in ('viser', 'rerun', 'torch', 'matplotlib') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "viser" not in out and "rerun" not in out and "matplotlib" not in out
+
+
+def test_sample_r_nom_comes_from_a_top_level_nominal_truth_entry(tmp_path):
+    import json
+
+    from roboart.core.commands.dashboard import _r_nom_from_truth
+    from roboart.core.config import RunConfig
+
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps({"policy": "p", "nominal": {"success_rate": 0.62, "trials": 100},
+                                 "factors": {"laptop": {"success_rate": 0.5, "trials": 50}}}))
+    (tmp_path / "n").mkdir()
+    cfg = RunConfig.from_dict({"observations": {"nominal": str(tmp_path / "n"), "val": str(tmp_path / "n")},
+                               "policies": [{"name": "p", "embedder": "x"}], "truth": {"p": str(truth)}})
+    _r_nom_from_truth(cfg)
+    assert cfg.policy("p").r_nom == 0.62

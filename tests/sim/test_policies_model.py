@@ -169,3 +169,32 @@ def test_observation_errors_name_the_observation():
     obs.instruction = None
     with pytest.raises(PolicyError, match="keypoint"):
         batch_from_observations([obs], cfg)
+
+
+def test_controller_executes_the_configured_part_of_the_chunk():
+    from dataclasses import replace
+
+    from roboart.sim.policies.controller import PolicyController
+
+    torch.manual_seed(0)
+    model = PolicyNet(replace(small("diffusion"), execute_steps=3)).eval()
+    out = PolicyController(model).act(observations(1)[0])
+    assert out["type"] == "chunk" and out["actions"].shape == (3, 5)
+    with pytest.raises(PolicyError, match="execute_steps"):
+        replace(small("diffusion"), execute_steps=11)
+
+
+def test_fourier_features_start_at_zero_so_upgrading_keeps_the_policy(tmp_path):
+    from dataclasses import replace
+
+    from roboart.sim.train import add_fourier_features
+
+    torch.manual_seed(0)
+    old = PolicyNet(replace(small("hybrid"), fourier_freqs=0)).eval()
+    save_checkpoint(old, tmp_path / "old")
+    add_fourier_features(tmp_path / "old", tmp_path / "new", freqs=4)
+    new, meta = load_model(tmp_path / "new")
+    assert meta["config"]["fourier_freqs"] == 4
+    batch = batch_from_observations(observations(2), old.cfg)
+    with torch.no_grad():
+        assert torch.allclose(old.embedding(batch), new.embedding(batch), atol=1e-6)
