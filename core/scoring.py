@@ -27,7 +27,6 @@ region (measured 9x slower for |S_nom| 3000 x 1300 queries x D 512; benchmarks/R
 """
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Iterator
 
@@ -169,6 +168,16 @@ def _take_rows(X: np.ndarray, index: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
+def _merge(keys: list, idxs: list, k: int, largest: bool):
+    """Per-block top-k candidates (q, kk_b) -> the overall top k: ((q, k) keys, (q, k) indices)."""
+    import torch
+
+    if len(keys) == 1:
+        return keys[0], idxs[0]
+    best, pos = torch.topk(torch.cat(keys, dim=1), k, dim=1, largest=largest, sorted=True)
+    return best, torch.gather(torch.cat(idxs, dim=1), 1, pos)
+
+
 class KNNScorer:
     """Mean of the k smallest distances from a query embedding to the nominal embeddings S_nom.
 
@@ -273,7 +282,7 @@ class KNNScorer:
         with torch.inference_mode():
             for qa, qb in _spans(nq, q_rows):
                 q = _tensor(Q, qa, qb, dtype)                            # (q, D)
-                best_k = best_i = None
+                keys, idxs = [], []
                 for na, nb in _spans(self.n_nom_, n_rows):
                     nom = _tensor(self._nominal, na, nb, dtype)          # (m, D)
                     key = buf[: (qb - qa) * (nb - na)].view(qb - qa, nb - na)        # (q, m)
@@ -283,17 +292,12 @@ class KNNScorer:
                     else:
                         # rank by |y|^2 - 2 x.y (|x|^2 is constant per query), one fused product
                         torch.addmm(self._sq_norms[None, na:nb], q, nom.T, alpha=-2.0, out=key)
-                    kk = min(k, nb - na)
-                    bk, bi = torch.topk(key, kk, dim=1, largest=cosine, sorted=True)  # (q, kk)
-                    bi = bi + na
-                    if best_k is None:
-                        best_k, best_i = bk, bi
-                    else:
-                        cat_k = torch.cat([best_k, bk], dim=1)
-                        cat_i = torch.cat([best_i, bi], dim=1)
-                        best_k, pos = torch.topk(cat_k, min(k, cat_k.shape[1]), dim=1,
-                                                 largest=cosine, sorted=True)
-                        best_i = torch.gather(cat_i, 1, pos)
+                    bk, bi = torch.topk(key, min(k, nb - na), dim=1, largest=cosine, sorted=True)
+                    keys.append(bk)                                      # (q, kk) per block
+                    idxs.append(bi.add_(na))
+                    if len(keys) == 64:                                  # bound the candidates
+                        keys, idxs = [list(x) for x in zip(_merge(keys, idxs, k, cosine))]
+                best_k, best_i = _merge(keys, idxs, k, cosine)
                 if cosine:   # 1 - cos sim, only for the k kept
                     best_d = (1.0 - best_k / q_norms[qa:qb, None]).clamp_(0.0, 2.0)
                 else:

@@ -41,6 +41,8 @@ def register(sub) -> None:
     p.add_argument("--n-edit", type=int, default=None, help="edited observations per factor")
     p.add_argument("--n-candidates", type=int, default=None, help="candidate edits per observation")
     p.add_argument("--workers", type=int, default=None, help="rollout / collect processes")
+    p.add_argument("--max-steps", type=int, default=None, help="episode cap in env steps (default: the cell's)")
+    p.add_argument("--max-queries", type=int, default=None, help="episode cap in policy queries (default: the cell's)")
     p.add_argument("--r-nom", action="append", default=[], metavar="NAME=R", help="override a policy's R_nom")
     p.add_argument("--k", action="append", default=[], metavar="NAME=K", help="override a policy's k")
     p.add_argument("--n-nom", action="append", default=[], metavar="NAME=N", help="override a policy's |S_nom|")
@@ -122,6 +124,7 @@ def cmd_experiment(args) -> int:
     factors = _csv(args.factors)
     cfg = make_config(args.preset, args.out, policies=paths, names=names,
                       nominal=args.nominal, val=args.val, work=args.work, workers=args.workers, quiet=args.quiet,
+                      max_steps=args.max_steps, max_queries=args.max_queries,
                       steps=tuple(steps) if steps else None, factors=tuple(factors) if factors else None,
                       truth=truth or None, predict=predict or None, targeted=targeted or None,
                       policy_overrides=over or None)

@@ -184,8 +184,8 @@ class ExperimentConfig:
     steps: tuple[str, ...] = STEPS
     workers: int = 2  # rollout / collect processes (this machine has 2 cores)
     resolution: int = 96  # the cell's default camera resolution (the policies' input size)
-    max_queries: int = 30  # the paper's cap on policy queries per episode
-    max_steps: int = 150  # the cell's default episode cap (15 s at 10 Hz)
+    max_queries: int | None = None  # None = the cell's default (the paper's cap of 30 queries)
+    max_steps: int | None = None  # None = the cell's default episode cap
     truth: TruthConfig = field(default_factory=TruthConfig)
     predict: PredictConfig = field(default_factory=PredictConfig)
     real: RealConfig = field(default_factory=RealConfig)
@@ -213,8 +213,9 @@ class ExperimentConfig:
         if unknown or not self.steps:
             raise _bad("steps", f"must be a subset of {', '.join(STEPS)}, got {list(self.steps)}")
         _int(self, "workers")
-        _int(self, "max_queries")
-        _int(self, "max_steps")
+        for name in ("max_queries", "max_steps"):
+            if getattr(self, name) is not None:
+                _int(self, name)
         if not 16 <= self.resolution <= 1024:
             raise _bad("resolution", f"must be in [16, 1024], got {self.resolution}")
         if "targeted" in self.steps and self.targeted.policy not in names:
@@ -230,7 +231,8 @@ class ExperimentConfig:
     def cell_config(self):
         from roboart.sim.config import CellConfig
 
-        return CellConfig(resolution=self.resolution, max_queries=self.max_queries, max_steps=self.max_steps)
+        caps = {k: getattr(self, k) for k in ("max_queries", "max_steps") if getattr(self, k) is not None}
+        return CellConfig(resolution=self.resolution, **caps)
 
     def to_json(self) -> dict[str, Any]:
         def clean(obj: Any) -> Any:

@@ -38,6 +38,16 @@ def test_knn_matches_sklearn_brute_force(metric, k, chunk_size):
 
 
 @pytest.mark.parametrize("metric", ["cosine", "euclidean"])
+def test_knn_many_nominal_blocks(metric):
+    # 3-row blocks: 134 blocks per query block, so candidates are merged in rounds of 64
+    X, Q = _data(400, 10, 8, seed=9)
+    dist, idx = KNNScorer(k=7, metric=metric, chunk_size=3).fit(X).kneighbors(Q)
+    ref_d, ref_i = _sklearn(X, Q, 7, metric)
+    np.testing.assert_allclose(dist, ref_d, atol=1e-5)
+    np.testing.assert_array_equal(idx, ref_i)
+
+
+@pytest.mark.parametrize("metric", ["cosine", "euclidean"])
 def test_knn_high_dimension_matches_sklearn(metric):
     X, Q = _data(40, 12, 120_000, seed=3, near=4)
     for k in (1, 10):
