@@ -16,12 +16,10 @@ VAL_EPISODES=${VAL_EPISODES:-150}        # seeds 100000 .. 100149 (held out: S_v
 EVAL_SEED=${EVAL_SEED:-200000}           # rollout seeds (disjoint from both)
 NOMINAL_TRIALS=${NOMINAL_TRIALS:-100}
 FACTOR_TRIALS=${FACTOR_TRIALS:-50}
-HYBRID_STEPS=${HYBRID_STEPS:-4000}
-DIFFUSION_STEPS=${DIFFUSION_STEPS:-4000}
-N_NOM=${N_NOM:-250}
+declare -A EXECUTE=([hybrid]=3 [diffusion]=5)   # actions executed per chunk before re-querying
+N_NOM=${N_NOM:-1000}
 N_VAL=${N_VAL:-150}
 STAGE=${STAGE:-all}
-FACTORS="light_red light_green light_blue mat_red mat_green mat_blue trash_can_black trash_can_white laptop candle person table_height"
 
 stage() { [[ "$STAGE" == all || "$STAGE" == "$1" ]]; }
 
@@ -31,13 +29,26 @@ if stage collect; then
 fi
 
 if stage train; then
-  roboart train --arch hybrid --data "$WORK/train" --out "$WORK/ckpt/hybrid" --steps "$HYBRID_STEPS" --seed 0 --resume
-  roboart train --arch diffusion --data "$WORK/train" --out "$WORK/ckpt/diffusion" --steps "$DIFFUSION_STEPS" --seed 0 --resume
+  # The recipe behind the shipped checkpoints (each step is deterministic given the data):
+  # phase 1 without Fourier features; the first 1000 steps ran while collection was still going
+  # and saw only the first ~420 episodes (hence --max-episodes), then all 1200.
+  declare -A FIRST=([hybrid]=419 [diffusion]=420) PHASE1_END=([hybrid]=4750 [diffusion]=5500)
+  for arch in hybrid diffusion; do
+    ck="$WORK/ckpt/$arch"
+    roboart train --arch $arch --data "$WORK/train" --out "$ck" --steps 1000 --seed 0 --snapshot-every 500 \
+      --fourier-freqs 0 --max-episodes "${FIRST[$arch]}" --resume
+    roboart train --arch $arch --data "$WORK/train" --out "$ck" --steps "${PHASE1_END[$arch]}" --seed 0 \
+      --snapshot-every 500 --fourier-freqs 0 --resume
+    # phase 2: add zero-initialised Fourier keypoint/proprio features, fine-tune 6000 steps
+    python -c "from roboart.sim.train import add_fourier_features as a; a('$ck', '$WORK/ckpt2/${arch}_init', 6)"
+    roboart train --arch $arch --data "$WORK/train" --init "$WORK/ckpt2/${arch}_init" --out "$WORK/ckpt2/$arch" \
+      --steps 6000 --seed 1 --snapshot-every 500 --resume
+  done
 fi
 
 if stage export; then
   for arch in hybrid diffusion; do
-    python -c "from roboart.sim.train import export_checkpoint as e; e('$WORK/ckpt/$arch', 'sample_data/policies/$arch')"
+    python -c "from roboart.sim.train import export_checkpoint as e; e('$WORK/ckpt2/$arch/snapshots/step_0006000', 'sample_data/policies/$arch', ${EXECUTE[$arch]})"
   done
   python - "$WORK" "$N_NOM" "$N_VAL" <<'PY'
 import shutil, sys
@@ -53,14 +64,11 @@ PY
 fi
 
 if stage truth; then
+  # roboart.sim.rollout.rollout (= `roboart sim rollout`) under nominal + the twelve factors, same
+  # seeds; resumable (a factor whose result file exists is skipped)
   for arch in hybrid diffusion; do
-    out="$WORK/rollouts/$arch"; mkdir -p "$out"
-    roboart sim rollout --policy "sample_data/policies/$arch" --factor nominal --episodes "$NOMINAL_TRIALS" \
-      --seed "$EVAL_SEED" --workers "$WORKERS" --out "$out/nominal.json" --quiet
-    for f in $FACTORS; do
-      roboart sim rollout --policy "sample_data/policies/$arch" --factor "$f" --episodes "$FACTOR_TRIALS" \
-        --seed "$EVAL_SEED" --workers "$WORKERS" --out "$out/$f.json" --quiet
-    done
-    python -m roboart.sim.policies.truth --policy "$arch" --out "sample_data/policies/$arch/truth.json" "$out"/*.json
+    python -m roboart.sim.policies.truth --policy $arch --out "sample_data/policies/$arch/truth.json" \
+      --measure "sample_data/policies/$arch" --results-dir "$WORK/rollouts/$arch" \
+      --episodes "$FACTOR_TRIALS" --nominal-episodes "$NOMINAL_TRIALS" --seed "$EVAL_SEED" --workers "$WORKERS"
   done
 fi

@@ -46,6 +46,7 @@ class TrainConfig:
     threads: int = 1  # torch intra-op threads (the machine is shared)
     max_episodes: int | None = None
     d_model: int = 64
+    fourier_freqs: int = 6  # PolicyConfig.fourier_freqs for a new model (0 = the first sample-policy phase)
     quiet: bool = False
 
     def __post_init__(self) -> None:
@@ -101,7 +102,7 @@ def train(cfg: TrainConfig) -> Path:
             raise PolicyError(f"{cfg.init}: checkpoint is {model.cfg.arch!r}, --arch says {cfg.arch!r}")
         pcfg = model.cfg
     else:
-        pcfg = PolicyConfig(arch=cfg.arch, d_model=cfg.d_model)
+        pcfg = PolicyConfig(arch=cfg.arch, d_model=cfg.d_model, fourier_freqs=cfg.fourier_freqs)
         model = None
 
     data = DemoData(cfg.data, pcfg.horizon, pcfg.cameras, cfg.max_episodes, quiet=cfg.quiet)
@@ -134,7 +135,11 @@ def train(cfg: TrainConfig) -> Path:
 
     n2 = int(round(cfg.mix * cfg.batch_size)) if data2 is not None else 0
     n1 = cfg.batch_size - n2
-    log = (out / "loss_log.jsonl").open("a")
+    log_path = out / "loss_log.jsonl"
+    if resuming and log_path.is_file():  # drop rows logged after the checkpoint we resume from
+        rows = [r for r in log_path.read_text().splitlines() if r.strip() and json.loads(r)["step"] <= start]
+        log_path.write_text("".join(r + "\n" for r in rows))
+    log = log_path.open("a")
     acc: dict[str, float] = {}
     count = 0
     t0 = time.time()

@@ -1,5 +1,10 @@
 """Shared test configuration: where tests keep artifacts (screenshots) for humans to look at."""
+import os
 from pathlib import Path
+
+# OpenMP threads that spin while waiting for descheduled peers make small torch matmuls ~10x slower
+# on a loaded 2-core machine (measured by benchmarks/bench_scoring.py); must be set before torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import pytest
 

@@ -75,7 +75,28 @@ def load_sample_config():
     try:
         return RunConfig.load(cfg_path), None
     except RoboartError as exc:
-        return None, f"**The sample configuration cannot be used:** {exc}"
+        first_error = exc
+    # the sample may be half there (e.g. policies trained, truth files not measured yet):
+    # run what exists, with the paper's R_nom where no truth file says otherwise
+    try:
+        config = RunConfig.load(cfg_path, check_paths=False)
+    except RoboartError:
+        return None, f"**The sample configuration cannot be used:** {first_error}"
+    missing = [str(p) for p in (config.observations.nominal, config.observations.val) if not Path(p).is_dir()]
+    missing += [str(pc.params["path"]) for pc in config.policies
+                if "path" in pc.params and not Path(pc.params["path"]).exists()]
+    if missing:
+        return None, f"**The sample configuration cannot be used:** {first_error}"
+    config.truth = {k: v for k, v in config.truth.items() if Path(v).is_file()}
+    _r_nom_from_truth(config)
+    defaulted = []
+    for pc in config.policies:
+        if pc.r_nom is None and config.scoring.r_nom is None and pc.name not in config.truth:
+            pc.r_nom = 0.65  # the paper's nominal success rate (section 5): until the truth file exists
+            defaulted.append(pc.name)
+    note = (f"No truth file yet for {', '.join(defaulted)}: R_nom starts at 0.65 (the paper's); move the slider."
+            if defaulted else "")
+    return config, note or None
 
 
 def open_sample(quiet: bool = True, fill: bool = True):
@@ -87,6 +108,7 @@ def open_sample(quiet: bool = True, fill: bool = True):
     config, message = load_sample_config()
     model = DashboardModel(store, message=message or "")
     model.sample_config = config
+    model.sample_note = message if config is not None else None
     if config is not None and fill:
         fill_in_background(model, config, quiet=quiet)
     return model
@@ -115,7 +137,7 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
     def done_cb(_status):
         model.reload()
         if sum(j.state in ("queued", "running") for j in model.jobs.jobs.values()) <= 1:
-            model.message = ""  # this was the last one
+            model.message = getattr(model, "sample_note", None) or ""  # this was the last one
         model.dirty.mark("status")
 
     for n in todo:

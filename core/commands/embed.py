@@ -43,7 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--checkpoint-every", type=int, default=250)
     t.add_argument("--snapshot-every", type=int, default=1000)
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    t.add_argument("--max-episodes", type=int, default=None)
+    t.add_argument("--max-episodes", type=int, default=None, help="use only the first N successful episodes")
+    t.add_argument("--fourier-freqs", type=int, default=6,
+                   help="Fourier frequencies on the keypoint/proprio tokens of a new model (0 = off)")
     t.set_defaults(func=run_train)
 
 
@@ -78,7 +80,8 @@ def run_train(args: argparse.Namespace) -> int:
                       steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
                       warmup=args.warmup, seed=args.seed, resume=args.resume,
                       checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every,
-                      threads=args.threads, max_episodes=args.max_episodes, quiet=args.quiet)
+                      threads=args.threads, max_episodes=args.max_episodes,
+                      fourier_freqs=args.fourier_freqs, quiet=args.quiet)
     out = train(cfg)
     if not args.quiet:
         print(f"{out}: checkpoint written")

@@ -29,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--policies", default="hybrid,diffusion", help="comma-separated policy names")
     p.add_argument("--policy", action="append", default=[], metavar="NAME=CKPT",
                    help="checkpoint of a policy (default: sample_data/policies/NAME)")
+    p.add_argument("--truth", action="append", default=[], metavar="NAME=FILE",
+                   help="a truth.json to reuse for a policy (default: CKPT/truth.json)")
     p.add_argument("--nominal", default=None, metavar="DIR", help="S_nom ObservationSet (default: sample_data)")
     p.add_argument("--val", default=None, metavar="DIR", help="S_val ObservationSet (default: sample_data)")
     p.add_argument("--work", default=None, metavar="DIR",
@@ -92,7 +94,8 @@ def cmd_experiment(args) -> int:
     if unknown:
         raise RoboartError(f"--policy names {sorted(unknown)}, which --policies ({','.join(names)}) does not list")
     over: dict = {}
-    for flag, key, cast in (("--r-nom", "r_nom", float), ("--k", "k", int), ("--n-nom", "n_nom", int)):
+    for flag, key, cast in (("--r-nom", "r_nom", float), ("--k", "k", int), ("--n-nom", "n_nom", int),
+                            ("--truth", "truth", str)):
         for name, v in _pairs(getattr(args, key), flag, cast).items():
             if name not in names:
                 raise RoboartError(f"{flag} names policy {name!r}, which --policies does not list")

@@ -15,7 +15,7 @@ class EmbeddingMapPanel(Panel):
         g = self.gui
         self.gui_mode = g.add_dropdown("Colour by", ("factor", "anomaly flag"), initial_value="factor")
         self.gui_nominal = g.add_checkbox("Show nominal (S_nom)", True)
-        self.gui_size = g.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.03)
+        self.gui_size = g.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.02)
         self.gui_legend = g.add_html("")
         self.gui_info = g.add_markdown("Click a point in the 3-D view to select its observation.")
         self._clouds: dict[str, object] = {}

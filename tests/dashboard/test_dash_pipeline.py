@@ -94,3 +94,19 @@ def test_sample_fills_in_factor_by_factor_in_the_background(tmp_path, monkeypatc
     # a second start finds everything cached: nothing to fill in
     again = cmd.open_sample(fill=True)
     assert not again.jobs.jobs and set(again.threshold.data.factors) == {"light_red", "mat_blue"}
+
+
+def test_sample_without_truth_files_yet_runs_with_the_papers_r_nom(tmp_path, monkeypatch):
+    from roboart.core.commands import dashboard as cmd
+
+    doubles.register_doubles()
+    data = tmp_path / "sample_data"
+    sets = doubles.make_sets(data / "observations", n_nom=24, n_val=16)
+    config = doubles.write_config(tmp_path, sets, r_nom=0.75)
+    text = config.read_text().replace("r_nom = 0.75", "") + '\n[truth]\ntoy = "sample_data/no-truth-yet.json"\n'
+    config.write_text(text)
+    monkeypatch.setenv("ROBOART_SAMPLE_DATA", str(data))
+    monkeypatch.setenv("ROBOART_SAMPLE_CONFIG", str(config))
+    cfg, note = cmd.load_sample_config()
+    assert cfg is not None and cfg.policy("toy").r_nom == 0.65 and cfg.truth == {}
+    assert "No truth file yet" in note
