@@ -105,7 +105,9 @@ def build_summary(command: str, cfg_json: dict[str, Any], results: dict[str, Any
     """summary.json: the required keys first (``policies.NAME.{spearman, mean_abs_error, factors}``)."""
     pols: dict[str, Any] = {}
     for name, truth in results.get("truth", {}).items():
+        seeds = [int(x) for e in [truth["nominal"], *truth["factors"].values()] for x in (e.get("seeds") or [])]
         rec: dict[str, Any] = {"truth_source": truth.get("source"),
+                               "truth_seeds": f"{min(seeds)}..{max(seeds)}" if seeds else None,
                                "nominal": {k: truth["nominal"].get(k) for k in ("success_rate", "trials", "ci_low", "ci_high")}}
         pred = (results.get("predict") or {}).get("policies", {}).get(name)
         real = (results.get("real") or {}).get(name)
@@ -176,8 +178,11 @@ def markdown(s: dict[str, Any], results: dict[str, Any]) -> str:
     L += ["Produced by:", "", "```", s["command"], "```", "",
           f"Preset `{s['preset']}`; steps: " + ", ".join(f"{k} ({v})" for k, v in s.get("steps", {}).items()), ""]
     cfg = s["config"]
-    L += [f"Factors: {', '.join(cfg['factors'])}. Truth: {cfg['truth']['episodes']} matched-seed episodes per "
-          f"condition (seeds from {cfg['truth']['seed']}), Wilson 95% intervals. Edits: {cfg['predict']['n_edit']} "
+    truth_txt = "; ".join(f"{n}: {p.get('truth_source')}, {p['nominal']['trials']} nominal trials, "
+                          f"{min((f.get('trials') or 0) for f in p['factors'].values())}+ per factor, seeds "
+                          f"{p.get('truth_seeds')}" for n, p in s["policies"].items())
+    L += [f"Factors: {', '.join(cfg['factors'])}. Truth (matched seeds under every condition, Wilson 95% "
+          f"intervals): {truth_txt}. Edits: {cfg['predict']['n_edit']} "
           f"observations of S_val per factor, {cfg['predict']['n_candidates']} candidates each, editor "
           f"`{cfg['predict']['editor']}`, critic `{cfg['predict']['critic']}`. Score `{cfg['predict']['score']}`, "
           f"threshold `{cfg['predict']['threshold']}` (eq. 4) with R_nom = the nominal success measured in the cell.",

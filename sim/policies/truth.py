@@ -38,7 +38,10 @@ def entry(result: dict[str, Any], where: str) -> dict[str, Any]:
             "ci_high": float(result["ci_high"]), "seeds": [int(s) for s in result["seeds"]]}
 
 
-def build_truth(policy: str, results: Iterable[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
+def build_truth(policy: str, results: Iterable[tuple[str, dict[str, Any]]],
+                expected: Iterable[str] = ()) -> dict[str, Any]:
+    """Truth dict from (source, rollout result) pairs; ``missing_factors`` lists expected factors
+    without a result (empty when the measurement is complete)."""
     truth: dict[str, Any] = {"policy": policy, "nominal": None, "factors": {}}
     for where, res in results:
         e = entry(res, where)
@@ -48,6 +51,7 @@ def build_truth(policy: str, results: Iterable[tuple[str, dict[str, Any]]]) -> d
             truth["factors"][res["factor"]] = e
     if truth["nominal"] is None:
         raise PolicyError("no nominal rollout result among the inputs")
+    truth["missing_factors"] = [f for f in expected if f not in truth["factors"]]
     return truth
 
 
@@ -92,19 +96,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=None, help="episode cap (default: the cell's)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--collect-only", action="store_true",
+                    help="with --results-dir: build the truth file from the result files there, measure nothing")
     ap.add_argument("results", nargs="*")
     args = ap.parse_args(argv)
     try:
         results = [Path(p) for p in args.results]
-        if args.measure:
+        factors = [f for f in args.factors.split(",") if f]
+        if args.collect_only:
+            if not args.results_dir:
+                raise PolicyError("--collect-only needs --results-dir")
+            results += sorted(Path(args.results_dir).glob("*.json"))
+        elif args.measure:
             if not args.results_dir:
                 raise PolicyError("--measure needs --results-dir")
-            results += measure(args.measure, args.results_dir, [f for f in args.factors.split(",") if f],
+            results += measure(args.measure, args.results_dir, factors,
                                args.episodes, args.nominal_episodes, args.seed, args.max_steps, args.workers,
                                args.quiet)
         if not results:
             raise PolicyError("no rollout results given")
-        truth = build_truth(args.policy, [(str(p), json.loads(Path(p).read_text())) for p in results])
+        truth = build_truth(args.policy, [(str(p), json.loads(Path(p).read_text())) for p in results],
+                            expected=PAPER_FACTORS)
     except (RoboartError, OSError, json.JSONDecodeError) as exc:
         print(f"roboart: error: {exc}", file=sys.stderr)
         return 2

@@ -56,7 +56,9 @@ def test_truth_files(arch):
     truth = json.loads(path.read_text())
     assert truth["policy"] == arch
     entries = [truth["nominal"], *truth["factors"].values()]
-    assert set(truth["factors"]) == set(PAPER_FACTORS)
+    # a measurement cut short lists what is missing (sample_data/README.md says how to finish it)
+    assert set(truth["factors"]) | set(truth.get("missing_factors", [])) == set(PAPER_FACTORS)
+    assert not set(truth["factors"]) & set(truth.get("missing_factors", []))
     for e in entries:
         assert e["trials"] == len(e["seeds"]) >= 50
         assert e["success_rate"] == pytest.approx(e["successes"] / e["trials"])

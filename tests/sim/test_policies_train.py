@@ -78,3 +78,24 @@ def test_cli_train_and_embed(tmp_path, capsys):
                  "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "roboart: error:" in err and "Traceback" not in err
+
+
+def test_truth_file_from_rollout_results(tmp_path):
+    from roboart.sim.policies.truth import main as truth_main
+
+    def result(factor, k, n):
+        return {"factor": factor, "episodes": n, "successes": k, "success_rate": k / n, "ci_low": 0.0,
+                "ci_high": 1.0, "seeds": list(range(200000, 200000 + n))}
+
+    (tmp_path / "r").mkdir()
+    for f, k, n in (("nominal", 30, 100), ("light_red", 5, 50), ("mat_blue", 20, 50)):
+        (tmp_path / "r" / f"{f}.json").write_text(json.dumps(result(f, k, n)))
+    out = tmp_path / "truth.json"
+    assert truth_main(["--policy", "hybrid", "--out", str(out), "--results-dir", str(tmp_path / "r"),
+                       "--collect-only"]) == 0
+    truth = json.loads(out.read_text())
+    assert truth["nominal"]["trials"] == 100 and truth["factors"]["light_red"]["success_rate"] == 0.1
+    assert "light_red" not in truth["missing_factors"] and len(truth["missing_factors"]) == 10
+    (tmp_path / "r" / "bad.json").write_text(json.dumps({"factor": "laptop"}))
+    assert truth_main(["--policy", "hybrid", "--out", str(out), "--results-dir", str(tmp_path / "r"),
+                       "--collect-only"]) == 2
