@@ -21,6 +21,19 @@ from .errors import RoboartError
 NOMINAL = "nominal"
 
 
+def truth_nominal_success(truth: dict | None) -> float | None:
+    """Nominal success rate R_nom of a truth file, or None.
+
+    The sample truth files keep it at the top level (``{"nominal": {...}, "factors": {...}}``); a
+    ``factors.nominal`` entry is read too. Only a rate strictly inside (0, 1) can serve as R_nom.
+    """
+    if not truth:
+        return None
+    nom = truth.get(NOMINAL) or (truth.get("factors") or {}).get(NOMINAL) or {}
+    r = nom.get("success_rate") if isinstance(nom, dict) else None
+    return float(r) if isinstance(r, (int, float)) and 0 < r < 1 else None
+
+
 class EvaluationError(RoboartError):
     """Malformed predictions or truth, or too few common factors to compare."""
 

@@ -50,6 +50,7 @@ from .critics.base import CRITICS, Critic, Decision
 from .editors.base import EDITORS, Candidate, Editor
 from .embedders.base import EMBEDDERS, PolicyEmbedder
 from .errors import RoboartError
+from .evaluate import truth_nominal_success
 from .factors import Factor, FactorLibrary
 from .observations import Instruction, Observation, ObservationSet
 from .progress import progress
@@ -537,12 +538,11 @@ class Pipeline:
             return self.config.scoring.r_nom, "config scoring.r_nom"
         truth = self.truth(policy)
         if truth is not None:
-            nom = (truth.get("factors") or {}).get("nominal") or {}
-            r = nom.get("success_rate")
-            if isinstance(r, (int, float)) and 0 < r < 1:
-                return float(r), f"truth file {self.config.truth[policy]}"
-            raise PipelineError(f"{self.config.truth[policy]}: field 'factors.nominal.success_rate' must be a "
-                                f"number in (0, 1) to serve as R_nom, got {r!r}")
+            r = truth_nominal_success(truth)
+            if r is not None:
+                return r, f"truth file {self.config.truth[policy]}"
+            raise PipelineError(f"{self.config.truth[policy]}: field 'nominal.success_rate' must be a "
+                                f"number in (0, 1) to serve as R_nom")
         raise PipelineError(f"config field 'scoring.r_nom' is required for policy {policy!r}")
 
     def truth(self, policy: str) -> dict[str, Any] | None:

@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..core.evaluate import truth_nominal_success
 from .state import (NOMINAL, DirtyFlags, EmbeddingMap, FactorData, JobRunner, PolicyData, ReviewItem, ReviewState,
                     Selection, ThresholdState, neighbours)
 
@@ -50,15 +51,6 @@ def _load_truth(store: Any, policy: str) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and isinstance(data.get("factors"), dict) else None
 
 
-def _truth_r_nom(truth: dict[str, Any] | None) -> float | None:
-    """Nominal success rate of a truth file: top-level ``nominal`` or ``factors.nominal``."""
-    if not truth:
-        return None
-    nom = truth.get("nominal") or (truth.get("factors") or {}).get("nominal") or {}
-    r = nom.get("success_rate")
-    return float(r) if isinstance(r, (int, float)) and 0 < r < 1 else None
-
-
 def load_policy(store: Any, policy: str) -> PolicyData | None:
     """One policy's arrays from the run store; None when its nominal embeddings are not there yet."""
     try:
@@ -77,7 +69,7 @@ def load_policy(store: Any, policy: str) -> PolicyData | None:
     n_nom = last.get("n_nom") if last else scoring.get("n_nom")
     truth = _load_truth(store, policy)
     r_nom = (last.get("r_nom") or pred.get("r_nom") or entry.get("r_nom") or scoring.get("r_nom")
-             or config.get("r_nom") or _truth_r_nom(truth))
+             or config.get("r_nom") or truth_nominal_success(truth))
     r_nom = float(r_nom) if r_nom is not None and 0 < float(r_nom) < 1 else 0.65  # the paper's ~65% (5.1)
     n_edit = len(store.observation_ids("edit"))
     factors: dict[str, FactorData] = {}

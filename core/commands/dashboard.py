@@ -88,7 +88,6 @@ def load_sample_config():
     if missing:
         return None, f"**The sample configuration cannot be used:** {first_error}"
     config.truth = {k: v for k, v in config.truth.items() if Path(v).is_file()}
-    _r_nom_from_truth(config)
     defaulted = []
     for pc in config.policies:
         if pc.r_nom is None and config.scoring.r_nom is None and pc.name not in config.truth:
@@ -118,7 +117,6 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
     """Queue the pipeline factor by factor, so that each factor appears as soon as it is done."""
     from ..pipeline import Pipeline
 
-    _r_nom_from_truth(config)
     pipe = Pipeline(config, model.store, quiet=quiet)
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
     names = config.factors.names or pipe.library.names
@@ -142,31 +140,6 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
 
     for n in todo:
         model.jobs.submit(n, work(n), on_done=done_cb)
-
-
-def _r_nom_from_truth(config) -> None:
-    """R_nom of each policy without one from its truth file's top-level ``nominal`` entry.
-
-    The sample's truth files (sim/policies/truth.py) keep the nominal success rate at
-    ``{"nominal": {"success_rate"}}``; the pipeline looks under ``factors.nominal``. Filling the
-    policy's ``r_nom`` here makes both shapes work.
-    """
-    import json
-
-    if config.scoring.r_nom is not None:
-        return
-    for pc in config.policies:
-        path = config.truth.get(pc.name)
-        if pc.r_nom is not None or path is None:
-            continue
-        try:
-            truth = json.loads(Path(path).read_text())
-        except (OSError, ValueError):
-            continue
-        nom = truth.get("nominal") or (truth.get("factors") or {}).get("nominal") or {}
-        r = nom.get("success_rate")
-        if isinstance(r, (int, float)) and 0 < r < 1:
-            pc.r_nom = float(r)
 
 
 # --- handlers --------------------------------------------------------------------------------
@@ -222,7 +195,6 @@ def attach_pipeline(model) -> None:
         from ..pipeline import Pipeline
 
         config = RunConfig.from_json(model.store.config)
-        _r_nom_from_truth(config)
         pipe = Pipeline(config, model.store, quiet=True)
     except Exception as exc:  # a run without a usable config can still be reviewed
         model.message = f"This run's configuration cannot run new factors here ({exc}); review works."

@@ -69,6 +69,9 @@ def summarise(pred: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
     """Predictions JSON + evaluation against truth -> the experiment's per-policy record."""
     from roboart.core.evaluate import evaluate
 
+    # only the experiment's factors (the run store may hold others, e.g. typed in the dashboard)
+    pred = {**pred, "factors": {n: v for n, v in pred["factors"].items() if n in truth["factors"]},
+            "ranking": [n for n in (pred.get("ranking") or []) if n in truth["factors"]]}
     ev = evaluate(pred, evaluation_truth(truth))
     factors = {}
     for name, p in pred["factors"].items():

@@ -37,6 +37,7 @@ def scatter_figure(rec: dict[str, Any], title: str, path: Path) -> Path:
     tr = [r.get("true_rank") for r in rows]
     pr = [r.get("predicted_rank") for r in rows]
     ok = [i for i in range(n) if tr[i] is not None and pr[i] is not None]
+    n = max(len(ok), 1)
     a.plot([0.5, n + 0.5], [0.5, n + 0.5], color="0.7", lw=1, ls="--")
     a.scatter([tr[i] for i in ok], [pr[i] for i in ok], color="C0", zorder=3)
     for i in ok:
