@@ -76,8 +76,9 @@ def test_help_is_fast_and_imports_nothing_heavy():
 def test_sample_r_nom_comes_from_a_top_level_nominal_truth_entry(tmp_path):
     import json
 
-    from roboart.core.commands.dashboard import _r_nom_from_truth
     from roboart.core.config import RunConfig
+    from roboart.core.pipeline import Pipeline
+    from roboart.core.runstore import RunStore
 
     truth = tmp_path / "truth.json"
     truth.write_text(json.dumps({"policy": "p", "nominal": {"success_rate": 0.62, "trials": 100},
@@ -85,5 +86,5 @@ def test_sample_r_nom_comes_from_a_top_level_nominal_truth_entry(tmp_path):
     (tmp_path / "n").mkdir()
     cfg = RunConfig.from_dict({"observations": {"nominal": str(tmp_path / "n"), "val": str(tmp_path / "n")},
                                "policies": [{"name": "p", "embedder": "x"}], "truth": {"p": str(truth)}})
-    _r_nom_from_truth(cfg)
-    assert cfg.policy("p").r_nom == 0.62
+    r_nom, source = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True).resolve_r_nom("p")
+    assert r_nom == 0.62 and "truth" in source
