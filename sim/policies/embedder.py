@@ -10,7 +10,9 @@ own forward path (``PolicyNet.embedding``):
 """
 from __future__ import annotations
 
+import hashlib
 import os
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -31,6 +33,10 @@ class PolicyCheckpointEmbedder(PolicyEmbedder):
         self.model, self.meta = load_model(path, device)
         self.arch = self.model.cfg.arch
         self.dim = self.model.cfg.embedding_dim
+        # The weights' content hash enters config() (and so the run store's cache key): a checkpoint
+        # retrained in place must not reuse the old checkpoint's cached embeddings.
+        weights = Path(path) / "model.safetensors"
+        self.weights_sha256 = hashlib.sha256(weights.read_bytes()).hexdigest() if weights.is_file() else None
 
     @torch.no_grad()
     def embed(self, observations: Sequence[Observation]) -> np.ndarray:
@@ -45,4 +51,4 @@ class PolicyCheckpointEmbedder(PolicyEmbedder):
 
     def config(self) -> dict[str, Any]:
         return {"name": self.name, "dim": self.dim, "path": self.path, "arch": self.arch,
-                "step": self.meta.get("step")}
+                "step": self.meta.get("step"), "weights_sha256": self.weights_sha256}
