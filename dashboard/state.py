@@ -28,6 +28,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from roboart.core.evaluate import average_ranks  # noqa: F401  (re-exported for the panels and tests)
+
 NOMINAL = "nominal"
 
 
@@ -207,22 +209,6 @@ class ThresholdState:
                         "n": fp.n, "n_discarded": fp.n_discarded,
                         "true_success": t.get("success_rate"), "trials": t.get("trials")})
         return out
-
-
-def average_ranks(values: Sequence[float]) -> np.ndarray:
-    """1-based ranks, ties averaged (scipy's rankdata 'average', without importing scipy)."""
-    v = np.asarray(values, dtype=np.float64)
-    order = np.argsort(v, kind="mergesort")
-    ranks = np.empty(len(v), dtype=np.float64)
-    sv = v[order]
-    i = 0
-    while i < len(v):
-        j = i
-        while j + 1 < len(v) and sv[j + 1] == sv[i]:
-            j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
-        i = j + 1
-    return ranks
 
 
 def true_ranks(truth: dict[str, Any], factors: Sequence[str]) -> dict[str, float]:
