@@ -25,6 +25,7 @@ import numpy as np
 
 from roboart.core.errors import RoboartError
 from roboart.core.observations import Observation
+from roboart.core.predict import wilson_interval  # noqa: F401  (re-exported by roboart.sim)
 
 from .config import CellConfig, SimError
 from .planner import reached, waypoint_action
@@ -157,19 +158,6 @@ def _run(cell, controller: Controller, factor: str, seed: int, save_first_frame:
                         seed=int(seed), factor=factor, target=cell.layout.target_object.spec.name)
     return EpisodeResult(bool(cell.success), cell.steps, first if save_first_frame else None, queries, traj)
 
-
-# --- statistics -----------------------------------------------------------------------------------
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score 95% interval for a binomial proportion."""
-    if n == 0:
-        return 0.0, 1.0
-    ph = successes / n
-    denom = 1 + z * z / n
-    centre = (ph + z * z / (2 * n)) / denom
-    half = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / denom
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
-    return lo, hi
 
 
 # --- parallel execution ---------------------------------------------------------------------------
