@@ -17,6 +17,10 @@ for folder in TOP_LEVEL:
 setup(
     packages=packages,
     package_dir=package_dir,
-    include_package_data=True,
-    package_data={"": ["*.toml", "*.png", "*.json", "*.md"]},
+    # Data files live in non-package folders (core/data/, sim/data/), so they are listed per package.
+    package_data={
+        "roboart.core": ["data/*.toml", "data/sprites/*.png", "data/sprites/*.json", "data/sprites/*.md",
+                         "data/sprites/*.py"],
+        "roboart.sim": ["data/*.toml"],
+    },
 )
