@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import RoboartError
+from .tomlfile import read_toml
 
 # parameter names that hold a secret: the configuration is stored verbatim in the run store
 _SECRET = re.compile(r"(api_?key|secret|token|password)$")
@@ -178,12 +178,7 @@ class RunConfig:
     @classmethod
     def load(cls, path: str | Path, check_paths: bool = True) -> "RunConfig":
         p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"{p}: config file not found")
-        try:
-            data = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: invalid TOML ({exc})") from None
+        data = read_toml(p, "config file", ConfigError)
         try:
             cfg = cls.from_dict(data, base_dir=p.resolve().parent, check_paths=check_paths)
         except ConfigError as exc:

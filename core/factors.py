@@ -8,13 +8,13 @@ the paper's twelve factors with appendix A's prompts). Prompts may reference a s
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import RoboartError
+from .tomlfile import parse_toml, read_toml
 
 CATEGORIES = ("lighting", "background", "distractor", "person", "geometry")
 NOMINAL = "nominal"
@@ -163,15 +163,7 @@ class FactorLibrary:
     def load(cls, path: str | Path | None = None) -> "FactorLibrary":
         """Load a library file; ``None`` loads the paper's twelve factors."""
         if path is None:
-            text = resources.files("roboart.core").joinpath("data/factors.toml").read_text()
             source = "default factor library"
-        else:
-            p = Path(path)
-            if not p.is_file():
-                raise FactorError(f"{p}: factor library file not found")
-            text, source = p.read_text(), str(p)
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise FactorError(f"{source}: invalid TOML ({exc})") from None
-        return cls.from_dict(data, source)
+            text = resources.files("roboart.core").joinpath("data/factors.toml").read_text()
+            return cls.from_dict(parse_toml(text, source, FactorError), source)
+        return cls.from_dict(read_toml(path, "factor library file", FactorError), str(path))

@@ -24,26 +24,17 @@ def _config(args):
     return CellConfig(resolution=args.resolution, shadows=getattr(args, "shadows", False))
 
 
-def _positive(name: str):
+def _int_at_least(minimum: int, name: str):
+    """argparse type: an integer >= ``minimum`` (errors name the option)."""
     def parse(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {v}")
         return v
     return parse
-
-
-def _nonneg(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 def cmd_collect(args) -> int:
@@ -119,24 +110,24 @@ def register(sub) -> None:
 
     cell = argparse.ArgumentParser(add_help=False)
     cell.add_argument("--factors-file", default=None, help="realisation file (default: the paper's twelve factors)")
-    cell.add_argument("--resolution", type=_positive("--resolution"), default=96, help="camera resolution (square)")
+    cell.add_argument("--resolution", type=_int_at_least(1, "--resolution"), default=96, help="camera resolution (square)")
     cell.add_argument("--shadows", action="store_true", help="render shadows (about twice as slow)")
 
     p = ssub.add_parser("collect", parents=[COMMON, cell], help="scripted demonstrations as training trajectories")
-    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
+    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), required=True)
     p.add_argument("--factor", default="nominal")
     p.add_argument("--out", required=True, help="output directory (episodes/ and observations/)")
-    p.add_argument("--workers", type=_positive("--workers"), default=1)
-    p.add_argument("--seed-offset", type=_nonneg, default=0, help="first seed (seeds are offset .. offset+N-1)")
+    p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=1)
+    p.add_argument("--seed-offset", type=_int_at_least(0, "--seed-offset"), default=0, help="first seed (seeds are offset .. offset+N-1)")
     p.set_defaults(func=cmd_collect)
 
     p = ssub.add_parser("rollout", parents=[COMMON, cell], help="success rate of a policy under one factor")
     p.add_argument("--policy", required=True, help="'scripted' (the demonstrator) or a policy checkpoint")
     p.add_argument("--factor", default="nominal")
-    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
-    p.add_argument("--seed", type=_nonneg, default=0, help="first seed: the same seeds under every factor")
+    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), required=True)
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0, help="first seed: the same seeds under every factor")
     p.add_argument("--out", required=True, help="result.json")
-    p.add_argument("--workers", type=_positive("--workers"), default=1)
+    p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=1)
     p.add_argument("--save-first-frames", default=None, metavar="DIR",
                    help="also write the real first-timestep observations as an ObservationSet")
     p.set_defaults(func=cmd_rollout)
@@ -146,6 +137,6 @@ def register(sub) -> None:
 
     p = ssub.add_parser("render", parents=[COMMON, cell], help="overhead.png and wrist.png of one scene")
     p.add_argument("--factor", default="nominal")
-    p.add_argument("--seed", type=_nonneg, default=0)
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_render)

@@ -14,11 +14,12 @@ from __future__ import annotations
 import copy
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
+
+from roboart.core.tomlfile import read_toml
 
 from .config import X_RANGE, Y_RANGE, SimError
 
@@ -437,10 +438,4 @@ def load_realisations(path: str | Path | None = None) -> RealisationLibrary:
     """Load a realisation file; ``None`` loads the default (the paper's twelve factors)."""
     p = default_realisations_path() if path is None else Path(path)
     source = "default realisation file" if path is None else str(p)
-    if not p.is_file():
-        raise RealisationError(f"{p}: realisation file not found")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise RealisationError(f"{source}: invalid TOML ({exc})") from None
-    return library_from_dict(data, source)
+    return library_from_dict(read_toml(p, "realisation file", RealisationError, source), source)
