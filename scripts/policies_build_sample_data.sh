@@ -33,6 +33,7 @@ if stage train; then
   # phase 1 without Fourier features; the first 1000 steps ran while collection was still going
   # and saw only the first ~420 episodes (hence --max-episodes), then all 1200.
   declare -A FIRST=([hybrid]=419 [diffusion]=420) PHASE1_END=([hybrid]=4750 [diffusion]=5500)
+  declare -A PHASE2_END=([hybrid]=7500 [diffusion]=6750)   # where phase 2 (constant rate) was stopped
   for arch in hybrid diffusion; do
     ck="$WORK/ckpt/$arch"
     roboart train --arch $arch --data "$WORK/train" --out "$ck" --steps 1000 --seed 0 --snapshot-every 500 \
@@ -42,7 +43,11 @@ if stage train; then
     # phase 2: add zero-initialised Fourier keypoint/proprio features, fine-tune 6000 steps
     python -c "from roboart.sim.train import add_fourier_features as a; a('$ck', '$WORK/ckpt2/${arch}_init', 6)"
     roboart train --arch $arch --data "$WORK/train" --init "$WORK/ckpt2/${arch}_init" --out "$WORK/ckpt2/$arch" \
-      --steps 6000 --seed 1 --snapshot-every 500 --resume
+      --steps "${PHASE2_END[$arch]}" --seed 1 --snapshot-every 500 --resume
+    # phase 3: from the phase-2 checkpoint, 4000 steps of cosine decay 3e-4 -> 1e-5 (the constant
+    # rate had left the loss noisy; the decay halved it and lifted nominal success from 34% to ~70%)
+    roboart train --arch $arch --data "$WORK/train" --init "$WORK/ckpt2/$arch" --out "$WORK/ckpt3/$arch" \
+      --steps 4000 --lr 3e-4 --warmup 100 --schedule cosine --min-lr 1e-5 --seed 2 --snapshot-every 1000 --resume
   done
 fi
 

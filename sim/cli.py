@@ -69,6 +69,21 @@ def cmd_rollout(args) -> int:
     return 0
 
 
+def cmd_observations(args) -> int:
+    from .collect import observations_at
+    from .config import SimError
+
+    try:
+        steps = [int(t) for t in args.timesteps.split(",") if t.strip()]
+    except ValueError:
+        raise SimError(f"--timesteps must be comma-separated integers, got {args.timesteps!r}") from None
+    res = observations_at(args.data, args.out, steps, args.episodes)
+    if not args.quiet:
+        print(f"{args.out}: {res['observations']} observations from {res['episodes']} episodes at timesteps "
+              f"{','.join(map(str, steps))} ({res['skipped_past_end']} past an episode's end)")
+    return 0
+
+
 def cmd_factors(args) -> int:
     from .factors import load_realisations
 
@@ -131,6 +146,15 @@ def register(sub) -> None:
     p.add_argument("--save-first-frames", default=None, metavar="DIR",
                    help="also write the real first-timestep observations as an ObservationSet")
     p.set_defaults(func=cmd_rollout)
+
+    p = ssub.add_parser("observations", parents=[COMMON],
+                        help="an ObservationSet of several timesteps of collected episodes (S_nom / S_val)")
+    p.add_argument("--data", required=True, help="a `roboart sim collect` directory")
+    p.add_argument("--timesteps", required=True, help="comma-separated timesteps, e.g. 0,4,8")
+    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None,
+                   help="use the first N successful episodes (default: all)")
+    p.add_argument("--out", required=True, help="output ObservationSet directory")
+    p.set_defaults(func=cmd_observations)
 
     p = ssub.add_parser("factors", parents=[COMMON, cell], help="list the factors of the realisation file")
     p.set_defaults(func=cmd_factors)

@@ -65,12 +65,54 @@ def load_episode(path: str | Path) -> dict:
     return d
 
 
-def first_observation(ep: dict) -> Observation:
+def observation_at(ep: dict, t: int) -> Observation:
+    """The observation at timestep ``t`` of an episode (the instruction keypoint is the episode's:
+    the target has not moved before the grasp)."""
     factor, seed = ep["factor"], int(ep["seed"])
-    return Observation(f"{factor}-s{seed:06d}", 0, {"overhead": ep["overhead"][0], "wrist": ep["wrist"][0]},
-                       ep["proprio"][0], Instruction(camera="overhead", keypoint=tuple(float(v) for v in ep["keypoint"])),
+    return Observation(f"{factor}-s{seed:06d}", t, {"overhead": ep["overhead"][t], "wrist": ep["wrist"][t]},
+                       ep["proprio"][t], Instruction(camera="overhead", keypoint=tuple(float(v) for v in ep["keypoint"])),
                        {"factor": factor, "seed": seed, "target": ep.get("target"), "success": bool(ep["success"]),
                         "objects": [str(o) for o in ep.get("objects", [])], "source": "roboart.sim"})
+
+
+def first_observation(ep: dict) -> Observation:
+    return observation_at(ep, 0)
+
+
+def observations_at(data: str | Path, out: str | Path, timesteps: list[int], episodes: int | None = None) -> dict:
+    """An ObservationSet of the observations at ``timesteps`` of the successful episodes of a
+    ``collect`` directory (the first ``episodes`` of them, by seed). A timestep past an episode's
+    end is skipped for that episode. The paper's remedy for first-frame-only predictions: edit,
+    embed and calibrate on observations from several time steps (build S_nom and S_val alike)."""
+    if not timesteps or any(t < 0 for t in timesteps):
+        raise SimError(f"--timesteps must be non-negative integers, got {timesteps}")
+    files = sorted((Path(data) / "episodes").glob("ep_*.npz"))
+    if not files:
+        raise SimError(f"{data}: no episodes/ep_*.npz (a `roboart sim collect` directory?)")
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    writer = ObservationSetWriter(tmp)
+    used = written = skipped = 0
+    for f in files:
+        if episodes is not None and used >= episodes:
+            break
+        ep = load_episode(f)
+        if not ep["success"]:
+            continue
+        used += 1
+        for t in timesteps:
+            if t >= len(ep["overhead"]):
+                skipped += 1
+                continue
+            writer.add(observation_at(ep, t))
+            written += 1
+    writer.close()
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    return {"episodes": used, "observations": written, "skipped_past_end": skipped, "timesteps": list(timesteps)}
 
 
 def collect(out: str | Path, episodes: int, factor: str = "nominal", workers: int = 1, seed_offset: int = 0,

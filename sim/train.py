@@ -1,7 +1,9 @@
 """``roboart train``: train a sample policy (hybrid or diffusion) on sim-cell demonstrations.
 
 Appendix C's recipe scaled to a 2-core CPU: AdamW (weight decay 1e-4), linear warm-up then a
-constant learning rate, EDM losses summed over the heads (hybrid: trajectory + waypoint + mode,
+constant learning rate (``schedule="constant"``) or a cosine decay to ``min_lr`` at ``steps``
+(``schedule="cosine"``, used to fine-tune the shipped sample policies: a constant rate leaves the
+loss noisy at the end of a 100x shorter schedule than the paper's), EDM losses summed over the heads (hybrid: trajectory + waypoint + mode,
 trained jointly). Deterministic and resumable: the batch of step s is drawn from
 ``default_rng([seed, s])`` and torch is seeded with (seed, s), so a resumed run repeats exactly
 what an uninterrupted run would do. Checkpoints (``DIR/config.json`` + ``model.safetensors`` +
@@ -38,6 +40,8 @@ class TrainConfig:
     lr: float = 5e-4  # paper 1e-4 over 500K steps; higher for a 100x shorter schedule
     weight_decay: float = 1e-4  # paper table 3
     warmup: int = 200  # linear warm-up steps (paper 10K of 500K)
+    schedule: str = "constant"  # or "cosine": decay from lr to min_lr over the steps after warm-up
+    min_lr: float = 1e-5  # the cosine schedule's final rate
     seed: int = 0
     resume: bool = False
     checkpoint_every: int = 250
@@ -65,12 +69,21 @@ class TrainConfig:
         for name in ("steps", "batch_size", "checkpoint_every", "snapshot_every", "log_every", "threads"):
             if int(getattr(self, name)) < 1:
                 raise PolicyError(f"train: field {name!r} must be >= 1, got {getattr(self, name)}")
+        if self.schedule not in ("constant", "cosine"):
+            raise PolicyError(f"train: field 'schedule' must be 'constant' or 'cosine', got {self.schedule!r}")
+        if not 0 <= self.min_lr <= self.lr:
+            raise PolicyError(f"train: field 'min_lr' must be in [0, lr], got {self.min_lr}")
         if self.lr <= 0 or self.weight_decay < 0 or self.warmup < 0:
             raise PolicyError("train: fields 'lr' (> 0), 'weight_decay' and 'warmup' (>= 0) are out of range")
 
 
 def _lr_at(cfg: TrainConfig, step: int) -> float:
-    return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
+    import math
+
+    if step < cfg.warmup or cfg.schedule == "constant":
+        return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
+    t = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)  # 0 -> 1 after warm-up
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1.0 + math.cos(math.pi * min(t, 1.0)))
 
 
 def train(cfg: TrainConfig) -> Path:

@@ -2,7 +2,7 @@
 
     roboart embed --policy CKPT --observations DIR --out emb.npy [--batch-size 64]
     roboart train --arch hybrid|diffusion --data DIR [--data2 DIR2 --mix 0.2] --out CKPT
-                  [--steps N --batch-size B --lr LR --seed S --resume --init CKPT]
+                  [--steps N --batch-size B --lr LR --schedule cosine --seed S --resume --init CKPT]
 
 Both need the sim extra (torch + the policy code); imports happen inside the handlers.
 """
@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--lr", type=float, default=5e-4)
     t.add_argument("--weight-decay", type=float, default=1e-4)
     t.add_argument("--warmup", type=int, default=200)
+    t.add_argument("--schedule", choices=["constant", "cosine"], default="constant",
+                   help="learning rate after warm-up: constant, or cosine decay to --min-lr")
+    t.add_argument("--min-lr", type=float, default=1e-5, help="final learning rate of the cosine schedule")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     t.add_argument("--checkpoint-every", type=int, default=250)
@@ -78,7 +81,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     cfg = TrainConfig(arch=args.arch, data=args.data, out=args.out, data2=args.data2, mix=args.mix, init=args.init,
                       steps=args.steps, batch_size=args.batch_size, lr=args.lr, weight_decay=args.weight_decay,
-                      warmup=args.warmup, seed=args.seed, resume=args.resume,
+                      warmup=args.warmup, schedule=args.schedule, min_lr=args.min_lr, seed=args.seed, resume=args.resume,
                       checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every,
                       threads=args.threads, max_episodes=args.max_episodes,
                       fourier_freqs=args.fourier_freqs, quiet=args.quiet)

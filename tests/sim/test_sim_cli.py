@@ -65,6 +65,8 @@ def test_rollout_writes_result_json(tmp_path, capsys):
      "unknown policy"),
     (["sim", "collect", "--episodes", "1", "--factor", "nope", "--out", "{tmp}/c"], "unknown factor 'nope'"),
     (["sim", "render", "--factor", "nope", "--out", "{tmp}/img"], "unknown factor 'nope'"),
+    (["sim", "observations", "--data", "{tmp}", "--timesteps", "0,4", "--out", "{tmp}/o"], "no episodes/ep_*.npz"),
+    (["sim", "observations", "--data", "{tmp}", "--timesteps", "0,x", "--out", "{tmp}/o"], "--timesteps must be"),
     (["sim", "factors", "--factors-file", "{tmp}/none.toml"], "realisation file not found"),
 ])
 def test_bad_input_is_one_line(tmp_path, capsys, argv, needle):

@@ -128,6 +128,17 @@ def test_collect_is_resumable_and_writes_the_documented_format(tmp_path):
     assert len(obs) == 3 and obs.ids[0] == "nominal-s000007-t0000"
     np.testing.assert_array_equal(obs[2].images["overhead"], ep["overhead"][0])
     assert obs[2].instruction.keypoint == pytest.approx(tuple(ep["keypoint"]))
+    # several timesteps of the same episodes (S_nom / S_val for edits at several time steps)
+    from roboart.sim.collect import observations_at
+
+    res = observations_at(out, tmp_path / "multi", [0, 2, 500], episodes=2)
+    multi = ObservationSet(tmp_path / "multi")
+    assert res == {"episodes": 2, "observations": 4, "skipped_past_end": 2, "timesteps": [0, 2, 500]}
+    assert multi.ids == ["nominal-s000007-t0000", "nominal-s000007-t0002", "nominal-s000008-t0000",
+                         "nominal-s000008-t0002"]
+    ep7 = load_episode(episode_path(out, 7))
+    np.testing.assert_array_equal(multi[1].images["wrist"], ep7["wrist"][2])
+    np.testing.assert_allclose(multi[1].proprio, ep7["proprio"][2])
     # a corrupt episode file is one clear error naming it
     bad = episode_path(out, 8)
     bad.write_bytes(b"not a zip")
