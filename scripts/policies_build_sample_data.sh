@@ -16,7 +16,7 @@ VAL_EPISODES=${VAL_EPISODES:-150}        # seeds 100000 .. 100149 (held out: S_v
 EVAL_SEED=${EVAL_SEED:-200000}           # rollout seeds (disjoint from both)
 NOMINAL_TRIALS=${NOMINAL_TRIALS:-100}
 FACTOR_TRIALS=${FACTOR_TRIALS:-50}
-declare -A EXECUTE=([hybrid]=3 [diffusion]=5)   # actions executed per chunk before re-querying
+declare -A EXECUTE=([hybrid]=10 [diffusion]=10)  # actions executed per chunk before re-querying (appendix C: all 10)
 N_NOM=${N_NOM:-1000}
 N_VAL=${N_VAL:-150}
 STAGE=${STAGE:-all}
@@ -49,11 +49,15 @@ if stage train; then
     roboart train --arch $arch --data "$WORK/train" --init "$WORK/ckpt2/$arch" --out "$WORK/ckpt3/$arch" \
       --steps 4000 --lr 3e-4 --warmup 100 --schedule cosine --min-lr 1e-5 --seed 2 --snapshot-every 1000 --resume
   done
+  # phase 4 (diffusion only; it trailed the hybrid policy): 6000 more steps of cosine decay 2e-4 -> 1e-5
+  roboart train --arch diffusion --data "$WORK/train" --init "$WORK/ckpt3/diffusion" --out "$WORK/ckpt4/diffusion" \
+    --steps 6000 --lr 2e-4 --warmup 100 --schedule cosine --min-lr 1e-5 --seed 3 --snapshot-every 2000 --resume
 fi
 
 if stage export; then
+  declare -A FINAL=([hybrid]="$WORK/ckpt3/hybrid" [diffusion]="$WORK/ckpt4/diffusion")
   for arch in hybrid diffusion; do
-    python -c "from roboart.sim.train import export_checkpoint as e; e('$WORK/ckpt2/$arch/snapshots/step_0006000', 'sample_data/policies/$arch', ${EXECUTE[$arch]})"
+    python -c "from roboart.sim.train import export_checkpoint as e; e('${FINAL[$arch]}', 'sample_data/policies/$arch', ${EXECUTE[$arch]})"
   done
   python - "$WORK" "$N_NOM" "$N_VAL" <<'PY'
 import shutil, sys

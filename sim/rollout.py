@@ -118,15 +118,24 @@ def _run(cell, controller: Controller, factor: str, seed: int, save_first_frame:
     controller.reset(seed)
     rec = _Recorder() if record else None
     queries = 0
+    stale = False  # the cameras render only when an observation is used (a query, or a recorded step):
+    # executing a 10-action chunk open loop needs one render, not ten (rendering does not touch physics)
+
+    def current() -> Observation:
+        nonlocal obs, stale
+        if stale:
+            obs, stale = cell.observe(), False
+        return obs
 
     def do(action: np.ndarray, waypoint: np.ndarray, mode: int) -> None:
-        nonlocal obs
+        nonlocal stale
         if rec is not None:
-            rec.add(obs, cell.clip_action(action), waypoint, mode)
-        obs = cell.step(action)
+            rec.add(current(), cell.clip_action(action), waypoint, mode)
+        cell.step(action, render=False)
+        stale = True
 
     while not cell.success and queries < c.max_queries and cell.steps < c.max_steps:
-        out = controller.act(obs)
+        out = controller.act(current())
         queries += 1
         kind = out.get("type") if isinstance(out, dict) else None
         if kind == "chunk":

@@ -66,3 +66,14 @@ def test_truth_files(arch):
     nominal_seeds = set(truth["nominal"]["seeds"])
     for e in truth["factors"].values():
         assert set(e["seeds"]) <= nominal_seeds  # matched seeds
+
+
+@pytest.mark.parametrize("arch", list(DIMS))
+def test_sample_policies_meet_the_nominal_success_target(arch):
+    """Issue 4: nominal success between 50% and 85% over >= 100 seeded episodes, like the paper's
+    65%, with room to degrade; and the same controller settings as appendix C (whole chunks)."""
+    truth = json.loads((SAMPLE / "policies" / arch / "truth.json").read_text())
+    assert truth["nominal"]["trials"] >= 100
+    assert 0.5 <= truth["nominal"]["success_rate"] <= 0.85
+    cfg = json.loads((SAMPLE / "policies" / arch / "config.json").read_text())["config"]
+    assert cfg["execute_steps"] == cfg["horizon"] == 10

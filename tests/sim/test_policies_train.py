@@ -60,6 +60,26 @@ def test_mixing_a_second_dataset(tmp_path):
         TrainConfig(arch="hybrid", data=d1, out="x", mix=0.2)
 
 
+def test_cosine_schedule_warms_up_then_decays_to_min_lr(tmp_path):
+    from roboart.sim.train import _lr_at
+
+    c = TrainConfig(arch="hybrid", data="d", out="o", steps=1100, lr=3e-4, warmup=100, schedule="cosine", min_lr=1e-5)
+    lrs = [_lr_at(c, s) for s in range(1100)]
+    assert lrs[0] == pytest.approx(3e-6) and lrs[99] == pytest.approx(3e-4) and lrs[100] == pytest.approx(3e-4)
+    assert lrs[600] == pytest.approx((3e-4 + 1e-5) / 2, rel=1e-3)  # half-way through the decay
+    assert lrs[-1] == pytest.approx(1e-5, rel=1e-2) and all(a >= b for a, b in zip(lrs[100:], lrs[101:]))
+    assert _lr_at(TrainConfig(arch="hybrid", data="d", out="o", lr=3e-4, warmup=100), 900) == 3e-4  # constant
+    with pytest.raises(PolicyError, match="'schedule'"):
+        TrainConfig(arch="hybrid", data="d", out="o", schedule="linear")
+    with pytest.raises(PolicyError, match="'min_lr'"):
+        TrainConfig(arch="hybrid", data="d", out="o", lr=1e-4, min_lr=1e-3)
+    data = write_episodes(tmp_path / "demos", n=2, t=5)
+    ck = train(TrainConfig(arch="diffusion", data=str(data), out=str(tmp_path / "ck"), steps=6,
+                           schedule="cosine", warmup=2, **{k: v for k, v in TINY.items() if k != "warmup"}))
+    rows = log_rows(ck)
+    assert rows[-1]["lr"] < rows[0]["lr"]
+
+
 def test_cli_train_and_embed(tmp_path, capsys):
     data = write_episodes(tmp_path / "demos", n=2, t=5)
     ck = tmp_path / "ck"
