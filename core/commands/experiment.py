@@ -4,7 +4,7 @@
                        [--policy NAME=CKPT ...] [--nominal DIR] [--val DIR] [--work DIR]
                        [--steps truth,predict,real,ablation,targeted,report] [--factors a,b,...]
                        [--episodes N] [--n-edit N] [--workers W] [--r-nom NAME=R ...]
-                       [--targeted-steps N] [--targeted-demos N] [--original-data DIR] [--quiet]
+                       [--targeted-steps N] [--targeted-schedule cosine] [--targeted-demos N] [--original-data DIR] [--quiet]
 
 Resumable: every step's result is stored in DIR with the hash of its inputs and skipped when they
 are unchanged. Writes DIR/summary.json, DIR/report.md and DIR/figures/*.png.
@@ -49,6 +49,8 @@ def register(sub) -> None:
     p.add_argument("--k", action="append", default=[], metavar="NAME=K", help="override a policy's k")
     p.add_argument("--n-nom", action="append", default=[], metavar="NAME=N", help="override a policy's |S_nom|")
     p.add_argument("--targeted-steps", type=int, default=None, help="co-fine-tuning steps")
+    p.add_argument("--targeted-schedule", choices=("constant", "cosine"), default=None,
+                   help="co-fine-tuning learning rate after warm-up (default: constant)")
     p.add_argument("--targeted-demos", type=int, default=None, help="demonstrations per targeted factor")
     p.add_argument("--targeted-episodes", type=int, default=None,
                    help="re-measure on the first N truth seeds, re-running the original policy too (cheaper)")
@@ -115,6 +117,8 @@ def cmd_experiment(args) -> int:
     targeted = {}
     if args.targeted_steps is not None:
         targeted["steps"] = args.targeted_steps
+    if args.targeted_schedule is not None:
+        targeted["schedule"] = args.targeted_schedule
     if args.targeted_demos is not None:
         targeted["demos"] = args.targeted_demos
     if args.targeted_episodes is not None:

@@ -146,6 +146,10 @@ class TargetedConfig:
     batch_size: int = 32  # as the sample policies' training
     lr: float = 3e-5  # reduced: paper 5e-6 against 1e-4 for training; here 1/10 of training's 3e-4
     warmup: int = 150  # linear warm-up (the reduced rate is reached after 10% of the steps)
+    # after warm-up: "constant" (the paper's recipe as written) or "cosine" decay to min_lr (how the
+    # shipped sample policies were trained last; see sample_data/experiment/report.md for both)
+    schedule: str = "constant"
+    min_lr: float = 1e-6
     mix: float = 0.2  # each batch 80% original, 20% new data (section 5.2)
     threads: int = 2
     # re-measured conditions: "all" = nominal and every factor; "paper" = nominal, the targeted
@@ -168,6 +172,9 @@ class TargetedConfig:
             self.original_data = Path(self.original_data)
         if self.episodes is not None:
             _int(self, "episodes")
+        if self.schedule not in ("constant", "cosine"):
+            raise _bad("targeted.schedule", f"must be 'constant' or 'cosine', got {self.schedule!r}")
+        _float(self, "min_lr", 0.0, self.lr, open_lo=False, open_hi=False)
         if self.measure not in ("all", "paper", "targeted"):
             raise _bad("targeted.measure", f"must be 'all', 'paper' or 'targeted', got {self.measure!r}")
 

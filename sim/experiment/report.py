@@ -131,6 +131,7 @@ def build_summary(command: str, cfg_json: dict[str, Any], results: dict[str, Any
                 row["real_frames_predicted_success"] = real["factors"][f].get("predicted_success")
             factors[f] = row
         rec["factors"] = factors
+        rec["baselines"] = trivial_baselines(truth)
         if real:
             rec["real_frames"] = {"spearman": real["spearman"], "mean_abs_error": real["mean_abs_error"],
                                   "tau": real.get("tau"), "nominal": real.get("nominal_real"),
@@ -151,6 +152,18 @@ def build_summary(command: str, cfg_json: dict[str, Any], results: dict[str, Any
     if results.get("targeted"):
         summary["targeted"] = results["targeted"]
     return summary
+
+
+def trivial_baselines(truth: dict[str, Any]) -> dict[str, Any]:
+    """Mean absolute error of predictors that ignore the observations: R_nom for every factor (no
+    factor matters) and 0 for every factor (every factor breaks the policy). A detector's error means
+    little unless it beats both; their Spearman rho is undefined (constant predictions)."""
+    true = [float(t["success_rate"]) for t in truth["factors"].values() if t.get("success_rate") is not None]
+    r_nom = float(truth["nominal"]["success_rate"])
+    if not true:
+        return {}
+    return {"predict_r_nom": {"mean_abs_error": sum(abs(r_nom - t) for t in true) / len(true), "value": r_nom},
+            "predict_zero": {"mean_abs_error": sum(true) / len(true), "value": 0.0}}
 
 
 def render(out: Path, summary: dict[str, Any], results: dict[str, Any]) -> dict[str, Path]:
@@ -197,6 +210,10 @@ def markdown(s: dict[str, Any], results: dict[str, Any]) -> str:
                  + " | ".join(_fmt(p.get("mean_abs_error")) for p in pols.values()) + " |")
         L.append("| paper: rho / error | " + " | ".join(
             f"{_fmt((p.get('paper') or {}).get('spearman'))} / {_fmt((p.get('paper') or {}).get('mean_abs_error'))}"
+            for p in pols.values()) + " |")
+        L.append("| error of trivial predictors: R_nom / 0 for every factor | " + " | ".join(
+            f"{_fmt(((p.get('baselines') or {}).get('predict_r_nom') or {}).get('mean_abs_error'))} / "
+            f"{_fmt(((p.get('baselines') or {}).get('predict_zero') or {}).get('mean_abs_error'))}"
             for p in pols.values()) + " |")
         L.append("| nominal success R_nom (trials) | " + " | ".join(
             f"{_fmt(p['nominal']['success_rate'])} ({p['nominal']['trials']})" for p in pols.values()) + " |")

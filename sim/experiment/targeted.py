@@ -111,7 +111,8 @@ def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
     write_json(stamp, key)
     arch = read_meta(spec.path)["config"]["arch"]
     tc = TrainConfig(arch=arch, data=str(orig), data2=str(new_data), mix=t.mix, init=str(spec.path), out=str(ck),
-                     steps=t.steps, batch_size=t.batch_size, lr=t.lr, warmup=t.warmup, seed=0, resume=True,
+                     steps=t.steps, batch_size=t.batch_size, lr=t.lr, warmup=t.warmup, schedule=t.schedule,
+                     min_lr=min(t.min_lr, t.lr), seed=0, resume=True,
                      checkpoint_every=max(1, min(250, t.steps)), snapshot_every=10 ** 9,
                      log_every=max(1, min(25, t.steps)), threads=t.threads, quiet=cfg.quiet)
     train(tc)
@@ -144,7 +145,8 @@ def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
     out = {"policy": spec.name, "worst_predicted": worst, "by_kind": by_kind,
            "before_source": "truth (step 1)" if t.episodes is None else
            f"the original policy re-run on the first {t.episodes} truth seeds", "demos": demo_stats, "original_data": orig_src,
-           "finetune": {"steps": t.steps, "lr": t.lr, "warmup": t.warmup, "mix": t.mix, "batch_size": t.batch_size,
+           "finetune": {"steps": t.steps, "lr": t.lr, "warmup": t.warmup, "schedule": t.schedule,
+                        "min_lr": t.min_lr if t.schedule == "cosine" else None, "mix": t.mix, "batch_size": t.batch_size,
                         "first_loss": losses[0]["loss"] if losses else None,
                         "last_loss": losses[-1]["loss"] if losses else None, "checkpoint": str(ck)},
            "conditions": conditions}

@@ -31,6 +31,8 @@ def test_full_preset_follows_the_paper(tmp_path):
     ({"factors": ("laptop",)}, "factors"),
     ({"targeted": {"mix": 1.5}}, "targeted.mix"),
     ({"targeted": {"colour": 1}}, "targeted"),
+    ({"targeted": {"schedule": "linear"}}, "targeted.schedule"),
+    ({"targeted": {"min_lr": 1.0}}, "targeted.min_lr"),
     ({"bogus": 1}, "bogus"),
     ({"policy_overrides": {"hybrid": {"r_nom": 1.0}}}, "policies.hybrid.r_nom"),
     ({"policy_overrides": {"hybrid": {"k": 0}}}, "policies.hybrid.k"),

@@ -50,6 +50,11 @@ def test_tiny_experiment_end_to_end_and_resume(setup, tmp_path, capsys):
             assert {"predicted_success", "true_success", "trials"} <= set(f)
             assert f["trials"] == 2 and 0.0 <= f["predicted_success"] <= 1.0
         assert p["detector"]["k"] == 2 and p["detector"]["n_nom"] == 4
+        true = [f["true_success"] for f in p["factors"].values()]
+        assert p["baselines"]["predict_zero"]["mean_abs_error"] == pytest.approx(sum(true) / len(true))
+        r_nom = p["nominal"]["success_rate"]
+        assert p["baselines"]["predict_r_nom"]["mean_abs_error"] == pytest.approx(
+            sum(abs(r_nom - t) for t in true) / len(true))
         assert p["real_frames"]["n_frames"] == {"nominal": 2, "light_blue": 2, "mat_red": 2}
         diag = p["diagnostics"]["factors"]["light_blue"]
         assert diag["n_edited"] + p["factors"]["light_blue"]["n_discarded"] == 3
