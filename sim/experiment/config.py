@@ -142,7 +142,7 @@ class TargetedConfig:
     seed: int = 700_000  # demonstration seeds: disjoint from training (0..) and truth seeds
     original_data: Path | None = None  # the original training demos; None = re-collected with the
     original_episodes: int = 400  # ... training seeds recorded in the checkpoint (this many)
-    steps: int = 1500  # paper: 20K steps; CPU budget
+    steps: int = 6000  # paper: 20K steps; 6000 measured better than 1500 here (sample_data/experiment_targeted_variants)
     batch_size: int = 32  # as the sample policies' training
     lr: float = 3e-5  # reduced: paper 5e-6 against 1e-4 for training; here 1/10 of training's 3e-4
     warmup: int = 150  # linear warm-up (the reduced rate is reached after 10% of the steps)
