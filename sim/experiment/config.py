@@ -141,7 +141,8 @@ class TargetedConfig:
     demos: int = 100  # ~100 demonstrations (one hour of data) per factor
     seed: int = 700_000  # demonstration seeds: disjoint from training (0..) and truth seeds
     original_data: Path | None = None  # the original training demos; None = re-collected with the
-    original_episodes: int = 400  # ... training seeds recorded in the checkpoint (this many)
+    original_episodes: int | None = None  # ... training seeds recorded in the checkpoint (this many;
+    # None = all of them, which reproduces the training data exactly: collection is deterministic per seed)
     steps: int = 6000  # paper: 20K steps; 6000 measured better than 1500 here (sample_data/experiment_targeted_variants)
     batch_size: int = 32  # as the sample policies' training
     lr: float = 3e-5  # reduced: paper 5e-6 against 1e-4 for training; here 1/10 of training's 3e-4
@@ -162,8 +163,10 @@ class TargetedConfig:
     _where: str = field(default="targeted", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("n_factors", "demos", "original_episodes", "steps", "batch_size", "threads"):
+        for name in ("n_factors", "demos", "steps", "batch_size", "threads"):
             _int(self, name)
+        if self.original_episodes is not None:
+            _int(self, "original_episodes")
         _int(self, "seed", 0)
         _int(self, "warmup", 0)
         _float(self, "lr", 0.0, 1.0)

@@ -6,7 +6,7 @@
 3. Co-fine-tuning from the checkpoint: each batch ``1 - mix`` = 80% original training data and
    ``mix`` = 20% new data, a reduced learning rate with linear warm-up (``roboart train --init
    --data --data2 --mix``). The original data is the checkpoint's training directory when it still
-   exists, else ``original_episodes`` nominal demonstrations re-collected with the training seeds
+   exists, else ``original_episodes`` (default: all) nominal demonstrations re-collected with the training seeds
    recorded in the checkpoint (collection is deterministic per seed).
 4. Re-measured under nominal and every factor with the truth seeds; improvement factor =
    fine-tuned / original success rate (None where the original is 0).
@@ -69,8 +69,9 @@ def original_data(cfg: ExperimentConfig, spec: PolicySpec) -> tuple[Path, str]:
     data = train.get("data")
     if data and (Path(data) / "episodes").is_dir() and any((Path(data) / "episodes").glob("ep_*.npz")):
         return Path(data), f"the checkpoint's training data {data}"
-    lo = int((train.get("train_seeds") or [0])[0])
-    n = cfg.targeted.original_episodes
+    seeds = train.get("train_seeds") or [0, 399]
+    lo, hi = int(seeds[0]), int(seeds[-1])
+    n = cfg.targeted.original_episodes or (hi - lo + 1)
     out = cfg.work / "targeted" / "original"
     _collect(cfg, out, n, "nominal", lo)
     return out, f"re-collected: {n} nominal demonstrations, training seeds {lo}..{lo + n - 1}"
