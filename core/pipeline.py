@@ -631,7 +631,10 @@ class Pipeline:
             try:
                 out["evaluation"] = evaluate(out, truth)
             except RoboartError as exc:
-                log.warning("policy %s: evaluation skipped: %s", policy, exc)
+                # a run still filling in (the dashboard predicts after every factor) has too few
+                # factors to rank: that is progress, not a problem worth a warning
+                level = logging.INFO if len(out["factors"]) < 2 else logging.WARNING
+                log.log(level, "policy %s: evaluation skipped: %s", policy, exc)
                 out["evaluation"] = {"error": str(exc)}
         self.store.save_predictions(policy, out)
         if on_progress:
