@@ -18,6 +18,7 @@ architecture and normalisation) instead of from scratch.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import time
@@ -78,8 +79,6 @@ class TrainConfig:
 
 
 def _lr_at(cfg: TrainConfig, step: int) -> float:
-    import math
-
     if step < cfg.warmup or cfg.schedule == "constant":
         return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
     t = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)  # 0 -> 1 after warm-up

@@ -12,9 +12,11 @@ The simulator is imported only inside the handler (``core`` never imports ``sim`
 """
 from __future__ import annotations
 
+import argparse
 import logging
 import shlex
 import sys
+from typing import Any
 
 from . import COMMON
 from ..errors import RoboartError
@@ -82,6 +84,11 @@ def _csv(text: str | None) -> list[str] | None:
     return items or None
 
 
+def _given(args: argparse.Namespace, **fields: str) -> dict[str, Any]:
+    """{config field: value} for the options (``field=attribute``) the user gave (not None)."""
+    return {f: getattr(args, attr) for f, attr in fields.items() if getattr(args, attr) is not None}
+
+
 def cmd_experiment(args) -> int:
     try:
         from roboart.sim.experiment import make_config, run_experiment
@@ -102,31 +109,12 @@ def cmd_experiment(args) -> int:
             if name not in names:
                 raise RoboartError(f"{flag} names policy {name!r}, which --policies does not list")
             over.setdefault(name, {})[key] = v
-    truth = {}
-    if args.episodes is not None:
-        truth["episodes"] = args.episodes
-    if args.truth_seed is not None:
-        truth["seed"] = args.truth_seed
+    truth = _given(args, episodes="episodes", seed="truth_seed")
     if args.no_reuse_truth:
         truth["reuse"] = False
-    predict = {}
-    if args.n_edit is not None:
-        predict["n_edit"] = args.n_edit
-    if args.n_candidates is not None:
-        predict["n_candidates"] = args.n_candidates
-    targeted = {}
-    if args.targeted_steps is not None:
-        targeted["steps"] = args.targeted_steps
-    if args.targeted_schedule is not None:
-        targeted["schedule"] = args.targeted_schedule
-    if args.targeted_demos is not None:
-        targeted["demos"] = args.targeted_demos
-    if args.targeted_episodes is not None:
-        targeted["episodes"] = args.targeted_episodes
-    if args.targeted_measure is not None:
-        targeted["measure"] = args.targeted_measure
-    if args.original_data is not None:
-        targeted["original_data"] = args.original_data
+    predict = _given(args, n_edit="n_edit", n_candidates="n_candidates")
+    targeted = _given(args, steps="targeted_steps", schedule="targeted_schedule", demos="targeted_demos",
+                      episodes="targeted_episodes", measure="targeted_measure", original_data="original_data")
     steps = _csv(args.steps)
     factors = _csv(args.factors)
     cfg = make_config(args.preset, args.out, policies=paths, names=names,

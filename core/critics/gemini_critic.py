@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..editors.remote import RemoteClient, RemoteError, api_key, png_b64
+from ..editors.remote import RemoteError, api_key, client_for, png_b64
 from .vlm import Part, VLMCritic
 
 GEMINI_URL = "https://generativelanguage.googleapis.com"
@@ -45,9 +45,7 @@ class GeminiCritic(VLMCritic):
         self.temperature = float(temperature)
         self.format_hint = bool(format_hint)
         key = api_key(api_key_env, f"critic {self.name}")
-        self._client = RemoteClient(self.base_url, {"x-goog-api-key": key.value}, timeout=self.timeout,
-                                    max_retries=self.max_retries, backoff=self.backoff,
-                                    max_concurrency=self.max_concurrency, backend=f"critic {self.name}", secrets=(key,))
+        self._client = client_for(self, "critic", {"x-goog-api-key": key.value}, key)
 
     def __repr__(self) -> str:
         return f"GeminiCritic(model={self.model!r})"

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..editors.remote import RemoteClient, RemoteError, api_key, png_b64
+from ..editors.remote import RemoteError, api_key, client_for, png_b64
 from .vlm import Part, VLMCritic
 
 
@@ -33,9 +33,7 @@ class OpenAICompatibleCritic(VLMCritic):
         self.format_hint = bool(format_hint)
         key = api_key(self.api_key_env, f"critic {self.name}", required=openai_host) if self.api_key_env else None
         headers = {"Authorization": f"Bearer {key.value}"} if key else {}
-        self._client = RemoteClient(self.base_url, headers, timeout=self.timeout, max_retries=self.max_retries,
-                                    backoff=self.backoff, max_concurrency=self.max_concurrency,
-                                    backend=f"critic {self.name}", secrets=(key,))
+        self._client = client_for(self, "critic", headers, key)
 
     def __repr__(self) -> str:
         return f"OpenAICompatibleCritic(model={self.model!r}, base_url={self.base_url!r})"

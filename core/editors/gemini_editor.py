@@ -16,7 +16,7 @@ import numpy as np
 from ..critics.gemini_critic import GEMINI_URL, gemini_parts, gemini_reply_parts
 from ..factors import Factor
 from .base import Candidate, Editor
-from .remote import RemoteClient, RemoteError, api_key, decode_image
+from .remote import RemoteError, api_key, client_for, decode_image
 
 
 class GeminiEditor(Editor):
@@ -32,9 +32,7 @@ class GeminiEditor(Editor):
         self.temperature = float(temperature)  # > 0 so that seeds give different candidates
         self.resolution = int(resolution)  # the input is upscaled to this (square) size: 96 px is too small
         key = api_key(api_key_env, f"editor {self.name}")
-        self._client = RemoteClient(self.base_url, {"x-goog-api-key": key.value}, timeout=self.timeout,
-                                    max_retries=self.max_retries, backoff=self.backoff,
-                                    max_concurrency=self.max_concurrency, backend=f"editor {self.name}", secrets=(key,))
+        self._client = client_for(self, "editor", {"x-goog-api-key": key.value}, key)
 
     def __repr__(self) -> str:
         return f"GeminiEditor(model={self.model!r})"

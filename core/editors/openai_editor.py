@@ -12,7 +12,7 @@ import numpy as np
 
 from ..factors import Factor
 from .base import Candidate, Editor
-from .remote import RemoteClient, RemoteError, api_key, decode_image, png_bytes
+from .remote import RemoteError, api_key, client_for, decode_image, png_bytes
 
 
 class OpenAIEditor(Editor):
@@ -28,9 +28,7 @@ class OpenAIEditor(Editor):
         self.max_concurrency = int(max_concurrency)
         self.resolution = int(resolution)  # the input is upscaled to this square size before upload
         key = api_key(api_key_env, f"editor {self.name}")
-        self._client = RemoteClient(self.base_url, {"Authorization": f"Bearer {key.value}"}, timeout=self.timeout,
-                                    max_retries=self.max_retries, backoff=self.backoff,
-                                    max_concurrency=self.max_concurrency, backend=f"editor {self.name}", secrets=(key,))
+        self._client = client_for(self, "editor", {"Authorization": f"Bearer {key.value}"}, key)
 
     def __repr__(self) -> str:
         return f"OpenAIEditor(model={self.model!r})"

@@ -89,6 +89,15 @@ def redact(text: str, *secrets: ApiKey | str | None) -> str:
     return text
 
 
+def client_for(backend, kind: str, headers: dict[str, str], key: ApiKey | None) -> "RemoteClient":
+    """The RemoteClient of a remote editor or critic from the settings it stores (``base_url``,
+    ``timeout``, ``max_retries``, ``backoff``, ``max_concurrency``, ``name``); ``kind`` is
+    "editor" or "critic" and names the backend in errors."""
+    return RemoteClient(backend.base_url, headers, timeout=backend.timeout, max_retries=backend.max_retries,
+                        backoff=backend.backoff, max_concurrency=backend.max_concurrency,
+                        backend=f"{kind} {backend.name}", secrets=(key,))
+
+
 class RemoteClient:
     """JSON/multipart POSTs with retries and a concurrency cap; ``secrets`` are redacted from errors."""
 

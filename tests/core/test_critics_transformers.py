@@ -14,14 +14,7 @@ from roboart.core.registry import BackendError  # noqa: E402
 transformers = pytest.importorskip("transformers")  # the [vlm] extra
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """Tiny models gain nothing from threads, and on a busy CI machine oversubscription costs 10x."""
-    import torch
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 WORDS = ["<unk>", "<s>", "</s>", "<pad>", "<image>", "True", "False", "Answer", ":", ",", "index", "Image",
          "0", "1", "2", "3", "the", "best", "is", "USER", "ASSISTANT", "."]

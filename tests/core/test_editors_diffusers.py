@@ -18,14 +18,7 @@ diffusers = pytest.importorskip("diffusers")  # the [diffusers] extra; CI instal
 LIB = FactorLibrary.load()
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """Tiny models gain nothing from threads, and on a busy CI machine oversubscription costs 10x."""
-    import torch
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _tokenizer_files(root: Path) -> tuple[Path, Path]:
@@ -43,18 +36,25 @@ def _tokenizer_files(root: Path) -> tuple[Path, Path]:
     return root / "vocab.json", root / "merges.txt"
 
 
-def build_tiny_pipeline(root: Path, kind: str) -> Path:
-    import torch
-    from diffusers import (AutoencoderKL, EulerAncestralDiscreteScheduler, StableDiffusionInpaintPipeline,
-                           StableDiffusionInstructPix2PixPipeline, UNet2DConditionModel)
+def _tiny_clip_text(root: Path):
+    """(CLIPTokenizer, CLIPTextModel) from small configs: the text side of both tiny pipelines."""
     from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
-    torch.manual_seed(0)
     vocab, merges = _tokenizer_files(root / "tok")
     tokenizer = CLIPTokenizer(str(vocab), str(merges), model_max_length=16)
     text = CLIPTextModel(CLIPTextConfig(bos_token_id=0, eos_token_id=1, pad_token_id=1, hidden_size=16,
                                         intermediate_size=32, num_attention_heads=2, num_hidden_layers=1,
                                         vocab_size=len(tokenizer), max_position_embeddings=16, projection_dim=16))
+    return tokenizer, text
+
+
+def build_tiny_pipeline(root: Path, kind: str) -> Path:
+    import torch
+    from diffusers import (AutoencoderKL, EulerAncestralDiscreteScheduler, StableDiffusionInpaintPipeline,
+                           StableDiffusionInstructPix2PixPipeline, UNet2DConditionModel)
+
+    torch.manual_seed(0)
+    tokenizer, text = _tiny_clip_text(root)
     unet = UNet2DConditionModel(sample_size=8, in_channels=8 if kind == "ip2p" else 9, out_channels=4,
                                 block_out_channels=(16, 32), layers_per_block=1, norm_num_groups=8,
                                 down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
@@ -76,15 +76,10 @@ def build_tiny_kontext(root: Path) -> Path:
     import torch
     from diffusers import AutoencoderKL, FlowMatchEulerDiscreteScheduler, FluxKontextPipeline, FluxTransformer2DModel
     from tokenizers import Tokenizer, models, pre_tokenizers
-    from transformers import (CLIPTextConfig, CLIPTextModel, CLIPTokenizer, PreTrainedTokenizerFast, T5Config,
-                              T5EncoderModel)
+    from transformers import PreTrainedTokenizerFast, T5Config, T5EncoderModel
 
     torch.manual_seed(0)
-    vocab, merges = _tokenizer_files(root / "tok")
-    tokenizer = CLIPTokenizer(str(vocab), str(merges), model_max_length=16)
-    text = CLIPTextModel(CLIPTextConfig(bos_token_id=0, eos_token_id=1, pad_token_id=1, hidden_size=16,
-                                        intermediate_size=32, num_attention_heads=2, num_hidden_layers=1,
-                                        vocab_size=len(tokenizer), max_position_embeddings=16, projection_dim=16))
+    tokenizer, text = _tiny_clip_text(root)
     words = ["<pad>", "</s>", "<unk>"] + list("abcdefghijklmnopqrstuvwxyz")
     wordlevel = Tokenizer(models.WordLevel({w: i for i, w in enumerate(words)}, unk_token="<unk>"))
     wordlevel.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
