@@ -351,6 +351,21 @@ def log_predictions(rec: Any, store: Any) -> None:
         rec.log(f"predictions/{_part(p)}", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
 
 
+def audit_failure(exc: BaseException) -> str:
+    """One line saying why the recording could not be written, naming the installed rerun-sdk
+    (the usual cause is a rerun-sdk outside the tested range; see pyproject.toml)."""
+    if isinstance(exc, ImportError) and (getattr(exc, "name", "") or "").split(".")[0] == "rerun":
+        return "rerun-sdk is not installed (pip install -e . installs the tested version)"
+    try:
+        from importlib.metadata import version
+
+        installed = f" (rerun-sdk {version('rerun-sdk')})"
+    except Exception:
+        installed = ""
+    text = (str(exc).strip().splitlines() or [""])[0]
+    return f"{type(exc).__name__}: {text}{installed}" if text else f"{type(exc).__name__}{installed}"
+
+
 def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "all") -> Path:
     """Write the run's audit recording to ``path`` (atomically); returns the path."""
     import rerun as rr

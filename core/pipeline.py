@@ -113,6 +113,8 @@ class Pipeline:
                  editor: Editor | None = None, critic: Critic | None = None,
                  embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True) -> None:
         self.config, self.store, self.quiet, self.audit = config, store, quiet, audit
+        self.audit_error: str | None = None  # why audit.rrd could not be written (None: written or not tried)
+        self.audit_path: Path | None = None  # audit.rrd once written
         self._editor, self._critic = editor, critic
         self._embedders: dict[str, PolicyEmbedder] = dict(embedders or {})
         self._sets: dict[str, _SetInfo] = {}
@@ -655,20 +657,22 @@ class Pipeline:
         from .report import render_report
 
         self.store.write_file("report.md", render_report(self.store, stats=dict(self.stats)))
-        if not self.audit:
-            return
+        if self.audit:
+            self.write_audit()
+
+    def write_audit(self) -> str | None:
+        """Write RUN/audit.rrd. Returns None when it was written, else the one-line reason it was not
+        (also kept in ``audit_error``): the audit is a secondary output, the predictions and report
+        are saved before it, so a failure here is reported, never raised."""
+        from .audit import audit_failure, write_run_recording
+
         try:
-            from . import audit  # noqa: F401  (written by the dashboard issue)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.endswith("audit"):
-                log.warning("audit recording skipped: roboart.core.audit is not available yet")
-                return
-            raise
-        try:
-            audit.write_run_recording(self.store, self.store.root / "audit.rrd")
-        except Exception as exc:  # a secondary output: the predictions are already saved
-            log.warning("audit recording failed (predictions and report are saved): %s: %s",
-                        type(exc).__name__, exc)
+            self.audit_path = write_run_recording(self.store, self.store.root / "audit.rrd")
+            self.audit_error = None
+        except Exception as exc:
+            self.audit_error = audit_failure(exc)
+            log.warning("audit recording not written (predictions and report are saved): %s", self.audit_error)
+        return self.audit_error
 
 
 # --- checks on backend output -------------------------------------------------------------

@@ -18,6 +18,7 @@ from typing import Any
 from roboart.layouts.dashboard import DOCK, PANELS, THEME
 
 from .model import DashboardModel
+from .text import plain
 from .panels.embedding_map import EmbeddingMapPanel
 from .panels.factors import FactorsPanel
 from .panels.neighbours import NeighboursPanel
@@ -80,9 +81,7 @@ class DashboardApp:
 
         @self.gui_audit.on_click
         def _(_event) -> None:
-            m.schedule_audit()
-            m._audit_force = True
-            m.dirty.mark("status")
+            m.request_audit()  # written by the render loop, which reports the outcome on the page
 
         self._slow: set[str] = set()
         self.render(set(self.panels) | {"status"})  # the numbers are there before anyone connects
@@ -119,9 +118,10 @@ class DashboardApp:
         m = self.model
         running = [j for j in m.jobs.jobs.values() if j.state in ("queued", "running")]
         job = f" · running {running[0].name} ({100 * running[0].progress:.0f}%)" if running else ""
-        msg = f"\n\n{m.message}" if m.message else ""
-        self.gui_header.content = (f"**roboart** · run `{m.store.root}` · policy **{m.current_policy or '–'}**"
-                                   f" · audit writes {m.audit_writes}{job}{msg}")
+        msg = f"\n\n{plain(m.message)}" if m.message else ""
+        audit = f"\n\n**Audit recording could not be written:** {plain(m.audit_error)}" if m.audit_error else ""
+        self.gui_header.content = (f"**roboart** · run {plain(m.store.root)} · policy **{plain(m.current_policy or '–')}**"
+                                   f" · {m.audit_status()}{plain(job)}{audit}{msg}")
 
     def _loop(self) -> None:
         m = self.model

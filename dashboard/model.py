@@ -126,6 +126,9 @@ class DashboardModel:
         self._audit_force = False  # the "Write audit recording now" button
         self._audit_thread: threading.Thread | None = None
         self.audit_writes = 0
+        self.audit_error: str | None = None  # why the last write of audit.rrd failed (shown on the page)
+        self.audit_written_at: float | None = None  # wall-clock time of the last successful write
+        self.audit_requested = False  # the button asked for a write: its outcome is reported in `message`
         self.reload()
 
     # -- loading ------------------------------------------------------------------------------
@@ -403,6 +406,23 @@ class DashboardModel:
         if self.audit_enabled:
             self._audit_due = time.time()
 
+    def request_audit(self) -> None:
+        """The "Write audit recording now" button: a write at the next render tick, reported back."""
+        self.audit_requested = True
+        self._audit_force = True
+        self._audit_due = time.time()
+        self.dirty.mark("status")
+
+    def audit_status(self) -> str:
+        """The header's audit line (Markdown, the error text escaped by the caller)."""
+        if not self.audit_enabled:
+            return "audit off"
+        if self.audit_error is not None:
+            return "**audit recording NOT written**"
+        if self.audit_written_at is None:
+            return "audit not written yet"
+        return f"audit written {self.audit_writes}× (last {time.strftime('%H:%M:%S', time.localtime(self.audit_written_at))})"
+
     def flush_audit(self, settle_s: float = 2.0, force: bool = False, wait: bool = True) -> bool:
         """Re-write audit.rrd once changes rested ``settle_s`` (the render loop calls this).
 
@@ -416,16 +436,28 @@ class DashboardModel:
             return False
         self._audit_due = None
 
+        requested, self.audit_requested = self.audit_requested, False
+
         def write() -> None:
-            from roboart.core.audit import write_run_recording
+            import sys
 
+            from roboart.core.audit import audit_failure, write_run_recording
+
+            path = self.store.root / "audit.rrd"
             try:
-                write_run_recording(self.store, self.store.root / "audit.rrd")
+                write_run_recording(self.store, path)
+            except Exception as exc:
+                error = audit_failure(exc)
+                if error != self.audit_error:  # once per distinct failure, not after every factor
+                    print(f"roboart dashboard: audit recording not written: {error}", file=sys.stderr, flush=True)
+                self.audit_error = error
+                if requested:
+                    self.message = f"Audit recording could not be written: {error}"
+            else:
                 self.audit_writes += 1
-            except Exception:
-                import traceback
-
-                traceback.print_exc()
+                self.audit_error, self.audit_written_at = None, time.time()
+                if requested:
+                    self.message = f"Audit recording written: {path} ({time.strftime('%H:%M:%S')})"
             self.dirty.mark("status")
 
         if wait:

@@ -50,7 +50,7 @@ def observation_blueprint(factor: str, obs_id: str, cameras: Sequence[str] = ("o
             rrb.BarChartView(origin=f"{base}/embedding", name="embedding (first dims)")]
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Vertical(*camera_rows), rrb.Vertical(*side), column_shares=[3, 1]),
-        rrb.TimePanel(timeline="stage", expanded=True),
+        rrb.TimePanel(timeline="stage", state=rrb.PanelState.Expanded),
         collapse_panels=False,
     )
 
@@ -77,6 +77,6 @@ def run_blueprint(factors: Sequence[str] = (), cameras: Sequence[str] = ("overhe
                                                                                          name="observations")
     return rrb.Blueprint(
         rrb.Horizontal(main, rrb.Vertical(threshold_view, overrides, config), column_shares=[3, 2]),
-        rrb.TimePanel(timeline="observation", expanded=True),
+        rrb.TimePanel(timeline="observation", state=rrb.PanelState.Expanded),
         collapse_panels=False,
     )

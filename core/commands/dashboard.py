@@ -35,8 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Open RUN/audit.rrd (written if missing) in the Rerun viewer with the default layout.")
     a.add_argument("run_dir", metavar="RUN", help="a run directory")
     a.add_argument("--web", action="store_true", help="serve Rerun's web viewer instead of the native viewer")
-    a.add_argument("--host", default="127.0.0.1", help="address the web viewer binds (default 127.0.0.1)")
+    a.add_argument("--host", default="127.0.0.1",
+                   help="address the viewer's servers bind (web page and gRPC; default 127.0.0.1)")
     a.add_argument("--port", type=int, default=9090, help="web viewer port (default 9090)")
+    a.add_argument("--grpc-port", type=int, default=9876, help="the viewer's gRPC port (default 9876, Rerun's)")
     a.add_argument("--rewrite", action="store_true", help="re-write audit.rrd from the run store first")
     a.set_defaults(func=run_audit)
 
@@ -202,23 +204,44 @@ def attach_pipeline(model) -> None:
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
 
 
+def _has_display() -> bool:
+    """Whether a native window can open here (Linux/BSD need an X11 or Wayland display)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def audit_viewer_command(path: Path, web: bool, host: str, port: int, grpc_port: int) -> list[str]:
+    """The Rerun viewer's command line. Both viewers host a gRPC server (the native one for SDKs
+    that connect to it, the web one to stream the file to the page); Rerun binds it to 0.0.0.0
+    unless told, so it always gets ``--bind`` (127.0.0.1 by default)."""
+    cmd = [sys.executable, "-m", "rerun", str(path), "--bind", host, "--port", str(grpc_port)]
+    if web:
+        cmd += ["--web-viewer", "--web-viewer-port", str(port)]
+    return cmd
+
+
 def run_audit(args: argparse.Namespace) -> int:
-    from ..audit import write_run_recording
+    from ..audit import audit_failure, write_run_recording
 
     store = _open_run_dir(args.run_dir)
     path = store.root / "audit.rrd"
+    if not args.web and not _has_display():
+        raise RoboartError("no display here (DISPLAY / WAYLAND_DISPLAY are unset), so the native Rerun viewer "
+                           f"cannot open; serve it to a browser instead: roboart audit {args.run_dir} --web")
     if args.rewrite or not path.is_file():
-        write_run_recording(store, path)
+        try:
+            write_run_recording(store, path)
+        except Exception as exc:
+            raise RoboartError(f"cannot write the audit recording {path}: {audit_failure(exc)}") from None
         if not args.quiet:
             print(f"wrote {path}")
-    cmd = [sys.executable, "-m", "rerun", str(path)]
-    if args.web:
-        cmd += ["--web-viewer", "--bind", args.host, "--web-viewer-port", str(args.port)]
-        if not args.quiet:
-            from urllib.parse import quote
+    cmd = audit_viewer_command(path, args.web, args.host, args.port, args.grpc_port)
+    if args.web and not args.quiet:
+        from urllib.parse import quote
 
-            grpc = quote(f"rerun+http://{args.host}:9876/proxy", safe="")
-            print(f"serving the Rerun web viewer: open http://{args.host}:{args.port}?url={grpc} (Ctrl+C to stop)")
+        grpc = quote(f"rerun+http://{args.host}:{args.grpc_port}/proxy", safe="")
+        print(f"serving the Rerun web viewer: open http://{args.host}:{args.port}?url={grpc} (Ctrl+C to stop)")
     _sigterm_as_interrupt()
     try:
         proc = subprocess.Popen(cmd, start_new_session=True)  # its own group: `python -m rerun` forks the viewer

@@ -39,17 +39,28 @@ def _logging(quiet: bool) -> None:
                         stream=sys.stderr)
 
 
-def _summary(results: dict, run_dir: Path) -> None:
+def _fmt(value, spec: str = ".3f") -> str:
+    """A number for the summary; ``undefined`` where the statistic does not exist (e.g. Spearman rho
+    when every prediction ties, or tau = +inf)."""
+    return "undefined" if value is None else format(value, spec)
+
+
+def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit_error: str | None = None) -> None:
     for name, pred in results.items():
         ranking = pred.get("ranking") or []
-        tau = "inf" if pred.get("tau_infinite") else f"{pred.get('tau'):.4f}"
+        tau = "inf" if pred.get("tau_infinite") else _fmt(pred.get("tau"), ".4f")
         print(f"{name}: tau = {tau}, R_nom = {pred.get('r_nom')}; most adverse: "
               f"{', '.join(ranking[:3]) or '(no factor kept an edit)'}")
         ev = pred.get("evaluation") or {}
-        if "spearman" in ev:
-            print(f"{name}: Spearman rho = {ev['spearman']:.3f}, mean abs error = {ev['mean_abs_error']:.3f}")
+        if "spearman" in ev or "mean_abs_error" in ev:
+            print(f"{name}: Spearman rho = {_fmt(ev.get('spearman'))}, "
+                  f"mean abs error = {_fmt(ev.get('mean_abs_error'))}")
     print(f"predictions: {run_dir / 'predictions.json'}")
     print(f"report:      {run_dir / 'report.md'}")
+    if audit_error is not None:  # the last line, also under --quiet: a missing audit is never silent
+        print(f"audit:       NOT WRITTEN, the audit recording could not be written: {audit_error}")
+    elif audit_path is not None:
+        print(f"audit:       {audit_path}")
 
 
 def cmd_run(args) -> int:
@@ -64,7 +75,7 @@ def cmd_run(args) -> int:
     try:
         pipe = Pipeline(config, store, quiet=args.quiet)
         results = pipe.run(factors=args.factor or None)
-        _summary(results, store.root)
+        _summary(results, store.root, pipe.audit_path, pipe.audit_error)
         failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
         if failures:
             print(f"note: {pipe.stats.get('critic_failures', 0)} critic failure(s) and "
@@ -97,7 +108,8 @@ def cmd_rescore(args) -> int:
         from ..report import render_report
 
         store.write_file("report.md", render_report(store))
-        _summary(results, store.root)
+        pipe.write_audit()  # the threshold history changed: keep the audit complete
+        _summary(results, store.root, pipe.audit_path, pipe.audit_error)
     finally:
         store.close()
     return 0
