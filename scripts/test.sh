@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
-# Set up everything the test suite needs on a fresh machine, then run it.
-# Used by the README's Quickstart and by CI (.ci/run).
+# README command 2 and CI: install the tested set into the venv (.venv, or $ROBOART_VENV), then run
+# the test suite with that venv's Python. Arguments go to pytest.
+#
+# Environment: as scripts/install.sh (ROBOART_VENV, ROBOART_LOCK, ROBOART_FRESH=1 for a new venv).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-PY=${PYTHON:-python3}
-# torch first and pinned: an unpinned torch pulls a multi-GB CUDA build.
-$PY -m pip install -q "torch==2.13.0"
-$PY -m pip install -q -e ".[dev]"
+bash scripts/install.sh dev
+PY="${ROBOART_VENV:-.venv}/bin/python"
 
 # The browser test drives Debian's Chromium through Playwright (playwright cannot download browsers here).
 if [ ! -x /usr/bin/chromium ] && command -v apt-get >/dev/null 2>&1; then
@@ -15,4 +15,6 @@ if [ ! -x /usr/bin/chromium ] && command -v apt-get >/dev/null 2>&1; then
     || echo "warning: could not install chromium; browser tests will be skipped" >&2
 fi
 
-exec $PY -m pytest "$@"
+echo "testing with $("$PY" -V) in ${ROBOART_VENV:-.venv}: $("$PY" -m pip freeze 2>/dev/null \
+  | grep -iE '^(torch|numpy|rerun-sdk|viser|diffusers|transformers)==' | tr '\n' ' ')"
+exec "$PY" -m pytest "$@"
