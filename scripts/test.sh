@@ -8,6 +8,9 @@ cd "$(dirname "$0")/.."
 
 bash scripts/install.sh dev
 PY="${ROBOART_VENV:-.venv}/bin/python"
+LOCK=${ROBOART_LOCK:-requirements/lock.txt}
+# tests/packaging/test_dependency_ranges.py checks that the installed set is exactly this file
+if [ "$LOCK" != none ]; then export ROBOART_EXPECT_LOCK="$LOCK"; fi
 
 # The browser test drives Debian's Chromium through Playwright (playwright cannot download browsers here).
 if [ ! -x /usr/bin/chromium ] && command -v apt-get >/dev/null 2>&1; then

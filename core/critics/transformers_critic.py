@@ -14,7 +14,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..editors.weights import fingerprint, weights_dir
-from ..registry import BackendError, require_package
+from ..registry import BackendError, require_package, version_at_least
 from .base import Decision
 from .vlm import Part, VLMCritic, _clip, prompt_text
 
@@ -54,8 +54,7 @@ class TransformersCritic(VLMCritic):
         auto = getattr(transformers, "AutoModelForImageTextToText", None) or getattr(transformers, "AutoModelForVision2Seq")
         try:
             processor = transformers.AutoProcessor.from_pretrained(str(self.weights), local_files_only=True)
-            major_minor = tuple(int(v) for v in transformers.__version__.split(".")[:2])
-            dtype_kw = "dtype" if major_minor >= (4, 56) else "torch_dtype"  # renamed in transformers 4.56
+            dtype_kw = "dtype" if version_at_least(transformers, (4, 56)) else "torch_dtype"  # renamed in 4.56
             model = auto.from_pretrained(str(self.weights), local_files_only=True, **{dtype_kw: getattr(torch, dtype)})
         except (OSError, ValueError, KeyError) as exc:
             raise BackendError(f"transformers critic: cannot load a vision-language model from {str(self.weights)!r}: "
@@ -77,6 +76,7 @@ class TransformersCritic(VLMCritic):
         model_type = getattr(model.config, "model_type", "")
         batch = [images] if model_type in NESTED_IMAGES else images
         inputs = processor(images=batch, text=text, return_tensors="pt").to(self._device)
+        inputs.pop("token_type_ids", None)  # some tokenizers emit it; VLM generate() rejects it before transformers 5
         with torch.inference_mode():
             out = model.generate(**inputs, max_new_tokens=self.max_new_tokens, do_sample=self.do_sample)
         new = out[:, inputs["input_ids"].shape[1]:]

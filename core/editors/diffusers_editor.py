@@ -25,7 +25,7 @@ import numpy as np
 from PIL import Image
 
 from ..factors import Factor, FactorError
-from ..registry import BackendError, require_package
+from ..registry import BackendError, require_package, version_at_least
 from .base import Candidate, Editor
 from .mat import MatNotFoundError, find_mat, keypoint_box, keypoint_for
 from .weights import fingerprint, weights_dir
@@ -37,6 +37,8 @@ PIPELINES = {  # our name -> diffusers class names that implement it
     "qwen-image-edit": ("QwenImageEditPipeline", "QwenImageEditPlusPipeline"),
 }
 SHORT_PROMPT = ("instruct-pix2pix", "inpaint")  # CLIP encoders: the short instruction, not the full prompt
+
+
 
 
 class DiffusersEditor(Editor):
@@ -125,7 +127,9 @@ class DiffusersEditor(Editor):
             torch_dtype = getattr(torch, dtype)
         except AttributeError:
             raise FactorError(f"diffusers editor: field 'dtype' {dtype!r} is not a torch dtype") from None
-        kwargs: dict[str, Any] = {"local_files_only": True, "torch_dtype": torch_dtype}
+        # from_pretrained's torch_dtype is deprecated from diffusers 0.40 on (removed in 1.0): dtype
+        dtype_kw = "dtype" if version_at_least(diffusers, (0, 40)) else "torch_dtype"
+        kwargs: dict[str, Any] = {"local_files_only": True, dtype_kw: torch_dtype}
         if "safety_checker" in self._index:
             kwargs.update(safety_checker=None, requires_safety_checker=False)
         try:
@@ -177,7 +181,9 @@ class DiffusersEditor(Editor):
             else:
                 call = dict(prompt=prompt, image=src, num_images_per_prompt=len(seeds), generator=gens(seeds), **common)
                 if self.pipeline == "instruct-pix2pix":
-                    call.update(guidance_scale=self.guidance_scale, image_guidance_scale=self.image_guidance_scale)
+                    # one (prompt, image) pair per candidate: its num_images_per_prompt path is deprecated
+                    call.update(prompt=[prompt] * len(seeds), image=[src] * len(seeds), num_images_per_prompt=1,
+                                guidance_scale=self.guidance_scale, image_guidance_scale=self.image_guidance_scale)
                 elif self.pipeline == "flux-kontext":
                     # we resized the input to r x r: keep that size (Kontext would snap it to ~1 MP)
                     call.update(guidance_scale=self.guidance_scale, height=r, width=r, max_area=r * r,

@@ -10,7 +10,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "dashboard"))
 from dash_synthetic import make_synthetic_run  # noqa: E402
 
-rr = pytest.importorskip("rerun")
+# rerun-sdk is a core dependency: an import failure here is a broken install and must fail, not skip
+import rerun as rr  # noqa: E402
 from roboart.core.audit import write_run_recording  # noqa: E402
 
 
@@ -114,3 +115,16 @@ def test_blueprints_are_pure_functions_returning_blueprints():
     assert isinstance(observation_blueprint("laptop", "val_001", ["overhead"], ["hybrid"]), rrb.Blueprint)
     assert [p[0] for p in dashboard_layout()["panels"]] == [p.key for p in PANELS]
     assert {p.key for p in PANELS} == {"threshold", "factors", "review", "neighbours", "embedding_map", "policies"}
+
+
+def test_rerun_cli_verifies_and_reads_the_recording(recorded):
+    """The recording as Rerun's own CLI sees it (the check a user runs: ``rerun rrd stats``)."""
+    import subprocess
+
+    _store, path, _reader, _chunks = recorded
+    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)],
+                            capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    stats = subprocess.run([sys.executable, "-m", "rerun", "rrd", "stats", str(path)],
+                           capture_output=True, text=True, timeout=120)
+    assert stats.returncode == 0 and stats.stdout.strip(), stats.stderr[-2000:]

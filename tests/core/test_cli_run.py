@@ -31,6 +31,10 @@ def test_roboart_run_end_to_end(tmp_path, sets, capsys, monkeypatch):
         assert set(f) >= {"n", "anomaly_rate", "predicted_success", "ci_low", "ci_high"}
     assert "# roboart run report" in (out / "report.md").read_text()
     assert RunStore.open(out).config["scoring"]["k"] == 3
+    # the audit recording is written, and the summary's last line says where (strict: a missing
+    # audit.rrd fails here, which is how a rerun-sdk API change was caught)
+    assert (out / "audit.rrd").is_file() and (out / "audit.rrd").stat().st_size > 0
+    assert printed.strip().splitlines()[-1] == f"audit:       {out / 'audit.rrd'}"
 
     # default run dir: runs/<config stem>, relative to the working directory; one factor only
     monkeypatch.chdir(tmp_path)
@@ -44,6 +48,26 @@ def test_roboart_run_end_to_end(tmp_path, sets, capsys, monkeypatch):
     pred = json.loads((out / "predictions.json").read_text())["policies"]["toy"]
     assert pred["r_nom"] == 0.5 and pred["k"] == 2
     assert "tau" in capsys.readouterr().out
+
+
+def test_a_missing_audit_is_the_summarys_last_line_even_when_quiet(tmp_path, sets, capsys, monkeypatch):
+    from roboart.core import audit
+
+    def broken(store, path, candidates="all"):
+        raise TypeError("TimePanel.__init__() got an unexpected keyword argument 'expanded'")
+
+    monkeypatch.setattr(audit, "write_run_recording", broken)
+    cfg = write_config(tmp_path, sets)
+    out = tmp_path / "run"
+    assert main(["run", str(cfg), "--out", str(out), "--quiet"]) == 0  # predictions and report are saved
+    assert (out / "predictions.json").is_file() and not (out / "audit.rrd").exists()
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("audit:       NOT WRITTEN, the audit recording could not be written: TypeError: ")
+    assert "'expanded'" in last and "rerun-sdk" in last  # why, and which rerun-sdk
+
+    # rescore re-writes the audit too, and says so the same way
+    assert main(["rescore", str(out), "--r-nom", "0.6", "-q"]) == 0
+    assert "NOT WRITTEN" in capsys.readouterr().out.strip().splitlines()[-1]
 
 
 def test_user_errors_are_one_line_exit_2(tmp_path, sets, capsys):

@@ -64,7 +64,7 @@ def build_tiny_pipeline(root: Path, kind: str) -> Path:
                         layers_per_block=1, down_block_types=("DownEncoderBlock2D",) * 2,
                         up_block_types=("UpDecoderBlock2D",) * 2, latent_channels=4, sample_size=16)
     cls = StableDiffusionInstructPix2PixPipeline if kind == "ip2p" else StableDiffusionInpaintPipeline
-    pipe = cls(vae=vae, text_encoder=text, tokenizer=tokenizer, unet=unet, scheduler=EulerAncestralDiscreteScheduler(),
+    pipe = cls(vae=vae, text_encoder=text, tokenizer=tokenizer, unet=unet, scheduler=EulerAncestralDiscreteScheduler(steps_offset=1),
                safety_checker=None, feature_extractor=None, requires_safety_checker=False)
     out = root / kind
     pipe.save_pretrained(out)

@@ -4,6 +4,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 
 from roboart.core.cli import build_parser, main
 
@@ -64,6 +66,40 @@ def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
     [c] = calls
     assert c[:3] == [sys.executable, "-m", "rerun"] and c[3] == str(path)
     assert c[c.index("--bind") + 1] == "127.0.0.1" and "--web-viewer" in c
+
+    # the native viewer also hosts a gRPC server: it binds 127.0.0.1 too (Rerun's default is 0.0.0.0)
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert main(["audit", str(synthetic_run.root), "--quiet"]) == 0
+    native = calls[-1]
+    assert "--web-viewer" not in native and native[native.index("--bind") + 1] == "127.0.0.1"
+    assert native[native.index("--port") + 1] == "9876"
+
+
+def test_audit_without_a_display_says_so_in_one_line(synthetic_run, monkeypatch, capsys):
+    from roboart.core.commands import dashboard as cmd
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(cmd.sys, "platform", "linux")
+    monkeypatch.setattr(cmd.subprocess, "Popen", lambda *a, **k: pytest.fail("no viewer may start"))
+    assert main(["audit", str(synthetic_run.root)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no display" in err and "--web" in err
+
+
+def test_audit_that_cannot_be_written_is_one_line_not_a_traceback(synthetic_run, monkeypatch, capsys):
+    from roboart.core import audit
+    from roboart.core.commands import dashboard as cmd
+
+    def broken(store, path, candidates="all"):
+        raise TypeError("TimePanel.__init__() got an unexpected keyword argument 'expanded'")
+
+    monkeypatch.setattr(audit, "write_run_recording", broken)
+    monkeypatch.setattr(cmd.subprocess, "Popen", lambda *a, **k: pytest.fail("no viewer may start"))
+    assert main(["audit", str(synthetic_run.root), "--web", "--rewrite"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "cannot write the audit recording" in err and "'expanded'" in err
 
 
 def test_help_is_fast_and_imports_nothing_heavy():

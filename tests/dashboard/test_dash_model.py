@@ -133,3 +133,23 @@ def test_audit_rewritten_after_override(synthetic_run):
     assert m.flush_audit(settle_s=0.0)
     assert (synthetic_run.root / "audit.rrd").stat().st_size > 0
     assert not m.flush_audit(settle_s=0.0)  # nothing new
+    assert m.audit_error is None and m.audit_writes == 1 and "audit written 1×" in m.audit_status()
+
+
+def test_audit_failure_is_on_the_page_and_the_button_reports_it(synthetic_run, monkeypatch):
+    from roboart.core import audit
+
+    m = DashboardModel(synthetic_run, audit=True)
+    monkeypatch.setattr(audit, "write_run_recording",
+                        lambda store, path, candidates="all": (_ for _ in ()).throw(TypeError("no 'expanded'")))
+    m.request_audit()  # the button
+    assert m.flush_audit(settle_s=10.0, force=True)
+    assert m.audit_error.startswith("TypeError: no 'expanded'") and "NOT written" in m.audit_status()
+    assert m.message.startswith("Audit recording could not be written: TypeError")
+    assert "status" in m.dirty.take()
+
+    monkeypatch.undo()  # the cause is fixed: the next press writes it and says so
+    m.request_audit()
+    assert m.flush_audit(settle_s=10.0, force=True)
+    assert m.audit_error is None and m.message.startswith("Audit recording written: ")
+    assert (synthetic_run.root / "audit.rrd").is_file()
