@@ -14,6 +14,7 @@ import importlib
 import sys
 
 from .errors import RoboartError
+from .secrets import redact
 
 COMMANDS = [
     "roboart.core.commands.predict",     # predict, evaluate, ablate (bring your own embeddings)
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except RoboartError as exc:
-        print(f"roboart: error: {exc}", file=sys.stderr)
+        print(f"roboart: error: {redact(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("roboart: interrupted (finished work is kept in the run store)", file=sys.stderr)

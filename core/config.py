@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import RoboartError
+from .secrets import has_userinfo
 from .tomlfile import read_toml
 
 # parameter names that hold a secret: the configuration is stored verbatim in the run store
@@ -26,6 +27,15 @@ _SECRET = re.compile(r"(api_?key|secret|token|password)$")
 
 class ConfigError(RoboartError, ValueError):
     """A bad run configuration; the message names the field."""
+
+
+def _carries_userinfo(value: Any) -> bool:
+    """A ``scheme://user:pass@host`` URL anywhere in a parameter value (nested tables and lists too)."""
+    if isinstance(value, Mapping):
+        return any(_carries_userinfo(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_carries_userinfo(v) for v in value)
+    return has_userinfo(value)
 
 
 def _path_like_key(key: str) -> bool:
@@ -102,6 +112,10 @@ class _Reader:
             if _SECRET.search(str(k).lower()):
                 raise ConfigError(f"config field '{self.name(key)}.{k}': secrets never go in a config (it is "
                                   f"stored in the run); backends read API keys from the environment")
+            if _carries_userinfo(v[k]):  # the value is not echoed: it holds the secret
+                raise ConfigError(f"config field '{self.name(key)}.{k}': a URL must not carry credentials "
+                                  f"(user:pass@host; the config is stored in the run); backends read API keys "
+                                  f"from the environment")
         return {k: (_resolve(x, self.base) if _path_like_key(k) else x) for k, x in v.items()}
 
     def done(self) -> None:

@@ -29,7 +29,7 @@ import json
 import os
 import re
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -139,18 +139,40 @@ def save_png(img: np.ndarray, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _check_inside(rel: Any, where: str) -> None:
+    """An index's image path must be relative and stay inside the set's folder (no ``..``)."""
+    if not isinstance(rel, str) or not rel:
+        raise ObservationError(f"{where} must be a file name inside the set's folder, got {rel!r}")
+    p = PurePosixPath(rel.replace("\\", "/"))
+    if p.is_absolute() or ".." in p.parts or PureWindowsPath(rel).drive:
+        raise ObservationError(f"{where}: {rel!r} leads outside the set's folder; image paths are relative "
+                               f"to it, without '..'")
+
+
+def _utf8_lines(fh: Iterable[str], path: Path) -> Iterator[str]:
+    try:
+        yield from fh
+    except UnicodeDecodeError as exc:
+        raise ObservationError(f"{path}: not UTF-8 text (byte {exc.start} of a line)") from None
+
+
 class ObservationSet(Sequence[Observation]):
     """A lazily loaded, validated set of observations on disk (see the module docstring)."""
 
     def __init__(self, root: str | os.PathLike) -> None:
         self.root = Path(root)
+        self._real_root = self.root.resolve()
         mpath = self.root / "manifest.json"
         if not mpath.is_file():
             raise ObservationError(f"{mpath}: not an observation set (manifest.json is missing)")
         try:
-            self.manifest = json.loads(mpath.read_text())
+            self.manifest = json.loads(mpath.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise ObservationError(f"{mpath}: invalid JSON ({exc})") from None
+        except UnicodeDecodeError:
+            raise ObservationError(f"{mpath}: not UTF-8 text") from None
+        if not isinstance(self.manifest, dict):
+            raise ObservationError(f"{mpath}: must hold a JSON object")
         if self.manifest.get("format") != FORMAT:
             raise ObservationError(f"{mpath}: field 'format' must be {FORMAT!r}")
         if self.manifest.get("version") != VERSION:
@@ -179,8 +201,8 @@ class ObservationSet(Sequence[Observation]):
         if not ipath.is_file():
             raise ObservationError(f"{ipath}: index file is missing")
         entries, seen = [], set()
-        with ipath.open() as fh:
-            for lineno, line in enumerate(fh, 1):
+        with ipath.open(encoding="utf-8", errors="strict") as fh:
+            for lineno, line in enumerate(_utf8_lines(fh, ipath), 1):
                 if not line.strip():
                     continue
                 where = f"{ipath}:{lineno}"
@@ -194,9 +216,13 @@ class ObservationSet(Sequence[Observation]):
                 if e["id"] in seen:
                     raise ObservationError(f"{where}: field 'id': duplicate id {e['id']!r}")
                 seen.add(e["id"])
+                if not isinstance(e["images"], dict):
+                    raise ObservationError(f"{where}: field 'images' must map camera names to files")
                 missing = set(self.camera_shapes) - set(e["images"])
                 if missing:
                     raise ObservationError(f"{where}: field 'images': missing camera(s) {sorted(missing)}")
+                for cam in self.camera_shapes:
+                    _check_inside(e["images"][cam], f"{where}: field 'images.{cam}'")
                 entries.append(e)
         if self.manifest.get("count") not in (None, len(entries)):
             raise ObservationError(f"{ipath}: holds {len(entries)} observations, manifest says {self.manifest['count']}")
@@ -212,7 +238,7 @@ class ObservationSet(Sequence[Observation]):
         e = self._entries[i]
         images = {}
         for cam, (h, w) in self.camera_shapes.items():
-            img = load_png(self.root / e["images"][cam], where=f"observation {e['id']} camera {cam!r}")
+            img = load_png(self.image_path(i, cam), where=f"observation {e['id']} camera {cam!r}")
             if img.shape[:2] != (h, w):
                 raise ObservationError(f"{self.root / e['images'][cam]}: observation {e['id']} camera {cam!r}: "
                                        f"shape {img.shape[:2]}, manifest says {(h, w)}")
@@ -242,11 +268,29 @@ class ObservationSet(Sequence[Observation]):
         return None if self._proprio is None else np.array(self._proprio[i])
 
     def image_path(self, i: int, camera: str) -> Path:
-        """The PNG file of observation ``i``'s ``camera`` image (for hashing without decoding)."""
+        """The PNG file of observation ``i``'s ``camera`` image (for hashing without decoding).
+
+        Always inside the set's folder: the index names no absolute path or ``..`` (checked when it
+        is read) and a symlink may not lead outside either."""
         try:
-            return self.root / self._entries[i]["images"][camera]
+            path = self.root / self._entries[i]["images"][camera]
         except KeyError:
             raise ObservationError(f"{self.root}: observation {self._entries[i]['id']}: no camera {camera!r}") from None
+        if not path.resolve().is_relative_to(self._real_root):
+            raise ObservationError(f"{path}: observation {self._entries[i]['id']} camera {camera!r}: the image "
+                                   f"leads outside the set's folder {self.root} (a symlink)")
+        return path
+
+    def image_bytes(self, i: int, camera: str) -> bytes:
+        """The undecoded file of observation ``i``'s ``camera`` image; a missing or unreadable file
+        raises ObservationError naming it."""
+        path = self.image_path(i, camera)
+        try:
+            return path.read_bytes()
+        except OSError as exc:
+            what = "image file is missing" if isinstance(exc, FileNotFoundError) else \
+                f"cannot read the image ({exc.strerror or type(exc).__name__})"
+            raise ObservationError(f"{path}: observation {self._entries[i]['id']} camera {camera!r}: {what}") from None
 
     def index_of(self, obs_id: str) -> int:
         for i, e in enumerate(self._entries):

@@ -54,8 +54,9 @@ from .evaluate import truth_nominal_success
 from .factors import Factor, FactorLibrary
 from .observations import Instruction, Observation, ObservationSet
 from .progress import progress
-from .registry import BackendError
+from .registry import BackendError, BackendParamError, Registry
 from .runstore import RunStore, cache_key, canonical_json, sha256_bytes
+from .secrets import redact
 
 log = logging.getLogger("roboart.pipeline")
 
@@ -67,6 +68,57 @@ MAX_FAILURES_WITHOUT_SUCCESS = 5
 
 class PipelineError(RoboartError):
     """A run that cannot proceed (bad backend output, mismatched cameras, missing truth)."""
+
+
+def check_run(config: RunConfig, factors: Sequence[str | Factor] | None = None, *,
+              library: FactorLibrary | None = None, injected: Sequence[str] = ()) -> None:
+    """What can be checked before any work (``roboart run`` calls it before it creates the run
+    directory): backend names and parameter names, factor names, and ``k`` / ``n_nom`` against
+    |S_nom|. Errors name the config field. ``injected``: "editor", "critic" or policy names whose
+    backend object was passed in (not built from the config)."""
+    backends = [("editor", "name", EDITORS, config.editor.name, config.editor.params),
+                ("critic", "name", CRITICS, config.critic.name, config.critic.params)]
+    backends += [(f"policies[{i}]", "embedder", EMBEDDERS, p.embedder, p.params)
+                 for i, p in enumerate(config.policies)]
+    for (where, key, registry, name, params), owner in zip(backends, ["editor", "critic"] +
+                                                           [p.name for p in config.policies]):
+        if owner not in injected:
+            _check_backend(registry, name, params, where, key)
+    library = library if library is not None else FactorLibrary.load(config.factors.library)
+    for name in config.factors.names or []:
+        if name not in library.names:
+            raise ConfigError(f"config field 'factors.names': unknown factor {name!r}; the library has: "
+                              f"{', '.join(library.names)}")
+    for f in factors or []:
+        if not isinstance(f, Factor):
+            library[f]  # unknown factor -> one line naming the library's factors
+    _check_sets(config)
+
+
+def _check_backend(registry: Registry, name: str, params: Mapping[str, Any], where: str, key: str) -> None:
+    try:
+        registry.check(name, params)
+    except BackendParamError as exc:
+        raise ConfigError(f"config field '{where}.params.{exc.param}': {exc}") from None
+    except BackendError as exc:
+        raise ConfigError(f"config field '{where}.{key}': {exc}") from None
+
+
+def _check_sets(config: RunConfig) -> None:
+    """Read the three sets' indexes (no image: a path leading outside a set is refused here) and
+    compare ``k`` and ``n_nom`` with |S_nom|."""
+    obs = config.observations
+    for path in dict.fromkeys([obs.val, obs.edit_dir]):
+        ObservationSet(path)
+    sc, path = config.scoring, obs.nominal
+    n = len(ObservationSet(path))
+    if sc.n_nom is not None and sc.n_nom > n:
+        raise ConfigError(f"config field 'scoring.n_nom' ({sc.n_nom}) is larger than |S_nom| = {n} "
+                          f"observations in {path}")
+    used = n if sc.n_nom is None else sc.n_nom
+    if sc.score.startswith("knn") and sc.k > used:
+        raise ConfigError(f"config field 'scoring.k' ({sc.k}) is larger than the {used} nominal observations "
+                          f"it averages over (|S_nom| in {path}{'' if sc.n_nom is None else ', n_nom'})")
 
 
 def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
@@ -111,8 +163,12 @@ class Pipeline:
 
     def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,
                  editor: Editor | None = None, critic: Critic | None = None,
-                 embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True) -> None:
+                 embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True,
+                 allow_config_change: bool = False) -> None:
         self.config, self.store, self.quiet, self.audit = config, store, quiet, audit
+        # run a config whose edit set, editor, critic or edit seed differ from the stored run's
+        # (its earlier factors then no longer apply); refused by default
+        self.allow_config_change = bool(allow_config_change)
         self.audit_error: str | None = None  # why audit.rrd could not be written (None: written or not tried)
         self.audit_path: Path | None = None  # audit.rrd once written
         self._editor, self._critic = editor, critic
@@ -186,12 +242,14 @@ class Pipeline:
             for i, oid in enumerate(data.ids):
                 imgs = {}
                 for cam in data.cameras:
-                    raw = data.image_path(i, cam).read_bytes()
+                    raw = data.image_bytes(i, cam)
                     imgs[cam] = self.store.put_png_bytes(raw) if copy_blobs else sha256_bytes(raw)
                 fp = _fingerprint(imgs, data.proprio_row(i), data.entry(i).get("instruction"))
                 hashes.append(imgs)
                 fps.append(fp)
                 rows.append((oid, i, imgs, fp))
+            if name == "edit":
+                self._check_same_edit_set(rows)
             self.store.record_observations(name, path, rows)
             self._sets[name] = _SetInfo(name, data, hashes, fps)
         return self._sets[name]
@@ -216,7 +274,11 @@ class Pipeline:
 
         Returns {policy: predictions JSON} and writes predictions.json, report.md and audit.rrd.
         """
-        with self._lock:
+        injected = [n for n, b in (("editor", self._editor), ("critic", self._critic)) if b is not None]
+        check_run(self.config, factors, library=self.library, injected=injected + list(self._embedders))
+        with self._lock, self.store.lock(f"roboart run ({self.config.source or 'a pipeline'})"):
+            self._check_same_work()
+            self.observation_set("edit")  # refuses an edit set that would orphan the stored edits
             self.store.save_config(self.config.to_json())
             if factors:
                 todo = [f if isinstance(f, Factor) else self.library[f] for f in factors]
@@ -287,6 +349,32 @@ class Pipeline:
                          candidates=list(blobs), instruction=factor.instruction, critic=self.critic_config(),
                          context=dict(context))
 
+    def _refuse_change(self, what: str) -> None:
+        n = len(self.store.edited_factors())
+        raise PipelineError(f"{self.store.root}: this run directory holds another configuration's run ({what} "
+                            f"changed), so its {n} edited factor(s) would no longer apply; run into a new "
+                            f"--out, or pass --allow-config-change to run this configuration here anyway")
+
+    def _check_same_work(self) -> None:
+        """Refuse a config whose editor, critic, edit seed or candidate count differ from those of the
+        stored run's edits (scoring, policies, S_nom, S_val, n_per_factor and factors may change)."""
+        old = self.store.config
+        if self.allow_config_change or not old or not self.store.edited_factors():
+            return
+        new = self.config.to_json()
+        changed = [k for k in ("editor", "critic") if canonical_json(old.get(k)) != canonical_json(new[k])]
+        changed += [f"edit.{k}" for k in ("n_candidates", "seed") if (old.get("edit") or {}).get(k) != new["edit"][k]]
+        if changed:
+            self._refuse_change(", ".join(changed))
+
+    def _check_same_edit_set(self, rows: Sequence[tuple[str, int, Mapping[str, str], str]]) -> None:
+        """The edit set must be the one the stored edits were made on (same ids, order and images)."""
+        if self.allow_config_change or not self.store.edited_factors():
+            return
+        stored = self.store.observation_rows("edit")
+        if stored and stored != [(oid, i, dict(imgs)) for oid, i, imgs, _ in rows]:
+            self._refuse_change("the edit set")
+
     def check_cameras(self) -> list[str]:
         """The cameras of the run; S_nom, S_val and the edit set must all have the same ones."""
         cams = {n: self.observation_set(n).data.cameras for n in ("nominal", "val", "edit")}
@@ -340,7 +428,7 @@ class Pipeline:
             raise  # a missing extra, weights or key: the user's to fix, not one bad image
         except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
             self.stats["edit_failures"] += 1
-            msg = exc if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}"
+            msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
             log.warning("edit failed for %s/%s/%s (retried next run): %s", obs.id, factor.name, cam, msg)
             if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not self.stats["edit_successes"]:
                 raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "

@@ -11,6 +11,7 @@ Layout::
       predictions.json      {"policies": {NAME: <pred.json of `roboart predict`>}}
       report.md             short Markdown report (core/report.py)
       audit.rrd             Rerun recording (core/audit.py)
+      run.lock              held (flock) while a pipeline runs; names the holder's pid
 
 Crash safety: a stage writes its blob or array file first (temporary name, then an atomic
 rename) and only then its rows, in one transaction. A crash (even SIGKILL) therefore leaves a
@@ -23,7 +24,12 @@ before computing, so re-running an unchanged run recomputes nothing and an inter
 
 Concurrency: the CLI and the dashboard may use one run at the same time, from several processes
 and threads. Each thread gets its own connection (WAL, ``busy_timeout``); writes are short
-``BEGIN IMMEDIATE`` transactions.
+``BEGIN IMMEDIATE`` transactions. A pipeline run (edit, critique, embed) holds ``run.lock``
+(``store.lock()``, an ``fcntl.flock``): a second process starting one on the same run directory
+stops at once with one line instead of paying for the same edits twice (it does not wait: a run
+may take hours, and silently waiting looks like a hang). Reading, overrides and threshold changes
+need no lock. Opening a store removes the ``embeddings/.tmp-*.npy`` files a killed run left,
+when no run holds the lock.
 
 Public read API (used by the dashboard; everything returns plain Python / numpy objects)::
 
@@ -68,6 +74,10 @@ Write API (the pipeline; each call is one transaction, files before rows)::
 
 ``find_*`` marks a record as the latest used, so the read API shows what the last run used.
 
+Secrets: every text the store writes passes ``core.secrets.redact`` (the SQL arguments of each
+statement, config.json and the top-level files), so a known API key an API echoed into a critic's
+reasoning or an error message never lands in the run.
+
 A human override refers to the candidates it was made on: ``set_override`` records the key of the
 latest edit of that observation x factor x camera, and ``effective_decision`` (and the pipeline)
 apply it only while those candidates are current, so an index never points at a different image.
@@ -91,6 +101,12 @@ import numpy as np
 from .critics.base import Decision
 from .errors import RoboartError
 from .factors import Factor
+from .secrets import redact, redact_obj
+
+try:
+    import fcntl
+except ImportError:  # Windows: no flock; the run lock is then advisory only
+    fcntl = None  # type: ignore[assignment]
 
 SCHEMA_VERSION = 1
 BUSY_TIMEOUT_MS = 30_000  # the dashboard and the CLI wait for each other's short transactions
@@ -98,6 +114,23 @@ BUSY_TIMEOUT_MS = 30_000  # the dashboard and the CLI wait for each other's shor
 
 class RunStoreError(RoboartError):
     """A run directory that cannot be used (not a run store, a missing record or blob)."""
+
+
+class _RedactingConnection(sqlite3.Connection):
+    """A connection whose statements get their text arguments redacted: no row holds a known secret."""
+
+    def execute(self, sql: str, parameters: Any = (), /) -> sqlite3.Cursor:
+        return super().execute(sql, _redacted(parameters))
+
+    def executemany(self, sql: str, seq_of_parameters: Any, /) -> sqlite3.Cursor:
+        return super().executemany(sql, (_redacted(p) for p in seq_of_parameters))
+
+
+def _redacted(parameters: Any) -> Any:
+    """SQL arguments (a sequence or a name -> value mapping) with each string redacted."""
+    if isinstance(parameters, Mapping):
+        return {k: redact(v) if isinstance(v, str) else v for k, v in parameters.items()}
+    return [redact(v) if isinstance(v, str) else v for v in parameters]
 
 
 # --- hashing ----------------------------------------------------------------------------------
@@ -153,6 +186,11 @@ def decode_png(data: bytes, where: str) -> np.ndarray:
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="microseconds")
+
+
+# run directory -> [descriptor holding its flock, holders in this process] (RunStore.lock)
+_LOCKS: dict[str, list[int]] = {}
+_LOCKS_GUARD = threading.Lock()
 
 
 def _atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
@@ -230,10 +268,15 @@ class RunStore:
         self.durable = bool(durable)
         if self.root.exists() and not self.root.is_dir():
             raise RunStoreError(f"{self.root}: a run must be a directory")
-        self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # under a file, under /proc, no permission, ...
+            raise RunStoreError(f"{self.root}: cannot create the run directory "
+                                f"({exc.strerror or type(exc).__name__})") from None
         self.db_path = self.root / "run.sqlite"
         self.blob_dir = self.root / "blobs"
         self.embedding_dir = self.root / "embeddings"
+        self._remove_orphans()
         self._local = threading.local()
         self._conns: list[sqlite3.Connection] = []
         self._conns_lock = threading.Lock()
@@ -253,13 +296,70 @@ class RunStore:
         """
         return cls(root, durable=durable)
 
+    # --- hygiene and the run lock ------------------------------------------------------------
+    def _remove_orphans(self) -> None:
+        """Delete the ``embeddings/.tmp-*.npy`` files a killed run left behind. Embeddings are
+        written only under the run lock, so when it is free no such file is being written; when
+        another process holds it, its files are left alone (it cleaned up when it took the lock)."""
+        if not any(self.embedding_dir.glob(".tmp-*.npy")):
+            return
+        with contextlib.suppress(RunStoreError):
+            with self.lock("cleaning up after a killed run"):
+                pass  # taking the lock the first time in this process removes them
+
+    def _unlink_tmp_embeddings(self) -> None:
+        for tmp in self.embedding_dir.glob(".tmp-*.npy"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+
+    @contextlib.contextmanager
+    def lock(self, what: str = "a run") -> Iterator[None]:
+        """Hold ``RUN_DIR/run.lock`` (``fcntl.flock``, exclusive) for ``what``: a second process that
+        asks for it while it is held gets a RunStoreError at once, rather than redoing the same
+        edits, calls and embeddings. Re-entrant within a process; reading never needs it."""
+        key = str(self.root)
+        with _LOCKS_GUARD:
+            held = _LOCKS.get(key)
+            if held is None:
+                held = _LOCKS[key] = [self._acquire(what), 0]
+                if fcntl is not None:  # no writer is left: every one held this lock
+                    self._unlink_tmp_embeddings()
+            held[1] += 1
+        try:
+            yield
+        finally:
+            with _LOCKS_GUARD:
+                held[1] -= 1
+                if held[1] == 0:
+                    del _LOCKS[key]
+                    os.close(held[0])  # closing the descriptor releases the flock
+
+    def _acquire(self, what: str) -> int:
+        path = self.root / "run.lock"
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise RunStoreError(f"{path}: cannot open the run lock ({exc.strerror or exc})") from None
+        if fcntl is None:  # no flock on this platform: runs are not protected from each other
+            return fd
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise RunStoreError(f"{self.root}: the run is in use ({holder}); wait until it is done, "
+                                f"or run into another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}: {what}".encode(), 0)
+        return fd
+
     # --- connections and transactions -------------------------------------------------------
     def _con(self) -> sqlite3.Connection:
         con = getattr(self._local, "con", None)
         if con is None:
             try:
                 con = sqlite3.connect(self.db_path, timeout=BUSY_TIMEOUT_MS / 1000, isolation_level=None,
-                                      check_same_thread=False)
+                                      check_same_thread=False, factory=_RedactingConnection)
                 con.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
                 con.execute("PRAGMA journal_mode=WAL")
                 # WAL + NORMAL: a commit survives a killed process; FULL also a power loss
@@ -319,6 +419,7 @@ class RunStore:
 
     def save_config(self, config: Mapping[str, Any]) -> None:
         """Record the exact configuration (a new row only when it changed) and write config.json."""
+        config = redact_obj(dict(config))
         text = canonical_json(config)
         with self.transaction() as con:
             last = con.execute("SELECT config FROM runs ORDER BY id DESC LIMIT 1").fetchone()
@@ -364,6 +465,11 @@ class RunStore:
         with self.transaction() as con:
             con.execute("DELETE FROM observations WHERE set_name = ?", (set_name,))
             con.executemany("INSERT INTO observations VALUES (?, ?, ?, ?, ?, ?)", data)
+
+    def observation_rows(self, set_name: str) -> list[tuple[str, int, dict[str, str]]]:
+        """(obs_id, index, {camera: image hash}) of one recorded set, in file order."""
+        return [(r["obs_id"], int(r["idx"]), json.loads(r["images"])) for r in self._query(
+            "SELECT obs_id, idx, images FROM observations WHERE set_name = ? ORDER BY idx", (set_name,))]
 
     def observation_ids(self, set_name: str) -> list[str]:
         return [r["obs_id"] for r in self._query(
@@ -705,7 +811,7 @@ class RunStore:
     def write_file(self, name: str, text: str) -> Path:
         """Atomically write a top-level file of the run (predictions.json, report.md)."""
         path = self.root / name
-        _atomic_write(path, text.encode())
+        _atomic_write(path, redact(text).encode())
         return path
 
     # --- bookkeeping ------------------------------------------------------------------------

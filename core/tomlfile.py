@@ -21,4 +21,10 @@ def read_toml(path: str | Path, what: str, error: type[RoboartError], source: st
     p = Path(path)
     if not p.is_file():
         raise error(f"{p}: {what} not found")
-    return parse_toml(p.read_text(), source or str(p), error)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{p}: {what} is not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise error(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    return parse_toml(text, source or str(p), error)

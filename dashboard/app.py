@@ -7,17 +7,21 @@ threshold changes, re-writing the audit recording). GUI state lives on the serve
 several tabs see the same state, and a tab that reconnects gets the current state.
 
 Binds 127.0.0.1 by default (viser's own default is 0.0.0.0): exposing the machine is an opt-in.
+Only the dashboard's own page may drive it (origin.py: other Origins are refused, ``allow_origins``
+adds some), and it serves on the port asked for or fails in one line (port.py).
 """
 from __future__ import annotations
 
 import threading
 import time
 import traceback
-from typing import Any
+from typing import Any, Iterable
 
 from roboart.layouts.dashboard import DOCK, PANELS, THEME
 
 from .model import DashboardModel
+from .origin import OriginCheck, allowed_origins, check_origins, guard, is_loopback
+from .port import PortInUse, check_free, in_use_message
 from .text import plain
 from .panels.embedding_map import EmbeddingMapPanel
 from .panels.factors import FactorsPanel
@@ -39,11 +43,25 @@ QUIET_AFTER_CONNECT_S = 2.5
 class DashboardApp:
     """A running dashboard: ``DashboardApp(model).start()``; ``url``; ``stop()``."""
 
-    def __init__(self, model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, title: str = "roboart") -> None:
+    def __init__(self, model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, title: str = "roboart",
+                 allow_origins: Iterable[str] = ()) -> None:
         import viser
 
         self.model = model
-        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        extra = check_origins(allow_origins)  # a malformed one: one line, before anything starts
+        check_free(host, port)
+        self.origin_check = OriginCheck()  # refuses every page until the port is known
+        self.server = None
+        try:
+            with guard(self.origin_check):
+                self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+            if port and self.server.get_port() != port:  # taken since check_free; viser moved on
+                raise PortInUse(in_use_message(host, port))
+        except BaseException:
+            if self.server is not None:
+                self.server.stop()
+            raise
+        self.origin_check.allowed = frozenset(allowed_origins(host, self.server.get_port(), extra))
         self.server.gui.configure_theme(**THEME)
         main = getattr(self.server.gui, "main_panel", None)
         if main is not None and hasattr(main, f"dock_{DOCK}"):
@@ -175,11 +193,13 @@ class DashboardApp:
         self.wait()
 
 
-def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, block: bool = True) -> DashboardApp:
-    app = DashboardApp(model, host=host, port=port)
+def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
+          allow_origins: Iterable[str] = ()) -> DashboardApp:
+    app = DashboardApp(model, host=host, port=port, allow_origins=allow_origins)
     print(f"roboart dashboard: {app.url}  (Ctrl+C to stop)", flush=True)
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"roboart dashboard: note: bound to {host}, so other machines can reach this page", flush=True)
+    if not is_loopback(host):
+        print(f"roboart dashboard: note: bound to {host}, so other machines can reach this page; pages at "
+              f"{', '.join(sorted(app.origin_check.allowed))} may drive it (add one with --allow-origin)", flush=True)
     if block:
         app.serve_forever()
     else:

@@ -106,7 +106,7 @@ class DashboardModel:
     def __init__(self, store: Any, message: str = "", job_fn: Callable[..., Any] | None = None,
                  audit: bool = True) -> None:
         self.store = store
-        self.message = message  # shown on top of the page (e.g. "sample_data/ is missing")
+        self.message = message  # plain text shown on top of the page (e.g. "sample_data/ is missing")
         self.lock = threading.RLock()
         self.dirty = DirtyFlags()
         self.selection = Selection()
@@ -177,13 +177,15 @@ class DashboardModel:
         """Re-read the run store (after a background run or an override), keeping R_nom and selection."""
         with self.lock:
             old_r = {p: t.r_nom for p, t in self.thresholds.items()}
-            self.policies, self.thresholds, self.maps = {}, {}, {}
+            policies, thresholds = {}, {}
             for p in self.store.policies():
                 data = load_policy(self.store, p)
                 if data is None:
                     continue
-                self.policies[p] = data
-                self.thresholds[p] = ThresholdState(data, old_r.get(p), method=data.method)
+                policies[p] = data
+                thresholds[p] = ThresholdState(data, old_r.get(p), method=data.method)
+            # swapped in whole: a reader without the lock (render thread, tests) never sees them empty
+            self.policies, self.thresholds, self.maps = policies, thresholds, {}
             if self.current_policy not in self.policies:
                 self.current_policy = next(iter(self.policies), None)
             self.selection.policy = self.current_policy

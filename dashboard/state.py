@@ -19,6 +19,7 @@ a tab that reconnects gets the current state.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 import traceback
@@ -28,7 +29,9 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from roboart.core.errors import RoboartError
 from roboart.core.evaluate import average_ranks  # noqa: F401  (re-exported for the panels and tests)
+from roboart.core.secrets import redact
 
 NOMINAL = "nominal"
 
@@ -579,7 +582,10 @@ class JobRunner:
                 fn(on_progress)
             except Exception as exc:  # shown in the UI; the run store keeps all finished work
                 state, message = "failed", f"{type(exc).__name__}: {exc}"
-                traceback.print_exc()
+                if isinstance(exc, RoboartError):  # the user's to fix (e.g. the run is in use): one line
+                    print(f"roboart dashboard: job {status.name!r} failed: {redact(str(exc))}", file=sys.stderr, flush=True)
+                else:  # a bug: the traceback helps whoever reports it
+                    traceback.print_exc()
             if on_done is not None:  # e.g. reload the model: done before the job counts as finished
                 try:
                     on_done(status)

@@ -2,24 +2,50 @@
 
 viser renders Markdown with raw HTML enabled, so a critic's reply, a typed prompt, a file name or an
 error message put into it as-is can inject elements and script into every connected tab. Every such
-string goes through :func:`plain` before it reaches a page; panels never format outside text into
-Markdown themselves.
+string goes through :func:`plain` (Markdown) or :func:`html_text` (``gui.add_html``) before it
+reaches a page; panels never put outside text into Markdown or HTML themselves. "Outside" is
+anything not written in this project's code: run-store contents (critic reasoning, factor names
+and prompts, observation, camera and policy names), typed text, paths, exception and job messages.
+Both also mask the secret values this process knows (``core/secrets.py``).
 """
 from __future__ import annotations
 
 import html
 import re
 
-# Markdown's punctuation that changes rendering (emphasis, code, links, headings, tables, lists).
-_MD_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+\-.!|~>])")
+from roboart.core.secrets import redact
+
+# Characters that change how Markdown or HTML renders: HTML's own become entities (a `<` can then
+# never open a tag), Markdown's punctuation (emphasis, code, links, headings, setext underlines,
+# tables, lists, quotes, autolinks) is backslash-escaped. One pass, so that no escape is escaped again.
+_ENTITY = {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}
+_SPECIAL = re.compile(r"[&<>\"\\`*_{}\[\]()#+\-.!|~=:@]")
+# GFM turns bare URLs and e-mail addresses into links after escapes are resolved, so no escape
+# stops it: an invisible word joiner (U+2060) inside "://", "www." and after "@" does.
+_AUTOLINK = re.compile(r"(?i)(?<=[a-z])(?=://)|(?<=\bwww)(?=\.)|(?<=@)")
+WORD_JOINER = "\u2060"
 
 
-def plain(text: object, limit: int | None = None) -> str:
+def _escape(m: re.Match) -> str:
+    c = m.group(0)
+    return _ENTITY.get(c) or "\\" + c
+
+
+def plain(text: object, limit: int | None = None, one_line: bool = False) -> str:
     """``text`` shown literally in Markdown: HTML-escaped and Markdown punctuation backslash-escaped,
-    newlines kept as line breaks. ``limit`` cuts it to that many characters first (with "…")."""
-    s = "" if text is None else str(text)
+    newlines kept as line breaks (``one_line``: as spaces, for a table cell), URLs not made links.
+    ``limit`` cuts it to that many characters first (with "…"). Safe inside ``**…**``, ``_…_`` and
+    table cells."""
+    s = redact("" if text is None else str(text))  # a key an API echoed never reaches a page
     if limit is not None and len(s) > limit:
         s = s[: max(limit - 1, 0)] + "…"
-    s = html.escape(s, quote=True)
-    s = _MD_SPECIAL.sub(r"\\\1", s)
-    return s.replace("\r\n", "\n").replace("\n", "  \n")
+    s = _AUTOLINK.sub(WORD_JOINER, s.replace("\r\n", "\n").replace("\r", "\n"))
+    s = _SPECIAL.sub(_escape, s)
+    if one_line:
+        return " ".join(s.split())
+    return "  \n".join(line.strip() for line in s.split("\n"))
+
+
+def html_text(text: object) -> str:
+    """``text`` shown literally inside an HTML element (or a quoted attribute) of ``gui.add_html``."""
+    return html.escape(redact("" if text is None else str(text)), quote=True)

@@ -1,12 +1,14 @@
 """``roboart dashboard [RUN_DIR]`` and ``roboart audit RUN [--web]``.
 
 ``roboart dashboard`` with no RUN_DIR opens the bundled sample: the run directory is
-``~/.cache/roboart/sample-run`` (override with ``ROBOART_SAMPLE_RUN``), configured by
+``~/.cache/roboart/sample-run-<key>``, one per checkout and example config (override with
+``ROBOART_SAMPLE_RUN``), configured by
 ``core/data/example_run.toml`` over ``sample_data/``. The page is served at once and the factors
 fill in as a background pipeline run finishes them (cached: a second start recomputes nothing).
 Without ``sample_data/`` the dashboard still opens, with a message saying what is missing.
 
-Both commands bind 127.0.0.1 unless ``--host`` says otherwise.
+Both commands bind 127.0.0.1 unless ``--host`` says otherwise. Only the dashboard's own page may
+drive it (a page elsewhere is refused on the websocket); ``--allow-origin ORIGIN`` names others.
 """
 from __future__ import annotations
 
@@ -28,7 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a run directory made by `roboart run` (default: the bundled sample run)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; 0.0.0.0 exposes this machine to the network)")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--port", type=int, default=8080,
+                   help="port (default 8080; 0: any free one); one already in use is an error")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="also let pages at ORIGIN (e.g. https://dash.example.org) drive the dashboard; only its "
+                        "own address may by default (see dashboard/origin.py). Repeatable; for serving on "
+                        "purpose with --host behind another name or a proxy")
     p.set_defaults(func=run_dashboard)
 
     a = sub.add_parser("audit", parents=[COMMON], help="open a run's audit recording in the Rerun viewer",
@@ -55,7 +62,17 @@ def sample_data_dir() -> Path:
 
 
 def sample_run_dir() -> Path:
-    return Path(os.environ.get("ROBOART_SAMPLE_RUN") or Path.home() / ".cache" / "roboart" / "sample-run")
+    """``~/.cache/roboart/sample-run-<key>``: one run per checkout and example configuration, so that
+    two checkouts never write into each other's run and a changed example config starts a fresh run
+    (instead of being refused by the run directory's same-configuration check)."""
+    if os.environ.get("ROBOART_SAMPLE_RUN"):
+        return Path(os.environ["ROBOART_SAMPLE_RUN"])
+    import hashlib
+
+    config = example_config_path()
+    text = config.read_bytes() if config.is_file() else b""
+    key = hashlib.sha256(str(sample_data_dir().resolve()).encode() + b"\0" + text).hexdigest()[:12]
+    return Path.home() / ".cache" / "roboart" / f"sample-run-{key}"
 
 
 def example_config_path() -> Path:
@@ -67,11 +84,11 @@ def load_sample_config():
     cfg_path = example_config_path()
     data = sample_data_dir()
     if not (data / "observations" / "nominal").is_dir():
-        return None, (f"**The bundled sample is not there yet** (`{data}/observations/nominal` is missing), "
-                      f"so this run is empty. Make a run with `roboart run CONFIG` and open it with "
-                      f"`roboart dashboard RUN_DIR`.")
+        return None, (f"The bundled sample is not there yet ({data}/observations/nominal is missing), "
+                      f"so this run is empty. Make a run with 'roboart run CONFIG' and open it with "
+                      f"'roboart dashboard RUN_DIR'.")
     if not cfg_path.is_file():
-        return None, f"**The sample configuration `{cfg_path}` is missing**, so this run is empty."
+        return None, f"The sample configuration {cfg_path} is missing, so this run is empty."
     from ..config import RunConfig
 
     try:
@@ -83,12 +100,12 @@ def load_sample_config():
     try:
         config = RunConfig.load(cfg_path, check_paths=False)
     except RoboartError:
-        return None, f"**The sample configuration cannot be used:** {first_error}"
+        return None, f"The sample configuration cannot be used: {first_error}"
     missing = [str(p) for p in (config.observations.nominal, config.observations.val) if not Path(p).is_dir()]
     missing += [str(pc.params["path"]) for pc in config.policies
                 if "path" in pc.params and not Path(pc.params["path"]).exists()]
     if missing:
-        return None, f"**The sample configuration cannot be used:** {first_error}"
+        return None, f"The sample configuration cannot be used: {first_error}"
     config.truth = {k: v for k, v in config.truth.items() if Path(v).is_file()}
     defaulted = []
     for pc in config.policies:
@@ -159,13 +176,16 @@ def _open_run_dir(path: str):
 def run_dashboard(args: argparse.Namespace) -> int:
     from roboart.dashboard.app import serve
     from roboart.dashboard.model import DashboardModel
+    from roboart.dashboard.origin import check_origins
 
+    check_origins(args.allow_origin)  # before the run is opened
     if args.run_dir is None:
         model = open_sample(quiet=True, fill=False)
     else:
         model = DashboardModel(_open_run_dir(args.run_dir))
     try:
-        app = serve(model, host=args.host, port=args.port, block=False)  # first paint before the heavy imports
+        app = serve(model, host=args.host, port=args.port, block=False,  # first paint before the heavy imports
+                    allow_origins=args.allow_origin)
     except OSError as exc:
         raise RoboartError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
     if args.run_dir is None:

@@ -90,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import RoboartError
     from ..factors import FactorLibrary
     from ..observations import Instruction, save_png
+    from ..secrets import redact
 
     if args.n < 1:
         raise RoboartError(f"--n must be at least 1, got {args.n}")
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         decision = critic.judge(image, [c.image for c in candidates], factor.instruction, context).to_json()
     record = {**decision, "factor": factor.to_json(), "understood": understood, "editor": editor.config(),
               "candidates": [{"file": p.name, "params": c.params} for p, c in zip(paths, candidates)]}
-    (args.out / "decision.json").write_text(json.dumps(record, indent=1, default=str) + "\n")
+    (args.out / "decision.json").write_text(redact(json.dumps(record, indent=1, default=str)) + "\n")
     if not args.quiet:
         if decision["accepted"]:
             print(f"accepted: best candidate {decision['best']} -> {paths[decision['best']]}")

@@ -13,6 +13,7 @@ written strictly (no NaN/Infinity): an infinite tau is ``"tau": null`` with ``"t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
@@ -139,12 +140,22 @@ def read_json(path: str, what: str) -> dict:
         raise RoboartError(f"{what}: {path} is not UTF-8 text") from None
 
 
-def write_json(path: str, doc: dict) -> None:
+def write_json(path: str, doc: dict, what: str = "--out") -> None:
+    """Write ``doc`` to ``path`` whole or not at all (tmp file, then rename); any OS error is one
+    line naming ``what``, and the tmp file never stays behind."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+    if p.is_dir():
+        raise RoboartError(f"{what}: {path} is a directory; name a file such as {p / 'out.json'}")
+    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
     tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    tmp.replace(p)  # never a half-written file
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(p)  # never a half-written file
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise RoboartError(f"{what}: cannot write {path} ({exc.strerror or type(exc).__name__})") from None
 
 
 def _ints(text: str, flag: str) -> list[int]:

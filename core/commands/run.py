@@ -1,12 +1,17 @@
 """``roboart run`` (the whole pipeline into a run directory) and ``roboart rescore``.
 
-    roboart run CONFIG [--out RUN_DIR] [--factor NAME ...] [--quiet]
+    roboart run CONFIG [--out RUN_DIR] [--factor NAME ...] [--allow-config-change] [--quiet]
     roboart rescore RUN_DIR [--policy NAME] [--r-nom R] [--k K] [--n-nom M] [--quiet]
 
 ``run`` reads a TOML config (see ``core/data/example_run.toml``), writes every record to the run
 store in RUN_DIR (default ``runs/<config stem>``) and prints where ``predictions.json`` and
 ``report.md`` are. Re-running resumes: finished edits, decisions and embeddings are reused.
 ``rescore`` recomputes tau, predictions and the report from the stored embeddings only.
+
+A RUN_DIR whose edits were made with another edit set, editor, critic, ``edit.seed`` or
+``edit.n_candidates`` is refused (its earlier factors would read "0 kept"): use a new ``--out``,
+or ``--allow-config-change``. Scoring, policies, S_nom / S_val, ``n_per_factor`` and the factors
+may change freely. A RUN_DIR in use by another ``roboart run`` (or a dashboard job) is refused too.
 """
 from __future__ import annotations
 
@@ -23,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--out", default=None, metavar="RUN_DIR", help="run directory (default: runs/<config stem>)")
     p.add_argument("--factor", action="append", default=None, metavar="NAME",
                    help="only edit this factor (repeatable; default: the config's factors)")
+    p.add_argument("--allow-config-change", action="store_true",
+                   help="run into a RUN_DIR whose edits were made with another edit set, editor, critic or "
+                        "edit seed (refused by default: its earlier factors would no longer apply)")
     p.set_defaults(func=cmd_run)
 
     r = sub.add_parser("rescore", parents=[COMMON], help="new R_nom / k / |S_nom| from a run's stored embeddings")
@@ -65,15 +73,16 @@ def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit
 
 def cmd_run(args) -> int:
     from ..config import RunConfig
-    from ..pipeline import Pipeline
+    from ..pipeline import Pipeline, check_run
     from ..runstore import RunStore
 
     _logging(args.quiet)
     config = RunConfig.load(args.config)
+    check_run(config, args.factor)  # before the run directory exists or anything is paid for
     run_dir = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
     store = RunStore.open(run_dir)
     try:
-        pipe = Pipeline(config, store, quiet=args.quiet)
+        pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change)
         results = pipe.run(factors=args.factor or None)
         _summary(results, store.root, pipe.audit_path, pipe.audit_error)
         failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)

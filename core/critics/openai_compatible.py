@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..editors.remote import RemoteError, api_key, client_for, png_b64
+from ..editors.remote import RemoteError, api_key, client_for, origin, png_b64
 from .vlm import Part, VLMCritic
 
 
@@ -24,7 +24,7 @@ class OpenAICompatibleCritic(VLMCritic):
                  max_tokens: int = 1024, format_hint: bool = True) -> None:
         self.model = model
         self.base_url = base_url.rstrip("/")
-        openai_host = "api.openai.com" in self.base_url
+        openai_host = origin(self.base_url)[:2] == ("https", "api.openai.com")  # the host, not a substring
         self.api_key_env = api_key_env or ("OPENAI_API_KEY" if openai_host else None)
         self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
         self.max_concurrency = int(max_concurrency)

@@ -13,6 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..devices import check_device
 from ..editors.weights import fingerprint, weights_dir
 from ..registry import BackendError, require_package, version_at_least
 from .base import Decision
@@ -29,7 +30,7 @@ class TransformersCritic(VLMCritic):
         self.weights = weights_dir(weights, "transformers critic", "--critic-opt weights=/models/SmolVLM-Instruct")
         if not (self.weights / "config.json").is_file():
             raise BackendError(f"transformers critic: {str(self.weights)!r} has no config.json: not a transformers model folder")
-        self.device = device  # "auto": cuda if available, else cpu
+        self.device = check_device(device, "transformers critic")  # "auto": cuda if available, else cpu
         self.dtype = dtype  # "auto": bfloat16 on cuda, float32 on cpu
         self.max_new_tokens = int(max_new_tokens)  # room for the chain of thought
         self.do_sample = bool(do_sample)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from ..devices import check_device
 from ..factors import Factor, FactorError
 from ..registry import BackendError, require_package, version_at_least
 from .base import Candidate, Editor
@@ -72,7 +73,7 @@ class DiffusersEditor(Editor):
         if prompt_source not in ("auto", "prompt", "instruction"):
             raise FactorError(f"diffusers editor: field 'prompt_source' must be auto, prompt or instruction, got {prompt_source!r}")
         self.pipeline = pipeline
-        self.device = device  # "auto": cuda, then mps, then cpu
+        self.device = check_device(device, "diffusers editor")  # "auto": cuda, then mps, then cpu
         self.dtype = dtype  # "auto": float16 on cuda, float32 elsewhere
         self.resolution = int(resolution)  # default: 512 for SD-based pipelines, 1024 for FLUX / Qwen
         self.max_sequence_length = int(max_sequence_length)  # FLUX / Qwen text encoders (T5 / Qwen2.5-VL)

@@ -1,8 +1,14 @@
 """HTTP plumbing shared by the cloud editors and critics: keys, retries, concurrency, redaction.
 
 * Keys come from the environment only (:func:`api_key`) and live in an :class:`ApiKey` whose
-  ``repr``/``str`` are ``***``; every error message and log line goes through :func:`redact`.
-  Backends' ``config()`` names the environment variable, never the key.
+  ``repr``/``str`` are ``***``; each key is registered with ``core/secrets.py``, whose ``redact``
+  every error message, log line and run-store write goes through. Backends' ``config()`` names the
+  environment variable, never the key.
+* Credentials go only to the configured server: :class:`RemoteClient` sends its headers on requests
+  to ``base_url``'s origin (scheme, host, port) and on no other (an image URL a reply names, a
+  redirect's target); it follows no redirect automatically (downloads follow at most
+  ``MAX_REDIRECTS`` by hand, each hop judged by its own origin) and refuses a ``base_url`` with
+  ``user:pass@`` in it.
 * :class:`RemoteClient` (httpx) retries 429, 5xx, timeouts and connection errors with exponential
   backoff (``backoff * 2**attempt`` seconds, or the server's longer ``Retry-After``, capped at
   ``max_backoff``), up to ``max_retries`` retries, then raises :class:`RemoteError`; other 4xx
@@ -19,14 +25,18 @@ import os
 import threading
 import time
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 
 from ..errors import RoboartError
 from ..registry import BackendError, require_package
+from ..secrets import contains_secret, has_userinfo, redact, register
 
 log = logging.getLogger("roboart.remote")
 RETRY_STATUS = {429, 500, 502, 503, 504}
+MAX_REDIRECTS = 5  # hops a download follows (e.g. a file URL that redirects to a CDN)
+DEFAULT_PORTS = {"http": 80, "https": 443}
 
 
 class RemoteError(RoboartError):
@@ -56,6 +66,7 @@ class ApiKey:
 
     def __init__(self, value: str, env: str) -> None:
         self._value, self.env = value, env
+        register(value)  # from now on redacted wherever it would be stored or printed
 
     @property
     def value(self) -> str:
@@ -78,15 +89,20 @@ def api_key(env: str, backend: str, required: bool = True) -> ApiKey | None:
             raise BackendError(f"{backend}: set the environment variable {env} to your API key "
                                "(keys are read from the environment only, never from files or flags)")
         return None
+    if not (value.isascii() and value.isprintable()):  # an HTTP header cannot carry it; never shown
+        raise BackendError(f"{backend}: the environment variable {env} holds characters an API key cannot "
+                           "have (non-ASCII, control characters or line breaks); set it to the key alone")
     return ApiKey(value, env)
 
 
-def redact(text: str, *secrets: ApiKey | str | None) -> str:
-    for s in secrets:
-        v = s.value if isinstance(s, ApiKey) else s
-        if v:
-            text = text.replace(v, "***")
-    return text
+def origin(url: str) -> tuple[str, str, int | None]:
+    """(scheme, host, port) of a URL, default port filled in: what "the same server" means here."""
+    try:
+        u = urlsplit(url)
+        scheme = u.scheme.lower()
+        return scheme, (u.hostname or "").lower(), u.port or DEFAULT_PORTS.get(scheme)
+    except ValueError:  # a bad port: the same as no server at all
+        return "", "", None
 
 
 def client_for(backend, kind: str, headers: dict[str, str], key: ApiKey | None) -> "RemoteClient":
@@ -99,28 +115,45 @@ def client_for(backend, kind: str, headers: dict[str, str], key: ApiKey | None) 
 
 
 class RemoteClient:
-    """JSON/multipart POSTs with retries and a concurrency cap; ``secrets`` are redacted from errors."""
+    """JSON/multipart POSTs with retries and a concurrency cap; ``secrets`` are redacted from errors.
+
+    ``headers`` (the credentials) go only to ``base_url``'s origin; see :meth:`_headers_for`.
+    """
 
     def __init__(self, base_url: str, headers: dict[str, str] | None = None, timeout: float = 60.0,
                  max_retries: int = 4, backoff: float = 1.0, max_backoff: float = 30.0, max_concurrency: int = 4,
                  backend: str = "remote", secrets: tuple[ApiKey | None, ...] = ()) -> None:
         self.httpx = require_package("httpx", "api")
+        if has_userinfo(base_url):  # the URL itself is not shown: it holds the secret
+            raise BackendError(f"{backend}: base_url must not carry credentials (user:pass@host); "
+                               "the key goes in the environment variable the backend reads")
         self.base_url = base_url.rstrip("/")
+        self._origin = origin(self.base_url)
         self._headers = dict(headers or {})
         self.timeout = float(timeout)
         self.max_retries = int(max_retries)
         self.backoff = float(backoff)
         self.max_backoff = float(max_backoff)
         self.backend = backend
-        self._secrets = secrets
+        for s in secrets:
+            register(s.value if isinstance(s, ApiKey) else s)
         self._slots = threading.BoundedSemaphore(max(1, int(max_concurrency)))
-        self._client = self.httpx.Client(timeout=self.timeout, headers=self._headers)
+        # no client-wide headers and no automatic redirects: each request gets its origin's headers
+        self._client = self.httpx.Client(timeout=self.timeout, follow_redirects=False)
 
     def __repr__(self) -> str:
         return f"RemoteClient({self.base_url!r}, backend={self.backend!r})"
 
     def close(self) -> None:
         self._client.close()
+
+    def _headers_for(self, url: str) -> dict[str, str]:
+        """The credentials for a request to ``url``: all of them on base_url's origin, none elsewhere."""
+        if origin(url) == self._origin:
+            return self._headers
+        if contains_secret(url):  # a URL naming a key is bound for another server: send nothing
+            raise RemoteError(self._clean(f"{self.backend}: refusing to send a credential in the URL {url}"))
+        return {}
 
     def post(self, path: str, json_body: Any = None, data: dict | None = None,
              files: dict | None = None) -> dict[str, Any]:
@@ -130,7 +163,8 @@ class RemoteClient:
         while True:
             try:
                 with self._slots:
-                    resp = self._client.post(url, json=json_body, data=data, files=files)
+                    resp = self._client.post(url, json=json_body, data=data, files=files,
+                                             headers=self._headers_for(url))
             except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
                 kind = "timed out" if isinstance(exc, self.httpx.TimeoutException) else "connection failed"
                 if attempt < self.max_retries:
@@ -143,6 +177,10 @@ class RemoteClient:
                 self._wait(attempt, resp.headers.get("retry-after"), f"HTTP {resp.status_code}")
                 attempt += 1
                 continue
+            if resp.is_redirect:  # never followed: the body (and the key) would go where it points
+                raise RemoteRefused(self._clean(f"{self.backend}: POST {url} was redirected (HTTP "
+                                                f"{resp.status_code}); set base_url to the server's own address"),
+                                    status=resp.status_code)
             if resp.status_code >= 400:
                 snippet = " ".join(resp.text[:300].split())
                 cls = RemoteError if resp.status_code in RETRY_STATUS else RemoteRefused
@@ -157,14 +195,27 @@ class RemoteClient:
                                   status=resp.status_code) from None
 
     def get_bytes(self, url: str) -> bytes:
-        try:
-            with self._slots:
-                resp = self._client.get(url)
-        except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
-            raise RemoteError(self._clean(f"{self.backend}: GET {url} failed ({type(exc).__name__})")) from None
+        """GET a download (e.g. an image URL a reply names); redirects are followed by hand, at most
+        MAX_REDIRECTS, and each hop carries the headers of its own origin (none off base_url's)."""
+        for _ in range(MAX_REDIRECTS + 1):
+            resp = self._get(url)
+            if not resp.is_redirect:
+                break
+            url = str(resp.url.join(resp.headers["location"]))
+        else:
+            raise RemoteError(self._clean(f"{self.backend}: GET {url}: more than {MAX_REDIRECTS} redirects"))
         if resp.status_code >= 400:
             raise RemoteError(self._clean(f"{self.backend}: GET {url} returned HTTP {resp.status_code}"), status=resp.status_code)
         return resp.content
+
+    def _get(self, url: str) -> Any:
+        if urlsplit(url).scheme.lower() not in DEFAULT_PORTS:
+            raise RemoteError(self._clean(f"{self.backend}: GET {url}: not an http(s) URL"))
+        try:
+            with self._slots:
+                return self._client.get(url, headers=self._headers_for(url))
+        except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
+            raise RemoteError(self._clean(f"{self.backend}: GET {url} failed ({type(exc).__name__})")) from None
 
     def _wait(self, attempt: int, retry_after: str | None, why: str) -> None:
         delay = self.backoff * (2 ** attempt)
@@ -178,7 +229,7 @@ class RemoteClient:
         time.sleep(delay)
 
     def _clean(self, text: str) -> str:
-        return redact(text, *self._secrets)
+        return redact(text)
 
 
 def png_bytes(image: np.ndarray) -> bytes:

@@ -23,6 +23,11 @@ strings (an ``nn.Module`` instance or a zero-argument factory returning one)::
     embedder = "torch-hook"
     params = { module = "mypolicy:load_policy", preprocess = "mypolicy:preprocess", layer = "encoder.proj" }
 
+**A config file is code: run only configs you trust.** ``module`` and ``preprocess`` import the
+module they name and call what it holds, with the user's permissions, exactly as ``import`` would:
+that is what makes it a plugin, and why a config from someone else deserves the same review as
+their Python.
+
 Behaviour:
 
 - ``preprocess(observations)`` returns a tensor (called as ``module(x)``), a tuple/list (``module(*x)``)
@@ -51,6 +56,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from ..devices import check_device
 from ..observations import Observation
 from ..registry import BackendError, require_package
 from .base import PolicyEmbedder
@@ -96,6 +102,7 @@ class TorchHookEmbedder(PolicyEmbedder):
             raise BackendError(f"torch-hook: reduce must be one of {', '.join(REDUCTIONS)}, got {reduce!r}")
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise BackendError(f"torch-hook: batch_size must be an integer >= 1, got {batch_size!r}")
+        check_device(device, "torch-hook")
         self._module_spec = module if isinstance(module, str) else None
         obj = _resolve(module, "module")
         if not isinstance(obj, torch.nn.Module) and callable(obj):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..state import FLAG_COLOR, NOMINAL, NOMINAL_COLOR, OK_COLOR, factor_color
+from ..text import html_text, plain
 from .base import Panel
 
 
@@ -30,7 +31,7 @@ class EmbeddingMapPanel(Panel):
             hit = self.model.pick(event.ray_origin, event.ray_direction, max_distance=max(0.04, self.gui_size.value))
             if hit is None:
                 return
-            self.gui_info.content = f"Selected **{hit[1]}** ({hit[0]}) — see Review and Neighbours."
+            self.gui_info.content = f"Selected **{plain(hit[1])}** ({plain(hit[0])}) — see Review and Neighbours."
 
     def render(self) -> None:
         pass  # everything here is drawn by render_slow, after the numbers of the other panels
@@ -93,5 +94,6 @@ class EmbeddingMapPanel(Panel):
         else:
             items = [("S_nom", NOMINAL_COLOR)] + [(n, factor_color(names, n)) for n in names]
         self.gui_legend.content = "<div style='font-size:0.8em'>" + " ".join(
-            f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> {n}</span>"
+            f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> "
+            f"{html_text(n)}</span>"
             for n, c in items) + "<br>large points: anomalous (score &gt; τ)</div>"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..text import plain
 from .base import Panel, fmt
 
 
@@ -48,7 +49,7 @@ class FactorsPanel(Panel):
         def _(_event) -> None:
             if self._pending is not None:
                 self.model.run_factor(self._pending)
-                self.gui_new_info.content = f"Running **{self._pending.name}** in the background."
+                self.gui_new_info.content = f"Running **{plain(self._pending.name)}** in the background."
                 self._launched = self._pending.name
                 self._pending = None
                 self.gui_new_run.disabled = True
@@ -63,12 +64,13 @@ class FactorsPanel(Panel):
         except Exception as exc:  # RoboartError: the message says what was not understood
             self._pending = None
             self.gui_new_run.disabled = True
-            self.gui_new_info.content = f"**Not understood:** {exc}"
+            self.gui_new_info.content = f"**Not understood:** {plain(exc)}"
             return
         self._pending = factor
         self.gui_new_run.disabled = False
-        self.gui_new_info.content = (f"**{factor.name}** ({factor.category}, {factor.params}): {explanation}  \n"
-                                     + "  \n".join(f"{cam}: _{p}_" for cam, p in factor.prompts.items()))
+        self.gui_new_info.content = (f"**{plain(factor.name)}** ({plain(factor.category)}, {plain(factor.params)}): "
+                                     f"{plain(explanation)}  \n"
+                                     + "  \n".join(f"{plain(cam)}: _{plain(p)}_" for cam, p in factor.prompts.items()))
 
     def render(self) -> None:
         m = self.model
@@ -81,10 +83,11 @@ class FactorsPanel(Panel):
         if f is not None:
             fp = th.predictions.factors.get(f.name) if th is not None else None
             state = "not run yet" if fp is None else (
-                f"predicted success **{fmt(fp.predicted_success, 2)}** for {th.data.name} "
+                f"predicted success **{fmt(fp.predicted_success, 2)}** for {plain(th.data.name)} "
                 f"({fp.n} kept, {fp.n_discarded} discarded)")
-            self.gui_info.content = (f"**{f.name}** · {f.category} · params {f.params or '{}'}  \n"
-                                     f"critic instruction: _{f.instruction}_  \n{state}")
+            self.gui_info.content = (f"**{plain(f.name)}** · {plain(f.category)} · "
+                                     f"params {plain(f.params or '{}')}  \n"
+                                     f"critic instruction: _{plain(f.instruction)}_  \n{state}")
             if getattr(self, "_shown", None) != f.name:  # load the prompts when the selection changes
                 for cam, h in self.gui_prompts.items():
                     h.value = f.prompts.get(cam, "")
@@ -93,22 +96,25 @@ class FactorsPanel(Panel):
         launched = getattr(self, "_launched", None)
         st = m.jobs.jobs.get(launched) if launched else None
         if st is not None and st.state in ("done", "failed"):
-            self.gui_new_info.content = (f"**{launched}** is scored: see Threshold and Review." if st.state == "done"
-                                         else f"**{launched}** FAILED: {st.message}")
+            self.gui_new_info.content = (f"**{plain(launched)}** is scored: see Threshold and Review."
+                                         if st.state == "done" else
+                                         f"**{plain(launched)}** FAILED: {plain(st.message)}")
             self._launched = None
         running = [j for j in jobs if j.state in ("queued", "running")]
         if running:
             j = running[0]
             self.gui_progress.value = 100.0 * j.progress
             self.gui_progress.animated = True
-            self.gui_job.content = f"**{j.name}**: {j.state} {j.message}" + (
+            self.gui_job.content = f"**{plain(j.name)}**: {plain(j.state)} {plain(j.message)}" + (
                 f" (+{len(running) - 1} queued)" if len(running) > 1 else "")
         else:
             self.gui_progress.animated = False
             self.gui_progress.value = 100.0 if jobs else 0.0
             last = max(jobs, key=lambda j: j.finished or 0) if jobs else None
             self.gui_job.content = "" if last is None else (
-                f"**{last.name}** done" if last.state == "done" else f"**{last.name}** FAILED: {last.message}")
+                f"**{plain(last.name)}** done" if last.state == "done" else
+                f"**{plain(last.name)}** FAILED: {plain(last.message)}")
         done = set(th.data.factors) if th is not None else set()
         self.gui_list.content = "Factors: " + ", ".join(
-            f"**{n}**" if n in done else n for n in names) + "  \n_(bold = scored for the current policy)_"
+            f"**{plain(n)}**" if n in done else plain(n) for n in names) + \
+            "  \n_(bold = scored for the current policy)_"

@@ -2,6 +2,7 @@
 cosine distances) and its anomaly score against tau."""
 from __future__ import annotations
 
+from ..text import plain
 from .base import Panel, blank, fmt, montage
 
 MAX_NEIGHBOURS = 10
@@ -33,13 +34,15 @@ class NeighboursPanel(Panel):
             return
         cam = self.gui_camera.value
         if nb.get("missing"):
-            self.gui_summary.content = (f"**{nb['obs_id']}** ({nb['factor']}) has no embedding for "
-                                        f"{m.current_policy}: the critic discarded it, or it is not embedded yet.")
+            self.gui_summary.content = (f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}) has no embedding for "
+                                        f"{plain(m.current_policy)}: the critic discarded it, or it is not "
+                                        f"embedded yet.")
             self.gui_images.visible = False
             return
         verdict = "ANOMALOUS" if nb["flagged"] else "nominal"
         self.gui_summary.content = (
-            f"**{nb['obs_id']}** ({nb['factor']}, policy {m.current_policy}): score **{fmt(nb['score'], 4)}** "
+            f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}, policy {plain(m.current_policy)}): "
+            f"score **{fmt(nb['score'], 4)}** "
             f"vs τ **{fmt(nb['tau'], 4)}** → **{verdict}**  \n"
             f"mean of the k = {len(nb['ids'])} nearest cosine distances to S_nom")
         img = self._query_image(nb["factor"], nb["obs_id"], cam)
@@ -50,7 +53,7 @@ class NeighboursPanel(Panel):
             labels.append(f"#{i + 1} d={d:.3f}")
         self.gui_images.visible = True
         self.gui_images.image = montage(imgs, labels, 0, color=(200, 40, 60), tile=96)
-        self.gui_ids.content = "  \n".join(f"#{i + 1} **{oid}** · cosine distance {d:.4f}"
+        self.gui_ids.content = "  \n".join(f"#{i + 1} **{plain(oid)}** · cosine distance {d:.4f}"
                                            for i, (oid, d) in enumerate(zip(nb["ids"], nb["distances"])))
 
     def _query_image(self, factor: str, obs_id: str, cam: str):

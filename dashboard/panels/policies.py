@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from .. import plots
+from ..text import plain
 from .base import Panel, blank, fmt
 
 
@@ -40,7 +41,8 @@ class PoliciesPanel(Panel):
             self.gui_table.content = "_No policy scored yet._"
             return
         shown = ths if m.compare else [m.thresholds[m.current_policy]]
-        head = "| factor | " + " | ".join(f"{t.data.name} pred. | {t.data.name} true" for t in shown) + " |"
+        names = [plain(t.data.name, one_line=True) for t in shown]
+        head = "| factor | " + " | ".join(f"{n} pred. | {n} true" for n in names) + " |"
         sep = "|---|" + "---|---|" * len(shown)
         factors: list[str] = []
         for t in shown:
@@ -52,12 +54,12 @@ class PoliciesPanel(Panel):
                 fp = t.predictions.factors.get(f)
                 tr = ((t.data.truth or {}).get("factors") or {}).get(f, {}).get("success_rate")
                 cells += [fmt(None if fp is None else fp.predicted_success, 2), fmt(tr, 2)]
-            lines.append(f"| {f} | " + " | ".join(cells) + " |")
+            lines.append(f"| {plain(f, one_line=True)} | " + " | ".join(cells) + " |")
         summary = []
         for t in shown:
             met = t.metrics or {}
-            summary.append(f"**{t.data.name}**: R_nom {t.r_nom:.2f}, τ {fmt(t.tau, 4)}, most adverse "
-                           f"{', '.join(t.ranking[:3]) or '–'}; ρ {fmt(met.get('spearman'), 2)}, "
+            summary.append(f"**{plain(t.data.name)}**: R_nom {t.r_nom:.2f}, τ {fmt(t.tau, 4)}, most adverse "
+                           f"{plain(', '.join(t.ranking[:3]) or '–')}; ρ {fmt(met.get('spearman'), 2)}, "
                            f"error {fmt(met.get('mean_abs_error'), 3)}")
         self.gui_table.content = "  \n".join(summary) + "\n\n" + "\n".join(lines)
 

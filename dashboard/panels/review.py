@@ -3,6 +3,7 @@ and reasoning; accept / reject / choose another (a human override, persisted and
 human); previous / next; filters (rejected only, overridden only, flagged only)."""
 from __future__ import annotations
 
+from ..text import plain
 from .base import Panel, blank, fmt, montage
 
 MAX_CANDIDATES = 8
@@ -59,7 +60,7 @@ class ReviewPanel(Panel):
         try:
             self.model.override(action, index)
         except Exception as exc:  # e.g. nothing to review, or an index the candidates don't have
-            self.gui_decision.content = f"⚠ {exc}"
+            self.gui_decision.content = f"⚠ {plain(exc)}"
 
     def render(self) -> None:
         m = self.model
@@ -82,24 +83,24 @@ class ReviewPanel(Panel):
             self.gui_decision.content = ""
             self.gui_images.visible = False
             return
-        self.gui_where.content = (f"**{rv.position + 1} / {len(rv.visible)}** · observation **{it.obs_id}** · "
-                                  f"factor **{it.factor}** · camera **{it.camera}**")
+        self.gui_where.content = (f"**{rv.position + 1} / {len(rv.visible)}** · observation **{plain(it.obs_id)}** · "
+                                  f"factor **{plain(it.factor)}** · camera **{plain(it.camera)}**")
         dec = rv.decision(it)
         crit = m.store.critic_decision(it.obs_id, it.factor, it.camera)
         th = m.threshold
         score = th.data.score(it.factor, it.obs_id) if th is not None and it.factor in th.data.factors else None
         score_txt = ("not kept, so not scored" if score is None else
                      f"score {fmt(score, 4)} vs τ {fmt(th.tau, 4)}: "
-                     f"**{'ANOMALOUS' if score > th.tau else 'nominal'}** ({th.data.name})")
+                     f"**{'ANOMALOUS' if score > th.tau else 'nominal'}** ({plain(th.data.name)})")
         if dec is None:
             verdict = "_no decision yet_"
         else:
-            what = f"accepted candidate {dec.best}" if dec.accepted else "rejected all candidates"
-            who = "**HUMAN override**" if dec.source == "human" else f"**{dec.source}**"
-            verdict = f"{who}: **{what}**  \n{dec.reasoning}"
+            what = f"accepted candidate {plain(dec.best)}" if dec.accepted else "rejected all candidates"
+            who = "**HUMAN override**" if dec.source == "human" else f"**{plain(dec.source)}**"
+            verdict = f"{who}: **{what}**  \n{plain(dec.reasoning)}"
         if dec is not None and dec.source == "human" and crit is not None:
-            verdict += (f"  \n_critic said: {'accept ' + str(crit.best) if crit.accepted else 'reject'} — "
-                        f"{crit.reasoning}_")
+            verdict += (f"  \n_critic said: {'accept ' + plain(crit.best) if crit.accepted else 'reject'} — "
+                        f"{plain(crit.reasoning)}_")
         self.gui_decision.content = f"{verdict}  \n{score_txt}"
         orig = m.original(it.obs_id, it.camera)
         cands = m.candidate_images(it)[:MAX_CANDIDATES]

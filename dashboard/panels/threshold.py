@@ -5,6 +5,7 @@ vs true)."""
 from __future__ import annotations
 
 from .. import plots
+from ..text import plain
 from .base import Panel, blank, fmt, pct
 
 
@@ -49,21 +50,22 @@ class ThresholdPanel(Panel):
         if self.gui_method.value != th.method:
             self.gui_method.value = th.method
         d = th.data
-        warn = f"\n\n⚠ {th.warning}" if th.warning else ""
+        warn = f"\n\n⚠ {plain(th.warning)}" if th.warning else ""
         self.gui_summary.content = (
-            f"**Policy {d.name}** · R_nom = **{th.r_nom:.2f}** · quantile level "
+            f"**Policy {plain(d.name)}** · R_nom = **{th.r_nom:.2f}** · quantile level "
             f"⌈(n_val+1)·R_nom⌉/n_val = **{th.quantile_level:.3f}** · "
             f"τ = **{fmt(th.tau, 4)}**  \n"
-            f"n_val = {len(d.val_scores)}, k = {d.k}, |S_nom| = {d.n_nom or len(d.nominal_ids)}, "
-            f"score = {d.score_name}, method = {th.method}; "
+            f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom or len(d.nominal_ids))}, "
+            f"score = {plain(d.score_name)}, method = {plain(th.method)}; "
             f"S_val flagged: {pct(float((d.val_scores > th.tau).mean()) if len(d.val_scores) else None)}{warn}")
         lines = ["| # | factor | α | predicted success | 95% interval | kept / discarded | true |",
                  "|---|---|---|---|---|---|---|"]
         for r in th.rows():
-            true = "–" if r["true_success"] is None else f"{r['true_success']:.2f} (n={r['trials']})"
-            lines.append(f"| {r['rank'] or '–'} | {r['factor']} | {pct(r['anomaly_rate'])} | "
+            true = ("–" if r["true_success"] is None else
+                    f"{r['true_success']:.2f} (n={plain(r['trials'], one_line=True)})")
+            lines.append(f"| {r['rank'] or '–'} | {plain(r['factor'], one_line=True)} | {pct(r['anomaly_rate'])} | "
                          f"**{fmt(r['predicted_success'], 2)}** | [{fmt(r['ci_low'], 2)}, {fmt(r['ci_high'], 2)}] | "
-                         f"{r['n']} / {r['n_discarded']} | {true} |")
+                         f"{plain(r['n'])} / {plain(r['n_discarded'])} | {true} |")
         self.gui_table.content = "\n".join(lines) if th.rows() else "_No factor scored yet._"
         met = th.metrics
         if met:

@@ -106,7 +106,8 @@ def predict_step(cfg: ExperimentConfig, truths: dict[str, dict[str, Any]]) -> di
     rc, n_nominal = run_config(cfg, truths)
     store = RunStore.open(store_dir(cfg))
     try:
-        pipe = Pipeline(rc, store, quiet=cfg.quiet)
+        # the work dir's store is this experiment's cache, and every factor of it is re-run here
+        pipe = Pipeline(rc, store, quiet=cfg.quiet, allow_config_change=True)
         pipe.run()
         out: dict[str, Any] = {"store": str(store_dir(cfg)), "n_nominal_set": n_nominal,
                                "n_val": None, "stats": dict(pipe.stats), "policies": {}}

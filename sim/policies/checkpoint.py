@@ -75,10 +75,11 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
     meta = read_meta(root)
     cfg = PolicyConfig.from_json(meta["config"], where=f"{root / CONFIG}: field 'config'")
     norm = Normalization.from_json(meta["normalization"], where=f"{root / CONFIG}: field 'normalization'")
-    model = PolicyNet(cfg, norm)
     wpath = root / WEIGHTS
     if not wpath.is_file():
         raise PolicyError(f"{wpath}: weights file is missing")
+    _check_shapes(cfg, norm, root)  # before allocating the model config.json describes
+    model = PolicyNet(cfg, norm)
     try:
         state = load_file(str(wpath))
     except (SafetensorError, OSError) as exc:
@@ -89,3 +90,26 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
         first = str(exc).splitlines()[0] if str(exc) else "mismatch"
         raise PolicyError(f"{wpath}: weights do not match the architecture in config.json ({first})") from None
     return model.to(device).eval(), meta
+
+
+def _check_shapes(cfg: PolicyConfig, norm: Normalization, root: Path) -> None:
+    """Compare the tensors config.json implies (a model built on torch's "meta" device: no memory)
+    with the shapes in the weights file's header, so a config that does not fit its weights is
+    refused before anything is allocated."""
+    import torch
+    from safetensors import SafetensorError, safe_open
+
+    from .model import PolicyNet
+
+    with torch.device("meta"):
+        wanted = {k: tuple(v.shape) for k, v in PolicyNet(cfg, norm).state_dict().items()}
+    try:
+        with safe_open(str(root / WEIGHTS), framework="pt") as fh:
+            stored = {k: tuple(fh.get_slice(k).get_shape()) for k in fh.keys()}
+    except (SafetensorError, OSError) as exc:
+        raise PolicyError(f"{root / WEIGHTS}: unreadable weights ({exc})") from None
+    for key in sorted(set(wanted) | set(stored)):
+        if wanted.get(key) != stored.get(key):
+            raise PolicyError(f"{root / CONFIG}: the architecture in it and {WEIGHTS} do not match (tensor {key!r}: "
+                              f"config.json implies {wanted.get(key, 'no such tensor')}, the weights hold "
+                              f"{stored.get(key, 'none')})")

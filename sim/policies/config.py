@@ -14,6 +14,12 @@ from roboart.core.errors import RoboartError
 FORMAT = "roboart.policy"
 FORMAT_VERSION = 1
 ARCHS = ("hybrid", "diffusion")
+# upper bounds far beyond the sample policies: a config.json asking for more is corrupt or hostile,
+# and is refused before a single tensor is allocated (d_model = 10**9 would ask for exabytes)
+LIMITS = {"image_size": 4096, "d_model": 8192, "tokens_per_camera": 4096, "patch_size": 4096,
+          "fourier_freqs": 64, "proprio_dim": 4096, "action_dim": 4096, "waypoint_dim": 4096, "horizon": 10000,
+          "fuser_layers": 256, "denoiser_layers": 256, "heads": 256, "execute_steps": 10000, "ode_steps": 10000}
+MAX_CAMERAS = 16
 
 
 class PolicyError(RoboartError, ValueError):
@@ -50,6 +56,12 @@ class PolicyConfig:
 
     def __post_init__(self) -> None:
         self.cameras = tuple(self.cameras)
+        for name, limit in LIMITS.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v > limit:
+                raise PolicyError(f"config field {name!r} must be an integer <= {limit}, got {v!r}")
+        if not 1 <= len(self.cameras) <= MAX_CAMERAS or not all(isinstance(c, str) and c for c in self.cameras):
+            raise PolicyError(f"config field 'cameras' must list 1 to {MAX_CAMERAS} camera names, got {self.cameras!r}")
         if self.arch not in ARCHS:
             raise PolicyError(f"config field 'arch': {self.arch!r} is not one of {', '.join(ARCHS)}")
         if self.instruction_camera not in self.cameras:
@@ -94,7 +106,10 @@ class PolicyConfig:
         unknown = set(d) - known
         if unknown:
             raise PolicyError(f"{where}: unknown field(s) {sorted(unknown)}")
-        return cls(**dict(d))
+        try:
+            return cls(**dict(d))
+        except PolicyError as exc:
+            raise PolicyError(f"{where}: {exc}") from None
 
 
 @dataclass
@@ -117,4 +132,7 @@ class Normalization:
         missing, unknown = known - set(d), set(d) - known
         if missing or unknown:
             raise PolicyError(f"{where}: missing {sorted(missing)} / unknown {sorted(unknown)} field(s)")
-        return cls(**{k: [float(x) for x in v] for k, v in d.items()})
+        try:
+            return cls(**{k: [float(x) for x in v] for k, v in d.items()})
+        except (TypeError, ValueError):
+            raise PolicyError(f"{where}: every field must be a list of numbers") from None

@@ -18,10 +18,12 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from roboart.core.devices import check_device
 from roboart.core.embedders.base import PolicyEmbedder
 from roboart.core.observations import Observation
 
 from .checkpoint import load_model
+from .config import PolicyError
 from .inputs import batch_from_observations
 
 
@@ -29,6 +31,9 @@ class PolicyCheckpointEmbedder(PolicyEmbedder):
     name = "policy"
 
     def __init__(self, path: str | os.PathLike, device: str = "cpu", batch_size: int = 64) -> None:
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise PolicyError(f"policy embedder: batch_size must be an integer >= 1, got {batch_size!r}")
+        check_device(device, "policy embedder")
         self.path, self.device, self.batch_size = str(path), device, int(batch_size)
         self.model, self.meta = load_model(path, device)
         self.arch = self.model.cfg.arch

@@ -81,8 +81,10 @@ def test_user_errors_are_one_line_exit_2(tmp_path, sets, capsys):
     cfg = write_config(tmp_path, sets)
     assert main(["run", str(cfg), "--factor", "nope", "-q", "--out", str(tmp_path / "r")]) == 2
     assert "unknown factor 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # checked before the run directory is made
     assert main(["rescore", str(tmp_path / "nowhere"), "--r-nom", "0.5"]) == 2
     assert "not a run directory" in capsys.readouterr().err
+    RunStore.open(tmp_path / "r").save_config(RunConfig.load(cfg).to_json())
     assert main(["rescore", str(tmp_path / "r"), "--r-nom", "1.5"]) == 2
     assert "(0, 1)" in capsys.readouterr().err
 

@@ -26,6 +26,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def open_dashboard(p, url: str, width: int = 1400, height: int = 1000):
+    """Debian's Chromium (headless, no network chatter) on the dashboard, once its numbers are drawn."""
+    browser = p.chromium.launch(executable_path=str(CHROMIUM),
+                                args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.goto(url)
+    page.get_by_text("quantile level").first.wait_for(timeout=30_000)
+    return browser, page
+
+
 def _tau_text(page) -> str:
     el = page.get_by_text("quantile level").first
     m = TAU.search(el.inner_text())
@@ -99,12 +109,7 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
     try:
         assert app.server.get_host() == "127.0.0.1"
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM),
-                                        args=["--headless", "--no-sandbox", "--disable-gpu",
-                                              "--disable-background-networking"])
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            page.goto(app.url)
-            page.get_by_text("quantile level").first.wait_for(timeout=30_000)
+            browser, page = open_dashboard(p, app.url)
             tau0 = _tau_text(page)
             assert float(tau0) == pytest.approx(model.threshold.tau, abs=1e-4)
 
