@@ -9,13 +9,11 @@ reported too. Images are the synthetic sim-like scenes of tests/core/http_fakes.
 from __future__ import annotations
 
 import argparse
-import io
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "core"))
 from http_fakes import scene  # noqa: E402
@@ -24,6 +22,7 @@ from roboart.core.critics import CRITICS  # noqa: E402
 from roboart.core.editors import EDITORS  # noqa: E402
 from roboart.core.factors import FactorLibrary  # noqa: E402
 from roboart.core.observations import Instruction  # noqa: E402
+from roboart.core.png import encode_png  # noqa: E402
 
 FACTORS = {"lighting": "light_red", "background": "mat_blue", "distractor (large)": "trash_can_black",
            "distractor (small)": "candle", "person": "person", "geometry": "table_height"}
@@ -50,7 +49,7 @@ def main() -> None:
         inst = Instruction("overhead", kp)
 
         def png() -> None:
-            Image.fromarray(img).save(io.BytesIO(), format="PNG", compress_level=1)
+            encode_png(img)
 
         png_rate = per_second(png, args.repeat * 4)
         for category, name in FACTORS.items():

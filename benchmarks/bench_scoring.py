@@ -1,9 +1,9 @@
 """kNN cosine scoring: roboart's KNNScorer vs FAISS IndexFlatIP vs scikit-learn brute force.
 
-    python benchmarks/bench_scoring.py            # the two cases of issue 2 (needs ~6 GB RAM, minutes)
+    python benchmarks/bench_scoring.py            # the two cases below (needs ~6 GB RAM, minutes)
     python benchmarks/bench_scoring.py --quick    # a small smoke run
 
-Cases (issue 2): A = |S_nom| 3000, 1300 queries, D 512, k 5 (the hybrid policy's shape);
+Cases: A = |S_nom| 3000, 1300 queries, D 512, k 5 (the hybrid policy's shape);
 B = |S_nom| 500, 1300 queries, D 264,195, k 10 (the diffusion policy's 515 x 513 tokens).
 
 Each method runs in a fresh subprocess that loads the same float32 .npy files fully into memory,

@@ -2,7 +2,7 @@
 
 Measures episodes per minute of ``roboart.sim.rollout("scripted", ...)`` (the same loop a policy
 rollout runs: reset, render overhead + wrist each 10 Hz step, physics, IK) at the default 96x96
-resolution with 1 and 2 worker processes, and prints ratios against the named peers: the issue's
+resolution with 1 and 2 worker processes, and prints ratios against the named peers: the
 target of 60 episodes/min, and the single-worker run (parallel speed-up). Wall clock includes
 spawning the workers. Other processes on the machine compete for the CPU: note the load average.
 
@@ -14,7 +14,7 @@ import argparse
 import os
 import time
 
-TARGET_PER_MIN = 60.0  # issue 3: >= 60 episodes per minute on this 2-core machine
+TARGET_PER_MIN = 60.0  # >= 60 episodes per minute on this 2-core machine
 
 
 def measure(episodes: int, workers: int, factor: str, resolution: int, shadows: bool) -> tuple[float, dict]:

@@ -329,7 +329,7 @@ def log_thresholds(rec: Any, store: Any) -> int:
                 rec.log(f"{base}/tau", rr.Scalars(float(r["tau"])))
             rec.log(f"{base}/log", rr.TextLog(
                 f"{r.get('source', '')}: R_nom {r['r_nom']:.3f} -> tau {r['tau']} "
-                f"({r.get('method')}, k {r.get('k')}, |S_nom| {r.get('n_nom')}, n_val {r.get('n_val')})"))
+                f"({r.get('threshold')}, k {r.get('k')}, |S_nom| {r.get('n_nom')}, n_val {r.get('n_val')})"))
             n += 1
     return n
 

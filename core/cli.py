@@ -23,6 +23,7 @@ COMMANDS = [
     "roboart.core.commands.embed",       # embed, train (sample policies)
     "roboart.core.commands.dashboard",   # dashboard, audit
     "roboart.core.commands.experiment",  # experiment (paper section 5 in the sim cell)
+    "roboart.core.commands.observations",  # observations import-lerobot (LeRobot v3.0 datasets)
     "roboart.sim.cli",                   # sim collect | rollout | factors | render
 ]
 

@@ -11,15 +11,19 @@ reads it back (``roboart rescore`` uses that).
 """
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from .conformal import THRESHOLDS  # the names of scoring.threshold, beside the code they name
+from .datasets.lerobot import Episodes, LeRobotError, LeRobotOptions, Timesteps, parse_cameras
+from .datasets.sources import LeRobotSource
 from .errors import RoboartError
+from .scoring import SCORES  # the names of scoring.score
 from .secrets import has_userinfo
 from .tomlfile import read_toml
+from .validate import Fail, check_int, check_number, check_str
 
 # parameter names that hold a secret: the configuration is stored verbatim in the run store
 _SECRET = re.compile(r"(api_?key|secret|token|password)$")
@@ -50,6 +54,10 @@ def _resolve(value: Any, base: Path | None) -> Any:
     return value
 
 
+def _field_error(name: str) -> Fail:
+    return lambda why: ConfigError(f"config field '{name}' {why}")
+
+
 class _Reader:
     """Pops typed fields from one TOML table; leftover keys are reported as unknown fields."""
 
@@ -63,6 +71,9 @@ class _Reader:
     def name(self, key: str) -> str:
         return f"{self.where}.{key}" if self.where else key
 
+    def fail(self, key: str) -> Fail:
+        return _field_error(self.name(key))
+
     def get(self, key: str, default: Any = None, required: bool = False) -> Any:
         if key not in self.data:
             if required:
@@ -74,21 +85,13 @@ class _Reader:
         v = self.get(key, default)
         if v is None and optional:
             return None
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"config field '{self.name(key)}' must be an integer, got {v!r}")
-        if minimum is not None and v < minimum:
-            raise ConfigError(f"config field '{self.name(key)}' must be >= {minimum}, got {v}")
-        return v
+        return check_int(v, self.fail(key), minimum)
 
     def str(self, key: str, default: Any = None, required: bool = False, choices: tuple[str, ...] | None = None) -> Any:
         v = self.get(key, default, required)
         if v is None and not required:
             return None
-        if not isinstance(v, str) or not v:
-            raise ConfigError(f"config field '{self.name(key)}' must be a non-empty string, got {v!r}")
-        if choices and v not in choices:
-            raise ConfigError(f"config field '{self.name(key)}' must be one of {', '.join(choices)}, got {v!r}")
-        return v
+        return check_str(v, self.fail(key), choices)
 
     def path(self, key: str, required: bool = False, check: bool = True, kind: str = "dir") -> Path | None:
         v = self.get(key, None, required)
@@ -126,13 +129,31 @@ class _Reader:
 
 @dataclass
 class ObservationsConfig:
-    nominal: Path  # S_nom: the reference set the kNN scores compare against (paper section 3)
-    val: Path  # S_val: calibrates tau (eq. 4)
-    edit: Path | None = None  # the observations to edit; None = val, as the paper edits S_val (section 4.1)
+    # each set is an ObservationSet folder or a LeRobot dataset (core/datasets/sources.py)
+    nominal: Path | LeRobotSource  # S_nom: the reference set the kNN scores compare against (paper section 3)
+    val: Path | LeRobotSource  # S_val: calibrates tau (eq. 4)
+    edit: Path | LeRobotSource | None = None  # the observations to edit; None = val, as the paper edits S_val (4.1)
 
     @property
-    def edit_dir(self) -> Path:
+    def edit_dir(self) -> Path | LeRobotSource:
         return self.edit if self.edit is not None else self.val
+
+
+def _observation_source(r: _Reader, key: str, required: bool = False,
+                        check: bool = True) -> Path | LeRobotSource | None:
+    """A set named by its folder, or a LeRobot dataset: ``{ lerobot = PATH, timesteps, episodes, cameras }``."""
+    if not isinstance(r.data.get(key), Mapping):
+        return r.path(key, required=required, check=check)
+    t = _Reader(r.get(key), r.name(key), r.base)
+    path = t.path("lerobot", required=True, check=check)
+    try:
+        options = LeRobotOptions(parse_cameras(t.get("cameras"), f"config field '{t.name('cameras')}'"),
+                                 Timesteps.parse(t.get("timesteps", "0"), f"config field '{t.name('timesteps')}'"),
+                                 Episodes.parse(t.get("episodes"), f"config field '{t.name('episodes')}'"))
+    except LeRobotError as exc:
+        raise ConfigError(str(exc)) from None
+    t.done()
+    return LeRobotSource(path, options)
 
 
 @dataclass
@@ -160,10 +181,6 @@ class PolicyConfig:
     embedder: str  # EMBEDDERS registry name: "policy" (sample checkpoints), "torch-hook", ...
     params: dict[str, Any] = field(default_factory=dict)
     r_nom: float | None = None  # this policy's nominal success rate; overrides scoring.r_nom
-
-
-SCORES = ("knn-cosine", "knn-euclidean", "mahalanobis")
-THRESHOLDS = ("conformal", "empirical")
 
 
 @dataclass
@@ -207,9 +224,9 @@ class RunConfig:
         top = _Reader(data, "", base)
 
         r = _Reader(top.get("observations", required=True), "observations", base)
-        obs = ObservationsConfig(r.path("nominal", required=True, check=check_paths),
-                                 r.path("val", required=True, check=check_paths),
-                                 r.path("edit", check=check_paths))
+        obs = ObservationsConfig(_observation_source(r, "nominal", required=True, check=check_paths),
+                                 _observation_source(r, "val", required=True, check=check_paths),
+                                 _observation_source(r, "edit", check=check_paths))
         r.done()
 
         r = _Reader(top.get("factors"), "factors", base)
@@ -271,7 +288,7 @@ class RunConfig:
 
     # --- the exact configuration as JSON ----------------------------------------------------
     def to_json(self) -> dict[str, Any]:
-        s = lambda p: None if p is None else str(p)  # noqa: E731
+        s = lambda p: None if p is None else p.to_json() if isinstance(p, LeRobotSource) else str(p)  # noqa: E731
         return {
             "observations": {"nominal": s(self.observations.nominal), "val": s(self.observations.val),
                              "edit": s(self.observations.edit)},
@@ -308,6 +325,4 @@ class RunConfig:
 def _r_nom(v: Any, field_name: str) -> float | None:
     if v is None:
         return None
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v < 1:
-        raise ConfigError(f"config field '{field_name}' must be a number in (0, 1), got {v!r}")
-    return float(v)
+    return check_number(v, _field_error(field_name), 0, 1, open_lo=True, open_hi=True)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .errors import RoboartError
 
-METHODS = ("conformal", "empirical")
+THRESHOLDS = ("conformal", "empirical")  # the names of config field scoring.threshold
 
 
 class ConformalError(RoboartError):
@@ -110,8 +110,8 @@ class ConformalThreshold:
         self.method = method
 
     def conformalize(self, val_scores) -> "ConformalThreshold":
-        if self.method not in METHODS:
-            raise ConformalError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.method not in THRESHOLDS:
+            raise ConformalError(f"method must be one of {', '.join(THRESHOLDS)}, got {self.method!r}")
         s = _sorted_scores(val_scores)
         n = len(s)
         if self.method == "conformal":

@@ -44,23 +44,14 @@ class EvaluationError(RoboartError):
 
 
 def average_ranks(x) -> np.ndarray:
-    """1-based ranks of x (smallest = 1), ties get the mean of their ranks (scipy's "average")."""
-    x = np.asarray(x, dtype=np.float64).ravel()
-    order = np.argsort(x, kind="mergesort")
-    ranks = np.empty(len(x), dtype=np.float64)
-    sx = x[order]
-    i = 0
-    while i < len(x):
-        j = i
-        while j + 1 < len(x) and sx[j + 1] == sx[i]:
-            j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
-        i = j + 1
-    return ranks
+    """1-based ranks of finite x (smallest = 1), ties get the mean of their ranks (scipy's "average")."""
+    from scipy.stats import rankdata  # here: scipy.stats costs about a second of every CLI start
+
+    return rankdata(np.asarray(x, dtype=np.float64).ravel(), method="average")
 
 
 def spearman(x, y) -> float:
-    """Spearman rank correlation (ties averaged), equal to ``scipy.stats.spearmanr(x, y)[0]``.
+    """Spearman rank correlation (ties averaged): ``scipy.stats.spearmanr(x, y)`` with checked input.
 
     NaN when either side is constant (the correlation is undefined), as scipy.
     """
@@ -72,13 +63,11 @@ def spearman(x, y) -> float:
         raise EvaluationError(f"spearman needs at least 2 pairs, got {x.size}")
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise EvaluationError("spearman: values must be finite")
-    rx, ry = average_ranks(x), average_ranks(y)
-    rx -= rx.mean()
-    ry -= ry.mean()
-    den = math.sqrt(float(rx @ rx) * float(ry @ ry))
-    if den == 0.0:
-        return math.nan
-    return float(np.clip(float(rx @ ry) / den, -1.0, 1.0))
+    if np.ptp(x) == 0.0 or np.ptp(y) == 0.0:
+        return math.nan  # scipy says the same, with a ConstantInputWarning
+    from scipy.stats import spearmanr
+
+    return float(np.clip(spearmanr(x, y).statistic, -1.0, 1.0))
 
 
 def mean_abs_error(pred, true) -> float:
@@ -171,10 +160,9 @@ def ablation_grid(nominal, val, factor_embeddings: dict, truth: dict, ks, n_noms
     is exactly what ``KNNScorer(k)`` scores. Rows: ``{"k", "n_nom", "spearman", "mean_abs_error",
     "tau"}``, or ``{"k", "n_nom", "skipped": reason}``.
     """
-    from .conformal import ConformalThreshold
-    from .predict import predict_factors
+    from .detector import Detector
     from .progress import progress
-    from .scoring import KNNScorer, make_scorer
+    from .scoring import KNNScorer
 
     ks = [int(k) for k in ks]
     n_noms = [int(n) for n in n_noms]
@@ -192,26 +180,28 @@ def ablation_grid(nominal, val, factor_embeddings: dict, truth: dict, ks, n_noms
             rows += [{"k": k, "n_nom": n_nom, "skipped": f"k = {k} > |S_nom| = {n_nom}"} for k in ks]
             continue
         kmax = max(feasible)
-        scorer = make_scorer(score, k=kmax, n_nom=n_nom, seed=seed).fit(nominal)
-        if isinstance(scorer, KNNScorer):  # one search with the largest k serves every k
-            val_d = scorer.kneighbors(val, kmax)[0]
-            fac_d = {nm: scorer.kneighbors(e, kmax)[0] for nm, e in factor_embeddings.items()}
+        fitted = Detector(score=score, k=kmax, n_nom=n_nom, threshold=threshold, seed=seed).fit(nominal)
+        knn = isinstance(fitted.scorer_, KNNScorer)
+        if knn:  # one search with the largest k serves every k
+            val_d = fitted.scorer_.kneighbors(val, kmax)[0]                                    # (n_val, kmax)
+            fac_d = {nm: fitted.scorer_.kneighbors(e, kmax)[0] for nm, e in factor_embeddings.items()}
         else:
-            fixed_val = scorer.score(val)
-            fixed_fac = {nm: scorer.score(e) for nm, e in factor_embeddings.items()}
+            fixed_val = fitted.score_samples(val)                                             # (n_val,)
+            fixed_fac = {nm: fitted.score_samples(e) for nm, e in factor_embeddings.items()}
         for k in ks:
             if k > n_nom:
                 rows.append({"k": k, "n_nom": n_nom, "skipped": f"k = {k} > |S_nom| = {n_nom}"})
                 continue
-            if isinstance(scorer, KNNScorer):
+            if knn:  # the mean of the first k of kmax ascending distances = KNNScorer(k).score
                 v = val_d[:, :k].mean(1)
                 f = {nm: d[:, :k].mean(1) for nm, d in fac_d.items()}
             else:
                 v, f = fixed_val, fixed_fac
+            detector = Detector(score=score, k=k, n_nom=n_nom, threshold=threshold, seed=seed)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # tau = +inf is reported in the row
-                tau = ConformalThreshold(r_nom, method=threshold).conformalize(v).tau_
-            preds = predict_factors(tau, f).to_json()
+                tau = detector.conformalize_scores(v, r_nom).tau_
+            preds = detector.predict_scores(f).to_json()
             result = evaluate(preds, truth)
             rows.append({"k": k, "n_nom": n_nom, "spearman": result["spearman"],
                          "mean_abs_error": result["mean_abs_error"],

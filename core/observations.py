@@ -33,9 +33,9 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
-from PIL import Image
 
 from .errors import RoboartError
+from .png import ImageDecodeError, ImageModeError, decode_image, encode_png
 
 FORMAT = "roboart.observations"
 VERSION = 1
@@ -119,23 +119,20 @@ def check_image(img: Any, where: str) -> None:
 def load_png(path: Path, where: str) -> np.ndarray:
     """Decode an RGB PNG fully (truncated or corrupt files raise ObservationError naming the file)."""
     try:
-        with Image.open(path) as im:
-            im.load()
-            if im.mode != "RGB":
-                raise ObservationError(f"{path}: {where}: expected an RGB image, got mode {im.mode}")
-            return np.asarray(im, dtype=np.uint8).copy()
+        return decode_image(path, exact=True)
     except FileNotFoundError:
         raise ObservationError(f"{path}: {where}: image file is missing") from None
-    except ObservationError:
-        raise
-    except Exception as exc:  # PIL raises many types for corrupt data
+    except ImageModeError as exc:
+        raise ObservationError(f"{path}: {where}: {exc}") from None
+    except ImageDecodeError as exc:
         raise ObservationError(f"{path}: {where}: corrupt or truncated image ({exc})") from None
 
 
 def save_png(img: np.ndarray, path: Path) -> None:
+    """Write ``img`` as a PNG file atomically (a temporary name, then a rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
-    Image.fromarray(img, mode="RGB").save(tmp, format="PNG", compress_level=1)
+    tmp.write_bytes(encode_png(img))
     os.replace(tmp, path)
 
 

@@ -1,4 +1,4 @@
-"""The whole method, stage by stage, into a run store (paper Algorithm 1; issue 2).
+"""The whole method, stage by stage, into a run store (paper Algorithm 1).
 
 ::
 
@@ -11,7 +11,7 @@
     calibrate  tau from the S_val scores (conformal, eq. 4)
     predict    alpha_f, 1 - alpha_f, interval, ranking; evaluated against truth.json if given
 
-Every stage looks its cache key up in the store first (``runstore.cache_key`` of the inputs), so
+Every stage looks its cache key up in the store first (``cachekeys.cache_key`` of the inputs), so
 re-running an unchanged run recomputes nothing and a killed run resumes where it stopped.
 Per-edit seeds derive from (run seed, obs id, factor, camera), so an edit does not depend on the
 order or the subset of work. ``n_per_factor`` observations are edited per factor: a subset of the
@@ -45,8 +45,10 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from .cachekeys import cache_key, canonical_json, sha256_bytes
 from .config import ConfigError, RunConfig
 from .critics.base import CRITICS, Critic, Decision
+from .datasets.sources import open_observations
 from .editors.base import EDITORS, Candidate, Editor
 from .embedders.base import EMBEDDERS, PolicyEmbedder
 from .errors import RoboartError
@@ -55,7 +57,7 @@ from .factors import Factor, FactorLibrary
 from .observations import Instruction, Observation, ObservationSet
 from .progress import progress
 from .registry import BackendError, BackendParamError, Registry
-from .runstore import RunStore, cache_key, canonical_json, sha256_bytes
+from .runstore import RunStore
 from .secrets import redact
 
 log = logging.getLogger("roboart.pipeline")
@@ -109,9 +111,9 @@ def _check_sets(config: RunConfig) -> None:
     compare ``k`` and ``n_nom`` with |S_nom|."""
     obs = config.observations
     for path in dict.fromkeys([obs.val, obs.edit_dir]):
-        ObservationSet(path)
+        open_observations(path)  # a LeRobot dataset is imported (once, cached) here
     sc, path = config.scoring, obs.nominal
-    n = len(ObservationSet(path))
+    n = len(open_observations(path))
     if sc.n_nom is not None and sc.n_nom > n:
         raise ConfigError(f"config field 'scoring.n_nom' ({sc.n_nom}) is larger than |S_nom| = {n} "
                           f"observations in {path}")
@@ -236,7 +238,7 @@ class Pipeline:
         if name not in self._sets:
             path = {"nominal": self.config.observations.nominal, "val": self.config.observations.val,
                     "edit": self.config.observations.edit_dir}[name]
-            data = ObservationSet(path)
+            data = open_observations(path, quiet=self.quiet)
             copy_blobs = name == "edit"  # the originals the dashboard reviews travel with the run
             hashes, fps, rows = [], [], []
             for i, oid in enumerate(data.ids):
@@ -250,7 +252,7 @@ class Pipeline:
                 rows.append((oid, i, imgs, fp))
             if name == "edit":
                 self._check_same_edit_set(rows)
-            self.store.record_observations(name, path, rows)
+            self.store.record_observations(name, data.root, rows)
             self._sets[name] = _SetInfo(name, data, hashes, fps)
         return self._sets[name]
 
@@ -285,6 +287,7 @@ class Pipeline:
             else:
                 todo = self.selected_factors()
             self.check_cameras()
+            self.check_disjoint_sets()
             for f in todo:
                 self._edit_and_critique(f, on_progress)
             return self._predict_and_save(on_progress)
@@ -374,6 +377,21 @@ class Pipeline:
         stored = self.store.observation_rows("edit")
         if stored and stored != [(oid, i, dict(imgs)) for oid, i, imgs, _ in rows]:
             self._refuse_change("the edit set")
+
+    def check_disjoint_sets(self) -> None:
+        """Refuse S_nom and S_val that share observations (same fingerprint: images, proprio, instruction).
+
+        An S_val row that is also in S_nom is its own nearest neighbour and scores near 0, so the
+        conformal tau comes out too low and every factor looks more anomalous than it is.
+        """
+        nom, val = self.observation_set("nominal"), self.observation_set("val")
+        in_nom = set(nom.fingerprints)
+        shared = [oid for oid, fp in zip(val.data.ids, val.fingerprints) if fp in in_nom]
+        if shared:
+            more = f" and {len(shared) - 3} more" if len(shared) > 3 else ""
+            raise PipelineError(f"S_val ({val.data.root}) and S_nom ({nom.data.root}) share {len(shared)} of "
+                                f"{len(val.fingerprints)} observation(s) (val ids {', '.join(shared[:3])}{more}): "
+                                f"those score near 0 against S_nom and pull tau down; use disjoint sets")
 
     def check_cameras(self) -> list[str]:
         """The cameras of the run; S_nom, S_val and the edit set must all have the same ones."""
@@ -653,9 +671,7 @@ class Pipeline:
                            factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
                            r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
                            source: str = "pipeline", on_progress: ProgressCallback | None = None) -> dict[str, Any]:
-        from .conformal import ConformalThreshold
-        from .predict import predict_factors
-        from .scoring import make_scorer
+        from .detector import Detector
 
         sc = self.config.scoring
         k = sc.k if k is None else k
@@ -665,21 +681,23 @@ class Pipeline:
         else:
             r_src = source
         nom_key, _ = nom
-        scorer = None
+        detector = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed)
+        fitted = False  # S_nom is read only when a score is not in the store yet
 
         def scores_of(set_name: str, emb_key: str) -> np.ndarray:
-            nonlocal scorer
+            nonlocal fitted
             key = cache_key(stage="score", nominal=nom_key, query=emb_key, score=sc.score, k=k, n_nom=n_nom,
                             seed=sc.seed)
             hit = self.store.find_scores(key)
             if hit is not None:
                 self.stats["score_cache_hits"] += 1
                 return hit[1]
-            if scorer is None:
+            if not fitted:
                 _, X_nom = self.store.embeddings(policy, nom_key)
-                scorer = make_scorer(sc.score, k, n_nom, sc.seed).fit(X_nom)
+                detector.fit(X_nom)
+                fitted = True
             ids, X = self.store.embeddings(policy, emb_key)
-            s = np.asarray(scorer.score(X), dtype=np.float64)
+            s = detector.score_samples(X)  # (n,)
             self.stats["score_calls"] += 1
             self.store.save_scores(key, policy, set_name, emb_key, nom_key, sc.score, k, n_nom, sc.seed, ids, s)
             return s
@@ -695,20 +713,20 @@ class Pipeline:
                 on_progress("score", done, total)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            thr = ConformalThreshold(confidence_level=r_nom, method=sc.threshold).conformalize(val_scores)
+            detector.conformalize_scores(val_scores, r_nom)
         for w in caught:
             log.warning("policy %s: %s", policy, w.message)
-        tau = float(thr.tau_)
-        self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, method=sc.threshold,
+        tau = detector.tau_
+        self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, threshold=sc.threshold,
                                  n_val=len(val_scores), source=source)
-        pred = predict_factors(tau, factor_scores, discarded)
+        pred = detector.predict_scores(factor_scores, discarded)
         n_set = len(nom[1])
         rec = self.store.embedding_record(policy, nom_key)
         extra = {"policy": policy, "r_nom": r_nom, "r_nom_source": r_src, "k": k, "n_val": int(len(val_scores)),
-                 "score": sc.score, "threshold": sc.threshold, "rank": getattr(thr, "rank_", None),
+                 "score": sc.score, "threshold": sc.threshold, "rank": detector.rank_,
                  "n_nom": n_set if n_nom is None else min(int(n_nom), n_set),  # |S_nom| used, as `roboart predict`
                  "n_nominal_set": n_set, "seed": sc.seed, "dim": None if rec is None else rec["dim"],
-                 "val_anomaly_rate": float(np.mean(val_scores > tau)) if len(val_scores) else None}
+                 "val_anomaly_rate": detector.val_anomaly_rate_}
         out = pred.to_json(extra)
         for name, v in out["factors"].items():
             a = assemblies.get(name)

@@ -6,14 +6,14 @@ binomial proportion (``ci_level`` 0.95 by default): it stays inside [0, 1] and b
 n successes, unlike the normal (Wald) interval. The interval covers only the binomial noise of a
 finite S_f, not the edit-realism or anomaly-to-failure gaps (paper section 5.3).
 
-A factor whose edits were all discarded (n = 0) has no prediction: ``predicted_success`` and the
-interval are None and ``empty`` is True; it is listed in ``unranked``, not in ``ranking``.
+A factor whose edits were all discarded (n_kept = 0) has no prediction: ``predicted_success`` and
+the interval are None and ``empty`` is True; it is listed in ``unranked``, not in ``ranking``.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, field
-from statistics import NormalDist
 
 import numpy as np
 
@@ -27,6 +27,7 @@ class PredictionError(RoboartError):
 def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion successes/n at confidence ``level``.
 
+    Computed by ``scipy.stats.binomtest(successes, n).proportion_ci(level, method="wilson")``;
     n = 0 gives the uninformative (0.0, 1.0).
     """
     if not (0.0 < float(level) < 1.0):
@@ -35,25 +36,29 @@ def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float,
         raise PredictionError(f"need 0 <= successes <= n, got successes = {successes}, n = {n}")
     if n == 0:
         return 0.0, 1.0
-    z = NormalDist().inv_cdf(0.5 + float(level) / 2.0)
-    p = successes / n
-    z2n = z * z / n
-    centre = (p + z2n / 2.0) / (1.0 + z2n)
-    half = z / (1.0 + z2n) * math.sqrt(p * (1.0 - p) / n + z2n / (4.0 * n))
-    low, high = max(0.0, centre - half), min(1.0, centre + half)
+    return _wilson(int(successes), int(n), float(level))
+
+
+@functools.lru_cache(maxsize=4096)
+def _wilson(successes: int, n: int, level: float) -> tuple[float, float]:
+    # Cached: binomtest also computes an exact p-value (~0.5 ms), and the dashboard's R_nom slider
+    # asks again for the same few (successes, n) pairs of every factor on each move.
+    from scipy.stats import binomtest  # here: scipy.stats costs about a second of every CLI start
+
+    ci = binomtest(successes, n).proportion_ci(confidence_level=level, method="wilson")
     # exact ends: rounding must not exclude the observed 0 or 1
-    if successes == 0:
-        low = 0.0
-    if successes == n:
-        high = 1.0
+    low = 0.0 if successes == 0 else max(0.0, float(ci.low))
+    high = 1.0 if successes == n else min(1.0, float(ci.high))
     return low, high
 
 
 @dataclass
 class FactorPrediction:
-    """One factor's prediction. n = n_kept = edited observations scored; None fields when empty."""
+    """One factor's prediction: n_kept edited observations scored, n_anomalous of them above tau.
 
-    n: int
+    The None fields are None when the factor is ``empty`` (n_kept = 0).
+    """
+
     n_anomalous: int
     anomaly_rate: float | None
     predicted_success: float | None
@@ -61,10 +66,12 @@ class FactorPrediction:
     ci_high: float | None
     n_kept: int
     n_discarded: int
-    empty: bool = False  # True when n == 0: no prediction possible
+    empty: bool = False  # True when n_kept == 0: no prediction possible
 
     def to_json(self) -> dict:
-        return asdict(self)
+        """The pred.json entry. Its first key ``"n"`` repeats ``n_kept``: the schema's readers
+        (``roboart evaluate``, saved runs) have always found the count there."""
+        return {"n": self.n_kept, **asdict(self)}
 
 
 @dataclass
@@ -123,12 +130,13 @@ def predict_factors(tau: float, factor_scores: dict, discarded: dict | None = No
         n = int(s.size)
         n_disc = int(discarded.get(name, 0))
         if n == 0:
-            factors[name] = FactorPrediction(0, 0, None, None, None, None, 0, n_disc, empty=True)
+            factors[name] = FactorPrediction(n_anomalous=0, anomaly_rate=None, predicted_success=None, ci_low=None,
+                                             ci_high=None, n_kept=0, n_discarded=n_disc, empty=True)
             continue
         n_anom = int(np.count_nonzero(s > tau))
         low, high = wilson_interval(n - n_anom, n, ci_level)
         factors[name] = FactorPrediction(
-            n=n, n_anomalous=n_anom, anomaly_rate=n_anom / n, predicted_success=(n - n_anom) / n,
+            n_anomalous=n_anom, anomaly_rate=n_anom / n, predicted_success=(n - n_anom) / n,
             ci_low=low, ci_high=high, n_kept=n, n_discarded=n_disc,
         )
     ranked = [nm for nm in names if not factors[nm].empty]

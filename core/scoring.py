@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import RoboartError
 
-SCORERS = ("knn-cosine", "knn-euclidean", "mahalanobis")
+SCORES = ("knn-cosine", "knn-euclidean", "mahalanobis")  # the names of config field scoring.score
 METRICS = ("cosine", "euclidean")
 
 # One distance block holds between 2**18 (1 MiB) and 2**22 (16 MiB) float32 values, and about
@@ -469,4 +469,4 @@ def make_scorer(name: str, k: int, n_nom: int | None = None, seed: int = 0):
         return KNNScorer(k=k, metric="euclidean", n_nom=n_nom, seed=seed)
     if name == "mahalanobis":
         return MahalanobisScorer(n_nom=n_nom, seed=seed)
-    raise ScoringError(f"unknown score {name!r}; choose one of {', '.join(SCORERS)}")
+    raise ScoringError(f"unknown score {name!r}; choose one of {', '.join(SCORES)}")

@@ -3,8 +3,9 @@
 Shape: a process-wide set of secret strings. A secret is registered where it is read (the remote
 backends' API keys: ``core/editors/remote.py:api_key``); from then on :func:`redact` replaces it,
 and its JSON-escaped spelling, with :data:`MASK` in any text. The run store redacts every value it
-writes (rows, config.json, report.md, predictions.json: ``core/runstore.py``) and the CLI redacts
-its error line, so an API that echoes the key cannot carry it into a run or onto a terminal.
+writes (rows: ``core/rundb.py``; config.json, report.md, predictions.json: ``core/runstore.py``)
+and the CLI redacts its error line, so an API that echoes the key cannot carry it into a run or
+onto a terminal.
 
 Values shorter than :data:`MIN_LEN` are not registered: "x" or "EMPTY" (placeholder keys of local
 servers) are no credentials, and masking them would mangle every text they occur in.

@@ -205,9 +205,3 @@ def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, bloc
     else:
         app.start()
     return app
-
-
-def open_run(run_dir: Any, **kwargs: Any) -> DashboardModel:
-    from roboart.core.runstore import RunStore
-
-    return DashboardModel(RunStore.open(run_dir), **kwargs)

@@ -77,7 +77,7 @@ def load_policy(store: Any, policy: str) -> PolicyData | None:
         sc = store.scores(policy, f.name)
         pf = (pred.get("factors") or {}).get(f.name, {})
         if sc is None:
-            if pf and pf.get("n") == 0:  # every edit discarded: still shown, as empty
+            if pf and pf.get("n_kept") == 0:  # every edit discarded: still shown, as empty
                 factors[f.name] = FactorData(f.name, [], np.zeros(0), None, int(pf.get("n_discarded") or 0))
             continue
         ids, scores = sc
@@ -90,14 +90,16 @@ def load_policy(store: Any, policy: str) -> PolicyData | None:
         except Exception:
             emb = None
         n_disc = pf.get("n_discarded")
-        if n_disc is None or pf.get("n") != len(ids):
+        if n_disc is None or pf.get("n_kept") != len(ids):
             n_disc = max(n_edit - len(ids), 0)
         factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
     return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, truth=truth,
                       val_ids=list(val_ids), n_nom=None if n_nom is None else int(n_nom),
                       seed=int(scoring.get("seed") or 0),
                       score_name=str(last.get("score") or scoring.get("score") or "knn-cosine"),
-                      method=str(last.get("method") or scoring.get("threshold") or "conformal"))
+                      # a store written before the key was "threshold" said "method"
+                      threshold=str(last.get("threshold") or last.get("method") or scoring.get("threshold")
+                                    or "conformal"))
 
 
 class DashboardModel:
@@ -177,13 +179,14 @@ class DashboardModel:
         """Re-read the run store (after a background run or an override), keeping R_nom and selection."""
         with self.lock:
             old_r = {p: t.r_nom for p, t in self.thresholds.items()}
+            old_t = {p: t.threshold for p, t in self.thresholds.items()}
             policies, thresholds = {}, {}
             for p in self.store.policies():
                 data = load_policy(self.store, p)
                 if data is None:
                     continue
                 policies[p] = data
-                thresholds[p] = ThresholdState(data, old_r.get(p), method=data.method)
+                thresholds[p] = ThresholdState(data, old_r.get(p), old_t.get(p))
             # swapped in whole: a reader without the lock (render thread, tests) never sees them empty
             self.policies, self.thresholds, self.maps = policies, thresholds, {}
             if self.current_policy not in self.policies:
@@ -231,12 +234,12 @@ class DashboardModel:
         self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies")
         return True
 
-    def set_method(self, method: str, policy: str | None = None) -> bool:
-        """conformal (eq. 4) or empirical quantile."""
+    def set_threshold(self, threshold: str, policy: str | None = None) -> bool:
+        """The threshold rule: "conformal" (eq. 4) or "empirical" (the plain quantile)."""
         policy = policy or self.current_policy
         with self.lock:
             th = self.thresholds.get(policy)
-            if th is None or not th.set_method(method):
+            if th is None or not th.set_threshold(threshold):
                 return False
             self._pending_threshold[policy] = time.time()
         self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies")
@@ -252,12 +255,13 @@ class DashboardModel:
                     continue
                 th, data = self.thresholds[policy], self.policies[policy]
                 self.store.add_threshold(policy, th.r_nom, data.k, data.n_nom, data.score_name, th.tau,
-                                         method="conformal", n_val=len(data.val_scores), source="dashboard")
+                                         threshold=th.threshold, n_val=len(data.val_scores), source="dashboard")
                 pred = dict(self.store.latest_predictions(policy) or {})
                 new = th.predictions_json()
                 for name, fp in new["factors"].items():  # keep the pipeline's extra per-factor counts
                     fp.update({k: v for k, v in ((pred.get("factors") or {}).get(name) or {}).items() if k not in fp})
                 pred.pop("evaluation", None)
+                pred.pop("method", None)  # the threshold rule's key before it was "threshold"
                 pred.update(new)
                 if th.metrics is not None:
                     pred["evaluation"] = th.metrics

@@ -73,7 +73,7 @@ class PolicyData:
     n_nom: int | None = None  # seeded subsample of S_nom the scores used (None = all of it)
     seed: int = 0
     score_name: str = "knn-cosine"
-    method: str = "conformal"  # threshold rule: eq. 4, or "empirical"
+    threshold: str = "conformal"  # threshold rule: eq. 4, or "empirical" (config field scoring.threshold)
 
     def __post_init__(self) -> None:
         self.val_scores = np.asarray(self.val_scores, dtype=np.float64).reshape(-1)
@@ -106,12 +106,19 @@ class PolicyData:
 # Threshold and predictions
 # --------------------------------------------------------------------------------------------
 class ThresholdState:
-    """R_nom -> tau -> flags, predictions, ranking and metrics for one policy (recomputed on set)."""
+    """R_nom -> tau -> flags, predictions, ranking and metrics for one policy (recomputed on set).
 
-    def __init__(self, data: PolicyData, r_nom: float | None = None, method: str = "conformal") -> None:
+    The math is the core's :class:`~roboart.core.detector.Detector`, re-conformalized on the cached
+    S_val scores at every move of the slider (no embedding is scored again).
+    """
+
+    def __init__(self, data: PolicyData, r_nom: float | None = None, threshold: str | None = None) -> None:
+        from roboart.core.detector import Detector
+
         self.data = data
-        self.method = method  # "conformal" (eq. 4) | "empirical" (the plain quantile)
         self.r_nom: float = float(data.r_nom if r_nom is None else r_nom)
+        self.detector = Detector(score=data.score_name, k=data.k, n_nom=data.n_nom, seed=data.seed,
+                                 threshold=data.threshold if threshold is None else threshold)
         self.tau: float = math.inf
         self.warning: str | None = None
         self.predictions: Any = None  # roboart.core.predict.Predictions
@@ -120,20 +127,27 @@ class ThresholdState:
         self.recompute()
 
     @property
+    def threshold(self) -> str:
+        """The threshold rule: "conformal" (eq. 4) or "empirical" (the plain quantile)."""
+        return self.detector.threshold
+
+    @property
     def quantile_level(self) -> float:
         """The quantile level of eq. 4, ceil((n_val + 1) R_nom) / n_val (> 1 means tau = +inf)."""
         from roboart.core.conformal import conformal_rank, empirical_rank
 
         n = len(self.data.val_scores)
-        rank = (empirical_rank if self.method == "empirical" else conformal_rank)(n, self.r_nom)
+        rank = (empirical_rank if self.threshold == "empirical" else conformal_rank)(n, self.r_nom)
         return rank / max(n, 1)
 
-    def set_method(self, method: str) -> bool:
-        if method not in ("conformal", "empirical"):
-            raise ValueError(f"unknown threshold method {method!r}; expected conformal or empirical")
-        if method == self.method:
+    def set_threshold(self, threshold: str) -> bool:
+        from roboart.core.conformal import THRESHOLDS
+
+        if threshold not in THRESHOLDS:
+            raise ValueError(f"unknown threshold {threshold!r}; expected one of {', '.join(THRESHOLDS)}")
+        if threshold == self.threshold:
             return False
-        self.method = method
+        self.detector.set_params(threshold=threshold)
         self.recompute()
         return True
 
@@ -149,17 +163,14 @@ class ThresholdState:
         return True
 
     def recompute(self) -> None:
-        from roboart.core.conformal import conformal_threshold, empirical_threshold
-        from roboart.core.predict import predict_factors
-
-        fn = empirical_threshold if self.method == "empirical" else conformal_threshold
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            self.tau = float(fn(self.data.val_scores, self.r_nom)) if len(self.data.val_scores) else math.inf
+            self.detector.conformalize_scores(self.data.val_scores, self.r_nom)  # cached S_val scores
+        self.tau = self.detector.tau_
         self.warning = str(caught[-1].message) if caught else None
         scores = {name: f.scores for name, f in self.data.factors.items()}
         discarded = {name: f.n_discarded for name, f in self.data.factors.items()}
-        self.predictions = predict_factors(self.tau, scores, discarded)
+        self.predictions = self.detector.predict_scores(scores, discarded)
         self.metrics = None
         truth = self.data.truth
         if truth and truth.get("factors"):
@@ -184,7 +195,7 @@ class ThresholdState:
         """The CLI's pred.json schema (``roboart predict``) for the current threshold."""
         return self.predictions.to_json(extra={"r_nom": self.r_nom, "k": self.data.k,
                                                "n_val": int(len(self.data.val_scores)),
-                                               "score": self.data.score_name, "method": self.method})
+                                               "score": self.data.score_name, "threshold": self.threshold})
 
     @property
     def ranking(self) -> list[str]:
@@ -209,7 +220,7 @@ class ThresholdState:
             t = truth.get(name, {})
             out.append({"rank": rank if not fp.empty else None, "factor": name, "anomaly_rate": fp.anomaly_rate,
                         "predicted_success": fp.predicted_success, "ci_low": fp.ci_low, "ci_high": fp.ci_high,
-                        "n": fp.n, "n_discarded": fp.n_discarded,
+                        "n_kept": fp.n_kept, "n_discarded": fp.n_discarded,
                         "true_success": t.get("success_rate"), "trials": t.get("trials")})
         return out
 

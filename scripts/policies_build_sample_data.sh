@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Rebuild sample_data/policies/{hybrid,diffusion} and sample_data/observations/{nominal,val}
-# (issue 4; the exact commands and seeds behind the shipped files, see sample_data/README.md).
+# (the exact commands and seeds behind the shipped files, see sample_data/README.md).
 #
 #   scripts/policies_build_sample_data.sh                 # everything (hours on 2 cores)
 #   STAGE=truth scripts/policies_build_sample_data.sh     # only one stage: collect|train|export|truth

@@ -41,13 +41,23 @@ def cmd_collect(args) -> int:
     _require_sim()
     from .collect import collect
 
+    if args.format == "lerobot":
+        from roboart.core.registry import require_package
+
+        require_package("pyarrow", "lerobot")
+        if args.codec != "png":
+            require_package("av", "lerobot")
     summary = collect(args.out, args.episodes, args.factor, args.workers, args.seed_offset, _config(args),
-                      args.factors_file, quiet=args.quiet)
+                      args.factors_file, quiet=args.quiet, fmt=args.format, codec=args.codec)
     if not args.quiet:
         print(f"collected {summary['collected']} episodes ({summary['skipped']} already there) into {args.out}; "
               f"demonstrator success {summary['successes']}/{summary['episodes']} "
               f"({summary['success_rate']:.1%}, 95% CI {summary['ci_low']:.1%}-{summary['ci_high']:.1%})",
               file=sys.stderr)
+        if "lerobot" in summary:
+            lr = summary["lerobot"]
+            print(f"LeRobot v3.0 dataset in {args.out}: {lr['episodes']} successful episodes, {lr['frames']} frames, "
+                  f"cameras as {lr['codec']}", file=sys.stderr)
     return 0
 
 
@@ -134,6 +144,12 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output directory (episodes/ and observations/)")
     p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=1)
     p.add_argument("--seed-offset", type=_int_at_least(0, "--seed-offset"), default=0, help="first seed (seeds are offset .. offset+N-1)")
+    p.add_argument("--format", choices=("roboart", "lerobot"), default="roboart",
+                   help="lerobot: OUT is also a LeRobot v3.0 dataset of the successful episodes (meta/, data/, "
+                        "videos/; needs the lerobot extra) instead of observations/")
+    p.add_argument("--codec", choices=("av1", "h264", "png"), default="av1",
+                   help="with --format lerobot: cameras as AV1 video (LeRobot's default), H.264 video, or "
+                        "lossless PNG images in the parquet")
     p.set_defaults(func=cmd_collect)
 
     p = ssub.add_parser("rollout", parents=[COMMON, cell], help="success rate of a policy under one factor")

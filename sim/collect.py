@@ -4,6 +4,10 @@
 into place, so an interrupted run leaves finished episodes or none; a rerun skips the seeds whose
 file exists). ``DIR/observations/`` is the ObservationSet of every episode's first observation,
 rebuilt from the npz files at the end. ``DIR/collect.json`` summarises the run.
+
+With ``fmt="lerobot"`` DIR is also a LeRobot v3.0 dataset (``meta/``, ``data/``, ``videos/``) of
+the successful episodes, rebuilt from the npz files at the end instead of ``observations/``
+(``write_lerobot``): a LeRobot policy can be trained on it and red-teamed here.
 """
 from __future__ import annotations
 
@@ -115,15 +119,66 @@ def observations_at(data: str | Path, out: str | Path, timesteps: list[int], epi
     return {"episodes": used, "observations": written, "skipped_past_end": skipped, "timesteps": list(timesteps)}
 
 
+STATE_NAMES = ("x", "y", "z", "yaw", "gripper")  # the proprio (sim/README.md)
+ACTION_NAMES = ("dx", "dy", "dz", "dyaw", "grip")
+FORMATS = ("roboart", "lerobot")
+
+
+def task_text(target: str) -> str:
+    """The episode's instruction as text: ``"pick up the soup can"`` for the target ``soup_can``."""
+    return f"pick up the {str(target).replace('_', ' ')}"
+
+
+def write_lerobot(out: str | Path, seeds: list[int], config: CellConfig, codec: str = "av1") -> dict:
+    """Rebuild the LeRobot v3.0 dataset in ``out`` (meta/, data/, videos/) from the successful
+    episodes among ``seeds``, in seed order; written beside them, then moved in (meta/ last)."""
+    from roboart.core.datasets.lerobot_write import LeRobotWriter
+
+    out = Path(out)
+    tmp = out / "lerobot.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    size = (config.resolution, config.resolution)
+    writer = LeRobotWriter(tmp, config.control_hz, {"overhead": size, "wrist": size}, STATE_NAMES, ACTION_NAMES,
+                           robot_type="kuka_iiwa", codec=codec)
+    used = []
+    for s in seeds:
+        ep = load_episode(episode_path(out, s))
+        if ep["success"]:
+            writer.add_episode({"overhead": ep["overhead"], "wrist": ep["wrist"]}, ep["proprio"], ep["action"],
+                               task_text(ep["target"]))
+            used.append(s)
+    if not used:
+        shutil.rmtree(tmp)
+        raise SimError(f"{out}: no successful episode to write as a LeRobot dataset")
+    writer.close()
+    for d in ("data", "videos", "meta"):
+        if (out / d).exists():
+            shutil.rmtree(out / d)
+        if (tmp / d).exists():
+            os.replace(tmp / d, out / d)
+    shutil.rmtree(tmp)
+    return {"episodes": len(used), "frames": writer.frames, "codec": codec, "seeds": used}
+
+
 def collect(out: str | Path, episodes: int, factor: str = "nominal", workers: int = 1, seed_offset: int = 0,
-            config: CellConfig | None = None, factors_file: str | None = None, quiet: bool = True) -> dict:
-    """Collect demonstrations for seeds ``seed_offset .. seed_offset + episodes - 1`` (resumable)."""
+            config: CellConfig | None = None, factors_file: str | None = None, quiet: bool = True,
+            fmt: str = "roboart", codec: str = "av1") -> dict:
+    """Collect demonstrations for seeds ``seed_offset .. seed_offset + episodes - 1`` (resumable);
+    ``fmt`` "lerobot" also writes them as a LeRobot v3.0 dataset (``codec``: av1, h264 or png)."""
     from roboart.core.progress import progress
 
     from .factors import load_realisations
 
     config = config or CellConfig()
     load_realisations(factors_file)[factor]  # unknown factor: one clear line before any work
+    if fmt not in FORMATS:
+        raise SimError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if fmt == "lerobot":
+        from roboart.core.datasets.lerobot_write import CODECS
+
+        if codec not in CODECS:
+            raise SimError(f"--codec must be one of {', '.join(CODECS)}, got {codec!r}")
     if episodes < 1:
         raise SimError(f"--episodes must be >= 1, got {episodes}")
     out = Path(out)
@@ -141,25 +196,31 @@ def collect(out: str | Path, episodes: int, factor: str = "nominal", workers: in
     for _ in progress(parallel_map(_collect_task, todo, workers, (config, factors_file, None)),
                       desc=f"collect {factor}", total=len(todo), quiet=quiet):
         pass
-    # rebuild the first-frame observation set from every episode file
+    # rebuild the first-frame observation set (or the LeRobot dataset) from every episode file
     tmp = out / "observations.tmp"
     if tmp.exists():
         shutil.rmtree(tmp)
-    writer = ObservationSetWriter(tmp)
+    writer = ObservationSetWriter(tmp) if fmt == "roboart" else None
     successes, steps = 0, []
     for s in seeds:
         ep = load_episode(episode_path(out, s))
         successes += int(ep["success"])
         steps.append(int(len(ep["action"])))
-        writer.add(first_observation(ep))
-    writer.close()
-    final = out / "observations"
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
+        if writer is not None:
+            writer.add(first_observation(ep))
+    if writer is not None:
+        writer.close()
+        final = out / "observations"
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    lerobot = write_lerobot(out, seeds, config, codec) if fmt == "lerobot" else None
     lo, hi = wilson_interval(successes, len(seeds))
     summary = {"factor": factor, "episodes": len(seeds), "successes": successes, "success_rate": successes / len(seeds),
                "ci_low": lo, "ci_high": hi, "collected": len(todo), "skipped": len(seeds) - len(todo),
-               "seeds": [seeds[0], seeds[-1]], "mean_steps": float(np.mean(steps)), "config": config.to_json()}
+               "seeds": [seeds[0], seeds[-1]], "mean_steps": float(np.mean(steps)), "config": config.to_json(),
+               "format": fmt}
+    if lerobot is not None:
+        summary["lerobot"] = lerobot
     (out / "collect.json").write_text(json.dumps(summary, indent=2))
     return summary

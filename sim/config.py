@@ -29,7 +29,7 @@ class CellConfig:
     resolution: int = 96
     # Shadows make the light direction visible but roughly double the render time per frame.
     shadows: bool = False
-    # 10 Hz control (the issue); physics runs at 240 Hz, 24 sub-steps per control step.
+    # 10 Hz control; physics runs at 240 Hz, 24 sub-steps per control step.
     control_hz: float = 10.0
     physics_hz: float = 240.0
     # Per-step action limits (|dx|, |dy|, |dz| in metres; |dyaw| in radians): 0.4 m/s, 2.5 rad/s.
@@ -43,7 +43,7 @@ class CellConfig:
     grasp_xy_tolerance: float = 0.015
     grasp_z_tolerance: float = 0.02
     grasp_yaw_tolerance_deg: float = 30.0
-    # Success: the target lifted >= 5 cm above its resting height (the issue) and held (attached)
+    # Success: the target lifted >= 5 cm above its resting height and held (attached)
     # for this many consecutive control steps.
     success_lift: float = 0.05
     success_hold_steps: int = 2

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from roboart.core.tomlfile import read_toml
+from roboart.core.validate import Fail, check_number, check_str, is_number
 
 from .config import X_RANGE, Y_RANGE, SimError
 
@@ -195,6 +196,9 @@ class _Reader:
     def err(self, key: str, why: str) -> RealisationError:
         return RealisationError(f"{self.source}: {self.where}: field {key!r} {why}")
 
+    def fail(self, key: str) -> Fail:
+        return lambda why: self.err(key, why)
+
     def get(self, key: str, default: Any = None) -> Any:
         self.used.add(key)
         return self.data.get(key, default)
@@ -206,17 +210,13 @@ class _Reader:
         v = self.get(key, default)
         if v is None:
             raise self.err(key, "is missing")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-            raise self.err(key, f"must be a number in [{lo}, {hi}], got {v!r}")
-        return float(v)
+        return check_number(v, self.fail(key), lo, hi)
 
     def vector(self, key: str, n: int, default: Any = None, lo: float = -math.inf, hi: float = math.inf) -> tuple:
         v = self.get(key, default)
         if v is None:
             raise self.err(key, "is missing")
-        if (not isinstance(v, (list, tuple)) or len(v) != n
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
-                           for x in v)):
+        if not isinstance(v, (list, tuple)) or len(v) != n or not all(is_number(x) and lo <= x <= hi for x in v):
             raise self.err(key, f"must be a list of {n} numbers in [{lo}, {hi}], got {v!r}")
         return tuple(float(x) for x in v)
 
@@ -227,10 +227,8 @@ class _Reader:
         return a, b
 
     def string(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
-        v = self.get(key, default)
-        if not isinstance(v, str) or not v:
-            raise self.err(key, f"must be a non-empty string, got {v!r}")
-        if choices and v not in choices:
+        v = check_str(self.get(key, default), self.fail(key))
+        if choices and v not in choices:  # worded as the factor library's own choices (core/factors.py)
             raise self.err(key, f"is {v!r}; expected one of {', '.join(choices)}")
         return v
 

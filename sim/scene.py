@@ -4,7 +4,8 @@
 rebuilds the whole world (``resetSimulation``: every episode starts from the same engine state, so
 an episode is a pure function of factor, seed and actions), samples the nominal layout from the
 seed only (objects, poses, target: the same under every factor, a matched-seed control), then
-applies the factor's realisation (light, mat colour, table height, distractors).
+applies the factor's realisation (light, mat colour, table height, distractors). The poses come
+from ``sim/placement.py`` (pure sampling), the bodies from ``sim/bodies.py``.
 
 Control: ``step(action)`` with ``action = [dx, dy, dz, dyaw, grip]`` (clipped end-effector deltas
 of the tool centre point, gripper command 1 open / 0 close). The arm is driven kinematically
@@ -19,7 +20,6 @@ import contextlib
 import math
 import os
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,11 +28,11 @@ from roboart.core.observations import Instruction, Observation
 from roboart.core.registry import require_package
 
 from . import cameras
+from .bodies import box, make_body
 from .config import X_RANGE, Y_RANGE, Z_MAX, CellConfig, SimError
-from .factors import (NOMINAL, DistractorSpec, ObjectSpec, Part, Realisation, RealisationLibrary,
-                      load_realisations)
+from .factors import NOMINAL, Realisation, RealisationLibrary, load_realisations
+from .placement import MAT_THICKNESS, PlacedObject, place_distractors, sample_layout
 
-MAT_THICKNESS = 0.002
 EE_LINK, GRIPPER_LINK = 6, 7
 ARM_JOINTS = tuple(range(7))
 IK_TOLERANCE = 5e-4  # metres
@@ -40,108 +40,6 @@ FINGER_OPEN = 0.3  # finger joint angle when fully open (kuka_with_gripper2)
 REST_POSE = (0.0, 0.45, 0.0, -1.55, 0.0, 1.15, 0.0)
 Z_ABOVE_SURFACE = 0.015  # lowest TCP height above the mat (the fingertips reach 1.5 cm below the TCP)
 YAW_RANGE = (-math.pi, math.pi)
-ROBOT_CLEARANCE = 0.3  # bodies beside the table stand at least this far from the robot base axis
-
-
-@dataclass
-class PlacedObject:
-    spec: ObjectSpec
-    x: float
-    y: float
-    yaw: float
-    body: int = -1
-    rest_z: float = 0.0  # base z after settling
-
-
-@dataclass
-class Layout:
-    """The nominal, factor-independent part of an episode: which objects, where, which target."""
-
-    objects: list[PlacedObject]
-    target: int
-
-    @property
-    def target_object(self) -> PlacedObject:
-        return self.objects[self.target]
-
-
-def wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def sample_layout(lib: RealisationLibrary, seed: int) -> Layout:
-    """Objects, poses and target from the seed alone (rejection sampling on the mat)."""
-    rng = np.random.default_rng([int(seed), 0])
-    sc = lib.scene
-    n = int(rng.integers(sc.objects[0], sc.objects[1] + 1))
-    chosen = rng.choice(len(lib.objects), size=n, replace=False)
-    placed: list[PlacedObject] = []
-    for idx in chosen:
-        spec = lib.objects[int(idx)]
-        hx = sc.mat_size[0] / 2 - max(sc.object_margin, spec.radius)
-        hy = sc.mat_size[1] / 2 - max(sc.object_margin, spec.radius)
-        for _ in range(1000):
-            x = sc.mat_center[0] + rng.uniform(-hx, hx)
-            y = sc.mat_center[1] + rng.uniform(-hy, hy)
-            if all(math.hypot(x - o.x, y - o.y) >= max(sc.object_spacing, spec.radius + o.spec.radius + 0.01)
-                   for o in placed):
-                break
-        else:
-            raise SimError(f"seed {seed}: impossible placement: {n} objects do not fit on the mat "
-                           f"(mat_size {list(sc.mat_size)}, object_spacing {sc.object_spacing})")
-        placed.append(PlacedObject(spec, float(x), float(y), float(rng.uniform(-math.pi, math.pi))))
-    return Layout(placed, int(rng.integers(n)))
-
-
-@dataclass
-class PlacedDistractor:
-    spec: DistractorSpec
-    x: float
-    y: float
-    z: float
-    yaw: float
-
-
-def place_distractors(lib: RealisationLibrary, real: Realisation, layout: Layout, seed: int) -> list[PlacedDistractor]:
-    """Poses for the factor's distractors: clear of every object (which stay where the seed put them)."""
-    sc = lib.scene
-    surface = real.table_height_offset + MAT_THICKNESS
-    out: list[PlacedDistractor] = []
-    for i, d in enumerate(real.distractors):
-        rng = np.random.default_rng([int(seed), 1, i])
-        r = d.radius
-        for _ in range(200):
-            edge = d.edges[int(rng.integers(len(d.edges)))]
-            k = 0 if edge in ("front", "back") else 1  # the axis the edge is normal to
-            sign = 1.0 if edge in ("front", "left") else -1.0
-            span = sc.mat_size[1 - k] / 2
-            lo, hi = d.along if d.along is not None else (-span * 0.8, span * 0.8)
-            along = rng.uniform(lo, hi)
-            if d.region == "mat_edge":
-                normal = sc.mat_size[k] / 2 - rng.uniform(*d.overhang) + r  # centre outside the edge
-                z = surface
-            else:
-                normal = sc.table_size[k] / 2 + rng.uniform(*d.distance)
-                z = -sc.table_height
-            pos = [0.0, 0.0]
-            pos[k] = sign * normal
-            pos[1 - k] = along
-            x, y = sc.mat_center[0] + pos[0], sc.mat_center[1] + pos[1]
-            yaw = rng.uniform(*d.yaw)
-            if d.face_table:
-                yaw += math.atan2(sc.mat_center[1] - y, sc.mat_center[0] - x) if d.region == "beside_table" else \
-                    math.atan2(-pos[1], -pos[0])
-            clear = all(math.hypot(x - o.x, y - o.y) >= r + o.spec.radius + 0.015 for o in layout.objects)
-            clear = clear and all(math.hypot(x - q.x, y - q.y) >= r + q.spec.radius for q in out)
-            if d.region == "beside_table":  # on the floor: only the robot is in the way
-                clear = math.hypot(x, y) >= ROBOT_CLEARANCE
-            if clear:
-                break
-        else:
-            raise SimError(f"factor {real.name!r}: impossible placement: distractor {d.name!r} "
-                           f"(radius {r:.3f} m) cannot be placed clear of the objects of seed {seed}")
-        out.append(PlacedDistractor(d, float(x), float(y), float(z), float(wrap_angle(yaw))))
-    return out
 
 
 @contextlib.contextmanager
@@ -214,11 +112,11 @@ class Cell:
         self._build_static(real)
         self._build_robot()
         for obj in self.layout.objects:
-            obj.body = self._make_body(obj.spec.parts, (obj.x, obj.y, self.surface_z), obj.yaw, obj.spec.mass)
+            obj.body = make_body(p, obj.spec.parts, (obj.x, obj.y, self.surface_z), obj.yaw, obj.spec.mass)
             p.changeDynamics(obj.body, -1, lateralFriction=0.8, rollingFriction=0.002, spinningFriction=0.002)
             for link in range(-1, p.getNumJoints(self.robot)):
                 p.setCollisionFilterPair(self.robot, obj.body, link, -1, 0)
-        self.distractor_bodies = [self._make_body(d.spec.parts, (d.x, d.y, d.z), d.yaw, 0.0)
+        self.distractor_bodies = [make_body(p, d.spec.parts, (d.x, d.y, d.z), d.yaw, 0.0)
                                   for d in self.distractors]
         for _ in range(10):  # settle contacts
             p.stepSimulation()
@@ -241,24 +139,17 @@ class Cell:
         return self.observe() if render else None
 
     # --- building -----------------------------------------------------------------------------
-    def _box(self, half, pos, color, mass=0.0) -> int:
-        p = self.p
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=list(color) + [1.0])
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half)
-        return p.createMultiBody(mass, col, vis, pos)
-
     def _build_static(self, real: Realisation) -> None:
-        sc = self.lib.scene
+        p, sc = self.p, self.lib.scene
         off = real.table_height_offset
         floor_z = -sc.table_height
-        self._box([3, 3, 0.01], [0.5, 0, floor_z - 0.01], sc.floor_color)
+        box(p, [3, 3, 0.01], [0.5, 0, floor_z - 0.01], sc.floor_color)
         th = (sc.table_height + off) / 2
-        self.table = self._box([sc.table_size[0] / 2, sc.table_size[1] / 2, th], [sc.mat_center[0], sc.mat_center[1], off - th],
-                  sc.table_color)
-        self.mat = self._box([sc.mat_size[0] / 2, sc.mat_size[1] / 2, MAT_THICKNESS / 2],
-                             [sc.mat_center[0], sc.mat_center[1], off + MAT_THICKNESS / 2], real.mat_color)
+        self.table = box(p, [sc.table_size[0] / 2, sc.table_size[1] / 2, th],
+                         [sc.mat_center[0], sc.mat_center[1], off - th], sc.table_color)
+        self.mat = box(p, [sc.mat_size[0] / 2, sc.mat_size[1] / 2, MAT_THICKNESS / 2],
+                       [sc.mat_center[0], sc.mat_center[1], off + MAT_THICKNESS / 2], real.mat_color)
         # pedestal of the robot, from the floor to its base
-        p = self.p
         vis = p.createVisualShape(p.GEOM_CYLINDER, radius=0.1, length=sc.table_height, rgbaColor=[0.3, 0.3, 0.32, 1])
         p.createMultiBody(0, -1, vis, [0, 0, floor_z + sc.table_height / 2])
 
@@ -281,47 +172,6 @@ class Cell:
         # the robot is kinematic: no gravity effects, no collisions with its own table
         for j in range(-1, n):
             p.changeDynamics(self.robot, j, mass=0)
-
-    def _make_body(self, parts: tuple[Part, ...], origin, yaw: float, mass: float) -> int:
-        """One multibody: part 0 on the base (with every part's collision), the rest on fixed links."""
-        p = self.p
-
-        def visual(part: Part, framed: bool) -> int:
-            kw = {"rgbaColor": list(part.color) + [1.0]}
-            if framed:  # the base's own visual carries the part's offset
-                kw.update(visualFramePosition=list(part.offset),
-                          visualFrameOrientation=p.getQuaternionFromEuler(part.euler))
-            if part.shape == "box":
-                return p.createVisualShape(p.GEOM_BOX, halfExtents=part.size, **kw)
-            if part.shape == "sphere":
-                return p.createVisualShape(p.GEOM_SPHERE, radius=part.size[0], **kw)
-            kind = p.GEOM_CYLINDER if part.shape == "cylinder" else p.GEOM_CAPSULE
-            return p.createVisualShape(kind, radius=part.size[0], length=part.size[1], **kw)
-
-        types = {"box": p.GEOM_BOX, "sphere": p.GEOM_SPHERE, "cylinder": p.GEOM_CYLINDER, "capsule": p.GEOM_CAPSULE}
-        col = p.createCollisionShapeArray(
-            [types[q.shape] for q in parts],
-            radii=[q.size[0] if q.shape != "box" else 0.0 for q in parts],
-            halfExtents=[list(q.size) if q.shape == "box" else [0, 0, 0] for q in parts],
-            lengths=[q.size[1] if q.shape in ("cylinder", "capsule") else 0.0 for q in parts],
-            collisionFramePositions=[list(q.offset) for q in parts],
-            collisionFrameOrientations=[p.getQuaternionFromEuler(q.euler) for q in parts])
-        links = parts[1:]
-        link_mass = 0.0 if mass == 0 else 1e-3
-        height = max(q.top for q in parts)
-        body = p.createMultiBody(
-            baseMass=mass, baseCollisionShapeIndex=col, baseVisualShapeIndex=visual(parts[0], True),
-            basePosition=list(origin), baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]),
-            baseInertialFramePosition=[0, 0, height / 2],
-            linkMasses=[link_mass] * len(links), linkCollisionShapeIndices=[-1] * len(links),
-            linkVisualShapeIndices=[visual(q, False) for q in links],
-            linkPositions=[list(q.offset) for q in links],
-            linkOrientations=[p.getQuaternionFromEuler(q.euler) for q in links],
-            linkInertialFramePositions=[[0, 0, 0]] * len(links),
-            linkInertialFrameOrientations=[[0, 0, 0, 1]] * len(links),
-            linkParentIndices=[0] * len(links), linkJointTypes=[p.JOINT_FIXED] * len(links),
-            linkJointAxis=[[0, 0, 1]] * len(links))
-        return body
 
     # --- kinematics ---------------------------------------------------------------------------
     def _apply_arm(self) -> None:

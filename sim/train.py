@@ -51,7 +51,7 @@ class TrainConfig:
     threads: int = 1  # torch intra-op threads (the machine is shared)
     max_episodes: int | None = None
     d_model: int = 64
-    fourier_freqs: int = 6  # PolicyConfig.fourier_freqs for a new model (0 = the first sample-policy phase)
+    fourier_freqs: int = 6  # PolicyNetConfig.fourier_freqs for a new model (0 = the first sample-policy phase)
     quiet: bool = False
 
     def __post_init__(self) -> None:
@@ -92,7 +92,7 @@ def train(cfg: TrainConfig) -> Path:
 
     from roboart.core.progress import progress
     from roboart.sim.policies.checkpoint import TRAIN_STATE, load_model, save_checkpoint
-    from roboart.sim.policies.config import PolicyConfig, PolicyError
+    from roboart.sim.policies.config import PolicyNetConfig, PolicyError
     from roboart.sim.policies.data import DemoData, concat_batches
     from roboart.sim.policies.model import PolicyNet
 
@@ -114,7 +114,7 @@ def train(cfg: TrainConfig) -> Path:
             raise PolicyError(f"{cfg.init}: checkpoint is {model.cfg.arch!r}, --arch says {cfg.arch!r}")
         pcfg = model.cfg
     else:
-        pcfg = PolicyConfig(arch=cfg.arch, d_model=cfg.d_model, fourier_freqs=cfg.fourier_freqs)
+        pcfg = PolicyNetConfig(arch=cfg.arch, d_model=cfg.d_model, fourier_freqs=cfg.fourier_freqs)
         model = None
 
     data = DemoData(cfg.data, pcfg.horizon, pcfg.cameras, cfg.max_episodes, quiet=cfg.quiet)
@@ -201,7 +201,7 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, execute_st
     import json
 
     from roboart.sim.policies.checkpoint import read_meta
-    from roboart.sim.policies.config import PolicyConfig
+    from roboart.sim.policies.config import PolicyNetConfig
 
     meta = read_meta(src)
     dst = Path(dst)
@@ -209,7 +209,7 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, execute_st
     shutil.copy2(Path(src) / "model.safetensors", dst / "model.safetensors")
     if execute_steps is not None:
         meta["config"]["execute_steps"] = int(execute_steps)
-        PolicyConfig.from_json(meta["config"])  # validate
+        PolicyNetConfig.from_json(meta["config"])  # validate
     (dst / "config.json").write_text(json.dumps(meta, indent=2))
     return dst
 
@@ -228,13 +228,13 @@ def add_fourier_features(src: str | os.PathLike, dst: str | os.PathLike, freqs: 
     from safetensors.torch import load_file
 
     from roboart.sim.policies.checkpoint import save_checkpoint
-    from roboart.sim.policies.config import Normalization, PolicyConfig
+    from roboart.sim.policies.config import Normalization, PolicyNetConfig
     from roboart.sim.policies.model import PolicyNet
 
     src = Path(src)
     meta = json.loads((src / "config.json").read_text())
     cfg = dict(meta["config"], fourier_freqs=freqs)
     torch.manual_seed(0)
-    model = PolicyNet(PolicyConfig.from_json(cfg), Normalization.from_json(meta["normalization"]))
+    model = PolicyNet(PolicyNetConfig.from_json(cfg), Normalization.from_json(meta["normalization"]))
     model.load_state_dict(load_file(str(src / "model.safetensors")), strict=False)
     return save_checkpoint(model, dst, meta["step"], {"converted_from": str(src), "from_step": meta["step"]})

@@ -5,6 +5,11 @@ from pathlib import Path
 # OpenMP threads that spin while waiting for descheduled peers make small torch matmuls ~10x slower
 # on a loaded 2-core machine (measured by benchmarks/bench_scoring.py); must be set before torch loads.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# the weights' content hashes of the tiny test models stay out of the user's ~/.cache
+if "ROBOART_HASH_CACHE" not in os.environ:
+    import tempfile
+
+    os.environ["ROBOART_HASH_CACHE"] = os.path.join(tempfile.mkdtemp(prefix="roboart-test-hashes-"), "file-hashes")
 
 import pytest
 

@@ -71,16 +71,13 @@ def _keypoint(text: str | None) -> tuple[float, float] | None:
 
 
 def _load_image(path: Path):
-    import numpy as np
-    from PIL import Image
-
     from ..errors import RoboartError
+    from ..png import ImageDecodeError, decode_image
     if not path.is_file():
         raise RoboartError(f"{path}: image file not found")
     try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
-    except Exception as exc:  # PIL raises many types for corrupt data
+        return decode_image(path)
+    except ImageDecodeError as exc:
         raise RoboartError(f"{path}: cannot read the image ({exc})") from None
 
 

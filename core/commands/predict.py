@@ -27,14 +27,15 @@ DEFAULT_N_NOMS = "200,500,1000,2000,3000"
 
 
 def register(sub) -> None:
-    from ..scoring import SCORERS
+    from ..conformal import THRESHOLDS
+    from ..scoring import SCORES
 
     p = sub.add_parser("predict", parents=[COMMON], help="predict per-factor success from embeddings (.npy)")
     _embedding_args(p)
     p.add_argument("--k", type=int, required=True, help="neighbours averaged in the kNN score")
     p.add_argument("--n-nom", type=int, default=None, help="subsample S_nom to this many rows (seeded)")
-    p.add_argument("--score", choices=SCORERS, default="knn-cosine")
-    p.add_argument("--threshold", choices=("conformal", "empirical"), default="conformal",
+    p.add_argument("--score", choices=SCORES, default="knn-cosine")
+    p.add_argument("--threshold", choices=THRESHOLDS, default="conformal",
                    help="eq. 4 conformal quantile (default) or the plain empirical quantile")
     p.add_argument("--ci-level", type=float, default=0.95, help="Wilson interval level")
     p.add_argument("--out", required=True, help="pred.json")
@@ -51,8 +52,8 @@ def register(sub) -> None:
     a.add_argument("--truth", required=True)
     a.add_argument("--ks", default=DEFAULT_KS, help=f"comma-separated k values (default {DEFAULT_KS})")
     a.add_argument("--n-noms", default=DEFAULT_N_NOMS, help=f"comma-separated |S_nom| (default {DEFAULT_N_NOMS})")
-    a.add_argument("--score", choices=SCORERS, default="knn-cosine")
-    a.add_argument("--threshold", choices=("conformal", "empirical"), default="conformal")
+    a.add_argument("--score", choices=SCORES, default="knn-cosine")
+    a.add_argument("--threshold", choices=THRESHOLDS, default="conformal")
     a.add_argument("--out", default=None, help="ablation.json")
     a.set_defaults(func=cmd_ablate)
 
@@ -174,25 +175,22 @@ def _ints(text: str, flag: str) -> list[int]:
 
 
 def cmd_predict(args) -> int:
-    from ..conformal import ConformalThreshold
-    from ..predict import predict_factors
-    from ..scoring import make_scorer
+    from ..detector import Detector
 
     _check_r_nom(args.r_nom)
     nominal, val, factors = _load_all(args)
-    scorer = make_scorer(args.score, k=args.k, n_nom=args.n_nom, seed=args.seed).fit(nominal)
-    val_scores = scorer.score(val)
+    detector = Detector(score=args.score, k=args.k, n_nom=args.n_nom, threshold=args.threshold, seed=args.seed,
+                        ci_level=args.ci_level).fit(nominal)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        threshold = ConformalThreshold(args.r_nom, method=args.threshold).conformalize(val_scores)
+        detector.conformalize(val, args.r_nom)
     for w in caught:  # e.g. tau = +inf: too few validation scores for R_nom (always shown)
         print(f"roboart: warning: {w.message}", file=sys.stderr)
-    scores = {name: scorer.score(emb) for name, emb in factors.items()}
-    preds = predict_factors(threshold.tau_, scores, ci_level=args.ci_level)
+    preds = detector.predict(factors)
     doc = preds.to_json({
-        "r_nom": args.r_nom, "k": args.k, "n_val": int(val.shape[0]), "score": args.score,
-        "threshold": args.threshold, "rank": threshold.rank_, "n_nom": scorer.n_nom_,
-        "seed": args.seed, "dim": scorer.dim_,
+        "r_nom": args.r_nom, "k": args.k, "n_val": detector.n_val_, "score": args.score,
+        "threshold": args.threshold, "rank": detector.rank_, "n_nom": detector.n_nom_,
+        "seed": args.seed, "dim": detector.dim_,
     })
     write_json(args.out, doc)
     if not args.quiet:
@@ -210,7 +208,7 @@ def format_predictions(doc: dict) -> str:
         if f.get("empty"):
             lines.append(f"{name:<20} {0:>5} {'-':>8} {'-':>8}  (no observations)")
         else:
-            lines.append(f"{name:<20} {f['n']:>5} {f['anomaly_rate']:>8.2f} {f['predicted_success']:>8.2f}  "
+            lines.append(f"{name:<20} {f['n_kept']:>5} {f['anomaly_rate']:>8.2f} {f['predicted_success']:>8.2f}  "
                          f"[{f['ci_low']:.2f}, {f['ci_high']:.2f}]")
     return "\n".join(lines)
 

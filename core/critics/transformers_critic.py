@@ -1,4 +1,5 @@
-"""A local VLM critic with transformers, from a weights directory (LLaVA / Idefics3 / SmolVLM family).
+"""A local VLM critic with transformers, from a weights directory or a hub id already in the local
+Hugging Face cache (LLaVA / Idefics3 / SmolVLM family; ``editors/weights.py``: nothing is downloaded).
 
 ``AutoProcessor`` and ``AutoModelForImageTextToText`` (``AutoModelForVision2Seq`` on older
 transformers) load with ``local_files_only=True``. The prompt is appendix B's, interleaved through
@@ -14,7 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..devices import check_device
-from ..editors.weights import fingerprint, weights_dir
+from ..editors.weights import resolve_weights
 from ..registry import BackendError, require_package, version_at_least
 from .base import Decision
 from .vlm import Part, VLMCritic, _clip, prompt_text
@@ -26,8 +27,12 @@ class TransformersCritic(VLMCritic):
     name = "transformers"
 
     def __init__(self, weights: str | Path | None = None, device: str = "auto", dtype: str = "auto",
-                 max_new_tokens: int = 512, do_sample: bool = False, format_hint: bool = True) -> None:
-        self.weights = weights_dir(weights, "transformers critic", "--critic-opt weights=/models/SmolVLM-Instruct")
+                 max_new_tokens: int = 512, do_sample: bool = False, format_hint: bool = True,
+                 revision: str | None = None) -> None:
+        # a local folder, or a hub id (with an optional revision) resolved from the local HF cache
+        self._weights = resolve_weights(weights, "transformers critic", "--critic-opt weights=/models/SmolVLM-Instruct",
+                                        revision=revision, extra="vlm")
+        self.weights = self._weights.path
         if not (self.weights / "config.json").is_file():
             raise BackendError(f"transformers critic: {str(self.weights)!r} has no config.json: not a transformers model folder")
         self.device = check_device(device, "transformers critic")  # "auto": cuda if available, else cpu
@@ -36,10 +41,10 @@ class TransformersCritic(VLMCritic):
         self.do_sample = bool(do_sample)
         self.format_hint = bool(format_hint)
         self._model = None
-        self._weights_fingerprint = fingerprint(self.weights)  # once: config() enters every cache key
+        self._weights_fingerprint = self._weights.fingerprint()  # once: config() enters every cache key
 
     def config(self) -> dict[str, Any]:
-        return {"name": self.name, "weights": str(self.weights), "weights_fingerprint": self._weights_fingerprint,
+        return {"name": self.name, "weights": self._weights.name, "weights_fingerprint": self._weights_fingerprint,
                 "dtype": self.dtype, "max_new_tokens": self.max_new_tokens, "do_sample": self.do_sample,
                 "format_hint": self.format_hint}
 

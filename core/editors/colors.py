@@ -78,11 +78,6 @@ def chroma(rgb: np.ndarray) -> np.ndarray:
     return rgb / rgb.sum(-1, keepdims=True)
 
 
-def is_achromatic(rgb: tuple[int, int, int]) -> bool:
-    """Greys, black, white, cream: colours whose hue means nothing (saturation < 0.2)."""
-    return float(rgb_to_hsv(np.array(rgb, dtype=np.float32))[1]) < 0.2
-
-
 def hue_distance(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
     """Angular distance between hues in degrees, in [0, 180]."""
     d = np.abs(np.asarray(a, dtype=np.float32) - np.asarray(b, dtype=np.float32)) % 360.0

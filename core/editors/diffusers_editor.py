@@ -1,4 +1,5 @@
-"""Local generative editing with diffusers pipelines, from a weights directory (no hub at run time).
+"""Local generative editing with diffusers pipelines, from a weights directory or a hub id already in
+the local Hugging Face cache (no hub access at run time; ``weights.py``).
 
 Supported pipelines (``pipeline="auto"`` reads ``model_index.json``'s ``_class_name``):
 
@@ -29,7 +30,7 @@ from ..factors import Factor, FactorError
 from ..registry import BackendError, require_package, version_at_least
 from .base import Candidate, Editor
 from .mat import MatNotFoundError, find_mat, keypoint_box, keypoint_for
-from .weights import fingerprint, weights_dir
+from .weights import resolve_weights
 
 PIPELINES = {  # our name -> diffusers class names that implement it
     "instruct-pix2pix": ("StableDiffusionInstructPix2PixPipeline", "StableDiffusionXLInstructPix2PixPipeline"),
@@ -49,8 +50,11 @@ class DiffusersEditor(Editor):
                  dtype: str = "auto", resolution: int | None = None, num_inference_steps: int = 30,
                  guidance_scale: float | None = None, image_guidance_scale: float = 1.5,
                  strength: float = 0.99, prompt_source: str = "auto", negative_prompt: str | None = None,
-                 max_sequence_length: int = 512) -> None:
-        self.weights = weights_dir(weights, "diffusers editor", "--editor-opt weights=/models/instruct-pix2pix")
+                 max_sequence_length: int = 512, revision: str | None = None) -> None:
+        # a local folder, or a hub id (with an optional revision) resolved from the local HF cache
+        self._weights = resolve_weights(weights, "diffusers editor", "--editor-opt weights=/models/instruct-pix2pix",
+                                        revision=revision, extra="diffusers")
+        self.weights = self._weights.path
         index = self.weights / "model_index.json"
         if not index.is_file():
             raise BackendError(f"diffusers editor: {str(self.weights)!r} has no model_index.json: not a diffusers pipeline folder")
@@ -89,7 +93,7 @@ class DiffusersEditor(Editor):
         self._weights_fingerprint = self._fingerprint()  # once: config() is called for every cache key
 
     def config(self) -> dict[str, Any]:
-        return {"name": self.name, "weights": str(self.weights), "weights_fingerprint": self._weights_fingerprint,
+        return {"name": self.name, "weights": self._weights.name, "weights_fingerprint": self._weights_fingerprint,
                 "pipeline": self.pipeline, "class": self.class_name, "dtype": self.dtype, "device": self.device,
                 "resolution": self.resolution, "num_inference_steps": self.num_inference_steps,
                 "guidance_scale": self.guidance_scale, "image_guidance_scale": self.image_guidance_scale,
@@ -97,8 +101,8 @@ class DiffusersEditor(Editor):
                 "negative_prompt": self.negative_prompt, "max_sequence_length": self.max_sequence_length}
 
     def _fingerprint(self) -> str:
-        """model_index.json plus every file's path and size (cheap for GB weights)."""
-        return hashlib.sha256((json.dumps(self._index, sort_keys=True) + fingerprint(self.weights)).encode()).hexdigest()[:16]
+        """model_index.json plus the weights' fingerprint (a hub snapshot's commit, or a folder's contents)."""
+        return hashlib.sha256((json.dumps(self._index, sort_keys=True) + self._weights.fingerprint()).encode()).hexdigest()[:16]
 
     # -- loading ----------------------------------------------------------------------------------
 

@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import base64
-import io
 import json
 import logging
 import os
@@ -29,6 +28,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from .. import png
 from ..errors import RoboartError
 from ..registry import BackendError, require_package
 from ..secrets import contains_secret, has_userinfo, redact, register
@@ -233,10 +233,7 @@ class RemoteClient:
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    from PIL import Image
-    buf = io.BytesIO()
-    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(buf, format="PNG")
-    return buf.getvalue()
+    return png.encode_png(image, compress_level=png.WIRE_LEVEL)
 
 
 def png_b64(image: np.ndarray) -> str:
@@ -245,13 +242,9 @@ def png_b64(image: np.ndarray) -> str:
 
 def decode_image(data: bytes | str, size: tuple[int, int] | None, where: str) -> np.ndarray:
     """Base64 text or raw bytes of an image -> (H, W, 3) uint8, resized to ``size`` (w, h) if given."""
-    from PIL import Image
     try:
         raw = base64.b64decode(data, validate=False) if isinstance(data, str) else data
-        with Image.open(io.BytesIO(raw)) as im:
-            im = im.convert("RGB")
-            if size is not None and im.size != size:
-                im = im.resize(size, Image.BICUBIC)
-            return np.asarray(im, dtype=np.uint8).copy()
-    except Exception as exc:  # PIL / base64 raise many types
-        raise RemoteError(f"{where}: the reply's image cannot be decoded ({type(exc).__name__})") from None
+        return png.decode_image(raw, size=size)
+    except (ValueError, TypeError) as exc:  # base64's binascii.Error is a ValueError, as is ImageDecodeError
+        kind = exc.kind if isinstance(exc, png.ImageDecodeError) else type(exc).__name__
+        raise RemoteError(f"{where}: the reply's image cannot be decoded ({kind})") from None

@@ -12,6 +12,7 @@ from importlib import resources
 import numpy as np
 from PIL import Image
 
+from ..png import decode_image
 from .colors import rgb_to_hsv
 
 TINT_MAX_SAT = 0.12
@@ -40,8 +41,7 @@ def sprites_hash() -> str:
 def _load(name: str) -> np.ndarray:
     entry = manifest()[name]
     with resources.files("roboart.core").joinpath(f"data/sprites/{entry['file']}").open("rb") as f:
-        with Image.open(f) as im:
-            return np.asarray(im.convert("RGBA"), dtype=np.uint8).copy()  # (64, 64, 4)
+        return decode_image(f, mode="RGBA")  # (64, 64, 4)
 
 
 def sprite_for(target_object: str | None, category: str) -> str:

@@ -84,7 +84,7 @@ class FactorsPanel(Panel):
             fp = th.predictions.factors.get(f.name) if th is not None else None
             state = "not run yet" if fp is None else (
                 f"predicted success **{fmt(fp.predicted_success, 2)}** for {plain(th.data.name)} "
-                f"({fp.n} kept, {fp.n_discarded} discarded)")
+                f"({fp.n_kept} kept, {fp.n_discarded} discarded)")
             self.gui_info.content = (f"**{plain(f.name)}** · {plain(f.category)} · "
                                      f"params {plain(f.params or '{}')}  \n"
                                      f"critic instruction: _{plain(f.instruction)}_  \n{state}")

@@ -4,6 +4,8 @@ truth file, Spearman rho, mean absolute error and the paper's figure 6 (rank vs 
 vs true)."""
 from __future__ import annotations
 
+from roboart.core.conformal import THRESHOLDS
+
 from .. import plots
 from ..text import plain
 from .base import Panel, blank, fmt, pct
@@ -17,7 +19,7 @@ class ThresholdPanel(Panel):
         self.gui_summary = g.add_markdown("")
         self.gui_r_nom = g.add_slider("R_nom", min=0.01, max=0.99, step=0.01, initial_value=0.65,
                                       hint="nominal success rate; tau is its conformal quantile of S_val scores")
-        self.gui_method = g.add_dropdown("Threshold", ("conformal", "empirical"), initial_value="conformal")
+        self.gui_threshold = g.add_dropdown("Threshold", THRESHOLDS, initial_value="conformal")
         self.gui_metrics = g.add_markdown("")
         self.gui_table = g.add_markdown("")
         with g.add_folder("Score histograms"):
@@ -31,10 +33,10 @@ class ThresholdPanel(Panel):
             if event.client is not None:  # a user moved it (server-side syncs have client None)
                 self.model.set_r_nom(round(float(self.gui_r_nom.value), 4))
 
-        @self.gui_method.on_update
+        @self.gui_threshold.on_update
         def _(event) -> None:
             if event.client is not None:
-                self.model.set_method(self.gui_method.value)
+                self.model.set_threshold(self.gui_threshold.value)
 
     def render(self) -> None:
         th = self.model.threshold
@@ -47,8 +49,8 @@ class ThresholdPanel(Panel):
         self.gui_r_nom.disabled = False
         if abs(self.gui_r_nom.value - th.r_nom) > 1e-9:
             self.gui_r_nom.value = th.r_nom
-        if self.gui_method.value != th.method:
-            self.gui_method.value = th.method
+        if self.gui_threshold.value != th.threshold:
+            self.gui_threshold.value = th.threshold
         d = th.data
         warn = f"\n\n⚠ {plain(th.warning)}" if th.warning else ""
         self.gui_summary.content = (
@@ -56,8 +58,8 @@ class ThresholdPanel(Panel):
             f"⌈(n_val+1)·R_nom⌉/n_val = **{th.quantile_level:.3f}** · "
             f"τ = **{fmt(th.tau, 4)}**  \n"
             f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom or len(d.nominal_ids))}, "
-            f"score = {plain(d.score_name)}, method = {plain(th.method)}; "
-            f"S_val flagged: {pct(float((d.val_scores > th.tau).mean()) if len(d.val_scores) else None)}{warn}")
+            f"score = {plain(d.score_name)}, threshold = {plain(th.threshold)}; "
+            f"S_val flagged: {pct(th.detector.val_anomaly_rate_)}{warn}")
         lines = ["| # | factor | α | predicted success | 95% interval | kept / discarded | true |",
                  "|---|---|---|---|---|---|---|"]
         for r in th.rows():
@@ -65,7 +67,7 @@ class ThresholdPanel(Panel):
                     f"{r['true_success']:.2f} (n={plain(r['trials'], one_line=True)})")
             lines.append(f"| {r['rank'] or '–'} | {plain(r['factor'], one_line=True)} | {pct(r['anomaly_rate'])} | "
                          f"**{fmt(r['predicted_success'], 2)}** | [{fmt(r['ci_low'], 2)}, {fmt(r['ci_high'], 2)}] | "
-                         f"{plain(r['n'])} / {plain(r['n_discarded'])} | {true} |")
+                         f"{plain(r['n_kept'])} / {plain(r['n_discarded'])} | {true} |")
         self.gui_table.content = "\n".join(lines) if th.rows() else "_No factor scored yet._"
         met = th.metrics
         if met:

@@ -1,4 +1,4 @@
-"""``roboart experiment``: the paper's section 5 reproduced in the sim cell (issue 7).
+"""``roboart experiment``: the paper's section 5 reproduced in the sim cell.
 
 Steps (each resumable, see ``runner``): 1 truth (rollouts), 2-3 predictions through the core
 pipeline and the table-2 analog, 4 the detector on real first frames (section 5.3), 5 the

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from roboart.core.conformal import THRESHOLDS
+
 from .config import ExperimentConfig, PolicySpec
 from .results import load_step, save_step
 from .truth import evaluation_truth
@@ -60,7 +62,7 @@ def ablation_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
     # calibration: the measured R_nom, and appendix E's higher estimate 0.8 (used there for pi_dfn)
     r_noms = [r_nom] + ([0.8] if abs(r_nom - 0.8) > 1e-9 else [])
     for score in cfg.ablation.scores:
-        for threshold in ("conformal", "empirical"):
+        for threshold in THRESHOLDS:
             for rn in r_noms:
                 if rn != r_nom and (score != cfg.predict.score or threshold != cfg.predict.threshold):
                     continue  # the R_nom variant only at the default score and threshold

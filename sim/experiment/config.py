@@ -6,13 +6,15 @@ comes from. The tiny preset is the same experiment shrunk until it runs end to e
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from roboart.core.conformal import THRESHOLDS
 from roboart.core.errors import RoboartError
 from roboart.core.factors import PAPER_FACTORS
+from roboart.core.scoring import SCORES
+from roboart.core.validate import Fail, check_int, check_number, check_str, is_int
 
 PRESETS = ("tiny", "full")
 STEPS = ("truth", "predict", "real", "ablation", "targeted", "report")
@@ -27,19 +29,20 @@ def _bad(name: str, why: str) -> ExperimentError:
     return ExperimentError(f"experiment config field {name!r} {why}")
 
 
+def _fail(obj: Any, name: str) -> Fail:
+    return lambda why: _bad(f"{obj._where}.{name}", why)
+
+
 def _int(obj: Any, name: str, minimum: int = 1) -> None:
-    v = getattr(obj, name)
-    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-        raise _bad(f"{obj._where}.{name}", f"must be an integer >= {minimum}, got {v!r}")
+    check_int(getattr(obj, name), _fail(obj, name), minimum)
 
 
 def _float(obj: Any, name: str, lo: float, hi: float, open_lo: bool = True, open_hi: bool = True) -> None:
-    v = getattr(obj, name)
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    ok = ok and (v > lo if open_lo else v >= lo) and (v < hi if open_hi else v <= hi)
-    if not ok:
-        raise _bad(f"{obj._where}.{name}", f"must be a number in {'(' if open_lo else '['}{lo}, {hi}"
-                                           f"{')' if open_hi else ']'}, got {v!r}")
+    check_number(getattr(obj, name), _fail(obj, name), lo, hi, open_lo, open_hi)
+
+
+def _choice(obj: Any, name: str, choices: tuple[str, ...]) -> None:
+    check_str(getattr(obj, name), _fail(obj, name), choices)
 
 
 @dataclass
@@ -72,7 +75,7 @@ class PolicySpec:
 class TruthConfig:
     """Step 1: success rates measured by rollouts in the cell (the paper's hardware trials)."""
 
-    episodes: int = 50  # issue 7: >= 50 matched-seed episodes per condition (the paper ran 20+)
+    episodes: int = 50  # >= 50 matched-seed episodes per condition (the paper ran 20+)
     seed: int = 0  # seeds seed .. seed + episodes - 1 under every condition (matched-seed control)
     reuse: bool = True  # reuse a policy's truth.json when it covers the factors with enough trials
     _where: str = field(default="truth", repr=False, compare=False)
@@ -88,8 +91,8 @@ class PredictConfig:
 
     n_edit: int = 100  # section 5.1: 100 edited observations per factor, from S_val
     n_candidates: int = 4  # section 4.1: four candidate edits per input, the critic picks one
-    editor: str = "procedural"  # the offline default editor (issue 5)
-    critic: str = "heuristic"  # the offline default critic (issue 5)
+    editor: str = "procedural"  # the offline default editor
+    critic: str = "heuristic"  # the offline default critic
     score: str = "knn-cosine"  # eq. 2 generalised to the mean of k distances (section 5.1)
     threshold: str = "conformal"  # eq. 4
     seed: int = 0  # edit seed and S_nom subsample seed
@@ -99,8 +102,7 @@ class PredictConfig:
         _int(self, "n_edit")
         _int(self, "n_candidates")
         _int(self, "seed", 0)
-        if self.threshold not in ("conformal", "empirical"):
-            raise _bad("predict.threshold", f"must be 'conformal' or 'empirical', got {self.threshold!r}")
+        _choice(self, "threshold", THRESHOLDS)
 
 
 @dataclass
@@ -121,15 +123,15 @@ class AblationConfig:
 
     ks: tuple[int, ...] = (1, 5, 10, 25, 50, 100)  # appendix D's k values
     n_noms: tuple[int, ...] = (200, 500, 1000, 2000, 3000)  # appendix D's |S_nom| values
-    scores: tuple[str, ...] = ("knn-cosine", "knn-euclidean", "mahalanobis")  # remedies: other scores
+    scores: tuple[str, ...] = SCORES  # remedies: other scores
     _where: str = field(default="ablation", repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.ks, self.n_noms, self.scores = tuple(self.ks), tuple(self.n_noms), tuple(self.scores)
-        if not self.ks or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in self.ks):
-            raise _bad("ablation.ks", f"must be a non-empty list of integers >= 1, got {list(self.ks)}")
-        if not self.n_noms or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in self.n_noms):
-            raise _bad("ablation.n_noms", f"must be a non-empty list of integers >= 1, got {list(self.n_noms)}")
+        for name in ("ks", "n_noms"):
+            values = getattr(self, name)
+            if not values or not all(is_int(v) and v >= 1 for v in values):
+                raise _bad(f"ablation.{name}", f"must be a non-empty list of integers >= 1, got {list(values)}")
 
 
 @dataclass
@@ -175,11 +177,9 @@ class TargetedConfig:
             self.original_data = Path(self.original_data)
         if self.episodes is not None:
             _int(self, "episodes")
-        if self.schedule not in ("constant", "cosine"):
-            raise _bad("targeted.schedule", f"must be 'constant' or 'cosine', got {self.schedule!r}")
+        _choice(self, "schedule", ("constant", "cosine"))
         _float(self, "min_lr", 0.0, self.lr, open_lo=False, open_hi=False)
-        if self.measure not in ("all", "paper", "targeted"):
-            raise _bad("targeted.measure", f"must be 'all', 'paper' or 'targeted', got {self.measure!r}")
+        _choice(self, "measure", ("all", "paper", "targeted"))
 
 
 @dataclass

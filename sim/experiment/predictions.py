@@ -78,7 +78,7 @@ def summarise(pred: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
         t = truth["factors"].get(name, {})
         factors[name] = {"predicted_success": p.get("predicted_success"), "pred_ci_low": p.get("ci_low"),
                          "pred_ci_high": p.get("ci_high"), "anomaly_rate": p.get("anomaly_rate"),
-                         "n_edited": p.get("n"), "n_discarded": p.get("n_discarded"),
+                         "n_edited": p.get("n_kept"), "n_discarded": p.get("n_discarded"),
                          "true_success": t.get("success_rate"), "true_ci_low": t.get("ci_low"),
                          "true_ci_high": t.get("ci_high"), "trials": t.get("trials"),
                          "predicted_rank": ev["per_factor"].get(name, {}).get("predicted_rank"),

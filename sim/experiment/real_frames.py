@@ -5,7 +5,7 @@ so the same scenes the truth rollouts started from; only ``Cell.reset``, no epis
 policy embeds them, the detector of step 2 (same S_nom subsample, k and tau) flags them, and
 ``1 - alpha_f_real`` is compared with the true success rates (the table-3 analog).
 
-Diagnostics for when the numbers fall short (issue 7):
+Diagnostics for when the numbers fall short:
 
 - *edit realism*: in the policy's embedding space, the mean kNN cosine distance of the edited
   observations of a factor to its real first frames, against the same distance from nominal
@@ -87,10 +87,8 @@ def real_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any], pr
     if hit is not None:
         return hit
 
-    from roboart.core.conformal import ConformalThreshold
+    from roboart.core.detector import Detector
     from roboart.core.observations import ObservationSet
-    from roboart.core.predict import predict_factors
-    from roboart.core.scoring import make_scorer
     from roboart.sim.policies import PolicyCheckpointEmbedder
 
     emb = PolicyCheckpointEmbedder(spec.path)
@@ -103,11 +101,11 @@ def real_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any], pr
     # the detector of step 2: same score, k, S_nom subsample (seed) and tau
     k = int(pred["k"])
     n_nom = pred["n_nom"] if pred["n_nom"] < len(embeddings["nominal"]) else None
-    scorer = make_scorer(cfg.predict.score, k, n_nom, cfg.predict.seed).fit(embeddings["nominal"])
-    val_scores = scorer.score(embeddings["val"])
-    tau = float(ConformalThreshold(pred["r_nom"], method=cfg.predict.threshold).conformalize(val_scores).tau_)
-    scores = {c: scorer.score(real[c]) for c in conditions}
-    p = predict_factors(tau, {c: scores[c] for c in cfg.factors}).to_json()
+    detector = Detector(score=cfg.predict.score, k=k, n_nom=n_nom, threshold=cfg.predict.threshold,
+                        seed=cfg.predict.seed).fit(embeddings["nominal"]).conformalize(embeddings["val"], pred["r_nom"])
+    tau, val_scores = detector.tau_, detector.val_scores_
+    scores = {c: detector.score_samples(real[c]) for c in conditions}  # (n_frames,) per condition
+    p = detector.predict_scores({c: scores[c] for c in cfg.factors}).to_json()
     from .predictions import summarise
 
     rec = summarise(p, truth)
@@ -117,7 +115,7 @@ def real_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any], pr
                nominal_real={"anomaly_rate": nom_rate, "predicted_success": 1 - nom_rate,
                              "true_success": truth["nominal"]["success_rate"]})
     rec["seed_overlap_with_s_nom"] = _seed_overlap(cfg.nominal, seeds)
-    rec["diagnostics"] = diagnostics(cfg, embeddings, real, scores, val_scores, tau, rec, pred, k)
+    rec["diagnostics"] = diagnostics(cfg, embeddings, real, scores, detector, rec)
     return save_step(path, inputs, rec)
 
 
@@ -150,14 +148,13 @@ def real_embeddings(cfg: ExperimentConfig, policy: str) -> dict[str, np.ndarray]
 
 
 def diagnostics(cfg: ExperimentConfig, edited: dict[str, np.ndarray], real: dict[str, np.ndarray],
-                real_scores: dict[str, np.ndarray], val_scores: np.ndarray, tau: float,
-                rec_real: dict[str, Any], pred: dict[str, Any], k: int) -> dict[str, Any]:
-    """Edit realism and the anomaly gap, per factor and averaged (see the module docstring)."""
-    from roboart.core.scoring import make_scorer
+                real_scores: dict[str, np.ndarray], detector: Any, rec_real: dict[str, Any]) -> dict[str, Any]:
+    """Edit realism and the anomaly gap, per factor and averaged (see the module docstring).
 
-    kk = min(5, k)
-    scorer = make_scorer(cfg.predict.score, k, pred["n_nom"] if pred["n_nom"] < len(edited["nominal"]) else None,
-                         cfg.predict.seed).fit(edited["nominal"])
+    ``detector`` is the step-2 Detector (fitted on S_nom, conformalized on S_val) that flagged the
+    real frames."""
+    val_scores, tau = detector.val_scores_, detector.tau_
+    kk = min(5, detector.k)
     per: dict[str, Any] = {}
     for f in cfg.factors:
         R = real.get(f)
@@ -169,7 +166,7 @@ def diagnostics(cfg: ExperimentConfig, edited: dict[str, np.ndarray], real: dict
         row.update(edited_to_real=d_er, nominal_to_real=d_nr, real_to_real=d_rr,
                    realism_ratio=None if d_er is None or not d_nr else d_er / d_nr,
                    floor_ratio=None if d_rr is None or not d_nr else d_rr / d_nr)
-        e_scores = scorer.score(E) if E is not None else np.zeros(0)
+        e_scores = detector.score_samples(E) if E is not None else np.zeros(0)
         row.update(mean_score_edited=float(e_scores.mean()) if len(e_scores) else None,
                    mean_score_real=float(real_scores[f].mean()), mean_score_val=float(val_scores.mean()),
                    anomaly_rate_edited=float(np.mean(e_scores > tau)) if len(e_scores) else None,

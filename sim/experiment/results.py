@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from roboart.core.runstore import cache_key
+from roboart.core.cachekeys import cache_key
 
 
 def file_digest(path: str | os.PathLike) -> str:

@@ -8,11 +8,11 @@ Entry points: :func:`load_policy` (a checkpoint -> sim Controller), :class:`Poli
 imports torch.
 """
 from .checkpoint import load_model, read_meta, save_checkpoint
-from .config import ARCHS, FORMAT_VERSION, Normalization, PolicyConfig, PolicyError
+from .config import ARCHS, FORMAT_VERSION, Normalization, PolicyNetConfig, PolicyError
 from .controller import PolicyController, load_policy
 from .embedder import PolicyCheckpointEmbedder
 from .model import PolicyNet
 
-__all__ = ["ARCHS", "FORMAT_VERSION", "Normalization", "PolicyCheckpointEmbedder", "PolicyConfig",
+__all__ = ["ARCHS", "FORMAT_VERSION", "Normalization", "PolicyCheckpointEmbedder", "PolicyNetConfig",
            "PolicyController", "PolicyError", "PolicyNet", "load_model", "load_policy", "read_meta",
            "save_checkpoint"]

@@ -1,7 +1,7 @@
 """Policy checkpoints: a directory usable as ``--policy DIR``.
 
     DIR/
-      config.json         {"format": "roboart.policy", "version": 1, "config": {...PolicyConfig},
+      config.json         {"format": "roboart.policy", "version": 1, "config": {...PolicyNetConfig},
                            "normalization": {...}, "step": N, "train": {...}}
       model.safetensors   the weights (safetensors: loading never runs code)
       train_state.pt      optional: optimizer, step and RNG states for ``roboart train --resume``
@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from .config import FORMAT, FORMAT_VERSION, Normalization, PolicyConfig, PolicyError
+from .config import FORMAT, FORMAT_VERSION, Normalization, PolicyNetConfig, PolicyError
 
 CONFIG = "config.json"
 WEIGHTS = "model.safetensors"
@@ -73,7 +73,7 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
 
     root = Path(path)
     meta = read_meta(root)
-    cfg = PolicyConfig.from_json(meta["config"], where=f"{root / CONFIG}: field 'config'")
+    cfg = PolicyNetConfig.from_json(meta["config"], where=f"{root / CONFIG}: field 'config'")
     norm = Normalization.from_json(meta["normalization"], where=f"{root / CONFIG}: field 'normalization'")
     wpath = root / WEIGHTS
     if not wpath.is_file():
@@ -92,7 +92,7 @@ def load_model(path: str | os.PathLike, device: str = "cpu"):
     return model.to(device).eval(), meta
 
 
-def _check_shapes(cfg: PolicyConfig, norm: Normalization, root: Path) -> None:
+def _check_shapes(cfg: PolicyNetConfig, norm: Normalization, root: Path) -> None:
     """Compare the tensors config.json implies (a model built on torch's "meta" device: no memory)
     with the shapes in the weights file's header, so a config that does not fit its weights is
     refused before anything is allocated."""

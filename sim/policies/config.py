@@ -1,6 +1,6 @@
 """Architecture configuration of the two sample policies (paper appendix C, scaled to a 2-core CPU).
 
-A :class:`PolicyConfig` is stored in every checkpoint's ``config.json`` beside the weights, together
+A :class:`PolicyNetConfig` is stored in every checkpoint's ``config.json`` beside the weights, together
 with the checkpoint format version and the normalisation statistics; loading a checkpoint of
 another version fails with :class:`PolicyError` naming the file and field.
 """
@@ -27,8 +27,8 @@ class PolicyError(RoboartError, ValueError):
 
 
 @dataclass
-class PolicyConfig:
-    """Model hyper-parameters; every default says where it comes from."""
+class PolicyNetConfig:
+    """Network hyper-parameters of a :class:`PolicyNet`; every default says where it comes from."""
 
     arch: str = "hybrid"  # "hybrid" (pi_hyb) or "diffusion" (pi_dfn), appendix C
     image_size: int = 96  # the sim cell's default camera resolution (H = W)
@@ -101,7 +101,7 @@ class PolicyConfig:
         return d
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any], where: str = "config") -> "PolicyConfig":
+    def from_json(cls, d: Mapping[str, Any], where: str = "config") -> "PolicyNetConfig":
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:

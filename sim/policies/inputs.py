@@ -8,7 +8,7 @@ import torch
 
 from roboart.core.observations import Observation
 
-from .config import PolicyConfig, PolicyError
+from .config import PolicyNetConfig, PolicyError
 
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:
@@ -16,7 +16,30 @@ def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0)
 
 
-def batch_from_observations(observations: Sequence[Observation], cfg: PolicyConfig,
+class CheckpointPreprocess:
+    """torch-hook's ``preprocess`` for a sample policy: observations -> ``(batch,)`` for
+    ``PolicyNet.embedding(batch)`` (or ``act``), cameras and image size from the checkpoint's config.json::
+
+        factory = "roboart.sim.policies:PolicyNet.from_pretrained"
+        factory_args = ["sample_data/policies/hybrid"]
+        method = "embedding"
+        preprocess = "roboart.sim.policies.inputs:CheckpointPreprocess"
+        preprocess_kwargs = { checkpoint = "sample_data/policies/hybrid" }
+        layer = "pool"
+        reduce = "none"
+    """
+
+    def __init__(self, checkpoint: str) -> None:
+        from .checkpoint import CONFIG, read_meta
+
+        meta = read_meta(checkpoint)
+        self.cfg = PolicyNetConfig.from_json(meta["config"], where=f"{checkpoint}/{CONFIG}: field 'config'")
+
+    def __call__(self, observations: Sequence[Observation]) -> tuple[dict[str, torch.Tensor]]:
+        return (batch_from_observations(observations, self.cfg),)
+
+
+def batch_from_observations(observations: Sequence[Observation], cfg: PolicyNetConfig,
                             device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
     """Stack observations into a model batch; errors name the observation and what is missing."""
     imgs: dict[str, list[np.ndarray]] = {c: [] for c in cfg.cameras}

@@ -11,6 +11,10 @@ Token layout in the context fuser (N = n_cameras * S + 2, plus the readout token
 - ``diffusion`` (pi_dfn): no readout token; only the trajectory head. Embedding: all fused
   context tokens flattened, (B, N * d_model).
 
+The embedding is the output of the parameter-free submodule ``pool`` (so torch-hook can hook it:
+``layer = "pool"``). ``PolicyNet.from_pretrained(DIR)`` loads a checkpoint (``config.json`` +
+``model.safetensors``, checkpoint.py), the loader a torch-hook ``factory`` can name.
+
 Inputs (a "batch" dict): overhead/wrist (B, 3, H, W) float in [0, 1], proprio (B, 5) raw,
 keypoint (B, 2) overhead pixels. Training targets: action (B, horizon, 5) raw, waypoint (B, 5) raw
 ([x, y, z, yaw] target pose + the gripper command at that step),
@@ -22,13 +26,35 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .config import Normalization, PolicyConfig
+from .config import Normalization, PolicyNetConfig
 from .edm import EDM, Denoiser
 from .encoders import ImageEncoder, KeypointPatchEncoder, ProprioEncoder
 
 
+class ContextPool(nn.Module):
+    """Fused context tokens (B, N, d) -> the red-teaming embedding: mean || max (B, 2d) for hybrid,
+    flattened (B, N*d) for diffusion. No parameters: the checkpoint format is unchanged."""
+
+    def __init__(self, hybrid: bool) -> None:
+        super().__init__()
+        self.hybrid = hybrid
+
+    def forward(self, ctx: torch.Tensor) -> torch.Tensor:
+        if self.hybrid:
+            return torch.cat([ctx.mean(dim=1), ctx.amax(dim=1)], dim=-1)
+        return ctx.flatten(1)
+
+
 class PolicyNet(nn.Module):
-    def __init__(self, cfg: PolicyConfig, norm: Normalization | None = None) -> None:
+    @classmethod
+    def from_pretrained(cls, path, device: str = "cpu") -> "PolicyNet":
+        """A checkpoint directory (``config.json`` + ``model.safetensors``) -> the model in eval mode;
+        errors are PolicyError lines naming the file (checkpoint.load_model)."""
+        from .checkpoint import load_model
+
+        return load_model(path, device)[0]
+
+    def __init__(self, cfg: PolicyNetConfig, norm: Normalization | None = None) -> None:
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
@@ -50,6 +76,7 @@ class PolicyNet(nn.Module):
             # the waypoint target is the pose plus the gripper command to apply on arrival
             self.waypoint = EDM(Denoiser(cfg.waypoint_dim + 1, 1, d, cfg.denoiser_layers, cfg.heads), **edm_kw)
             self.mode_head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 1))
+        self.pool = ContextPool(cfg.hybrid)
         self.set_normalization(norm or Normalization())
 
     # --- normalisation (kept in config.json, not in the weights) ----------------------------
@@ -77,9 +104,7 @@ class PolicyNet(nn.Module):
         """The red-teaming embedding: hybrid (B, 2d) mean || max over the fused observation-instruction
         tokens; diffusion (B, N*d) all of them flattened."""
         ctx, _ = self.fuse(batch)
-        if self.cfg.hybrid:
-            return torch.cat([ctx.mean(dim=1), ctx.amax(dim=1)], dim=-1)
-        return ctx.flatten(1)
+        return self.pool(ctx)
 
     # --- training --------------------------------------------------------------------------
     def loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

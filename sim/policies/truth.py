@@ -11,7 +11,7 @@ and every factor with the same seeds, writes one result file per factor into ``-
 
 Each result file is ``{"factor", "episodes", "successes", "success_rate", "ci_low", "ci_high",
 "seeds"}``; the truth file is ``{"policy", "nominal": {...}, "factors": {NAME: {...}}}`` with
-``success_rate, trials, successes, ci_low, ci_high, seeds`` per entry (the core issue's shape:
+``success_rate, trials, successes, ci_low, ci_high, seeds`` per entry (the shape
 ``roboart evaluate`` reads ``factors.NAME.success_rate`` and ``trials``).
 """
 from __future__ import annotations

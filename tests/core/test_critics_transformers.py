@@ -142,3 +142,20 @@ def test_missing_weights_are_a_clear_error(tmp_path):
         CRITICS.create("transformers")
     with pytest.raises(BackendError, match="no config.json"):
         CRITICS.create("transformers", weights=str(tmp_path))
+
+
+def test_weights_by_hub_id_from_the_local_cache(tiny_llava, tmp_path, monkeypatch):
+    import hf_cache
+
+    cache = tmp_path / "hf"
+    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
+    hf_cache.put(cache, "tiny-org/llava", tiny_llava, "c" * 40)
+    img, _ = scene()
+    critic = CRITICS.create("transformers", weights="tiny-org/llava", device="cpu", max_new_tokens=4)
+    local = CRITICS.create("transformers", weights=str(tiny_llava), device="cpu", max_new_tokens=4)
+    cands = [np.roll(img, 3, axis=0), img]
+    assert critic.judge(img, cands, "x") == local.judge(img, cands, "x")  # the same model, greedy
+    cfg = critic.config()
+    assert cfg["weights"] == "tiny-org/llava" and cfg["weights_fingerprint"] != local.config()["weights_fingerprint"]
+    with pytest.raises(BackendError, match=r"'tiny-org/nope' are neither .*huggingface-cli download tiny-org/nope"):
+        CRITICS.create("transformers", weights="tiny-org/nope")

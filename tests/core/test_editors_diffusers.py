@@ -169,3 +169,24 @@ def test_missing_or_wrong_weights_are_clear_errors(tmp_path):
     ed = EDITORS.create("diffusers", weights=str(tmp_path), pipeline="instruct-pix2pix")
     with pytest.raises(BackendError, match="cannot load"):
         ed.edit(scene()[0], LIB["light_red"], "overhead", 1, 0)
+
+
+def test_weights_by_hub_id_from_the_local_cache(tiny, tmp_path, monkeypatch):
+    import hf_cache
+
+    cache = tmp_path / "hf"
+    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
+    hf_cache.put(cache, "tiny-org/ip2p", tiny["ip2p"], "a" * 40)
+    ed = EDITORS.create("diffusers", weights="tiny-org/ip2p", device="cpu", resolution=32, num_inference_steps=2)
+    local = EDITORS.create("diffusers", weights=str(tiny["ip2p"]), device="cpu", resolution=32, num_inference_steps=2)
+    img, _ = scene()
+    hub_cands, local_cands = (e.edit(img, LIB["light_red"], "overhead", 2, 7) for e in (ed, local))
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(hub_cands, local_cands))  # the same model
+    cfg = ed.config()
+    assert cfg["weights"] == "tiny-org/ip2p" and cfg["weights_fingerprint"] != local.config()["weights_fingerprint"]
+    hf_cache.put(cache, "tiny-org/ip2p", tiny["ip2p"], "b" * 40, ref="v2")
+    tagged = EDITORS.create("diffusers", weights="tiny-org/ip2p", revision="v2")
+    assert tagged.weights.name == "b" * 40 and tagged.config()["weights_fingerprint"] != cfg["weights_fingerprint"]
+    with pytest.raises(BackendError, match="'tiny-org/inpaint' are neither a local folder nor in the Hugging Face "
+                                           "cache .*hf download tiny-org/inpaint"):
+        EDITORS.create("diffusers", weights="tiny-org/inpaint")

@@ -39,6 +39,39 @@ def test_spearman_constant_is_nan_and_sizes():
         spearman([1], [1])
 
 
+# (x, y, rho) as the hand-written rank correlation gave them before scipy computed it; None = constant side
+SPEARMAN_PINNED = [
+    ([1, 2, 3], [3, 2, 1], -1.0), ([1, 1, 1], [1, 2, 3], None), ([1, 2, 3], [5, 5, 5], None),
+    ([1, 2], [2, 1], -1.0), ([2.0, 0.0], [1.0, 1.0], None), ([1, 2, 2, 3], [1, 3, 2, 2], 0.5),
+    ([0.1, 0.5, 0.5, 0.9, 0.2], [0.2, 0.4, 0.6, 0.8, 0.1], 0.872081599272381),
+    ([1.0, 3.0, 2.0, 1.0, 3.0, 2.0, 3.0], [-0.78, -1.81, 1.68, -0.22, 1.34, 0.42, 1.94], 0.32126980205784317),
+    ([3.0, 1.0, 0.0, 2.0, 0.0, 0.0, 2.0, 2.0, 2.0, 3.0],
+     [-0.37, -0.81, -0.34, 1.05, 0.89, -0.26, -1.25, 0.67, -1.45, -0.53], -0.3114644458202268),
+    ([1.0, 3.0, 3.0, 3.0, 2.0, 3.0, 3.0, 1.0, 3.0], [0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 0.0, 2.0, 1.0], -0.0905075133749915),
+    ([0.0, 0.0, 1.0, 2.0, 3.0, 2.0, 3.0, 2.0, 0.0, 2.0, 2.0, 2.0, 1.0],
+     [0.0, 1.0, 0.0, 2.0, 0.0, 2.0, 1.0, 1.0, 0.0, 1.0, 2.0, 2.0, 1.0], 0.36166967464852723),
+    ([0.0, 3.0, 1.0, 1.0, 3.0, 0.0], [-0.22, 0.37, 1.39, -1.34, -0.35, -0.16], 0.0),
+]
+
+
+@pytest.mark.parametrize("x,y,rho", SPEARMAN_PINNED)
+def test_spearman_agrees_with_earlier_values(x, y, rho):
+    got = spearman(x, y)
+    if rho is None:
+        assert math.isnan(got)
+        assert evaluate({"factors": {f"f{i}": {"predicted_success": v / 4} for i, v in enumerate(x)}},
+                        {"factors": {f"f{i}": {"success_rate": 0.5} for i in range(len(x))}})["spearman"] is None
+    else:
+        assert got == pytest.approx(rho, abs=1e-12)
+
+
+def test_average_ranks_agrees_with_earlier_values():
+    assert average_ranks([]).tolist() == [] and average_ranks([1.0]).tolist() == [1.0]
+    assert average_ranks([3, 3, 3]).tolist() == [2.0, 2.0, 2.0]
+    assert average_ranks([0.5, -1, 0.5, 2, -1, 0.5]).tolist() == [4.0, 1.5, 4.0, 6.0, 1.5, 4.0]
+    assert average_ranks([[2, 1], [1, 3]]).tolist() == [3.0, 1.5, 1.5, 4.0]  # flattened, as before
+
+
 def test_average_ranks_and_mae():
     np.testing.assert_array_equal(average_ranks([10, 20, 10, 5]), [2.5, 4, 2.5, 1])
     assert mean_abs_error([0.5, 0.8], [0.4, 1.0]) == pytest.approx(0.15)

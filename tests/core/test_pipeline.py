@@ -342,3 +342,23 @@ def test_a_background_run_while_another_thread_reads_and_overrides(tmp_path, set
     t.join()
     assert errors == [] and reads > 0 and "toy" in result
     assert reader.overrides(latest_only=True)
+
+
+def test_overlapping_nominal_and_val_sets_are_refused(tmp_path, sets):
+    from dataclasses import replace
+
+    from pipeline_doubles import make_observations
+    from roboart.core.observations import ObservationSet
+
+    # two S_val observations copied into S_nom under other ids: the fingerprint, not the id, finds them
+    val = make_observations(12, seed=2, prefix="val")
+    nominal = tmp_path / "nominal_with_val"
+    ObservationSet.write(nominal, make_observations(24, seed=1, prefix="nom")
+                         + [replace(o, id=f"copy-{j}") for j, o in enumerate(val[3:5])])
+    pipe, editor, *_ = _pipe(tmp_path, {"x": {"nominal": nominal, "val": sets["clean"]["val"]}}, kind="x")
+    with pytest.raises(PipelineError) as err:
+        pipe.run()
+    msg = str(err.value)
+    assert "\n" not in msg and "share 2 of 12" in msg and val[3].id in msg and val[4].id in msg
+    assert "pull tau down" in msg
+    assert editor.calls == []

@@ -18,6 +18,26 @@ def test_wilson_matches_scipy(successes, n, level):
     assert 0.0 <= low <= successes / n <= high <= 1.0
 
 
+# (successes, n, level, low, high) as the hand-written Wilson formula gave them before scipy computed it
+WILSON_PINNED = [
+    (0, 1, 0.8, 0.0, 0.6215524967746473), (0, 1, 0.95, 0.0, 0.7934506856227626),
+    (1, 1, 0.95, 0.20654931437723745, 1.0), (1, 1, 0.99, 0.13097754328018585, 1.0),
+    (1, 3, 0.8, 0.10577563612172286, 0.6788173521696517), (1, 3, 0.99, 0.04042662929608465, 0.855783984952333),
+    (0, 10, 0.95, 0.0, 0.27753279986288915), (3, 10, 0.8, 0.15379917807596724, 0.5026282947602492),
+    (3, 10, 0.95, 0.10779126740630104, 0.6032218525388545), (10, 10, 0.99, 0.6011459066950919, 1.0),
+    (12, 37, 0.95, 0.19633266528144183, 0.48536332758027795), (36, 37, 0.8, 0.9138610487425546, 0.9918803951962057),
+    (33, 100, 0.99, 0.2228113166758602, 0.45834371714751965), (50, 100, 0.95, 0.4038315303659957, 0.5961684696340044),
+    (166, 500, 0.8, 0.30559829726274107, 0.3595017649162838), (499, 500, 0.95, 0.9887592932948532, 0.9996468636054407),
+]
+
+
+@pytest.mark.parametrize("successes,n,level,low,high", WILSON_PINNED)
+def test_wilson_agrees_with_earlier_values(successes, n, level, low, high):
+    got = wilson_interval(successes, n, level)
+    assert got == pytest.approx((low, high), abs=1e-12)
+    assert (successes > 0 or got[0] == 0.0) and (successes < n or got[1] == 1.0)  # exact ends
+
+
 def test_wilson_edge_and_bad_input():
     assert wilson_interval(0, 0) == (0.0, 1.0)
     with pytest.raises(PredictionError, match="ci_level"):
@@ -38,11 +58,11 @@ def test_predict_factors_rates_ranking_and_counts():
     assert p.ranking == ["mat_red", "light_red", "candle", "laptop"]
     assert p.unranked == ["person"]
     lr = p.factors["light_red"]
-    assert (lr.n, lr.n_anomalous, lr.anomaly_rate, lr.predicted_success) == (4, 3, 0.75, 0.25)
+    assert (lr.n_kept, lr.n_anomalous, lr.anomaly_rate, lr.predicted_success) == (4, 3, 0.75, 0.25)
     assert (lr.ci_low, lr.ci_high) == wilson_interval(1, 4, 0.95)
     assert p.factors["laptop"].n_discarded == 2 and p.factors["laptop"].n_kept == 4
     person = p.factors["person"]
-    assert person.empty and person.n == 0 and person.predicted_success is None and person.n_discarded == 5
+    assert person.empty and person.n_kept == 0 and person.predicted_success is None and person.n_discarded == 5
 
 
 def test_infinite_tau_and_strict_json():

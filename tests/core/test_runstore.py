@@ -7,9 +7,13 @@ import threading
 import numpy as np
 import pytest
 
+from roboart.core import rundb
+from roboart.core.cli import main
 from roboart.core.critics.base import Decision
 from roboart.core.factors import Factor
-from roboart.core.runstore import RunStore, RunStoreError, cache_key, encode_png, sha256_bytes
+from roboart.core.cachekeys import cache_key, sha256_bytes
+from roboart.core.png import encode_png
+from roboart.core.runstore import SCHEMA_VERSION, RunStore, RunStoreError, RunStoreVersionError
 
 
 def _img(v, size=8):
@@ -57,6 +61,67 @@ def test_open_creates_and_reopens(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(RunStoreError):
         RunStore.open(tmp_path / "file")
+
+
+def _stored_version(run_dir, set_to=None):
+    """The schema version a store records (a plain sqlite3 client); ``set_to`` rewrites it first."""
+    con = sqlite3.connect(run_dir / "run.sqlite")
+    if set_to is not None:
+        con.execute("UPDATE counters SET value = ? WHERE name = 'schema_version'", (set_to,))
+        con.commit()
+    version = con.execute("SELECT value FROM counters WHERE name = 'schema_version'").fetchone()[0]
+    con.close()
+    return version
+
+
+def test_a_new_store_records_the_schema_version(tmp_path):
+    RunStore.open(tmp_path / "run").close()
+    assert _stored_version(tmp_path / "run") == SCHEMA_VERSION
+    RunStore.open(tmp_path / "run").close()  # the same version opens as before
+    assert _stored_version(tmp_path / "run") == SCHEMA_VERSION
+
+
+@pytest.mark.parametrize("version, says", [(SCHEMA_VERSION + 1, "newer than this roboart's"),
+                                           (SCHEMA_VERSION - 1, "older than this roboart's")])
+def test_a_store_of_another_schema_version_is_refused_in_one_line(tmp_path, capsys, version, says):
+    run = tmp_path / "run"
+    store = RunStore.open(run)
+    store.save_config({"a": 1})
+    store.close()
+    _stored_version(run, set_to=version)
+    with pytest.raises(RunStoreVersionError, match=f"schema version {version}, {says}"):
+        RunStore.open(run)
+    assert _stored_version(run) == version  # refused before anything was written
+    assert main(["rescore", str(run), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("roboart: error: ") and f"schema version {version}" in err[0], err
+
+
+def test_an_older_store_is_migrated_on_open(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    store = RunStore.open(run)
+    store.add_threshold("pol", 0.7, 5, None, "knn-cosine", 0.12)
+    store.close()
+    monkeypatch.setattr(rundb, "SCHEMA_VERSION", SCHEMA_VERSION + 1)
+    monkeypatch.setitem(rundb.MIGRATIONS, SCHEMA_VERSION, ("ALTER TABLE thresholds ADD COLUMN note TEXT",))
+    store = RunStore.open(run)
+    assert _stored_version(run) == SCHEMA_VERSION + 1
+    assert [t["r_nom"] for t in store.thresholds("pol")] == [0.7] and "note" in store.thresholds("pol")[0]
+    store.close()
+
+
+def test_a_failing_migration_leaves_the_store_as_it_was(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    RunStore.open(run).close()
+    monkeypatch.setattr(rundb, "SCHEMA_VERSION", SCHEMA_VERSION + 1)
+    monkeypatch.setitem(rundb.MIGRATIONS, SCHEMA_VERSION, ("ALTER TABLE thresholds ADD COLUMN note TEXT",
+                                                            "UPDATE no_such_table SET x = 1"))
+    with pytest.raises(sqlite3.OperationalError, match="no_such_table"):
+        RunStore.open(run)
+    con = sqlite3.connect(run / "run.sqlite")
+    assert "note" not in [c[1] for c in con.execute("PRAGMA table_info(thresholds)")]
+    con.close()
+    assert _stored_version(run) == SCHEMA_VERSION
 
 
 def _edit(store, key="k1", obs="o1", factor="f", cam="overhead", n=3, seed=5):

@@ -5,7 +5,7 @@ from sklearn.covariance import LedoitWolf, ShrunkCovariance
 from sklearn.neighbors import NearestNeighbors
 
 from roboart.core.errors import RoboartError
-from roboart.core.scoring import SCORERS, KNNScorer, MahalanobisScorer, ScoringError, make_scorer
+from roboart.core.scoring import SCORES, KNNScorer, MahalanobisScorer, ScoringError, make_scorer
 
 
 def _data(n_nom, n_q, dim, seed=0, near=0):
@@ -163,7 +163,7 @@ def test_not_fitted_and_bad_params():
 
 
 def test_make_scorer_names():
-    assert SCORERS == ("knn-cosine", "knn-euclidean", "mahalanobis")
+    assert SCORES == ("knn-cosine", "knn-euclidean", "mahalanobis")
     assert make_scorer("knn-cosine", 3).metric == "cosine"
     s = make_scorer("knn-euclidean", 4, n_nom=7, seed=2)
     assert (s.metric, s.k, s.n_nom, s.seed) == ("euclidean", 4, 7, 2)

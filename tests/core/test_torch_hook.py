@@ -186,3 +186,140 @@ def test_torch_hook_policy_in_a_run_config(tmp_path, monkeypatch):
     again = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
     assert again.run()["mine"] == pred
     assert again.stats["embed_calls"] == 0 and again.stats["embed_cache_hits"] == 4  # same weights hash, same key
+
+
+def _build(width, *, seed=0):
+    torch.manual_seed(seed)
+    return nn.Sequential(nn.Conv2d(3, width, 3, padding=1), nn.ReLU(), nn.AdaptiveAvgPool2d(1), nn.Flatten())
+
+
+def _broken(*_a, **_k):
+    raise FileNotFoundError("no config.json in /ckpt")
+
+
+def test_a_factory_with_arguments(monkeypatch):
+    mod = types.ModuleType("user_loader_for_test")
+    mod.build, mod.broken, mod.preprocess, mod.not_a_module = _build, _broken, _pre, lambda: 42
+    monkeypatch.setitem(sys.modules, "user_loader_for_test", mod)
+    kw = dict(layer="3", preprocess="user_loader_for_test:preprocess", reduce="none")
+    emb = EMBEDDERS.create("torch-hook", factory="user_loader_for_test:build", factory_args=[6],
+                           factory_kwargs={"seed": 2}, **kw)
+    X = emb.embed(OBS)
+    with torch.no_grad():
+        np.testing.assert_allclose(X, _build(6, seed=2)(_pre(OBS)).numpy(), rtol=1e-5, atol=1e-6)
+    cfg = emb.config()
+    assert cfg["module"] == "user_loader_for_test:build" and cfg["factory_args"] == [6]
+    assert cfg["factory_kwargs"] == {"seed": 2}
+    assert EMBEDDERS.create("torch-hook", factory="user_loader_for_test:build", factory_args=[6],
+                            factory_kwargs={"seed": 3}, **kw).config() != cfg  # other weights, other key
+    # the fields added later stay out of a plain module's config: its cache keys are unchanged
+    assert set(TorchHookEmbedder(_net(), "0", _pre).config()) == {"name", "module", "weights", "layer", "reduce",
+                                                                  "preprocess", "method"}
+    with pytest.raises(BackendError, match=r"factory 'user_loader_for_test:broken' failed \(FileNotFoundError: "
+                                           r"no config.json in /ckpt\)"):
+        EMBEDDERS.create("torch-hook", factory="user_loader_for_test:broken", factory_args=["/ckpt"], **kw)
+    with pytest.raises(BackendError, match="factory must give a torch.nn.Module"):
+        EMBEDDERS.create("torch-hook", factory="user_loader_for_test:not_a_module", **kw)
+    with pytest.raises(BackendError, match="cannot import factory 'no_such_package_x:Policy.from_pretrained'"):
+        EMBEDDERS.create("torch-hook", factory="no_such_package_x:Policy.from_pretrained", **kw)
+
+
+def test_field_errors_name_the_field():
+    with pytest.raises(BackendError, match="exactly one of 'module' .* and 'factory'"):
+        TorchHookEmbedder(_net(), "0", _pre, factory=_build)
+    with pytest.raises(BackendError, match="exactly one of 'module'"):
+        TorchHookEmbedder(layer="0", preprocess=_pre)
+    with pytest.raises(BackendError, match="field 'factory_args' needs 'factory'"):
+        TorchHookEmbedder(_net(), "0", _pre, factory_args=["x"])
+    with pytest.raises(BackendError, match="field 'factory_args' must be a list"):
+        TorchHookEmbedder(factory=_build, factory_args="x", layer="0", preprocess=_pre)
+    with pytest.raises(BackendError, match="field 'factory_kwargs' must be a table"):
+        TorchHookEmbedder(factory=_build, factory_args=[2], factory_kwargs=[1], layer="0", preprocess=_pre)
+    with pytest.raises(BackendError, match="field 'layer'"):
+        EMBEDDERS.create("torch-hook", module=_net(), preprocess=_pre)
+    with pytest.raises(BackendError, match="field 'preprocess' is required"):
+        TorchHookEmbedder(_net(), "0")
+    with pytest.raises(BackendError, match="field 'capture' must be one of output, input or input:NAME"):
+        TorchHookEmbedder(_net(), "0", _pre, capture="inputs")
+    with pytest.raises(BackendError, match="field 'batch_dim'"):
+        TorchHookEmbedder(_net(), "0", _pre, batch_dim=-1)
+    with pytest.raises(BackendError, match="field 'preprocess_kwargs' must be a table"):
+        TorchHookEmbedder(_net(), "0", _pre, preprocess_kwargs=[1])
+    with pytest.raises(BackendError, match=r"no method 'clear' \(field 'reset'\)"):
+        TorchHookEmbedder(_net(), "0", _pre, reset="clear")
+
+
+class _Pre:
+    """A preprocess factory with a config(): its dict enters the embedder's."""
+
+    def __init__(self, scale):
+        self.scale = scale
+
+    def __call__(self, observations):
+        return _pre(observations) * self.scale
+
+    def config(self):
+        return {"scale": self.scale}
+
+
+class _Wrapper(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.body = _Policy()
+
+
+def test_preprocess_kwargs_input_capture_batch_dim_and_dotted_methods():
+    net = _net()
+    emb = TorchHookEmbedder(net, "3", _Pre, preprocess_kwargs={"scale": 2.0}, reduce="none")
+    with torch.no_grad():
+        np.testing.assert_allclose(emb.embed(OBS), net[:4](_pre(OBS) * 2.0).numpy(), rtol=1e-5, atol=1e-5)
+    cfg = emb.config()
+    assert cfg["preprocess_kwargs"] == {"scale": 2.0} and cfg["preprocess_config"] == {"scale": 2.0}
+    # the input of layer 3 is the output of layer 2
+    inp = TorchHookEmbedder(net, "3", _pre, capture="input", reduce="none").embed(OBS)
+    np.testing.assert_allclose(inp, TorchHookEmbedder(net, "2", _pre, reduce="none").embed(OBS), rtol=1e-6)
+    # batch_dim: a (B, C, H, W) map read with batch_dim=1 is (C, B, H, W) -> wrong batch size, one line
+    with pytest.raises(BackendError, match=r"expected the batch \(7\) on axis 1 \(batch_dim\)"):
+        TorchHookEmbedder(net, "0", _pre, batch_dim=1).embed(OBS)
+    # a dotted method: an attribute's method, hooked inside it
+    wrapped = _Wrapper()
+    got = TorchHookEmbedder(wrapped, "body.encoder", _tokens_pre, method="body.forward", reduce="cls").embed(OBS)
+    np.testing.assert_allclose(got, TorchHookEmbedder(wrapped.body, "encoder", _tokens_pre, reduce="cls").embed(OBS))
+    assert wrapped.body.head_runs == 0
+
+
+class _Denoiser(nn.Module):
+    def forward(self, sample, timestep, global_cond=None):
+        return sample + global_cond.mean()
+
+
+class _DiffusionLike(nn.Module):
+    """A head called with its conditioning as a keyword (or positionally): capture="input:global_cond"."""
+
+    def __init__(self, positional=False):
+        super().__init__()
+        torch.manual_seed(4)
+        self.enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 16 * 16, 6))
+        self.unet = _Denoiser()
+        self.positional = positional
+
+    def forward(self, x):
+        cond = self.enc(x)
+        noise = torch.zeros(x.shape[0], 2)
+        return self.unet(noise, 0, cond) if self.positional else self.unet(noise, 0, global_cond=cond)
+
+
+def test_capture_a_named_input():
+    want = TorchHookEmbedder(_DiffusionLike(), "enc", _pre, reduce="none").embed(OBS)
+    for positional in (False, True):
+        got = TorchHookEmbedder(_DiffusionLike(positional), "unet", _pre, capture="input:global_cond",
+                                reduce="none").embed(OBS)
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert TorchHookEmbedder(_DiffusionLike(), "unet", _pre, capture="input:global_cond").config()["capture"] == \
+        "input:global_cond"
+    with pytest.raises(BackendError, match=r"layer 'unet' \(_Denoiser\) has no argument 'cond'; its forward takes "
+                                           r"sample, timestep, global_cond"):
+        TorchHookEmbedder(_DiffusionLike(), "unet", _pre, capture="input:cond")
+    for bad in ("input:", "output:x", "inputs"):
+        with pytest.raises(BackendError, match="field 'capture'"):
+            TorchHookEmbedder(_DiffusionLike(), "unet", _pre, capture=bad)

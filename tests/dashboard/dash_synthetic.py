@@ -13,7 +13,8 @@ import numpy as np
 
 from roboart.core.critics.base import Decision
 from roboart.core.factors import Factor
-from roboart.core.runstore import RunStore, cache_key
+from roboart.core.cachekeys import cache_key
+from roboart.core.runstore import RunStore
 from roboart.core.scoring import KNNScorer
 
 CAMERAS = ["overhead", "wrist"]

@@ -45,6 +45,27 @@ def test_slider_persists_threshold_and_predictions(synthetic_run):
     assert m2.threshold.r_nom == 0.9 and m2.threshold.tau == pytest.approx(m.threshold.tau)
 
 
+def test_threshold_choice_survives_a_reload(synthetic_run):
+    # a prediction saved by an older dashboard named the rule "method": it must not linger
+    synthetic_run.save_predictions("hybrid", {"method": "conformal"})
+    m = DashboardModel(synthetic_run, audit=False)
+    assert m.threshold.threshold == "conformal"
+    assert m.set_threshold("empirical") and not m.set_threshold("empirical")
+    m.reload()  # a background run finished before the choice was recorded: the choice stays
+    assert m.threshold.threshold == "empirical"
+    assert m.flush_thresholds(settle_s=0.0) == 1
+    row = synthetic_run.thresholds("hybrid")[-1]
+    assert row["threshold"] == "empirical" and "method" not in row and row["source"] == "dashboard"
+    pred = synthetic_run.latest_predictions("hybrid")
+    assert pred["threshold"] == "empirical" and "method" not in pred
+    # a reopened dashboard (another process, a reconnect) starts from the recorded choice
+    m2 = DashboardModel(synthetic_run, audit=False)
+    th = m2.threshold
+    assert th.threshold == "empirical"
+    val = np.sort(th.data.val_scores)
+    assert th.tau == val[math.ceil(len(val) * th.r_nom) - 1]  # the plain quantile, not eq. 4
+
+
 def test_override_is_persisted_and_shown_as_human(synthetic_run):
     m = DashboardModel(synthetic_run, audit=False)
     m.review.set_filters(rejected_only=True)

@@ -43,7 +43,7 @@ def test_pipeline_run_opens_in_the_dashboard_and_overrides_count(pipeline_run):
     pred = store.latest_predictions("toy")
     assert th.tau == pytest.approx(pred["tau"])
     assert th.ranking == pred["ranking"]
-    n_kept = th.predictions.factors["mat_blue"].n
+    n_kept = th.predictions.factors["mat_blue"].n_kept
     # reject one kept observation by hand: after the background re-run it no longer counts
     m.review.set_filters(factor="mat_blue")
     it = m.review.current
@@ -53,7 +53,7 @@ def test_pipeline_run_opens_in_the_dashboard_and_overrides_count(pipeline_run):
     assert jobs == ["mat_blue"]
     assert all(j.state == "done" for j in m.jobs.jobs.values()), [j.message for j in m.jobs.jobs.values()]
     fp = m.threshold.predictions.factors["mat_blue"]
-    assert fp.n == n_kept - 1 and fp.n_discarded == th.predictions.factors["mat_blue"].n_discarded + 1
+    assert fp.n_kept == n_kept - 1 and fp.n_discarded == th.predictions.factors["mat_blue"].n_discarded + 1
     assert it.obs_id not in m.threshold.data.factors["mat_blue"].obs_ids
 
 

@@ -79,10 +79,10 @@ def test_threshold_too_few_validation_scores_gives_infinite_tau_and_a_warning():
 def test_empirical_method_matches_plain_quantile():
     rng = np.random.default_rng(2)
     data = _policy(rng)
-    th = ThresholdState(data, r_nom=0.6, method="empirical")
+    th = ThresholdState(data, r_nom=0.6, threshold="empirical")
     rank = math.ceil(len(data.val_scores) * 0.6)
     assert th.tau == pytest.approx(np.sort(data.val_scores)[rank - 1])
-    assert th.set_method("conformal")
+    assert th.set_threshold("conformal")
     assert th.tau == pytest.approx(np.sort(data.val_scores)[math.ceil(41 * 0.6) - 1])
 
 

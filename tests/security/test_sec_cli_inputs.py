@@ -1,4 +1,4 @@
-"""Probe (issue 12, items 4 and 5): careless or hostile inputs to `roboart run`, `predict` and
+"""Probe: careless or hostile inputs to `roboart run`, `predict` and
 `rescore` give one line on stderr and exit status 2, never a traceback; name checks come before
 the run directory exists; an undefined Spearman rho is printed as such, not a crash."""
 import json

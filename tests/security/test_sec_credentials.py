@@ -1,4 +1,4 @@
-"""Probe: credentials go only to the configured API origin (issue 12, item 1).
+"""Probe: credentials go only to the configured API origin.
 
 Two fake hosts on 127.0.0.1 (different ports, so different origins): the "API" and a second host
 a reply or a redirect points at. The second host must never see the key, in a header or the URL.

@@ -1,5 +1,4 @@
-"""Probe: text from outside the project's code cannot inject HTML or script into the dashboard
-(issue 12, item 2).
+"""Probe: text from outside the project's code cannot inject HTML or script into the dashboard.
 
 viser renders Markdown with raw HTML, so a critic's reply stored in ``decisions.reasoning`` (a
 shared run.sqlite carries it to whoever opens it), a typed prompt, a factor's name or description,

@@ -1,4 +1,4 @@
-"""Probe: only the dashboard's own page may drive it over the websocket (issue 12, item 3).
+"""Probe: only the dashboard's own page may drive it over the websocket.
 
 A browser lets any web page open a websocket to 127.0.0.1 and sends that page's Origin with it.
 Here a real websocket client (the ``websockets`` package, as viser's client would) connects with

@@ -1,5 +1,5 @@
 """Probe: a port already in use is one line naming it and a non-zero exit, not a dashboard that
-quietly answers on the next port (issue 12, item 6)."""
+quietly answers on the next port."""
 from __future__ import annotations
 
 import socket

@@ -1,4 +1,4 @@
-"""Probe (issue 12, item 9): a plugin spec in a config imports code, and the places that document
+"""Probe: a plugin spec in a config imports code, and the places that document
 configs say so."""
 from pathlib import Path
 

@@ -1,4 +1,4 @@
-"""Probe (issue 12, item 8): run-directory hygiene. Orphan embedding files of a killed run are
+"""Probe: run-directory hygiene. Orphan embedding files of a killed run are
 removed; another configuration does not silently overwrite a run; two processes do not do one
 run's work twice (the dashboard still reads and reviews meanwhile); an observation index cannot
 make the run copy files from outside its set."""

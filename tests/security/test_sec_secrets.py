@@ -1,4 +1,4 @@
-"""Probe: known secrets never reach a run store or the terminal; no credentials in URLs (issue 12, item 7).
+"""Probe: known secrets never reach a run store or the terminal; no credentials in URLs.
 
 A fake critic API on 127.0.0.1 echoes the key into its answers; the whole run directory (run.sqlite
 and its WAL, config.json, report.md, predictions.json) is then scanned byte by byte for it.

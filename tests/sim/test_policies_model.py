@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from policies_synth import observations, write_episodes
-from roboart.sim.policies import (PolicyCheckpointEmbedder, PolicyConfig, PolicyError, PolicyNet, load_model,
+from roboart.sim.policies import (PolicyCheckpointEmbedder, PolicyNetConfig, PolicyError, PolicyNet, load_model,
                                   load_policy, save_checkpoint)
 from roboart.sim.policies.data import DemoData, action_chunks
 from roboart.sim.policies.edm import EDM, Denoiser
@@ -18,8 +18,8 @@ from roboart.sim.policies.inputs import batch_from_observations
 torch.set_num_threads(1)
 
 
-def small(arch: str) -> PolicyConfig:
-    return PolicyConfig(arch=arch, d_model=32, tokens_per_camera=4, heads=2, fuser_layers=1, denoiser_layers=1,
+def small(arch: str) -> PolicyNetConfig:
+    return PolicyNetConfig(arch=arch, d_model=32, tokens_per_camera=4, heads=2, fuser_layers=1, denoiser_layers=1,
                         ode_steps=4)
 
 
@@ -39,8 +39,8 @@ def test_embedding_shapes_and_determinism(arch, dim):
 
 
 def test_default_dimensions_documented():
-    assert PolicyConfig(arch="hybrid").embedding_dim == 128
-    assert PolicyConfig(arch="diffusion").embedding_dim == 18 * 64 == 1152
+    assert PolicyNetConfig(arch="hybrid").embedding_dim == 128
+    assert PolicyNetConfig(arch="diffusion").embedding_dim == 18 * 64 == 1152
 
 
 def test_keypoint_patch_is_centred_and_carries_coordinates():

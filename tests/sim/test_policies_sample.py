@@ -70,7 +70,7 @@ def test_truth_files(arch):
 
 @pytest.mark.parametrize("arch", list(DIMS))
 def test_sample_policies_meet_the_nominal_success_target(arch):
-    """Issue 4: nominal success between 50% and 85% over >= 100 seeded episodes, like the paper's
+    """Nominal success between 50% and 85% over >= 100 seeded episodes, like the paper's
     65%, with room to degrade; and the same controller settings as appendix C (whole chunks)."""
     truth = json.loads((SAMPLE / "policies" / arch / "truth.json").read_text())
     assert truth["nominal"]["trials"] >= 100

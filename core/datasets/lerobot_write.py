@@ -1,0 +1,357 @@
+"""A LeRobot v3.0 dataset written from episodes: parquet through pyarrow, MP4 through PyAV.
+
+::
+
+    writer = LeRobotWriter(root, fps=10, cameras={"overhead": (96, 96)}, state_names=[...],
+                           action_names=[...], robot_type="kuka_iiwa", codec="av1")
+    writer.add_episode({"overhead": frames}, state, action, task="pick up the plum")  # (T, H, W, 3), (T, P), (T, A)
+    writer.close()  # the episode table, tasks, stats and, last, meta/info.json
+
+The layout is LeRobot 0.4's own (``lerobot.py`` describes it; the test fixture was written by
+LeRobot): camera ``<name>`` is the feature ``observation.images.<name>``, the state
+``observation.state``, the action ``action``. ``codec`` "av1" (libsvtav1 with LeRobot's defaults:
+crf 30, a keyframe every 2 frames) or "h264" (libx264, crf 23, the same keyframes) stores cameras as
+video, yuv420p, one MP4 per camera shared by consecutive episodes (an episode is the time range
+from_timestamp .. to_timestamp in it); "png" stores them as image features in the parquet
+(lossless). Video loses detail to the chroma subsampling and the codec (tests/core/test_lerobot_write.py
+measures it). A data file is closed after the episode that brings it to ``data_files_size_in_mb``, a
+video file after the episode whose packets bring it to ``video_files_size_in_mb`` (the encoder holds
+a few frames back, so a file may run over by them); a chunk holds ``chunks_size`` files. Per-episode statistics (the episode table) and their aggregate
+(meta/stats.json) are what LeRobot's normalisation reads: min, max, mean, std, count, q01 .. q99;
+images per channel in [0, 1].
+"""
+from __future__ import annotations
+
+import json
+import os
+from fractions import Fraction
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .lerobot import CAMERA_PREFIX, EXTRA, STATE_KEY, LeRobotError
+from ..registry import require_package
+
+CODECS: dict[str, tuple[str, dict[str, str]] | None] = {
+    "av1": ("libsvtav1", {"crf": "30", "g": "2"}),  # LeRobot's default encoder and settings
+    "h264": ("libx264", {"crf": "23", "g": "2"}),
+    "png": None,  # image features in the parquet
+}
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+INDEX_KEYS = ("frame_index", "episode_index", "index", "task_index")
+
+
+def _next_file(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
+    return (chunk, file + 1) if file + 1 < chunks_size else (chunk + 1, 0)
+
+
+def feature_stats(values: np.ndarray, image: bool = False) -> dict[str, np.ndarray]:
+    """min, max, mean, std, count and quantiles over the first axis (frames); an image's
+    (T, H, W, 3) uint8 per channel in [0, 1], shaped (3, 1, 1) as LeRobot keeps them."""
+    if image:
+        x = values.reshape(-1, 3).astype(np.float64) / 255.0
+    else:
+        x = values.reshape(len(values), -1)
+    st = {"min": x.min(axis=0), "max": x.max(axis=0), "mean": x.astype(np.float64).mean(axis=0),
+          "std": x.astype(np.float64).std(axis=0), "count": np.array([len(values)])}
+    for q in QUANTILES:
+        st[f"q{round(q * 100):02d}"] = np.quantile(x.astype(np.float64), q, axis=0)
+    if image:
+        st = {k: (v if k == "count" else v.reshape(3, 1, 1)) for k, v in st.items()}
+    return st
+
+
+def aggregate_stats(per_episode: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The dataset's statistics from its episodes': exact min, max, mean, std and count; the
+    quantiles averaged with count weights (as LeRobot aggregates them)."""
+    n = np.array([float(s["count"][0]) for s in per_episode])
+    w = (n / n.sum()).reshape(-1, *([1] * np.ndim(per_episode[0]["mean"])))
+    means = np.stack([s["mean"] for s in per_episode])
+    mean = (w * means).sum(axis=0)
+    var = (w * (np.stack([s["std"] for s in per_episode]) ** 2 + means ** 2)).sum(axis=0) - mean ** 2
+    out = {"min": np.min([s["min"] for s in per_episode], axis=0), "max": np.max([s["max"] for s in per_episode], axis=0),
+           "mean": mean, "std": np.sqrt(np.maximum(var, 0.0)), "count": np.array([int(n.sum())])}
+    for k in per_episode[0]:
+        if k.startswith("q"):
+            out[k] = (w * np.stack([s[k] for s in per_episode])).sum(axis=0)
+    return out
+
+
+class _VideoFile:
+    """One MP4 being written: frames in, packets muxed, bytes counted for the file-size limit."""
+
+    def __init__(self, path: Path, codec: str, size: tuple[int, int], fps: float) -> None:
+        av = require_package("av", EXTRA, "av")
+        encoder, options = CODECS[codec]  # type: ignore[misc]
+        os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner to stderr otherwise
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path, self.frames, self.bytes = path, 0, 0
+        self.container = av.open(str(path), "w")
+        self.stream = self.container.add_stream(encoder, rate=Fraction(fps).limit_denominator(1001))
+        self.stream.height, self.stream.width = size
+        self.stream.pix_fmt = "yuv420p"
+        self.stream.options = dict(options)
+
+    def _mux(self, packets) -> None:
+        for p in packets:
+            self.bytes += p.size
+            self.container.mux(p)
+
+    def add(self, rgb: np.ndarray) -> None:
+        import av
+
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        frame.pts = self.frames
+        self._mux(self.stream.encode(frame))
+        self.frames += 1
+
+    def close(self) -> None:
+        self._mux(self.stream.encode(None))
+        self.container.close()
+
+
+class LeRobotWriter:
+    """Writes a v3.0 dataset at ``root`` (which must not hold one yet); see the module docstring."""
+
+    def __init__(self, root: str | os.PathLike, fps: float, cameras: Mapping[str, tuple[int, int]],
+                 state_names: Sequence[str] | None = None, action_names: Sequence[str] | None = None,
+                 robot_type: str | None = None, codec: str = "av1", chunks_size: int = 1000,
+                 data_files_size_in_mb: float = 100, video_files_size_in_mb: float = 200) -> None:
+        self.pa = require_package("pyarrow", EXTRA, "pyarrow")
+        self.pq = require_package("pyarrow.parquet", EXTRA, "pyarrow")
+        if codec not in CODECS:
+            raise LeRobotError(f"codec must be one of {', '.join(CODECS)}, got {codec!r}")
+        if codec != "png":
+            require_package("av", EXTRA, "av")
+        self.root = Path(root)
+        if (self.root / "meta").exists():
+            raise LeRobotError(f"{self.root / 'meta'}: the folder already holds a LeRobot dataset; write into a new one")
+        if not cameras:
+            raise LeRobotError("a LeRobot dataset needs at least one camera")
+        for name, (h, w) in cameras.items():
+            if codec == "h264" and (h % 2 or w % 2):
+                raise LeRobotError(f"camera {name!r} is {h}x{w}: h264 (yuv420p) needs an even width and height")
+        self.fps = int(fps) if float(fps).is_integer() else float(fps)
+        self.cameras = {str(k): (int(h), int(w)) for k, (h, w) in cameras.items()}
+        self.state_names = None if state_names is None else list(state_names)
+        self.action_names = None if action_names is None else list(action_names)
+        self.robot_type, self.codec, self.chunks_size = robot_type, codec, int(chunks_size)
+        self.data_limit = data_files_size_in_mb * 1024 * 1024
+        self.video_limit = video_files_size_in_mb * 1024 * 1024
+        self.data_size_mb, self.video_size_mb = data_files_size_in_mb, video_files_size_in_mb
+        self.tasks: dict[str, int] = {}
+        self.episodes: list[dict[str, Any]] = []
+        self.frames = 0
+        self._data_at, self._data_rows, self._data_bytes = (0, 0), [], 0
+        self._videos: dict[str, _VideoFile] = {}
+        self._video_at = {name: (0, 0) for name in self.cameras}
+
+    # --- features --------------------------------------------------------------------------------
+    def key(self, camera: str) -> str:
+        return CAMERA_PREFIX + camera
+
+    def features(self) -> dict[str, dict[str, Any]]:
+        """info.json's features, in the order of the data file's columns."""
+        feats: dict[str, dict[str, Any]] = {}
+        for name, (h, w) in self.cameras.items():
+            f: dict[str, Any] = {"dtype": "image" if self.codec == "png" else "video", "shape": [h, w, 3],
+                                 "names": ["height", "width", "channels"]}
+            if self.codec != "png":
+                f["info"] = {"video.height": h, "video.width": w, "video.codec": self.codec,
+                             "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": self.fps,
+                             "video.channels": 3, "has_audio": False}
+            feats[self.key(name)] = f
+        for key, names in ((STATE_KEY, self.state_names), ("action", self.action_names)):
+            if names is not None:
+                feats[key] = {"dtype": "float32", "shape": [len(names)], "names": list(names)}
+        feats["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
+        for key in INDEX_KEYS:
+            feats[key] = {"dtype": "int64", "shape": [1], "names": None}
+        return feats
+
+    def _schema(self):
+        pa = self.pa
+        fields, hf = [], {}
+        for key, f in self.features().items():
+            if f["dtype"] == "image":
+                fields.append(pa.field(key, pa.struct([("bytes", pa.binary()), ("path", pa.string())])))
+                hf[key] = {"_type": "Image"}
+            elif f["dtype"] == "video":
+                continue  # videos live in the MP4 files
+            elif key in (STATE_KEY, "action"):
+                fields.append(pa.field(key, pa.list_(pa.float32(), f["shape"][0])))
+                hf[key] = {"feature": {"dtype": "float32", "_type": "Value"}, "length": f["shape"][0], "_type": "List"}
+            else:
+                fields.append(pa.field(key, pa.float32() if f["dtype"] == "float32" else pa.int64()))
+                hf[key] = {"dtype": f["dtype"], "_type": "Value"}
+        return pa.schema(fields, metadata={"huggingface": json.dumps({"info": {"features": hf}})})
+
+    # --- episodes --------------------------------------------------------------------------------
+    def add_episode(self, images: Mapping[str, np.ndarray], state: np.ndarray | None = None,
+                    action: np.ndarray | None = None, task: str = "") -> int:
+        """Append one episode (T frames); returns its episode_index."""
+        from ..png import encode_png
+
+        ep = len(self.episodes)
+        if set(images) != set(self.cameras):
+            raise LeRobotError(f"episode {ep}: cameras {sorted(images)}, the dataset's are {sorted(self.cameras)}")
+        lengths = {len(v) for v in images.values()}
+        vectors = {STATE_KEY: (state, self.state_names), "action": (action, self.action_names)}
+        for key, (arr, names) in vectors.items():
+            if (arr is None) != (names is None):
+                raise LeRobotError(f"episode {ep}: {key!r} is {'missing' if arr is None else 'not a feature of this dataset'}")
+            if arr is not None:
+                arr = np.asarray(arr)
+                if arr.ndim != 2 or arr.shape[1] != len(names):
+                    raise LeRobotError(f"episode {ep}: {key!r} has shape {arr.shape}, expected (T, {len(names)})")
+                lengths.add(len(arr))
+        if len(lengths) != 1 or not next(iter(lengths)):
+            raise LeRobotError(f"episode {ep}: cameras, state and action must have the same number (>= 1) of frames")
+        T = lengths.pop()
+        for name, frames in images.items():
+            if frames.shape[1:] != (*self.cameras[name], 3) or frames.dtype != np.uint8:
+                raise LeRobotError(f"episode {ep}: camera {name!r} has {frames.dtype} {frames.shape[1:]}, expected "
+                                   f"uint8 {(*self.cameras[name], 3)}")
+        task_index = self.tasks.setdefault(str(task), len(self.tasks))
+        cols: dict[str, Any] = {}
+        stats: dict[str, dict[str, np.ndarray]] = {}
+        row: dict[str, Any] = {"episode_index": ep, "tasks": [str(task)], "length": T}
+        for name, frames in images.items():
+            key = self.key(name)
+            stats[key] = feature_stats(frames, image=True)
+            if self.codec == "png":
+                cols[key] = [{"bytes": encode_png(f), "path": None} for f in frames]
+        for key, (arr, _) in vectors.items():
+            if arr is not None:
+                cols[key] = np.asarray(arr, np.float32)
+                stats[key] = feature_stats(cols[key])
+        cols["timestamp"] = (np.arange(T) / self.fps).astype(np.float32)
+        cols["frame_index"] = np.arange(T, dtype=np.int64)
+        cols["episode_index"] = np.full(T, ep, np.int64)
+        cols["index"] = np.arange(self.frames, self.frames + T, dtype=np.int64)
+        cols["task_index"] = np.full(T, task_index, np.int64)
+        for key in ("timestamp", *INDEX_KEYS):
+            stats[key] = feature_stats(cols[key])
+        row.update(self._write_data(cols, T))
+        if self.codec != "png":
+            for name, frames in images.items():
+                row.update(self._write_video(name, frames))
+        row["stats"] = stats
+        self.episodes.append(row)
+        self.frames += T
+        return ep
+
+    def _write_data(self, cols: dict[str, Any], T: int) -> dict[str, Any]:
+        pa = self.pa
+        schema = self._schema()
+        arrays = []
+        for f in schema:
+            v = cols[f.name]
+            if isinstance(f.type, pa.FixedSizeListType):
+                arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(v.ravel(), pa.float32()), f.type.list_size))
+            else:
+                arrays.append(pa.array(v, f.type))
+        table = pa.Table.from_arrays(arrays, schema=schema)
+        chunk, file = self._data_at
+        self._data_rows.append(table)
+        self._data_bytes += table.nbytes
+        where = {"data/chunk_index": chunk, "data/file_index": file,
+                 "dataset_from_index": self.frames, "dataset_to_index": self.frames + T}
+        if self._data_bytes >= self.data_limit:
+            self._flush_data()
+        return where
+
+    def _flush_data(self) -> None:
+        if not self._data_rows:
+            return
+        chunk, file = self._data_at
+        path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.pq.write_table(self.pa.concat_tables(self._data_rows), path)
+        self._data_rows, self._data_bytes = [], 0
+        self._data_at = _next_file(chunk, file, self.chunks_size)
+
+    def _write_video(self, name: str, frames: np.ndarray) -> dict[str, Any]:
+        key = self.key(name)
+        chunk, file = self._video_at[name]
+        if name not in self._videos:
+            path = self.root / VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file)
+            self._videos[name] = _VideoFile(path, self.codec, self.cameras[name], self.fps)
+        video = self._videos[name]
+        start = video.frames
+        for f in frames:
+            video.add(f)
+        where = {f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
+                 f"videos/{key}/from_timestamp": start / self.fps,
+                 f"videos/{key}/to_timestamp": video.frames / self.fps}
+        if video.bytes >= self.video_limit:
+            self._videos.pop(name).close()
+            self._video_at[name] = _next_file(chunk, file, self.chunks_size)
+        return where
+
+    # --- metadata --------------------------------------------------------------------------------
+    def _stats_columns(self, stats: Mapping[str, np.ndarray], key: str, dtype: str) -> dict[str, Any]:
+        out = {}
+        for name, v in stats.items():
+            exact_int = dtype == "int64" and name in ("min", "max")
+            out[f"stats/{key}/{name}"] = (v.astype(np.int64) if exact_int or name == "count" else v.astype(np.float64)).tolist()
+        return out
+
+    def _write_episodes(self) -> None:
+        feats = self.features()
+        rows = []
+        for ep in self.episodes:
+            row = {k: v for k, v in ep.items() if k != "stats"}
+            for key, st in ep["stats"].items():
+                row.update(self._stats_columns(st, key, feats[key]["dtype"]))
+            row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = 0, 0
+            rows.append(row)
+        path = self.root / EPISODES_PATH
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.pq.write_table(self.pa.Table.from_pylist(rows), path)
+
+    def _write_tasks(self) -> None:
+        """task_index with the task as pandas' index column, as LeRobot reads it (pandas.read_parquet)."""
+        pa = self.pa
+        pandas_meta = {"index_columns": ["__index_level_0__"],
+                       "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
+                                           "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+                       "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+                                    "numpy_type": "int64", "metadata": None},
+                                   {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode",
+                                    "numpy_type": "object", "metadata": None}],
+                       "creator": {"library": "pyarrow", "version": pa.__version__}}
+        schema = pa.schema([("task_index", pa.int64()), ("__index_level_0__", pa.large_string())],
+                           metadata={"pandas": json.dumps(pandas_meta)})
+        table = pa.Table.from_pydict({"task_index": list(self.tasks.values()), "__index_level_0__": list(self.tasks)},
+                                     schema=schema)
+        self.pq.write_table(table, self.root / "meta" / "tasks.parquet")
+
+    def _write_stats(self) -> None:
+        keys = self.episodes[0]["stats"]
+        stats = {k: {n: v.tolist() for n, v in aggregate_stats([e["stats"][k] for e in self.episodes]).items()}
+                 for k in keys}
+        (self.root / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
+
+    def close(self) -> Path:
+        """Finish every file; meta/info.json comes last (a dataset without it is not one)."""
+        if not self.episodes:
+            raise LeRobotError(f"{self.root}: cannot write a LeRobot dataset without episodes")
+        self._flush_data()
+        for video in self._videos.values():
+            video.close()
+        self._videos.clear()
+        self._write_episodes()
+        self._write_tasks()
+        self._write_stats()
+        info = {"codebase_version": "v3.0", "robot_type": self.robot_type, "total_episodes": len(self.episodes),
+                "total_frames": self.frames, "total_tasks": len(self.tasks), "chunks_size": self.chunks_size,
+                "data_files_size_in_mb": self.data_size_mb, "video_files_size_in_mb": self.video_size_mb,
+                "fps": self.fps, "splits": {"train": f"0:{len(self.episodes)}"}, "data_path": DATA_PATH,
+                "video_path": None if self.codec == "png" else VIDEO_PATH, "features": self.features()}
+        (self.root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+        return self.root

@@ -1,0 +1,161 @@
+"""Review records: edits and their candidate images, the critic's decisions, and human overrides.
+
+An edit is stored whole (its candidate blobs first, then its rows in one transaction) under the
+cache key of its inputs; ``find_edit`` marks it as the latest used, so the read API shows the
+candidates the last run used. The critic's verdict on those candidates is a decision row; a human
+override is appended (history kept, the latest wins).
+
+An override refers to the candidates it was made on: ``set_override`` records the key of the latest
+edit of that observation x factor x camera, and ``effective_decision`` (and the pipeline) apply it
+only while those candidates are current, so an index never points at a different image.
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .blobstore import BlobStore
+from .cachekeys import canonical_json
+from .critics.base import Decision
+from .rundb import RunDatabase, RunStoreError, now
+
+
+class EditRecords(BlobStore, RunDatabase):
+    """The edits, decisions and overrides tables of a run; part of :class:`roboart.core.runstore.RunStore`."""
+
+    # --- edits and candidates ---------------------------------------------------------------
+    def find_edit(self, key: str, touch: bool = True) -> list[tuple[int, str, dict[str, Any]]] | None:
+        """The candidates of a finished edit with this cache key, or None (marks it latest-used)."""
+        con = self._con()
+        if con.execute("SELECT 1 FROM edits WHERE cache_key = ?", (key,)).fetchone() is None:
+            return None
+        if touch:
+            self._touch("edits", key)
+        rows = con.execute("SELECT idx, blob, params FROM candidates WHERE cache_key = ? ORDER BY idx", (key,)).fetchall()
+        return [(r["idx"], r["blob"], json.loads(r["params"])) for r in rows]
+
+    def save_edit(self, key: str, obs_id: str, factor: str, camera: str, original: str, prompt: str,
+                  editor_config: Mapping[str, Any], n: int, seed: int,
+                  candidates: Sequence[tuple[np.ndarray, Mapping[str, Any]]]) -> list[tuple[int, str, dict[str, Any]]]:
+        """Store the candidate images (blobs first), then the edit and its candidates in one transaction."""
+        blobs = [self.put_image(img) for img, _ in candidates]
+        cfg = canonical_json(editor_config)
+        out = [(i, h, dict(p)) for i, (h, (_, p)) in enumerate(zip(blobs, candidates))]
+        with self.transaction() as con:
+            con.execute("DELETE FROM candidates WHERE cache_key = ?", (key,))
+            con.execute("INSERT OR REPLACE INTO edits VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        (key, obs_id, factor, camera, original, prompt, cfg, int(n), int(seed), now(), self._tick(con)))
+            con.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                            [(key, obs_id, factor, camera, i, h, cfg, canonical_json(p), int(seed)) for i, h, p in out])
+        return out
+
+    def edited_factors(self) -> list[str]:
+        """Names of the factors with at least one finished edit."""
+        return [r["factor"] for r in self._query("SELECT DISTINCT factor FROM edits")]
+
+    def latest_edit_key(self, obs_id: str, factor: str, camera: str) -> str | None:
+        rows = self._query("SELECT cache_key FROM edits WHERE obs_id = ? AND factor = ? AND camera = ? "
+                           "ORDER BY last_used DESC LIMIT 1", (obs_id, factor, camera))
+        return rows[0]["cache_key"] if rows else None
+
+    def candidates(self, obs_id: str, factor: str, camera: str) -> list[tuple[int, str, dict[str, Any]]]:
+        """The latest edit's candidates: [(index, blob_hash, params)] (empty if none)."""
+        key = self.latest_edit_key(obs_id, factor, camera)
+        return [] if key is None else (self.find_edit(key, touch=False) or [])
+
+    # --- decisions --------------------------------------------------------------------------
+    def find_decision(self, key: str, touch: bool = True) -> Decision | None:
+        rows = self._query("SELECT accepted, best, reasoning, source FROM decisions WHERE cache_key = ?", (key,))
+        if not rows:
+            return None
+        if touch:
+            self._touch("decisions", key)
+        return self._decision(rows[0])
+
+    def save_decision(self, key: str, edit_key: str, obs_id: str, factor: str, camera: str, decision: Decision,
+                      critic_config: Mapping[str, Any]) -> None:
+        with self.transaction() as con:
+            con.execute("INSERT OR REPLACE INTO decisions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        (key, edit_key, obs_id, factor, camera, int(bool(decision.accepted)),
+                         None if decision.best is None else int(decision.best), str(decision.reasoning),
+                         decision.source, canonical_json(critic_config), now(), self._tick(con)))
+
+    @staticmethod
+    def _decision(r: sqlite3.Row) -> Decision:
+        return Decision(bool(r["accepted"]), r["best"], r["reasoning"], r["source"])
+
+    def critic_decision(self, obs_id: str, factor: str, camera: str) -> Decision | None:
+        """The critic's latest verdict on the current candidates (source critic | critic-failure)."""
+        key = self.latest_edit_key(obs_id, factor, camera)
+        if key is None:
+            return None
+        rows = self._query("SELECT accepted, best, reasoning, source FROM decisions WHERE edit_key = ? "
+                           "ORDER BY last_used DESC LIMIT 1", (key,))
+        return self._decision(rows[0]) if rows else None
+
+    def critic_decision_record(self, obs_id: str, factor: str, camera: str) -> dict[str, Any] | None:
+        """Like critic_decision, with created_at and the critic configuration."""
+        key = self.latest_edit_key(obs_id, factor, camera)
+        rows = self._query("SELECT * FROM decisions WHERE edit_key = ? ORDER BY last_used DESC LIMIT 1", (key,))
+        if not rows:
+            return None
+        d = dict(rows[0])
+        d["accepted"], d["critic_config"] = bool(d["accepted"]), json.loads(d["critic_config"])
+        return d
+
+    # --- overrides --------------------------------------------------------------------------
+    def set_override(self, obs_id: str, factor: str, camera: str, accepted: bool, best: int | None,
+                     reason: str = "") -> int:
+        """Record a human decision (appended: history is kept, the latest wins). Returns its id."""
+        edit_key = self.latest_edit_key(obs_id, factor, camera)
+        if accepted:
+            cands = [] if edit_key is None else (self.find_edit(edit_key, touch=False) or [])
+            if best is None or not 0 <= int(best) < len(cands):
+                raise RunStoreError(f"override of {obs_id}/{factor}/{camera}: 'best' must index one of the "
+                                    f"{len(cands)} candidates, got {best!r}")
+        else:
+            best = None
+        with self.transaction() as con:
+            cur = con.execute("INSERT INTO overrides (obs_id, factor, camera, accepted, best, reason, edit_key, "
+                              "created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                              (obs_id, factor, camera, int(bool(accepted)), None if best is None else int(best),
+                               str(reason), edit_key, now()))
+            return int(cur.lastrowid)
+
+    def overrides(self, obs_id: str | None = None, factor: str | None = None, camera: str | None = None,
+                  latest_only: bool = False) -> list[dict[str, Any]]:
+        """Override history (oldest first), filtered; ``latest_only`` keeps the winner per cell."""
+        where, args = [], []
+        for col, val in (("obs_id", obs_id), ("factor", factor), ("camera", camera)):
+            if val is not None:
+                where.append(f"{col} = ?")
+                args.append(val)
+        sql = "SELECT * FROM overrides" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id"
+        rows = [dict(r) for r in self._query(sql, args)]
+        for r in rows:
+            r["accepted"] = bool(r["accepted"])
+        if latest_only:
+            latest: dict[tuple[str, str, str], dict[str, Any]] = {}
+            for r in rows:
+                latest[(r["obs_id"], r["factor"], r["camera"])] = r
+            rows = list(latest.values())
+        return rows
+
+    def override_for(self, obs_id: str, factor: str, camera: str, edit_key: str | None) -> Decision | None:
+        """The latest human override of this cell made on the candidates ``edit_key`` (or on none recorded)."""
+        rows = self._query("SELECT accepted, best, reason, edit_key FROM overrides WHERE obs_id = ? AND factor = ? "
+                           "AND camera = ? ORDER BY id DESC LIMIT 1", (obs_id, factor, camera))
+        if not rows:
+            return None
+        r = rows[0]
+        if r["edit_key"] is not None and edit_key is not None and r["edit_key"] != edit_key:
+            return None  # made on other candidates: the index would point at a different image
+        return Decision(bool(r["accepted"]), r["best"], r["reason"] or "human override", "human")
+
+    def effective_decision(self, obs_id: str, factor: str, camera: str) -> Decision | None:
+        """The human override if any (source "human"), else the critic's decision."""
+        key = self.latest_edit_key(obs_id, factor, camera)
+        return self.override_for(obs_id, factor, camera, key) or self.critic_decision(obs_id, factor, camera)

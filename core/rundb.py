@@ -1,0 +1,227 @@
+"""The run database ``RUN/run.sqlite``: its tables, its schema version, its connections and transactions.
+
+Schema version: ``counters.schema_version`` is written when the database is created and read on
+every open. An older store is migrated (``MIGRATIONS[v]`` takes version v to v + 1; all steps run
+in one transaction, so a failed migration leaves the store as it was); an older store without a
+migration path, or one written by a newer roboart, is refused with one line
+(:class:`RunStoreVersionError`) before anything is written to it.
+
+Concurrency: the CLI and the dashboard may use one run at the same time, from several processes
+and threads. Each thread gets its own connection (stdlib sqlite3 in WAL mode, ``busy_timeout``);
+writes are short ``BEGIN IMMEDIATE`` transactions. A commit survives a killed process; with
+``durable=True`` (``synchronous=FULL``) also a power loss.
+
+Secrets: the text arguments of every statement pass ``core.secrets.redact``, so a known API key an
+API echoed into a critic's reasoning or an error message never lands in a row.
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import sqlite3
+import threading
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+from .errors import RoboartError
+from .secrets import redact
+
+SCHEMA_VERSION = 1
+# version v -> the statements that take a store from v to v + 1 (none yet: version 1 is the first)
+MIGRATIONS: dict[int, tuple[str, ...]] = {}
+BUSY_TIMEOUT_MS = 30_000  # the dashboard and the CLI wait for each other's short transactions
+
+
+class RunStoreError(RoboartError):
+    """A run directory that cannot be used (not a run store, a missing record or blob)."""
+
+
+class RunStoreVersionError(RunStoreError):
+    """A run store of a schema version this roboart cannot read (newer, or older without a migration)."""
+
+
+def now() -> str:
+    """The time a record is written: UTC, ISO 8601, microseconds."""
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="microseconds")
+
+
+class _RedactingConnection(sqlite3.Connection):
+    """A connection whose statements get their text arguments redacted: no row holds a known secret."""
+
+    def execute(self, sql: str, parameters: Any = (), /) -> sqlite3.Cursor:
+        return super().execute(sql, _redacted(parameters))
+
+    def executemany(self, sql: str, seq_of_parameters: Any, /) -> sqlite3.Cursor:
+        return super().executemany(sql, (_redacted(p) for p in seq_of_parameters))
+
+
+def _redacted(parameters: Any) -> Any:
+    """SQL arguments (a sequence or a name -> value mapping) with each string redacted."""
+    if isinstance(parameters, Mapping):
+        return {k: redact(v) if isinstance(v, str) else v for k, v in parameters.items()}
+    return [redact(v) if isinstance(v, str) else v for v in parameters]
+
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, config TEXT NOT NULL, created_at TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS observations (
+    set_name TEXT NOT NULL, obs_id TEXT NOT NULL, source_dir TEXT NOT NULL, idx INTEGER NOT NULL,
+    images TEXT NOT NULL, fingerprint TEXT NOT NULL, PRIMARY KEY (set_name, obs_id));
+CREATE TABLE IF NOT EXISTS factors (
+    name TEXT PRIMARY KEY, category TEXT NOT NULL, params TEXT NOT NULL, prompts TEXT NOT NULL,
+    instruction TEXT NOT NULL, created_at TEXT NOT NULL, seq INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS edits (
+    cache_key TEXT PRIMARY KEY, obs_id TEXT NOT NULL, factor TEXT NOT NULL, camera TEXT NOT NULL,
+    original TEXT NOT NULL, prompt TEXT NOT NULL, editor_config TEXT NOT NULL, n INTEGER NOT NULL,
+    seed INTEGER NOT NULL, created_at TEXT NOT NULL, last_used INTEGER NOT NULL);
+CREATE INDEX IF NOT EXISTS edits_by_cell ON edits (obs_id, factor, camera, last_used);
+CREATE TABLE IF NOT EXISTS candidates (
+    cache_key TEXT NOT NULL REFERENCES edits(cache_key), obs_id TEXT NOT NULL, factor TEXT NOT NULL,
+    camera TEXT NOT NULL, idx INTEGER NOT NULL, blob TEXT NOT NULL, editor_config TEXT NOT NULL,
+    params TEXT NOT NULL, seed INTEGER NOT NULL, PRIMARY KEY (cache_key, idx));
+CREATE TABLE IF NOT EXISTS decisions (
+    cache_key TEXT PRIMARY KEY, edit_key TEXT NOT NULL, obs_id TEXT NOT NULL, factor TEXT NOT NULL,
+    camera TEXT NOT NULL, accepted INTEGER NOT NULL, best INTEGER, reasoning TEXT NOT NULL,
+    source TEXT NOT NULL, critic_config TEXT NOT NULL, created_at TEXT NOT NULL, last_used INTEGER NOT NULL);
+CREATE INDEX IF NOT EXISTS decisions_by_cell ON decisions (obs_id, factor, camera, last_used);
+CREATE TABLE IF NOT EXISTS overrides (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, obs_id TEXT NOT NULL, factor TEXT NOT NULL,
+    camera TEXT NOT NULL, accepted INTEGER NOT NULL, best INTEGER, reason TEXT NOT NULL,
+    edit_key TEXT, created_at TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS overrides_by_cell ON overrides (obs_id, factor, camera, id);
+CREATE TABLE IF NOT EXISTS embeddings (
+    cache_key TEXT PRIMARY KEY, policy TEXT NOT NULL, policy_config TEXT NOT NULL,
+    set_name TEXT NOT NULL, file TEXT NOT NULL, ids TEXT NOT NULL, fingerprints TEXT NOT NULL,
+    dim INTEGER NOT NULL, n INTEGER NOT NULL, created_at TEXT NOT NULL, last_used INTEGER NOT NULL);
+CREATE INDEX IF NOT EXISTS embeddings_by_set ON embeddings (policy, set_name, last_used);
+CREATE TABLE IF NOT EXISTS scores (
+    cache_key TEXT PRIMARY KEY, policy TEXT NOT NULL, set_name TEXT NOT NULL,
+    embedding_key TEXT NOT NULL, nominal_key TEXT NOT NULL, score TEXT NOT NULL, k INTEGER NOT NULL,
+    n_nom INTEGER, seed INTEGER NOT NULL, ids TEXT NOT NULL, scores TEXT NOT NULL,
+    created_at TEXT NOT NULL, last_used INTEGER NOT NULL);
+CREATE INDEX IF NOT EXISTS scores_by_set ON scores (policy, set_name, last_used);
+CREATE TABLE IF NOT EXISTS thresholds (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, policy TEXT NOT NULL, r_nom REAL NOT NULL, k INTEGER NOT NULL,
+    n_nom INTEGER, score TEXT NOT NULL, method TEXT NOT NULL, n_val INTEGER, tau REAL,
+    source TEXT NOT NULL, created_at TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS predictions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, policy TEXT NOT NULL, json TEXT NOT NULL, created_at TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS counters (name TEXT PRIMARY KEY, value INTEGER NOT NULL);
+"""
+
+
+class RunDatabase:
+    """The SQLite file of a run (see the module docstring). Safe to share between threads and processes."""
+
+    def __init__(self, db_path: Path, durable: bool = False) -> None:
+        self.db_path = db_path
+        self.durable = bool(durable)
+        self._local = threading.local()
+        self._conns: list[sqlite3.Connection] = []
+        self._conns_lock = threading.Lock()
+        try:
+            self._open_schema()
+        except BaseException:
+            self.close()
+            raise
+
+    # --- schema and its version -------------------------------------------------------------
+    def _open_schema(self) -> None:
+        """Check (and migrate) the schema version of an existing store, then create what is missing."""
+        with self.transaction() as con:
+            found = _stored_version(con)
+            if found is not None and found != SCHEMA_VERSION:
+                self._migrate(con, found)
+        self._con().executescript(_SCHEMA)
+        with self.transaction() as con:
+            con.execute("INSERT OR IGNORE INTO counters VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
+            con.execute("INSERT OR IGNORE INTO counters VALUES ('clock', 0)")
+
+    def _migrate(self, con: sqlite3.Connection, found: int) -> None:
+        """Take a store of schema version ``found`` to SCHEMA_VERSION, or refuse it in one line."""
+        if found > SCHEMA_VERSION:
+            raise RunStoreVersionError(
+                f"{self.db_path}: the run store has schema version {found}, newer than this roboart's "
+                f"{SCHEMA_VERSION}; open it with the roboart that wrote it, or run into another --out")
+        missing = [v for v in range(found, SCHEMA_VERSION) if v not in MIGRATIONS]
+        if missing:
+            raise RunStoreVersionError(
+                f"{self.db_path}: the run store has schema version {found}, older than this roboart's "
+                f"{SCHEMA_VERSION}, and cannot be migrated (no step from version {missing[0]}); run into "
+                f"another --out")
+        for v in range(found, SCHEMA_VERSION):
+            for statement in MIGRATIONS[v]:
+                con.execute(statement)
+        con.execute("UPDATE counters SET value = ? WHERE name = 'schema_version'", (SCHEMA_VERSION,))
+
+    # --- connections and transactions -------------------------------------------------------
+    def _con(self) -> sqlite3.Connection:
+        con = getattr(self._local, "con", None)
+        if con is None:
+            try:
+                con = sqlite3.connect(self.db_path, timeout=BUSY_TIMEOUT_MS / 1000, isolation_level=None,
+                                      check_same_thread=False, factory=_RedactingConnection)
+                con.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+                con.execute("PRAGMA journal_mode=WAL")
+                # WAL + NORMAL: a commit survives a killed process; FULL also a power loss
+                con.execute(f"PRAGMA synchronous={'FULL' if self.durable else 'NORMAL'}")
+            except sqlite3.DatabaseError as exc:
+                raise RunStoreError(f"{self.db_path}: not a usable run database ({exc})") from None
+            con.row_factory = sqlite3.Row
+            self._local.con = con
+            with self._conns_lock:
+                self._conns.append(con)
+        return con
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (rollback on error) on this thread's connection."""
+        con = self._con()
+        if con.in_transaction:  # nested: join the outer transaction
+            yield con
+            return
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            yield con
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+        else:
+            con.execute("COMMIT")
+
+    def _query(self, sql: str, args: Sequence[Any] = ()) -> list[sqlite3.Row]:
+        return self._con().execute(sql, args).fetchall()
+
+    def _tick(self, con: sqlite3.Connection) -> int:
+        """A monotonically increasing counter shared by all processes (orders 'latest use')."""
+        con.execute("UPDATE counters SET value = value + 1 WHERE name = 'clock'")
+        return int(con.execute("SELECT value FROM counters WHERE name = 'clock'").fetchone()[0])
+
+    def _touch(self, table: str, key: str) -> None:
+        """Mark the record ``key`` of ``table`` as the latest used: the read API shows what the last run used."""
+        with self.transaction() as con:
+            con.execute(f"UPDATE {table} SET last_used = ? WHERE cache_key = ?", (self._tick(con), key))
+
+    def close(self) -> None:
+        """Close every connection this object opened (other threads must be done with it)."""
+        with self._conns_lock:
+            for con in self._conns:
+                with contextlib.suppress(Exception):
+                    con.close()
+            self._conns.clear()
+        self._local = threading.local()
+
+    def __enter__(self) -> "RunDatabase":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _stored_version(con: sqlite3.Connection) -> int | None:
+    """The schema version a store records; None for a new (empty) database."""
+    if con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'counters'").fetchone() is None:
+        return None
+    row = con.execute("SELECT value FROM counters WHERE name = 'schema_version'").fetchone()
+    return None if row is None else int(row[0])
