@@ -5,7 +5,7 @@ pyproject silently drops subpackages from wheels.
 """
 from setuptools import find_packages, setup
 
-TOP_LEVEL = ["core", "dashboard", "layouts", "sim"]
+TOP_LEVEL = ["cli", "core", "dashboard", "layouts", "sim"]
 
 packages, package_dir = ["roboart"], {"roboart": "roboart_pkg"}
 for folder in TOP_LEVEL:

@@ -45,7 +45,8 @@ def build_store(root: Path, n_factors=12, n_obs=100, n_val=200, n_nom=3000, d=51
     truth = {"nominal": {"success_rate": 0.65, "trials": 100},
              "factors": {n: {"success_rate": float(rng.uniform(0.1, 0.7)), "trials": 50} for n in names}}
     (root / "truth.json").write_text(json.dumps(truth))
-    store.save_config({"policies": [{"name": "hybrid", "embedder": "x", "params": {}, "r_nom": None}],
+    store.save_config({"observations": {"nominal": str(root), "val": str(root)},  # the shape of RunConfig.to_json()
+                       "policies": [{"name": "hybrid", "embedder": "x", "params": {}, "r_nom": None}],
                        "scoring": {"score": "knn-cosine", "k": 5, "n_nom": None, "r_nom": 0.65,
                                    "threshold": "conformal", "seed": 0}, "truth": {"hybrid": "truth.json"}})
     img = {c: store.put_image(rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)) for c in CAMERAS}
@@ -130,7 +131,7 @@ def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60
     from playwright.sync_api import sync_playwright
 
     port = _free_port()
-    cmd = [sys.executable, "-m", "roboart.core.cli", "dashboard", "--port", str(port)]
+    cmd = [sys.executable, "-m", "roboart.cli", "dashboard", "--port", str(port)]
     if run_dir is not None:
         cmd.insert(4, str(run_dir))
     if peer:
@@ -163,7 +164,7 @@ def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60
 
 
 def bench_paint() -> list[dict]:
-    from roboart.core.commands.dashboard import sample_data_dir
+    from roboart.cli.commands.dashboard import sample_data_dir
 
     results = []
     tmp = Path(tempfile.mkdtemp(prefix="roboart-bench-paint-"))

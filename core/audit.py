@@ -12,7 +12,8 @@ audit a prediction, through an explicit ``rr.RecordingStream`` (never Rerun's gl
 - the threshold history (R_nom and tau per policy) on ``time``;
 - the run configuration, factor prompts and latest predictions as static documents.
 
-The entity tree and the default viewer layout are documented in ``roboart.layouts.audit``. One
+The entity tree and the default viewer layout (passed in by the front ends, never imported
+here) are documented in ``roboart.layouts.audit``. One
 function logs each entity subtree. Originals are the run store's PNG blobs as they are; the
 candidates of an edit are one JPEG strip, cached in ``RUN/audit-cache/`` so that a re-write
 re-encodes nothing. The file is written to a temporary name and renamed, so a reader sees the
@@ -366,20 +367,18 @@ def audit_failure(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}{installed}" if text else f"{type(exc).__name__}{installed}"
 
 
-def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "all") -> Path:
-    """Write the run's audit recording to ``path`` (atomically); returns the path."""
-    import rerun as rr
+def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "all",
+                        blueprint: Any | None = None) -> Path:
+    """Write the run's audit recording to ``path`` (atomically); returns the path.
 
-    from roboart.layouts.audit import run_blueprint
+    ``blueprint``: the viewer layout stored with the recording as its default (a front end passes
+    ``roboart.layouts.audit.blueprint_for(store)``); None leaves the layout to the viewer.
+    """
+    import rerun as rr
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    cameras = list((store.config or {}).get("cameras") or [])
-    factors = store.factors()
-    if not cameras and factors:
-        cameras = list(factors[0].prompts)
-    blueprint = run_blueprint([f.name for f in factors], cameras or ["overhead", "wrist"], store.policies())
     rec = rr.RecordingStream(APP_ID, recording_id=f"run-{store.root.name}", send_properties=False)
     try:
         rec.save(tmp, default_blueprint=blueprint)

@@ -20,7 +20,7 @@ from .conformal import THRESHOLDS  # the names of scoring.threshold, beside the 
 from .datasets.lerobot import Episodes, LeRobotError, LeRobotOptions, Timesteps, parse_cameras
 from .datasets.sources import LeRobotSource
 from .errors import RoboartError
-from .scoring import SCORES  # the names of scoring.score
+from .scoring import score_names  # the names of scoring.score
 from .secrets import has_userinfo
 from .tomlfile import read_toml
 from .validate import Fail, check_int, check_number, check_str
@@ -265,7 +265,7 @@ class RunConfig:
             policies.append(pol)
 
         r = _Reader(top.get("scoring"), "scoring", base)
-        scoring = ScoringConfig(r.str("score", "knn-cosine", choices=SCORES), r.int("k", 5, minimum=1),
+        scoring = ScoringConfig(r.str("score", "knn-cosine", choices=score_names()), r.int("k", 5, minimum=1),
                                 r.int("n_nom", None, minimum=1, optional=True),
                                 _r_nom(r.get("r_nom"), "scoring.r_nom"),
                                 r.str("threshold", "conformal", choices=THRESHOLDS), r.int("seed", 0, minimum=0))

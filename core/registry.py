@@ -47,19 +47,39 @@ def version_at_least(module: Any, major_minor: tuple[int, int]) -> bool:
 
 
 class Registry(Generic[T]):
-    """Backends of one kind (editors, critics, embedders), registered by name."""
+    """Backends of one kind (editors, critics, embedders, scorers), registered by name.
 
-    def __init__(self, kind: str) -> None:
+    Two ways in: ``register(name, "module:attr")`` from Python, and, for a separately installed
+    package, an entry point in the group ``roboart.<kind>s`` (``[project.entry-points."roboart.editors"]
+    mine = "my_pkg.editor:MyEditor"`` in its pyproject.toml), found the first time a name is looked
+    up; a TOML config then names it like a built-in. Entry points are read, not imported, until used.
+    """
+
+    def __init__(self, kind: str, group: str | None = None) -> None:
         self.kind = kind
+        self.group = group or f"roboart.{kind}s"
         self._entries: dict[str, str | type] = {}
+        self._discovered = False
 
     def register(self, name: str, target: str | type) -> None:
         self._entries[name] = target
 
+    def _discover(self) -> None:
+        """Add the installed packages' entry points of ``group`` (once; a Python registration wins)."""
+        if self._discovered:
+            return
+        self._discovered = True
+        from importlib.metadata import entry_points
+
+        for ep in entry_points(group=self.group):
+            self._entries.setdefault(ep.name, ep.value)
+
     def names(self) -> list[str]:
+        self._discover()
         return sorted(self._entries)
 
     def get(self, name: str) -> type:
+        self._discover()
         try:
             target = self._entries[name]
         except KeyError:
@@ -67,7 +87,9 @@ class Registry(Generic[T]):
         if isinstance(target, str):
             module, _, attr = target.partition(":")
             try:
-                target = getattr(importlib.import_module(module), attr)
+                target = importlib.import_module(module)
+                for part in attr.split("."):
+                    target = getattr(target, part)
             except (ImportError, AttributeError) as exc:
                 raise BackendError(f"the {self.kind} {name!r} cannot be loaded ({exc})") from None
             self._entries[name] = target

@@ -33,8 +33,11 @@ from typing import Iterator
 import numpy as np
 
 from .errors import RoboartError
+from .registry import Registry
 
-SCORES = ("knn-cosine", "knn-euclidean", "mahalanobis")  # the names of config field scoring.score
+SCORES = ("knn-cosine", "knn-euclidean", "mahalanobis")  # the built-in names of config field scoring.score
+# Scores other packages add, by entry point (group "roboart.scorers"); see make_scorer for the contract.
+SCORERS = Registry("scorer")
 METRICS = ("cosine", "euclidean")
 
 # One distance block holds between 2**18 (1 MiB) and 2**22 (16 MiB) float32 values, and about
@@ -461,12 +464,21 @@ class MahalanobisScorer:
 # --------------------------------------------------------------------------------------------
 
 
+def score_names() -> tuple[str, ...]:
+    """The built-in scores and those installed packages add (entry point group ``roboart.scorers``)."""
+    return SCORES + tuple(n for n in SCORERS.names() if n not in SCORES)
+
+
 def make_scorer(name: str, k: int, n_nom: int | None = None, seed: int = 0):
-    """A fresh scorer by name: "knn-cosine", "knn-euclidean" or "mahalanobis" (k is ignored there)."""
+    """A fresh scorer by name: "knn-cosine", "knn-euclidean" or "mahalanobis" (k is ignored there),
+    or one an installed package registers in ``roboart.scorers``: a class taking ``k``, ``n_nom`` and
+    ``seed`` with ``fit(X_nom)`` -> self and ``score(X)`` -> one score per row, higher = more anomalous."""
     if name == "knn-cosine":
         return KNNScorer(k=k, metric="cosine", n_nom=n_nom, seed=seed)
     if name == "knn-euclidean":
         return KNNScorer(k=k, metric="euclidean", n_nom=n_nom, seed=seed)
     if name == "mahalanobis":
         return MahalanobisScorer(n_nom=n_nom, seed=seed)
-    raise ScoringError(f"unknown score {name!r}; choose one of {', '.join(SCORES)}")
+    if name in SCORERS.names():
+        return SCORERS.get(name)(k=k, n_nom=n_nom, seed=seed)
+    raise ScoringError(f"unknown score {name!r}; choose one of {', '.join(score_names())}")

@@ -150,15 +150,7 @@ class DashboardApp:
                 self.render(names)
             if self._slow and time.time() >= self._quiet_until:
                 self.render_slow()
-            try:
-                m.flush_thresholds(THRESHOLD_SETTLE_S)
-                force = bool(getattr(m, "_audit_force", False))
-                if m.flush_audit(AUDIT_SETTLE_S, force=force, wait=False):
-                    m._audit_force = False
-                    m.dirty.mark("status")
-            except Exception:
-                traceback.print_exc()
-                m._audit_due = None
+            m.tick(THRESHOLD_SETTLE_S, AUDIT_SETTLE_S)  # thresholds recorded, audit re-written
 
     def start(self) -> "DashboardApp":
         self._thread = threading.Thread(target=self._loop, name="roboart-render", daemon=True)
@@ -170,11 +162,7 @@ class DashboardApp:
         if self._thread is not None:
             self._thread.join(timeout=5)
         try:
-            self.model.flush_thresholds(0.0)
-            t = self.model._audit_thread
-            if t is not None:
-                t.join(timeout=60)
-            self.model.flush_audit(0.0, force=True, wait=True)  # leave a complete audit behind
+            self.model.finish()  # pending thresholds recorded, a complete audit left behind
         finally:
             self.server.stop()
 

@@ -1,10 +1,11 @@
 """The dashboard model: one run store seen through the state classes, with no GUI in it.
 
-``DashboardModel`` loads each policy's arrays from the run store (:func:`load_policy`), keeps one
-:class:`~roboart.dashboard.state.ThresholdState` per policy, the shared selection, the review
-walker, the embedding maps and the background job runner, and marks panels dirty when something
-changed. The viser app (``app.py``) only reads it and forwards clicks to it, so everything a user
-can do in the browser is a method call here, which the tests call directly.
+``DashboardModel`` reads the run's configuration through ``RunConfig`` and each policy's arrays
+from the run store (``runload.py``), keeps one :class:`~roboart.dashboard.threshold.ThresholdState`
+per policy, the shared selection, the review walker, the embedding maps and the background job
+runner, and marks panels dirty when something changed. The viser app (``app.py``) only reads it
+and calls its public methods, so everything a user can do in the browser is a method call here,
+which the tests call directly.
 
 Threshold changes are recorded in the run store (``add_threshold``, source "dashboard") once the
 slider rests, and the audit recording (``audit.rrd``) is re-written in the background after
@@ -12,94 +13,26 @@ overrides and threshold changes, so that the audit stays complete.
 """
 from __future__ import annotations
 
-import json
+import sys
 import threading
 import time
-from pathlib import Path
+import traceback
 from typing import Any, Callable
 
 import numpy as np
 
-from ..core.evaluate import truth_nominal_success
-from .state import (NOMINAL, DirtyFlags, EmbeddingMap, FactorData, JobRunner, PolicyData, ReviewItem, ReviewState,
-                    Selection, ThresholdState, neighbours)
+from ..layouts.audit import blueprint_for
+from .embedding_map import EmbeddingMap, neighbours
+from .jobs import DirtyFlags, JobRunner
+from .policydata import NOMINAL, PolicyData
+from .review import ReviewItem, ReviewState, Selection
+from .runload import load_policy, read_config
+from .threshold import ThresholdState
+
+__all__ = ["DashboardModel", "PANELS", "load_policy"]
 
 # Every panel name the model can mark dirty (the app renders them).
 PANELS = ("factors", "review", "neighbours", "embedding_map", "threshold", "policies", "status")
-
-
-def _policy_entry(config: dict[str, Any], policy: str) -> dict[str, Any]:
-    for p in config.get("policies", []) or []:
-        if isinstance(p, dict) and p.get("name") == policy:
-            return p
-    return {}
-
-
-def _load_truth(store: Any, policy: str) -> dict[str, Any] | None:
-    """The policy's truth.json as named in the run configuration (``truth.<policy>``), if readable."""
-    config = store.config or {}
-    path = (config.get("truth") or {}).get(policy) or _policy_entry(config, policy).get("truth")
-    if not path:
-        return None
-    p = Path(path)
-    if not p.is_absolute():
-        p = store.root / p
-    try:
-        data = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return data if isinstance(data, dict) and isinstance(data.get("factors"), dict) else None
-
-
-def load_policy(store: Any, policy: str) -> PolicyData | None:
-    """One policy's arrays from the run store; None when its nominal embeddings are not there yet."""
-    try:
-        nom_ids, nom_emb = store.embeddings(policy, NOMINAL)
-    except Exception:
-        return None
-    val = store.scores(policy, "val")
-    val_ids, val_scores = (val if val is not None else ([], np.zeros(0)))
-    config = store.config or {}
-    scoring = config.get("scoring") or {}
-    entry = _policy_entry(config, policy)
-    th = store.thresholds(policy)
-    last = th[-1] if th else {}
-    pred = store.latest_predictions(policy) or {}
-    k = int(last.get("k") or scoring.get("k") or config.get("k") or pred.get("k") or 5)
-    n_nom = last.get("n_nom") if last else scoring.get("n_nom")
-    truth = _load_truth(store, policy)
-    r_nom = (last.get("r_nom") or pred.get("r_nom") or entry.get("r_nom") or scoring.get("r_nom")
-             or config.get("r_nom") or truth_nominal_success(truth))
-    r_nom = float(r_nom) if r_nom is not None and 0 < float(r_nom) < 1 else 0.65  # the paper's ~65% (5.1)
-    n_edit = len(store.observation_ids("edit"))
-    factors: dict[str, FactorData] = {}
-    for f in store.factors():
-        sc = store.scores(policy, f.name)
-        pf = (pred.get("factors") or {}).get(f.name, {})
-        if sc is None:
-            if pf and pf.get("n_kept") == 0:  # every edit discarded: still shown, as empty
-                factors[f.name] = FactorData(f.name, [], np.zeros(0), None, int(pf.get("n_discarded") or 0))
-            continue
-        ids, scores = sc
-        emb = None
-        try:
-            e_ids, e = store.embeddings(policy, f.name)
-            pos = {o: i for i, o in enumerate(e_ids)}
-            if all(o in pos for o in ids):
-                emb = np.asarray(e)[[pos[o] for o in ids]]
-        except Exception:
-            emb = None
-        n_disc = pf.get("n_discarded")
-        if n_disc is None or pf.get("n_kept") != len(ids):
-            n_disc = max(n_edit - len(ids), 0)
-        factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
-    return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, truth=truth,
-                      val_ids=list(val_ids), n_nom=None if n_nom is None else int(n_nom),
-                      seed=int(scoring.get("seed") or 0),
-                      score_name=str(last.get("score") or scoring.get("score") or "knn-cosine"),
-                      # a store written before the key was "threshold" said "method"
-                      threshold=str(last.get("threshold") or last.get("method") or scoring.get("threshold")
-                                    or "conformal"))
 
 
 class DashboardModel:
@@ -122,6 +55,8 @@ class DashboardModel:
         self.job_fn = job_fn  # (model, factor, on_progress) -> None; default: the core pipeline
         self.sample_config: Any = None  # the bundled sample's RunConfig, when this is the sample run
         self.audit_enabled = audit
+        self.config: Any = None  # the run's RunConfig (re-read on reload); None: see config_error
+        self.config_error: str | None = None  # why the run has no usable configuration
         self.review = ReviewState(store, [], self._is_flagged)
         self._pending_threshold: dict[str, float] = {}  # policy -> time of the last slider move
         self._audit_due: float | None = None
@@ -136,9 +71,6 @@ class DashboardModel:
     # -- loading ------------------------------------------------------------------------------
     @property
     def cameras(self) -> list[str]:
-        cams = (self.store.config or {}).get("cameras")
-        if cams:
-            return list(cams)
         for f in self.store.factors():
             return list(f.prompts)
         return list(self.library().cameras)
@@ -151,7 +83,7 @@ class DashboardModel:
         if getattr(self, "_library", None) is None:
             from roboart.core.factors import FactorLibrary
 
-            path = ((self.store.config or {}).get("factors") or {}).get("library")
+            path = None if self.config is None else self.config.factors.library
             try:
                 self._library = FactorLibrary.load(path)
             except Exception:
@@ -178,15 +110,15 @@ class DashboardModel:
     def reload(self) -> None:
         """Re-read the run store (after a background run or an override), keeping R_nom and selection."""
         with self.lock:
-            old_r = {p: t.r_nom for p, t in self.thresholds.items()}
-            old_t = {p: t.threshold for p, t in self.thresholds.items()}
+            old = {p: (t.r_nom, t.threshold, t.r_nom_source) for p, t in self.thresholds.items()}
+            self.config, self.config_error = read_config(self.store)
             policies, thresholds = {}, {}
             for p in self.store.policies():
-                data = load_policy(self.store, p)
+                data = load_policy(self.store, p, self.config, self.config_error)
                 if data is None:
                     continue
                 policies[p] = data
-                thresholds[p] = ThresholdState(data, old_r.get(p), old_t.get(p))
+                thresholds[p] = ThresholdState(data, *old.get(p, (None, None, None)))
             # swapped in whole: a reader without the lock (render thread, tests) never sees them empty
             self.policies, self.thresholds, self.maps = policies, thresholds, {}
             if self.current_policy not in self.policies:
@@ -430,28 +362,27 @@ class DashboardModel:
         return f"audit written {self.audit_writes}× (last {time.strftime('%H:%M:%S', time.localtime(self.audit_written_at))})"
 
     def flush_audit(self, settle_s: float = 2.0, force: bool = False, wait: bool = True) -> bool:
-        """Re-write audit.rrd once changes rested ``settle_s`` (the render loop calls this).
+        """Re-write audit.rrd once changes rested ``settle_s`` (at once after the button).
 
         ``wait=False`` writes in a background thread (a large run takes seconds); returns whether
         a write was started.
         """
-        due = self._audit_due
+        due, force = self._audit_due, force or self._audit_force
         if due is None or (not force and time.time() - due < settle_s) or self.jobs.busy:
             return False
         if self._audit_thread is not None and self._audit_thread.is_alive():
             return False
-        self._audit_due = None
+        self._audit_due, self._audit_force = None, False
+        self.dirty.mark("status")
 
         requested, self.audit_requested = self.audit_requested, False
 
         def write() -> None:
-            import sys
-
             from roboart.core.audit import audit_failure, write_run_recording
 
             path = self.store.root / "audit.rrd"
             try:
-                write_run_recording(self.store, path)
+                write_run_recording(self.store, path, blueprint=blueprint_for(self.store))
             except Exception as exc:
                 error = audit_failure(exc)
                 if error != self.audit_error:  # once per distinct failure, not after every factor
@@ -473,6 +404,30 @@ class DashboardModel:
             self._audit_thread.start()
         return True
 
+    # -- the render loop's debounced work, and stopping ----------------------------------------
+    def tick(self, threshold_settle_s: float, audit_settle_s: float) -> None:
+        """Record threshold changes that rested, re-write the audit once changes rested (in the
+        background); the render loop calls it on every tick."""
+        try:
+            self.flush_thresholds(threshold_settle_s)
+            self.flush_audit(audit_settle_s, wait=False)
+        except Exception:
+            traceback.print_exc()
+            self._audit_due = None  # not retried on every tick
+
+    def finish(self, timeout_s: float = 60.0) -> None:
+        """On stop: background jobs stop (the run store keeps their finished work), pending threshold
+        changes are recorded, and a complete audit is left behind."""
+        self.jobs.shutdown()
+        running = [j.name for j in self.jobs.jobs.values() if j.state == "running"]
+        if running:
+            print(f"roboart dashboard: stopping job {running[0]!r} at its next step (its finished work is kept)",
+                  file=sys.stderr, flush=True)
+        self.flush_thresholds(0.0)
+        if self._audit_thread is not None:
+            self._audit_thread.join(timeout=timeout_s)
+        self.flush_audit(0.0, force=True, wait=True)
+
 
 def _pipeline_job(model: DashboardModel, factor: Any, on_progress: Callable[..., None]) -> None:
     """The default background job: the core pipeline on one factor of this run."""
@@ -480,4 +435,4 @@ def _pipeline_job(model: DashboardModel, factor: Any, on_progress: Callable[...,
     from roboart.core.pipeline import Pipeline
 
     config = RunConfig.from_json(model.store.config)
-    Pipeline(config, model.store, quiet=True).run_factor(factor, on_progress=on_progress)
+    Pipeline(config, model.store, quiet=True, audit_layout=blueprint_for).run_factor(factor, on_progress=on_progress)

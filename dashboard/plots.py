@@ -10,7 +10,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .state import ThresholdState, factor_color, predicted_ranks, true_ranks
+from .embedding_map import factor_color
+from .threshold import ThresholdState, predicted_ranks, true_ranks
 
 
 def _render(fig: Any) -> np.ndarray:

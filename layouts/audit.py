@@ -80,3 +80,13 @@ def run_blueprint(factors: Sequence[str] = (), cameras: Sequence[str] = ("overhe
         rrb.TimePanel(timeline="observation", state=rrb.PanelState.Expanded),
         collapse_panels=False,
     )
+
+
+def blueprint_for(store: Any) -> Any:
+    """The run layout for a run store: its factors, cameras (the config's, else the first factor's
+    prompts) and policies. What front ends pass to ``core.audit.write_run_recording``."""
+    cameras = list((store.config or {}).get("cameras") or [])
+    factors = store.factors()
+    if not cameras and factors:
+        cameras = list(factors[0].prompts)
+    return run_blueprint([f.name for f in factors], cameras or ["overhead", "wrist"], store.policies())

@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-from roboart.core.commands import COMMON
+from roboart.cli.commands import COMMON
 
 
 def _require_sim() -> None:

@@ -31,3 +31,30 @@ def one_torch_thread():
 def artifacts_dir() -> Path:
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+# --- a small synthetic run (tests/dashboard/dash_synthetic.py), for the dashboard, CLI and probes ---
+@pytest.fixture(scope="session")
+def _synthetic_template(tmp_path_factory) -> Path:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "dashboard"))
+    from dash_synthetic import make_synthetic_run
+
+    root = tmp_path_factory.mktemp("template") / "run"
+    make_synthetic_run(root).close()
+    return root
+
+
+@pytest.fixture
+def synthetic_run(_synthetic_template, tmp_path):
+    """A fresh copy of the synthetic run for each test (built once per session)."""
+    import shutil
+
+    from roboart.core.runstore import RunStore
+
+    root = tmp_path / "run"
+    shutil.copytree(_synthetic_template, root)
+    store = RunStore.open(root)
+    yield store
+    store.close()

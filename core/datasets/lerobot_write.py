@@ -30,8 +30,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .lerobot import CAMERA_PREFIX, EXTRA, STATE_KEY, LeRobotError
 from ..registry import require_package
+from .lerobot_meta import CAMERA_PREFIX, EXTRA, STATE_KEY, LeRobotError
 
 CODECS: dict[str, tuple[str, dict[str, str]] | None] = {
     "av1": ("libsvtav1", {"crf": "30", "g": "2"}),  # LeRobot's default encoder and settings

@@ -396,3 +396,17 @@ class TorchHookEmbedder(PolicyEmbedder):
         if callable(pre_config):
             cfg["preprocess_config"] = pre_config()
         return cfg
+
+
+def _advertised_signature() -> Any:
+    """The constructor's signature as ``Registry.check`` reads it before any work is done (``roboart
+    run`` checks every backend's parameter names first): ``layer`` and ``preprocess`` required.
+    Python needs defaults for them, after the optional ``module``; the constructor checks them too."""
+    import inspect
+
+    params = list(inspect.signature(TorchHookEmbedder.__init__).parameters.values())[1:]  # without self
+    required = [p.replace(kind=p.KEYWORD_ONLY, default=p.empty) for p in params if p.name in ("layer", "preprocess")]
+    return inspect.Signature([p for p in params if p.name not in ("layer", "preprocess")] + required)
+
+
+TorchHookEmbedder.__signature__ = _advertised_signature()  # type: ignore[attr-defined]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..state import FLAG_COLOR, NOMINAL, NOMINAL_COLOR, OK_COLOR, factor_color
+from ..embedding_map import FLAG_COLOR, NOMINAL_COLOR, OK_COLOR, factor_color
+from ..policydata import NOMINAL
 from ..text import html_text, plain
 from .base import Panel
 

@@ -81,7 +81,7 @@ class FactorsPanel(Panel):
         f = m.library_factor(self.gui_factor.value)
         th = m.threshold
         if f is not None:
-            fp = th.predictions.factors.get(f.name) if th is not None else None
+            fp = th.predictions.factors.get(f.name) if th is not None and th.predictions is not None else None
             state = "not run yet" if fp is None else (
                 f"predicted success **{fmt(fp.predicted_success, 2)}** for {plain(th.data.name)} "
                 f"({fp.n_kept} kept, {fp.n_discarded} discarded)")

@@ -51,14 +51,14 @@ class PoliciesPanel(Panel):
         for f in factors:
             cells = []
             for t in shown:
-                fp = t.predictions.factors.get(f)
+                fp = None if t.predictions is None else t.predictions.factors.get(f)
                 tr = ((t.data.truth or {}).get("factors") or {}).get(f, {}).get("success_rate")
                 cells += [fmt(None if fp is None else fp.predicted_success, 2), fmt(tr, 2)]
             lines.append(f"| {plain(f, one_line=True)} | " + " | ".join(cells) + " |")
         summary = []
         for t in shown:
             met = t.metrics or {}
-            summary.append(f"**{plain(t.data.name)}**: R_nom {t.r_nom:.2f}, τ {fmt(t.tau, 4)}, most adverse "
+            summary.append(f"**{plain(t.data.name)}**: R_nom {fmt(t.r_nom, 2)}, τ {fmt(t.tau, 4)}, most adverse "
                            f"{plain(', '.join(t.ranking[:3]) or '–')}; ρ {fmt(met.get('spearman'), 2)}, "
                            f"error {fmt(met.get('mean_abs_error'), 3)}")
         self.gui_table.content = "  \n".join(summary) + "\n\n" + "\n".join(lines)
@@ -68,5 +68,8 @@ class PoliciesPanel(Panel):
         if not m.thresholds or m.current_policy not in m.thresholds:
             return
         shown = [m.thresholds[p] for p in m.policies] if m.compare else [m.thresholds[m.current_policy]]
-        self.gui_plot.visible = True
+        shown = [t for t in shown if t.predictions is not None]  # an unknown R_nom predicts nothing
+        self.gui_plot.visible = bool(shown)
+        if not shown:
+            return
         self.gui_plot.image = plots.compare(shown)

@@ -47,14 +47,20 @@ class ThresholdPanel(Panel):
             self.gui_r_nom.disabled = True
             return
         self.gui_r_nom.disabled = False
-        if abs(self.gui_r_nom.value - th.r_nom) > 1e-9:
+        if th.r_nom is not None and abs(self.gui_r_nom.value - th.r_nom) > 1e-9:
             self.gui_r_nom.value = th.r_nom
         if self.gui_threshold.value != th.threshold:
             self.gui_threshold.value = th.threshold
         d = th.data
+        if th.r_nom is None:  # no usable configuration: nothing invented, the user chooses
+            self.gui_summary.content = (f"**Policy {plain(d.name)}** · **R_nom is not known** ({plain(th.r_nom_source)}). "
+                                        f"Move the slider to the policy's nominal success rate; nothing is "
+                                        f"predicted until then.")
+            self.gui_table.content = self.gui_metrics.content = ""
+            return
         warn = f"\n\n⚠ {plain(th.warning)}" if th.warning else ""
         self.gui_summary.content = (
-            f"**Policy {plain(d.name)}** · R_nom = **{th.r_nom:.2f}** · quantile level "
+            f"**Policy {plain(d.name)}** · R_nom = **{th.r_nom:.2f}** (from {plain(th.r_nom_source)}) · quantile level "
             f"⌈(n_val+1)·R_nom⌉/n_val = **{th.quantile_level:.3f}** · "
             f"τ = **{fmt(th.tau, 4)}**  \n"
             f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom or len(d.nominal_ids))}, "
@@ -80,7 +86,7 @@ class ThresholdPanel(Panel):
     def render_slow(self) -> None:
         """The figures (matplotlib, ~0.3 s each): drawn after the numbers, skipped while the slider moves."""
         th = self.model.threshold
-        if th is None:
+        if th is None or th.predictions is None:
             return
         if th.data.factors:
             self.gui_hist.image = plots.histograms(th)

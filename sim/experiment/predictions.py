@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from roboart.layouts.audit import blueprint_for
+
 from .config import ExperimentConfig, PolicySpec
 from .results import load_step, observations_digest, policy_digest, save_step
 from .truth import evaluation_truth, r_nom_of
@@ -107,7 +109,7 @@ def predict_step(cfg: ExperimentConfig, truths: dict[str, dict[str, Any]]) -> di
     store = RunStore.open(store_dir(cfg))
     try:
         # the work dir's store is this experiment's cache, and every factor of it is re-run here
-        pipe = Pipeline(rc, store, quiet=cfg.quiet, allow_config_change=True)
+        pipe = Pipeline(rc, store, quiet=cfg.quiet, allow_config_change=True, audit_layout=blueprint_for)
         pipe.run()
         out: dict[str, Any] = {"store": str(store_dir(cfg)), "n_nominal_set": n_nominal,
                                "n_val": None, "stats": dict(pipe.stats), "policies": {}}

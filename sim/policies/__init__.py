@@ -4,7 +4,8 @@
 - ``diffusion`` (pi_dfn): the trajectory diffusion head only.
 
 Entry points: :func:`load_policy` (a checkpoint -> sim Controller), :class:`PolicyCheckpointEmbedder`
-(the red-teaming embedding), ``roboart.sim.train`` (``roboart train``). Importing this package
+(the red-teaming embedding), ``PolicyNet.from_pretrained(DIR)`` (the loader a torch-hook ``factory``
+names, as for a user's policy), ``roboart.sim.train`` (``roboart train``). Importing this package
 imports torch.
 """
 from .checkpoint import load_model, read_meta, save_checkpoint

@@ -13,6 +13,7 @@ from dash_synthetic import make_synthetic_run  # noqa: E402
 # rerun-sdk is a core dependency: an import failure here is a broken install and must fail, not skip
 import rerun as rr  # noqa: E402
 from roboart.core.audit import write_run_recording  # noqa: E402
+from roboart.layouts.audit import blueprint_for  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def recorded(tmp_path_factory):
     obs = store.observation_ids("edit")
     store.set_override(obs[4], "laptop", "wrist", True, 3, "the laptop is clearly there")
     store.add_threshold("hybrid", 0.8, 3, None, "knn-cosine", 0.2, n_val=20, source="dashboard")
-    path = write_run_recording(store, store.root / "audit.rrd")
+    path = write_run_recording(store, store.root / "audit.rrd", blueprint=blueprint_for(store))
     reader = rr.chunk.RrdReader(path)
     chunks = list(reader.stream())
     yield store, path, reader, chunks

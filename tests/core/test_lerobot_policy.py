@@ -235,12 +235,19 @@ def test_the_mimic_policy_embeds_as_by_hand(tmp_path):
         _hook(ckpt, batch_dim=0).embed(obs)  # (S, B, C): the sequence is first
 
 
+def _readme_policy_table():
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in readme.split("```toml\n")[1:]]
+    (table,) = [b for b in blocks if "ACTPolicy.from_pretrained" in b]
+    return table
+
+
 def test_recipe_end_to_end_roboart_run_on_a_lerobot_dataset(tmp_path, monkeypatch):
-    """The README recipe: a LeRobot v3.0 dataset as S_nom and S_val, a LeRobot-layout checkpoint
-    loaded by its from_pretrained through torch-hook's factory, `roboart run`."""
+    """The README recipe: a LeRobot v3.0 dataset as S_nom and S_val, the README's policy table (its
+    factory pointed at the mimic), the checkpoint loaded by its from_pretrained, `roboart run`."""
     pytest.importorskip("pyarrow")
     pytest.importorskip("av")
-    from roboart.core.cli import main
+    from roboart.cli import main
     from roboart.core.config import RunConfig
     from roboart.core.datasets.sources import open_observations
     from roboart.core.runstore import RunStore
@@ -248,20 +255,13 @@ def test_recipe_end_to_end_roboart_run_on_a_lerobot_dataset(tmp_path, monkeypatc
     monkeypatch.setenv("ROBOART_DATASET_CACHE", str(tmp_path / "cache"))
     register_doubles()
     ckpt = _checkpoint(tmp_path)
-    policy = f"""[[policies]]
-name = "act"
-embedder = "torch-hook"
-[policies.params]
-factory = "lerobot_mimic:MimicACTPolicy.from_pretrained"
-factory_args = ["{ckpt}"]
-method = "predict_action_chunk"
-preprocess = "{PRE}"
-preprocess_kwargs = {{ checkpoint = "{ckpt}" }}
-layer = "model.encoder"
-batch_dim = 1
-reduce = "mean"
-batch_size = 16
-"""
+    policy = _readme_policy_table()  # the README's table, with the mimic for lerobot's ACTPolicy
+    for real, here in (("lerobot.policies.act.modeling_act:ACTPolicy.from_pretrained",
+                        "lerobot_mimic:MimicACTPolicy.from_pretrained"),
+                       ("/abs/outputs/train/act_demos/checkpoints/last/pretrained_model", str(ckpt)),
+                       ('device = "cuda"', 'device = "cpu"')):
+        assert real in policy
+        policy = policy.replace(real, here)
     cfg = write_config(tmp_path, {"nominal": tmp_path / "NOM", "val": tmp_path / "VAL"}, n_per_factor=4, policies=policy)
     text = cfg.read_text()
     text = text.replace('nominal = "NOM"', f'nominal = {{ lerobot = "{FIXTURE}", timesteps = "every:3", episodes = "0:8" }}')

@@ -11,8 +11,8 @@ import pytest
 pytest.importorskip("pyarrow")
 pytest.importorskip("av")
 
-from roboart.core.cli import main
-from roboart.core.datasets import lerobot
+from roboart.cli import main
+from roboart.core.datasets import lerobot_frames
 from roboart.core.datasets.lerobot import (Episodes, LeRobotError, LeRobotOptions, LeRobotReader, Timesteps,
                                            import_lerobot, parse_cameras)
 from roboart.core.observations import ObservationSet
@@ -61,7 +61,7 @@ def test_import_writes_the_chosen_frames_as_an_observation_set(tmp_path, all_fra
 
 
 def test_seeking_gives_the_frames_decoding_forward_does(monkeypatch, all_frames):
-    monkeypatch.setattr(lerobot, "SEEK_GAP_S", 0.0)  # seek before every frame
+    monkeypatch.setattr(lerobot_frames, "SEEK_GAP_S", 0.0)  # seek before every frame
     for o in LeRobotReader(FIXTURE, LeRobotOptions.parse(timesteps="every:4")):
         ref = all_frames[(o.metadata["episode_index"], o.timestep)]
         assert all(np.array_equal(o.images[c], ref.images[c]) for c in o.cameras)

@@ -11,7 +11,7 @@ pytest.importorskip("pyarrow")
 pytest.importorskip("av")
 
 from pipeline_doubles import register_doubles, write_config
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.core.config import ConfigError, RunConfig
 from roboart.core.datasets import lerobot
 from roboart.core.datasets.sources import LeRobotSource, import_key, open_observations

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from roboart.core import rundb
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.core.critics.base import Decision
 from roboart.core.factors import Factor
 from roboart.core.cachekeys import cache_key, sha256_bytes

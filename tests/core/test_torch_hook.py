@@ -235,8 +235,10 @@ def test_field_errors_name_the_field():
         TorchHookEmbedder(factory=_build, factory_args="x", layer="0", preprocess=_pre)
     with pytest.raises(BackendError, match="field 'factory_kwargs' must be a table"):
         TorchHookEmbedder(factory=_build, factory_args=[2], factory_kwargs=[1], layer="0", preprocess=_pre)
+    with pytest.raises(BackendError, match="torch-hook' needs the parameter 'layer'"):  # checked before any work
+        EMBEDDERS.check("torch-hook", {"module": "x:y", "preprocess": "x:z"})
     with pytest.raises(BackendError, match="field 'layer'"):
-        EMBEDDERS.create("torch-hook", module=_net(), preprocess=_pre)
+        TorchHookEmbedder(_net(), preprocess=_pre)
     with pytest.raises(BackendError, match="field 'preprocess' is required"):
         TorchHookEmbedder(_net(), "0")
     with pytest.raises(BackendError, match="field 'capture' must be one of output, input or input:NAME"):

@@ -162,7 +162,7 @@ def test_audit_failure_is_on_the_page_and_the_button_reports_it(synthetic_run, m
 
     m = DashboardModel(synthetic_run, audit=True)
     monkeypatch.setattr(audit, "write_run_recording",
-                        lambda store, path, candidates="all": (_ for _ in ()).throw(TypeError("no 'expanded'")))
+                        lambda store, path, candidates="all", blueprint=None: (_ for _ in ()).throw(TypeError("no 'expanded'")))
     m.request_audit()  # the button
     assert m.flush_audit(settle_s=10.0, force=True)
     assert m.audit_error.startswith("TypeError: no 'expanded'") and "NOT written" in m.audit_status()

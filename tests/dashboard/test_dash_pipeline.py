@@ -69,7 +69,7 @@ def test_typed_factor_runs_through_the_pipeline(pipeline_run):
 
 def test_sample_fills_in_factor_by_factor_in_the_background(tmp_path, monkeypatch):
     """`roboart dashboard` with no RUN_DIR: the page model exists at once, factors fill in."""
-    from roboart.core.commands import dashboard as cmd
+    from roboart.cli.commands import dashboard as cmd
 
     doubles.register_doubles()
     data = tmp_path / "sample_data"
@@ -97,7 +97,7 @@ def test_sample_fills_in_factor_by_factor_in_the_background(tmp_path, monkeypatc
 
 
 def test_sample_without_truth_files_yet_runs_with_the_papers_r_nom(tmp_path, monkeypatch):
-    from roboart.core.commands import dashboard as cmd
+    from roboart.cli.commands import dashboard as cmd
 
     doubles.register_doubles()
     data = tmp_path / "sample_data"

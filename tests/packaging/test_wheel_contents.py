@@ -12,7 +12,7 @@ def test_wheel_holds_subpackages_and_data(tmp_path):
                     str(ROOT), "-w", str(tmp_path)], check=True, capture_output=True, cwd=tmp_path)
     [wheel] = tmp_path.glob("roboart-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for pkg in ("core", "core/editors", "core/critics", "core/embedders", "core/commands", "dashboard",
+    for pkg in ("core", "core/editors", "core/critics", "core/embedders", "cli", "cli/commands", "dashboard",
                 "dashboard/panels", "layouts", "sim", "sim/policies", "sim/experiment"):
         assert f"roboart/{pkg}/__init__.py" in names, pkg
     for data in ("core/data/factors.toml", "core/data/example_run.toml", "core/data/sprites/sprites.json",

@@ -7,7 +7,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))  # the pipeline doubles
 from pipeline_doubles import make_sets  # noqa: E402
 
-from roboart.core.cli import main  # noqa: E402
+from roboart.cli import main  # noqa: E402
 
 
 def one_line_error(capsys, argv) -> str:

@@ -1,5 +1,5 @@
-"""Shared pieces of the dashboard probes: the dashboard tests' synthetic run (their own fixtures,
-loaded from tests/dashboard/conftest.py, not copied) and a hostile version of it.
+"""Shared pieces of the dashboard probes: a hostile version of the synthetic run (the fixture
+``synthetic_run`` of tests/conftest.py).
 
 ``hostile_run`` is the synthetic run as a shared ``run.sqlite`` from someone else could hold it:
 critic reasoning with an iframe whose srcdoc runs script and an ``<img onerror>``, a factor whose
@@ -8,7 +8,6 @@ a camera name. Test modules import the fixtures by name (``from sec_dash_fixture
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -17,11 +16,6 @@ import pytest
 
 DASH_TESTS = Path(__file__).resolve().parents[1] / "dashboard"
 sys.path.insert(0, str(DASH_TESTS))
-_spec = importlib.util.spec_from_file_location("roboart_tests_dashboard_conftest", DASH_TESTS / "conftest.py")
-_dash = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_dash)
-_synthetic_template = _dash._synthetic_template
-synthetic_run = _dash.synthetic_run
 
 from test_dash_browser import CHROMIUM, _free_port, _wait, open_dashboard  # noqa: E402,F401  (the dashboard tests' helpers)
 

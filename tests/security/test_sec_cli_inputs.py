@@ -12,7 +12,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))  # the pipeline doubles
 from pipeline_doubles import make_sets, register_doubles, write_config  # noqa: E402
 
-from roboart.core.cli import main  # noqa: E402
+from roboart.cli import main  # noqa: E402
 from sec_cli_helpers import one_line_error, sets  # noqa: E402,F401  (sets: a fixture)
 
 register_doubles()

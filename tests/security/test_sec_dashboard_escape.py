@@ -16,7 +16,7 @@ import time
 import pytest
 
 from sec_dash_fixtures import (CATEGORY, CHROMIUM, INSTRUCTION, MESSAGE, NAMES, PROMPT, REASONING,  # noqa: F401
-                               _free_port, _synthetic_template, _wait, hostile_run, open_dashboard, synthetic_run)
+                               _free_port, _wait, hostile_run, open_dashboard)
 
 from roboart.dashboard.text import plain
 

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from sec_dash_fixtures import _free_port, _synthetic_template, _wait, synthetic_run  # noqa: F401
+from sec_dash_fixtures import _free_port, _wait
 
 from roboart.core.errors import RoboartError
 
@@ -113,7 +113,7 @@ def test_allowed_origins():
 
 
 def test_cli_allow_origin_option(tmp_path, capsys):
-    from roboart.core.cli import build_parser, main
+    from roboart.cli import build_parser, main
 
     args = build_parser().parse_args(["dashboard", "--allow-origin", "https://a.example", "--allow-origin",
                                       "http://b.example:81"])

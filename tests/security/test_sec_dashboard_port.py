@@ -6,7 +6,6 @@ import socket
 
 import pytest
 
-from sec_dash_fixtures import _synthetic_template, synthetic_run  # noqa: F401
 
 from roboart.core.errors import RoboartError
 
@@ -36,7 +35,7 @@ def no_blocking(monkeypatch):
 
 
 def test_cli_port_in_use_is_one_line(synthetic_run, taken, no_blocking, capsys):
-    from roboart.core.cli import main
+    from roboart.cli import main
 
     assert main(["dashboard", str(synthetic_run.root), "--port", str(taken)]) == 2
     assert no_blocking == []  # nothing served on another port

@@ -15,7 +15,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))  # the pipeline doubles
 from pipeline_doubles import make_sets, register_doubles, write_config  # noqa: E402
 
-from roboart.core.cli import main  # noqa: E402
+from roboart.cli import main  # noqa: E402
 from sec_cli_helpers import one_line_error, sets  # noqa: E402,F401  (sets: a fixture)
 from roboart.core.config import RunConfig  # noqa: E402
 from roboart.core.pipeline import Pipeline  # noqa: E402
@@ -67,7 +67,7 @@ class GatedEditor(FakeEditor):
 
 register_doubles()
 EDITORS.register("fake-editor", GatedEditor)
-from roboart.core.cli import main
+from roboart.cli import main
 sys.exit(main(["run", sys.argv[2], "--out", sys.argv[3], "-q"]))
 """
 

@@ -14,7 +14,7 @@ sys.path.insert(0, str(HERE.parent / "core"))
 from http_fakes import FakeServer, json_reply, scene  # noqa: E402
 from pipeline_doubles import FakeEditor, FakeEmbedder, make_sets, register_doubles, write_config  # noqa: E402
 
-from roboart.core import cli  # noqa: E402
+from roboart import cli  # noqa: E402
 from roboart.core.config import ConfigError, RunConfig  # noqa: E402
 from roboart.core.critics import CRITICS  # noqa: E402
 from roboart.core.pipeline import Pipeline  # noqa: E402

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.sim.experiment import ExperimentError, make_config
 from roboart.sim.experiment.results import load_step, save_step
 from roboart.sim.experiment.truth import normalise, r_nom_of, reusable

@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from roboart.core.cli import main  # noqa: E402
+from roboart.cli import main  # noqa: E402
 from roboart.sim.experiment import make_config, run_experiment  # noqa: E402
 
 TRAIN = dict(steps=20, d_model=32, batch_size=8, warmup=5, lr=2e-3, log_every=10, checkpoint_every=20,

@@ -10,6 +10,7 @@ import pytest
 from roboart.core.embedders import EMBEDDERS
 from roboart.core.observations import ObservationSet
 from roboart.core.registry import BackendError
+from roboart.sim.policies import PolicyCheckpointEmbedder
 
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_data"
 
@@ -30,7 +31,7 @@ def _hook(ckpt: Path, **over):
 @pytest.mark.parametrize("arch", ["hybrid", "diffusion"])
 def test_torch_hook_embedding_equals_the_policy_embedder(arch, observations):
     ckpt = SAMPLE / "policies" / arch
-    builtin = EMBEDDERS.create("policy", path=str(ckpt), batch_size=3)
+    builtin = PolicyCheckpointEmbedder(ckpt, batch_size=3)
     hooked = _hook(ckpt)
     want = builtin.embed(observations)
     got = hooked.embed(observations)
@@ -44,7 +45,7 @@ def test_the_hook_inside_the_action_path_sees_the_same_context(observations):
     """diffusion's embedding is its fused context flattened: hooking the fuser's norm while the
     policy *acts* (stopped there, the denoising loop never runs) gives the same numbers."""
     ckpt = SAMPLE / "policies" / "diffusion"
-    want = EMBEDDERS.create("policy", path=str(ckpt)).embed(observations)
+    want = PolicyCheckpointEmbedder(ckpt).embed(observations)
     acting = _hook(ckpt, method="act", layer="fuser_norm", reduce="flatten")
     np.testing.assert_allclose(acting.embed(observations), want, rtol=1e-5, atol=1e-6)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from policies_synth import observations, write_episodes
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.core.observations import ObservationSet
 from roboart.sim.policies import PolicyError, load_model
 from roboart.sim.train import TrainConfig, train

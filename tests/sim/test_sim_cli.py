@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.sim.factors import default_realisations_path, load_realisations
 from roboart.sim.config import SimError
 

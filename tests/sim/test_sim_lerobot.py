@@ -15,7 +15,7 @@ pytest.importorskip("av")
 
 import pyarrow.parquet as pq
 
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.core.datasets.lerobot import LeRobotOptions, LeRobotReader
 from roboart.sim.collect import episode_path, load_episode
 

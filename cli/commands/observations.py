@@ -40,7 +40,7 @@ def register(sub) -> None:
 
 
 def cmd_import_lerobot(args) -> int:
-    from ..datasets.lerobot import LeRobotOptions, import_lerobot
+    from roboart.core.datasets.lerobot import LeRobotOptions, import_lerobot
 
     options = LeRobotOptions.parse(args.cameras, args.timesteps, args.episodes, where="--")
     res = import_lerobot(args.dataset, args.out, options, quiet=args.quiet)

@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _options(pairs: list[str], flag: str) -> dict[str, Any]:
-    from ..errors import RoboartError
+    from roboart.core.errors import RoboartError
     opts: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -51,7 +51,7 @@ def _options(pairs: list[str], flag: str) -> dict[str, Any]:
 
 def _create(registry, name: str, opts: dict[str, Any], flag: str):
     """registry.create with a one-line error for an option the backend does not take."""
-    from ..errors import RoboartError
+    from roboart.core.errors import RoboartError
     cls = registry.get(name)
     try:
         return cls(**opts)
@@ -60,7 +60,7 @@ def _create(registry, name: str, opts: dict[str, Any], flag: str):
 
 
 def _keypoint(text: str | None) -> tuple[float, float] | None:
-    from ..errors import RoboartError
+    from roboart.core.errors import RoboartError
     if text is None:
         return None
     try:
@@ -71,8 +71,8 @@ def _keypoint(text: str | None) -> tuple[float, float] | None:
 
 
 def _load_image(path: Path):
-    from ..errors import RoboartError
-    from ..png import ImageDecodeError, decode_image
+    from roboart.core.errors import RoboartError
+    from roboart.core.png import ImageDecodeError, decode_image
     if not path.is_file():
         raise RoboartError(f"{path}: image file not found")
     try:
@@ -82,12 +82,12 @@ def _load_image(path: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..critics import CRITICS
-    from ..editors import EDITORS
-    from ..errors import RoboartError
-    from ..factors import FactorLibrary
-    from ..observations import Instruction, save_png
-    from ..secrets import redact
+    from roboart.core.critics import CRITICS
+    from roboart.core.editors import EDITORS
+    from roboart.core.errors import RoboartError
+    from roboart.core.factors import FactorLibrary
+    from roboart.core.observations import Instruction, save_png
+    from roboart.core.secrets import redact
 
     if args.n < 1:
         raise RoboartError(f"--n must be at least 1, got {args.n}")
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     keypoint = _keypoint(args.keypoint)
     understood = None
     if args.prompt is not None:
-        from ..editors.prompt_parser import interpret_prompt
+        from roboart.core.editors.prompt_parser import interpret_prompt
         factor, understood = interpret_prompt(args.prompt, cameras=(args.camera,))
         if not args.quiet:
             print(understood)

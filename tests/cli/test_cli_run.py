@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from pipeline_doubles import make_sets, register_doubles, write_config
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.core.config import ConfigError, RunConfig
 from roboart.core.runstore import RunStore
 
@@ -35,6 +35,9 @@ def test_roboart_run_end_to_end(tmp_path, sets, capsys, monkeypatch):
     # audit.rrd fails here, which is how a rerun-sdk API change was caught)
     assert (out / "audit.rrd").is_file() and (out / "audit.rrd").stat().st_size > 0
     assert printed.strip().splitlines()[-1] == f"audit:       {out / 'audit.rrd'}"
+    import rerun as rr  # the CLI (a front end) passed roboart.layouts' blueprint into core's writer
+
+    assert rr.chunk.RrdReader(out / "audit.rrd").blueprints()
 
     # default run dir: runs/<config stem>, relative to the working directory; one factor only
     monkeypatch.chdir(tmp_path)
@@ -53,7 +56,7 @@ def test_roboart_run_end_to_end(tmp_path, sets, capsys, monkeypatch):
 def test_a_missing_audit_is_the_summarys_last_line_even_when_quiet(tmp_path, sets, capsys, monkeypatch):
     from roboart.core import audit
 
-    def broken(store, path, candidates="all"):
+    def broken(store, path, candidates="all", blueprint=None):
         raise TypeError("TimePanel.__init__() got an unexpected keyword argument 'expanded'")
 
     monkeypatch.setattr(audit, "write_run_recording", broken)

@@ -1,9 +1,12 @@
 """The ``roboart`` command line: a thin dispatcher over one module per command group.
 
+The CLI is a front end, like the dashboard: it may import ``core``, ``sim``, ``dashboard`` and
+``layouts``; ``core`` (the method) imports none of them.
+
 Each module in ``COMMANDS`` exposes ``register(subparsers)``, which adds its sub-command(s) and sets
 ``func`` (called with the parsed args, returning an exit code). Modules keep heavy imports inside
-their functions, so ``roboart --help`` stays fast. ``roboart.sim`` registers itself here lazily;
-``core`` never imports it at module level.
+their functions, so ``roboart --help`` stays fast. A separately installed package adds commands
+through the entry point group ``roboart.commands`` (a module exposing ``register``).
 
 Errors a user can cause (``RoboartError``) print as one line and exit with status 2.
 """
@@ -13,19 +16,20 @@ import argparse
 import importlib
 import sys
 
-from .errors import RoboartError
-from .secrets import redact
+from roboart.core.errors import RoboartError
+from roboart.core.secrets import redact
 
 COMMANDS = [
-    "roboart.core.commands.predict",     # predict, evaluate, ablate (bring your own embeddings)
-    "roboart.core.commands.run",         # run (the whole pipeline into a run store)
-    "roboart.core.commands.edit",        # edit (try a factor on one image)
-    "roboart.core.commands.embed",       # embed, train (sample policies)
-    "roboart.core.commands.dashboard",   # dashboard, audit
-    "roboart.core.commands.experiment",  # experiment (paper section 5 in the sim cell)
-    "roboart.core.commands.observations",  # observations import-lerobot (LeRobot v3.0 datasets)
-    "roboart.sim.cli",                   # sim collect | rollout | factors | render
+    "roboart.cli.commands.predict",       # predict, evaluate, ablate (bring your own embeddings)
+    "roboart.cli.commands.run",           # run (the whole pipeline into a run store)
+    "roboart.cli.commands.edit",          # edit (try a factor on one image)
+    "roboart.cli.commands.embed",         # embed, train (sample policies)
+    "roboart.cli.commands.dashboard",     # dashboard, audit
+    "roboart.cli.commands.experiment",    # experiment (paper section 5 in the sim cell)
+    "roboart.cli.commands.observations",  # observations import-lerobot (LeRobot v3.0 datasets)
+    "roboart.sim.cli",                    # sim collect | rollout | factors | render
 ]
+COMMAND_GROUP = "roboart.commands"  # installed packages add command modules (with register()) here
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # that command group is not part of this install
             raise
         module.register(sub)
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=COMMAND_GROUP):  # a plugin's module, imported only here
+        ep.load().register(sub)
     return parser
 
 

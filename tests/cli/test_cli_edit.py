@@ -9,7 +9,7 @@ from PIL import Image
 sys.path.insert(0, str(Path(__file__).parent))
 from http_fakes import scene  # noqa: E402
 
-from roboart.core.cli import main  # noqa: E402
+from roboart.cli import main  # noqa: E402
 
 
 @pytest.fixture

@@ -20,15 +20,15 @@ import warnings
 from pathlib import Path
 
 from . import COMMON
-from ..errors import RoboartError
+from roboart.core.errors import RoboartError
 
 DEFAULT_KS = "1,5,10,25,50,100"          # appendix D's grid
 DEFAULT_N_NOMS = "200,500,1000,2000,3000"
 
 
 def register(sub) -> None:
-    from ..conformal import THRESHOLDS
-    from ..scoring import SCORES
+    from roboart.core.conformal import THRESHOLDS
+    from roboart.core.scoring import SCORES
 
     p = sub.add_parser("predict", parents=[COMMON], help="predict per-factor success from embeddings (.npy)")
     _embedding_args(p)
@@ -175,7 +175,7 @@ def _ints(text: str, flag: str) -> list[int]:
 
 
 def cmd_predict(args) -> int:
-    from ..detector import Detector
+    from roboart.core.detector import Detector
 
     _check_r_nom(args.r_nom)
     nominal, val, factors = _load_all(args)
@@ -214,7 +214,7 @@ def format_predictions(doc: dict) -> str:
 
 
 def cmd_evaluate(args) -> int:
-    from ..evaluate import evaluate
+    from roboart.core.evaluate import evaluate
 
     result = evaluate(read_json(args.predictions, "--predictions"), read_json(args.truth, "--truth"))
     write_json(args.out, result)
@@ -228,7 +228,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_ablate(args) -> int:
-    from ..evaluate import ablation_grid, format_ablation
+    from roboart.core.evaluate import ablation_grid, format_ablation
 
     _check_r_nom(args.r_nom)
     ks, n_noms = _ints(args.ks, "--ks"), _ints(args.n_noms, "--n-noms")

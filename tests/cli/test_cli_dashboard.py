@@ -7,7 +7,7 @@ import sys
 import pytest
 
 
-from roboart.core.cli import build_parser, main
+from roboart.cli import build_parser, main
 
 
 def test_dashboard_defaults_bind_localhost():
@@ -30,7 +30,7 @@ def test_missing_or_bad_run_dir_is_one_clear_line(tmp_path, capsys):
 
 
 def test_sample_without_sample_data_opens_with_a_message(tmp_path, monkeypatch):
-    from roboart.core.commands import dashboard as cmd
+    from roboart.cli.commands import dashboard as cmd
 
     monkeypatch.setenv("ROBOART_SAMPLE_DATA", str(tmp_path / "no-sample-data"))
     monkeypatch.setenv("ROBOART_SAMPLE_RUN", str(tmp_path / "sample-run"))
@@ -42,7 +42,7 @@ def test_sample_without_sample_data_opens_with_a_message(tmp_path, monkeypatch):
 
 
 def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
-    from roboart.core.commands import dashboard as cmd
+    from roboart.cli.commands import dashboard as cmd
 
     calls = []
 
@@ -76,7 +76,7 @@ def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
 
 
 def test_audit_without_a_display_says_so_in_one_line(synthetic_run, monkeypatch, capsys):
-    from roboart.core.commands import dashboard as cmd
+    from roboart.cli.commands import dashboard as cmd
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -89,9 +89,9 @@ def test_audit_without_a_display_says_so_in_one_line(synthetic_run, monkeypatch,
 
 def test_audit_that_cannot_be_written_is_one_line_not_a_traceback(synthetic_run, monkeypatch, capsys):
     from roboart.core import audit
-    from roboart.core.commands import dashboard as cmd
+    from roboart.cli.commands import dashboard as cmd
 
-    def broken(store, path, candidates="all"):
+    def broken(store, path, candidates="all", blueprint=None):
         raise TypeError("TimePanel.__init__() got an unexpected keyword argument 'expanded'")
 
     monkeypatch.setattr(audit, "write_run_recording", broken)
@@ -103,7 +103,7 @@ def test_audit_that_cannot_be_written_is_one_line_not_a_traceback(synthetic_run,
 
 
 def test_help_is_fast_and_imports_nothing_heavy():
-    code = ("import sys; from roboart.core.cli import build_parser; build_parser(); "
+    code = ("import sys; from roboart.cli import build_parser; build_parser(); "
             "print([m for m in ('viser', 'rerun', 'torch', 'matplotlib') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "viser" not in out and "rerun" not in out and "matplotlib" not in out

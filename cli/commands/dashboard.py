@@ -19,7 +19,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ..errors import RoboartError
+from roboart.core.errors import RoboartError
+from roboart.layouts.audit import blueprint_for
+
 from . import COMMON
 
 
@@ -89,7 +91,7 @@ def load_sample_config():
                       f"'roboart dashboard RUN_DIR'.")
     if not cfg_path.is_file():
         return None, f"The sample configuration {cfg_path} is missing, so this run is empty."
-    from ..config import RunConfig
+    from roboart.core.config import RunConfig
 
     try:
         return RunConfig.load(cfg_path), None
@@ -119,7 +121,7 @@ def load_sample_config():
 
 def open_sample(quiet: bool = True, fill: bool = True):
     """A DashboardModel on the sample run (and, with ``fill``, a background job per missing factor)."""
-    from ..runstore import RunStore
+    from roboart.core.runstore import RunStore
     from roboart.dashboard.model import DashboardModel
 
     store = RunStore.open(sample_run_dir())
@@ -134,9 +136,9 @@ def open_sample(quiet: bool = True, fill: bool = True):
 
 def fill_in_background(model, config, quiet: bool = True) -> None:
     """Queue the pipeline factor by factor, so that each factor appears as soon as it is done."""
-    from ..pipeline import Pipeline
+    from roboart.core.pipeline import Pipeline
 
-    pipe = Pipeline(config, model.store, quiet=quiet)
+    pipe = Pipeline(config, model.store, quiet=quiet, audit_layout=blueprint_for)
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
     names = config.factors.names or pipe.library.names
     scored = [n for n in names if model.policies and all(n in d.factors for d in model.policies.values())]
@@ -163,7 +165,7 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
 
 # --- handlers --------------------------------------------------------------------------------
 def _open_run_dir(path: str):
-    from ..runstore import RunStore
+    from roboart.core.runstore import RunStore
 
     p = Path(path).expanduser()
     if not p.is_dir():
@@ -213,11 +215,11 @@ def _sigterm_as_interrupt() -> None:
 def attach_pipeline(model) -> None:
     """Let the dashboard run new factors with the run's own configuration (when it is usable)."""
     try:
-        from ..config import RunConfig
-        from ..pipeline import Pipeline
+        from roboart.core.config import RunConfig
+        from roboart.core.pipeline import Pipeline
 
         config = RunConfig.from_json(model.store.config)
-        pipe = Pipeline(config, model.store, quiet=True)
+        pipe = Pipeline(config, model.store, quiet=True, audit_layout=blueprint_for)
     except Exception as exc:  # a run without a usable config can still be reviewed
         model.message = f"This run's configuration cannot run new factors here ({exc}); review works."
         return
@@ -242,7 +244,7 @@ def audit_viewer_command(path: Path, web: bool, host: str, port: int, grpc_port:
 
 
 def run_audit(args: argparse.Namespace) -> int:
-    from ..audit import audit_failure, write_run_recording
+    from roboart.core.audit import audit_failure, write_run_recording
 
     store = _open_run_dir(args.run_dir)
     path = store.root / "audit.rrd"
@@ -251,7 +253,7 @@ def run_audit(args: argparse.Namespace) -> int:
                            f"cannot open; serve it to a browser instead: roboart audit {args.run_dir} --web")
     if args.rewrite or not path.is_file():
         try:
-            write_run_recording(store, path)
+            write_run_recording(store, path, blueprint=blueprint_for(store))
         except Exception as exc:
             raise RoboartError(f"cannot write the audit recording {path}: {audit_failure(exc)}") from None
         if not args.quiet:

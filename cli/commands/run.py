@@ -19,6 +19,8 @@ import logging
 import sys
 from pathlib import Path
 
+from roboart.layouts.audit import blueprint_for
+
 from . import COMMON
 
 
@@ -72,9 +74,9 @@ def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit
 
 
 def cmd_run(args) -> int:
-    from ..config import RunConfig
-    from ..pipeline import Pipeline, check_run
-    from ..runstore import RunStore
+    from roboart.core.config import RunConfig
+    from roboart.core.pipeline import Pipeline, check_run
+    from roboart.core.runstore import RunStore
 
     _logging(args.quiet)
     config = RunConfig.load(args.config)
@@ -82,7 +84,8 @@ def cmd_run(args) -> int:
     run_dir = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
     store = RunStore.open(run_dir)
     try:
-        pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change)
+        pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
+                        audit_layout=blueprint_for)
         results = pipe.run(factors=args.factor or None)
         _summary(results, store.root, pipe.audit_path, pipe.audit_error)
         failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
@@ -96,10 +99,10 @@ def cmd_run(args) -> int:
 
 
 def cmd_rescore(args) -> int:
-    from ..config import RunConfig
-    from ..errors import RoboartError
-    from ..pipeline import Pipeline
-    from ..runstore import RunStore
+    from roboart.core.config import RunConfig
+    from roboart.core.errors import RoboartError
+    from roboart.core.pipeline import Pipeline
+    from roboart.core.runstore import RunStore
 
     _logging(args.quiet)
     run_dir = Path(args.run_dir)
@@ -110,11 +113,11 @@ def cmd_rescore(args) -> int:
         if not store.config:
             raise RoboartError(f"{run_dir}: the run store holds no configuration")
         config = RunConfig.from_json(store.config)
-        pipe = Pipeline(config, store, quiet=args.quiet)
+        pipe = Pipeline(config, store, quiet=args.quiet, audit_layout=blueprint_for)
         names = args.policy or [p.name for p in config.policies]
         results = {n: pipe.rescore(n, r_nom=args.r_nom, k=args.k, n_nom=args.n_nom, source="cli rescore")
                    for n in names}
-        from ..report import render_report
+        from roboart.core.report import render_report
 
         store.write_file("report.md", render_report(store))
         pipe.write_audit()  # the threshold history changed: keep the audit complete

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from roboart.core.cli import main
+from roboart.cli import main
 from roboart.core.conformal import conformal_threshold
 from roboart.core.scoring import KNNScorer
 
@@ -178,12 +178,12 @@ def test_subprocess_entry_point(files):
     tmp, paths, _ = files
     out = tmp / "sub.json"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    run = subprocess.run([sys.executable, "-m", "roboart.core.cli", *_predict_args(paths, out, "-q")],
+    run = subprocess.run([sys.executable, "-m", "roboart.cli", *_predict_args(paths, out, "-q")],
                          capture_output=True, text=True, env=env, timeout=120)
     assert run.returncode == 0, run.stderr
     assert json.loads(out.read_text())["n_val"] == 60
     args = _predict_args(paths, out, "-q")
     args[args.index("--r-nom") + 1] = "0"
-    bad = subprocess.run([sys.executable, "-m", "roboart.core.cli", *args],
+    bad = subprocess.run([sys.executable, "-m", "roboart.cli", *args],
                          capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "r_nom" in bad.stderr

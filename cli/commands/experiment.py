@@ -19,7 +19,7 @@ import sys
 from typing import Any
 
 from . import COMMON
-from ..errors import RoboartError
+from roboart.core.errors import RoboartError
 
 
 def register(sub) -> None:

@@ -1,0 +1,191 @@
+"""Edit and critique: per observation x camera, Editor.edit -> n candidates, then Critic.judge.
+
+Per-edit seeds derive from (run seed, obs id, factor, camera), so an edit does not depend on the
+order or the subset of work. Both stages look their cache key up in the store first, so an
+unchanged rerun calls no backend and a killed run resumes where it stopped.
+
+Failure policy: a critic exception or malformed answer is recorded as a ``critic-failure`` decision
+(counted, the observation discarded) and retried on the next run. An editor exception or malformed
+output is counted as an edit failure, the observation is discarded for that factor, and it is
+retried next run; only a ``BackendError`` (missing extra, weights, key) or an editor that fails
+``MAX_FAILURES_WITHOUT_SUCCESS`` times before any success stops the run (finished work is kept).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ..cachekeys import cache_key, canonical_json
+from ..critics.base import Decision
+from ..editors.base import Candidate
+from ..errors import RoboartError
+from ..factors import Factor
+from ..observations import Instruction, Observation
+from ..progress import progress
+from ..registry import BackendError
+from ..secrets import redact
+from . import PipelineError, ProgressCallback
+
+log = logging.getLogger("roboart.pipeline")
+
+# an editor that fails this often before its first success is misconfigured: stop instead of
+# burning through every observation (single failures are counted and retried next run)
+MAX_FAILURES_WITHOUT_SUCCESS = 5
+
+
+def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
+    """A per-edit seed in [0, 2**31) from (run seed, obs id, factor, camera)."""
+    h = hashlib.sha256(canonical_json([int(run_seed), obs_id, factor, camera]).encode()).digest()
+    return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
+
+
+class EditStage:
+    """Pipeline methods: edit and critique cache keys, one factor's edits and decisions."""
+
+    def edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
+        s = self.observation_set("edit")
+        obs_id = s.data.ids[obs_index]
+        seed = derive_seed(self.config.edit.seed, obs_id, factor.name, camera)
+        key = cache_key(stage="edit", original=s.image_hashes[obs_index][camera], prompt=factor.prompt(camera),
+                        factor={"name": factor.name, "category": factor.category, "params": factor.params},
+                        camera=camera, editor=self.editor_config(), n=self.config.edit.n_candidates, seed=seed,
+                        instruction=s.data.entry(obs_index).get("instruction"))
+        return key, seed
+
+    def _context(self, factor: Factor, camera: str, ins: Instruction | None) -> dict[str, Any]:
+        kp = None
+        if ins is not None and ins.keypoint is not None and ins.camera in (None, camera):
+            kp = [float(ins.keypoint[0]), float(ins.keypoint[1])]
+        return {"factor": {"name": factor.name, "category": factor.category, "params": dict(factor.params)},
+                "camera": camera, "keypoint": kp}
+
+    def critique_key(self, factor: Factor, obs_index: int, camera: str, edit_key: str,
+                     blobs: Sequence[str], context: Mapping[str, Any]) -> str:
+        s = self.observation_set("edit")
+        return cache_key(stage="critique", edit=edit_key, original=s.image_hashes[obs_index][camera],
+                         candidates=list(blobs), instruction=factor.instruction, critic=self.critic_config(),
+                         context=dict(context))
+
+    def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None) -> None:
+        s = self.observation_set("edit")
+        missing = set(s.data.cameras) - set(factor.prompts)
+        if missing:
+            raise PipelineError(f"factor {factor.name!r}: field 'prompts' has no prompt for camera(s) "
+                                f"{sorted(missing)} of the observations in {s.data.root}")
+        self.store.save_factor(factor)
+        cells = [(i, cam) for i in self.edit_indices() for cam in s.data.cameras]
+        total = len(cells)
+        obs_cache: dict[int, Observation] = {}
+
+        def load(i: int) -> Observation:
+            """Decode observation i only when a stage must run (a cached rerun decodes nothing)."""
+            if i not in obs_cache:
+                obs_cache.clear()  # cells are ordered by observation: memory stays at one observation
+                obs_cache[i] = s.data[i]
+            return obs_cache[i]
+
+        for done, (i, cam) in enumerate(progress(cells, desc=f"edit+critique {factor.name}", total=total,
+                                                 quiet=self.quiet), 1):
+            key, seed = self.edit_key(factor, i, cam)
+            cands, images = self.store.find_edit(key), None
+            if cands is None:
+                cands, images = self._edit_one(factor, load(i), i, cam, key, seed)
+            else:
+                self.stats["edit_cache_hits"] += 1
+            if cands is not None:
+                self._critique_one(factor, load, i, cam, key, cands, images)
+            if on_progress:
+                on_progress("edit", done, total)
+
+    def _edit_one(self, factor: Factor, obs: Observation, i: int, cam: str, key: str,
+                  seed: int) -> tuple[list[tuple[int, str, dict]] | None, list[np.ndarray] | None]:
+        """Edit one cell and store it; returns (candidate rows, their images) or (None, None) on failure."""
+        n = self.config.edit.n_candidates
+        image = obs.images[cam]
+        editor = self.editor
+        self.stats["editor_calls"] += 1
+        try:
+            out = editor.edit(image, factor, cam, n, seed, obs.instruction)
+            cands = _check_candidates(out, image, f"editor {editor.name!r} on {obs.id}/{factor.name}/{cam}")
+        except BackendError:
+            raise  # a missing extra, weights or key: the user's to fix, not one bad image
+        except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
+            self.stats["edit_failures"] += 1
+            msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
+            log.warning("edit failed for %s/%s/%s (retried next run): %s", obs.id, factor.name, cam, msg)
+            if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not self.stats["edit_successes"]:
+                raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
+                                    f"last: {msg}") from None
+            return None, None
+        self.stats["edit_successes"] += 1
+        rows = self.store.save_edit(key, obs.id, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
+                                    factor.prompt(cam), self.editor_config(), n, seed, [(c.image, c.params) for c in cands])
+        return rows, [c.image for c in cands]
+
+    def _critique_one(self, factor: Factor, load: Callable[[int], Observation], i: int, cam: str, edit_key: str,
+                      cands: Sequence[tuple[int, str, dict]], images: list[np.ndarray] | None = None) -> Decision:
+        s = self.observation_set("edit")
+        ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+        blobs = [h for _, h, _ in cands]
+        key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
+        found = self.store.find_decision(key)
+        if found is not None and found.source != "critic-failure":
+            self.stats["critic_cache_hits"] += 1
+            return found
+        if images is None:  # a cached edit: decode its candidates (fresh ones are still in memory)
+            images = [self.store.load_image(h) for h in blobs]
+        obs = load(i)
+        self.stats["critic_calls"] += 1
+        try:
+            decision = self.critic.judge(obs.images[cam], images, factor.instruction, ctx)
+            decision = _check_decision(decision, len(images))
+        except BackendError:
+            raise  # a missing extra, weights or key is the user's to fix, not a verdict
+        except RoboartError as exc:
+            decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
+        except Exception as exc:
+            decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
+        if decision.source == "critic-failure":
+            self.stats["critic_failures"] += 1
+        self.store.save_decision(key, edit_key, obs.id, factor.name, cam, decision, self.critic_config())
+        return decision
+
+
+# --- checks on editor and critic output ----------------------------------------------------
+def _check_candidates(out: Any, image: np.ndarray, where: str) -> list[Candidate]:
+    if not isinstance(out, (list, tuple)) or not out:
+        raise PipelineError(f"{where}: must return a non-empty list of Candidate, got {type(out).__name__}")
+    cands = []
+    for j, c in enumerate(out):
+        img = getattr(c, "image", None)
+        if not isinstance(img, np.ndarray) or img.shape != image.shape or img.dtype != np.uint8:
+            shape = getattr(img, "shape", None)
+            raise PipelineError(f"{where}: candidate {j} must be a {image.shape} uint8 image, got "
+                                f"{type(img).__name__} {shape} {getattr(img, 'dtype', '')}")
+        params = getattr(c, "params", {}) or {}
+        try:
+            json.loads(canonical_json(params))
+        except TypeError as exc:
+            raise PipelineError(f"{where}: candidate {j} params are not JSON-serialisable ({exc})") from None
+        cands.append(Candidate(img, dict(params)))
+    return cands
+
+
+def _check_decision(d: Any, n: int) -> Decision:
+    if not isinstance(d, Decision):
+        return Decision(False, None, f"malformed critic answer: {type(d).__name__} instead of a Decision",
+                        "critic-failure")
+    if d.source == "critic-failure":
+        return d
+    if not isinstance(d.accepted, (bool, np.bool_)):
+        return Decision(False, None, f"malformed critic answer: accepted={d.accepted!r}", "critic-failure")
+    if d.accepted:
+        if isinstance(d.best, bool) or not isinstance(d.best, (int, np.integer)) or not 0 <= int(d.best) < n:
+            return Decision(False, None, f"malformed critic answer: best={d.best!r} for {n} candidates "
+                                         f"({d.reasoning})", "critic-failure")
+        return Decision(True, int(d.best), str(d.reasoning), "critic")
+    return Decision(False, None, str(d.reasoning), "critic")

@@ -1,0 +1,64 @@
+"""What a run can check before any work: ``check_run`` (``roboart run`` calls it before it creates
+the run directory). Every error is a ``ConfigError`` naming the config field."""
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+from ..config import ConfigError, RunConfig
+from ..critics.base import CRITICS
+from ..datasets.sources import open_observations
+from ..editors.base import EDITORS
+from ..embedders.base import EMBEDDERS
+from ..factors import Factor, FactorLibrary
+from ..registry import BackendError, BackendParamError, Registry
+
+
+def check_run(config: RunConfig, factors: Sequence[str | Factor] | None = None, *,
+              library: FactorLibrary | None = None, injected: Sequence[str] = ()) -> None:
+    """What can be checked before any work (``roboart run`` calls it before it creates the run
+    directory): backend names and parameter names, factor names, and ``k`` / ``n_nom`` against
+    |S_nom|. Errors name the config field. ``injected``: "editor", "critic" or policy names whose
+    backend object was passed in (not built from the config)."""
+    backends = [("editor", "name", EDITORS, config.editor.name, config.editor.params),
+                ("critic", "name", CRITICS, config.critic.name, config.critic.params)]
+    backends += [(f"policies[{i}]", "embedder", EMBEDDERS, p.embedder, p.params)
+                 for i, p in enumerate(config.policies)]
+    for (where, key, registry, name, params), owner in zip(backends, ["editor", "critic"] +
+                                                           [p.name for p in config.policies]):
+        if owner not in injected:
+            _check_backend(registry, name, params, where, key)
+    library = library if library is not None else FactorLibrary.load(config.factors.library)
+    for name in config.factors.names or []:
+        if name not in library.names:
+            raise ConfigError(f"config field 'factors.names': unknown factor {name!r}; the library has: "
+                              f"{', '.join(library.names)}")
+    for f in factors or []:
+        if not isinstance(f, Factor):
+            library[f]  # unknown factor -> one line naming the library's factors
+    _check_sets(config)
+
+
+def _check_backend(registry: Registry, name: str, params: Mapping[str, Any], where: str, key: str) -> None:
+    try:
+        registry.check(name, params)
+    except BackendParamError as exc:
+        raise ConfigError(f"config field '{where}.params.{exc.param}': {exc}") from None
+    except BackendError as exc:
+        raise ConfigError(f"config field '{where}.{key}': {exc}") from None
+
+
+def _check_sets(config: RunConfig) -> None:
+    """Read the three sets' indexes (no image: a path leading outside a set is refused here) and
+    compare ``k`` and ``n_nom`` with |S_nom|."""
+    obs = config.observations
+    for path in dict.fromkeys([obs.val, obs.edit_dir]):
+        open_observations(path)  # a LeRobot dataset is imported (once, cached) here
+    sc, path = config.scoring, obs.nominal
+    n = len(open_observations(path))
+    if sc.n_nom is not None and sc.n_nom > n:
+        raise ConfigError(f"config field 'scoring.n_nom' ({sc.n_nom}) is larger than |S_nom| = {n} "
+                          f"observations in {path}")
+    used = n if sc.n_nom is None else sc.n_nom
+    if sc.score.startswith("knn") and sc.k > used:
+        raise ConfigError(f"config field 'scoring.k' ({sc.k}) is larger than the {used} nominal observations "
+                          f"it averages over (|S_nom| in {path}{'' if sc.n_nom is None else ', n_nom'})")

@@ -1,0 +1,140 @@
+"""Score, calibrate, predict: kNN cosine (or another scorer) against S_nom, tau from the S_val
+scores (conformal, eq. 4), then alpha_f, 1 - alpha_f, interval and ranking per factor (``Detector``).
+
+Scores are cached in the store by (S_nom embeddings, query embeddings, score, k, n_nom, seed), so
+S_nom is read only when a score is missing. R_nom comes from the policy entry, else scoring.r_nom,
+else the policy's truth file; with a truth file the predictions are also evaluated against it.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..cachekeys import cache_key
+from ..errors import RoboartError
+from ..evaluate import truth_nominal_success
+from . import PipelineError, ProgressCallback
+from .assemble import FactorAssembly
+
+log = logging.getLogger("roboart.pipeline")
+
+
+class ScoreStage:
+    """Pipeline methods: R_nom, the truth file, and scoring + predicting one policy."""
+
+    def resolve_r_nom(self, policy: str) -> tuple[float, str]:
+        """R_nom for a policy and where it came from: policy entry > scoring.r_nom > truth file."""
+        pc = self.config.policy(policy)
+        if pc.r_nom is not None:
+            return pc.r_nom, "config policies.r_nom"
+        if self.config.scoring.r_nom is not None:
+            return self.config.scoring.r_nom, "config scoring.r_nom"
+        truth = self.truth(policy)
+        if truth is not None:
+            r = truth_nominal_success(truth)
+            if r is not None:
+                return r, f"truth file {self.config.truth[policy]}"
+            raise PipelineError(f"{self.config.truth[policy]}: field 'nominal.success_rate' must be a "
+                                f"number in (0, 1) to serve as R_nom")
+        raise PipelineError(f"config field 'scoring.r_nom' is required for policy {policy!r}")
+
+    def truth(self, policy: str) -> dict[str, Any] | None:
+        path = self.config.truth.get(policy)
+        if path is None:
+            return None
+        try:
+            data = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise PipelineError(f"{path}: truth file not found") from None
+        except json.JSONDecodeError as exc:
+            raise PipelineError(f"{path}: invalid JSON ({exc})") from None
+        if not isinstance(data, dict) or not isinstance(data.get("factors"), dict):
+            raise PipelineError(f"{path}: field 'factors' must map factor names to {{success_rate, trials}}")
+        return data
+
+    def _score_and_predict(self, policy: str, nom: tuple[str, list[str]], val: tuple[str, list[str]],
+                           factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
+                           r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
+                           source: str = "pipeline", on_progress: ProgressCallback | None = None) -> dict[str, Any]:
+        from ..detector import Detector
+
+        sc = self.config.scoring
+        k = sc.k if k is None else k
+        n_nom = sc.n_nom if n_nom is None else n_nom
+        if r_nom is None:
+            r_nom, r_src = self.resolve_r_nom(policy)
+        else:
+            r_src = source
+        nom_key, _ = nom
+        detector = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed)
+        fitted = False  # S_nom is read only when a score is not in the store yet
+
+        def scores_of(set_name: str, emb_key: str) -> np.ndarray:
+            nonlocal fitted
+            key = cache_key(stage="score", nominal=nom_key, query=emb_key, score=sc.score, k=k, n_nom=n_nom,
+                            seed=sc.seed)
+            hit = self.store.find_scores(key)
+            if hit is not None:
+                self.stats["score_cache_hits"] += 1
+                return hit[1]
+            if not fitted:
+                _, X_nom = self.store.embeddings(policy, nom_key)
+                detector.fit(X_nom)
+                fitted = True
+            ids, X = self.store.embeddings(policy, emb_key)
+            s = detector.score_samples(X)  # (n,)
+            self.stats["score_calls"] += 1
+            self.store.save_scores(key, policy, set_name, emb_key, nom_key, sc.score, k, n_nom, sc.seed, ids, s)
+            return s
+
+        val_scores = scores_of("val", val[0])
+        factor_scores, discarded = {}, {}
+        total = len(factor_sets)
+        for done, (name, (emb_key, _)) in enumerate(factor_sets.items(), 1):
+            factor_scores[name] = scores_of(name, emb_key) if emb_key else np.zeros(0)
+            a = assemblies.get(name)
+            discarded[name] = int(a.n_discarded if isinstance(a, FactorAssembly) else (a or {}).get("n_discarded", 0))
+            if on_progress:
+                on_progress("score", done, total)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            detector.conformalize_scores(val_scores, r_nom)
+        for w in caught:
+            log.warning("policy %s: %s", policy, w.message)
+        tau = detector.tau_
+        self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, threshold=sc.threshold,
+                                 n_val=len(val_scores), source=source)
+        pred = detector.predict_scores(factor_scores, discarded)
+        n_set = len(nom[1])
+        rec = self.store.embedding_record(policy, nom_key)
+        extra = {"policy": policy, "r_nom": r_nom, "r_nom_source": r_src, "k": k, "n_val": int(len(val_scores)),
+                 "score": sc.score, "threshold": sc.threshold, "rank": detector.rank_,
+                 "n_nom": n_set if n_nom is None else min(int(n_nom), n_set),  # |S_nom| used, as `roboart predict`
+                 "n_nominal_set": n_set, "seed": sc.seed, "dim": None if rec is None else rec["dim"],
+                 "val_anomaly_rate": detector.val_anomaly_rate_}
+        out = pred.to_json(extra)
+        for name, v in out["factors"].items():
+            a = assemblies.get(name)
+            v["n_critic_failures"] = int(a.n_critic_failures if isinstance(a, FactorAssembly)
+                                         else (a or {}).get("n_critic_failures", 0))
+        truth = self.truth(policy)
+        if truth is not None:
+            from ..evaluate import evaluate
+
+            try:
+                out["evaluation"] = evaluate(out, truth)
+            except RoboartError as exc:
+                # a run still filling in (the dashboard predicts after every factor) has too few
+                # factors to rank: that is progress, not a problem worth a warning
+                level = logging.INFO if len(out["factors"]) < 2 else logging.WARNING
+                log.log(level, "policy %s: evaluation skipped: %s", policy, exc)
+                out["evaluation"] = {"error": str(exc)}
+        self.store.save_predictions(policy, out)
+        if on_progress:
+            on_progress("predict", 1, 1)
+        return out

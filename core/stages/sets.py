@@ -1,0 +1,143 @@
+"""The run's inputs: the factor library, the three observation sets and the edit subset.
+
+Each set ("nominal" S_nom, "val" S_val, "edit") is loaded, its images hashed (the edit set's copied
+into the run store: the dashboard reviews them) and each observation fingerprinted as a policy sees
+it, then recorded in the store, once per pipeline. ``n_per_factor`` observations are edited per
+factor: a subset of the edit set drawn with the run seed (nested: raising it reuses earlier edits),
+the whole set when smaller.
+
+The checks on the inputs live here too: the three sets have the same cameras, S_nom and S_val share
+no observation, and a run directory that holds edits gets the same edit work (editor, critic, edit
+seed, candidate count, edit set) unless ``allow_config_change``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..cachekeys import cache_key, canonical_json, sha256_bytes
+from ..datasets.sources import open_observations
+from ..factors import Factor, FactorLibrary
+from ..observations import ObservationSet
+from . import PipelineError
+
+
+def fingerprint(images: Mapping[str, str], proprio: np.ndarray | None, instruction: Any) -> str:
+    """Identity of an observation as a policy sees it: image hashes, proprio bytes, instruction."""
+    p = None
+    if proprio is not None:
+        a = np.ascontiguousarray(proprio)
+        p = [str(a.dtype), list(a.shape), sha256_bytes(a.tobytes())]
+    return cache_key(images=dict(images), proprio=p, instruction=instruction)
+
+
+@dataclass
+class SetInfo:
+    """One observation set as the run uses it: ids, per-camera image hashes, fingerprints."""
+
+    name: str
+    data: ObservationSet
+    image_hashes: list[dict[str, str]]
+    fingerprints: list[str]
+    proprio_digests: list[Any] = field(default_factory=list)
+
+
+class SetsStage:
+    """Pipeline methods: the factor library, the observation sets, the edit subset, their checks."""
+
+    @property
+    def library(self) -> FactorLibrary:
+        if self._library is None:
+            self._library = FactorLibrary.load(self.config.factors.library)
+        return self._library
+
+    def selected_factors(self, names: Sequence[str] | None = None) -> list[Factor]:
+        names = list(names) if names else (self.config.factors.names or self.library.names)
+        return [self.library[n] for n in names]
+
+    def observation_set(self, name: str) -> SetInfo:
+        """"nominal", "val" or "edit", loaded, hashed (file bytes) and recorded in the store once."""
+        if name not in self._sets:
+            path = {"nominal": self.config.observations.nominal, "val": self.config.observations.val,
+                    "edit": self.config.observations.edit_dir}[name]
+            data = open_observations(path, quiet=self.quiet)
+            copy_blobs = name == "edit"  # the originals the dashboard reviews travel with the run
+            hashes, fps, rows = [], [], []
+            for i, oid in enumerate(data.ids):
+                imgs = {}
+                for cam in data.cameras:
+                    raw = data.image_bytes(i, cam)
+                    imgs[cam] = self.store.put_png_bytes(raw) if copy_blobs else sha256_bytes(raw)
+                fp = fingerprint(imgs, data.proprio_row(i), data.entry(i).get("instruction"))
+                hashes.append(imgs)
+                fps.append(fp)
+                rows.append((oid, i, imgs, fp))
+            if name == "edit":
+                self._check_same_edit_set(rows)
+            self.store.record_observations(name, data.root, rows)
+            self._sets[name] = SetInfo(name, data, hashes, fps)
+        return self._sets[name]
+
+    def edit_indices(self) -> list[int]:
+        """Which observations of the edit set are edited: n_per_factor of them, seeded, file order.
+
+        The first n_per_factor of a seeded permutation: subsets are nested, so raising
+        n_per_factor later reuses every edit already made.
+        """
+        n = len(self.observation_set("edit").data)
+        m = self.config.edit.n_per_factor
+        if m >= n:
+            return list(range(n))
+        perm = np.random.default_rng(self.config.edit.seed).permutation(n)
+        return sorted(int(i) for i in perm[:m])
+
+    def _refuse_change(self, what: str) -> None:
+        n = len(self.store.edited_factors())
+        raise PipelineError(f"{self.store.root}: this run directory holds another configuration's run ({what} "
+                            f"changed), so its {n} edited factor(s) would no longer apply; run into a new "
+                            f"--out, or pass --allow-config-change to run this configuration here anyway")
+
+    def _check_same_work(self) -> None:
+        """Refuse a config whose editor, critic, edit seed or candidate count differ from those of the
+        stored run's edits (scoring, policies, S_nom, S_val, n_per_factor and factors may change)."""
+        old = self.store.config
+        if self.allow_config_change or not old or not self.store.edited_factors():
+            return
+        new = self.config.to_json()
+        changed = [k for k in ("editor", "critic") if canonical_json(old.get(k)) != canonical_json(new[k])]
+        changed += [f"edit.{k}" for k in ("n_candidates", "seed") if (old.get("edit") or {}).get(k) != new["edit"][k]]
+        if changed:
+            self._refuse_change(", ".join(changed))
+
+    def _check_same_edit_set(self, rows: Sequence[tuple[str, int, Mapping[str, str], str]]) -> None:
+        """The edit set must be the one the stored edits were made on (same ids, order and images)."""
+        if self.allow_config_change or not self.store.edited_factors():
+            return
+        stored = self.store.observation_rows("edit")
+        if stored and stored != [(oid, i, dict(imgs)) for oid, i, imgs, _ in rows]:
+            self._refuse_change("the edit set")
+
+    def check_disjoint_sets(self) -> None:
+        """Refuse S_nom and S_val that share observations (same fingerprint: images, proprio, instruction).
+
+        An S_val row that is also in S_nom is its own nearest neighbour and scores near 0, so the
+        conformal tau comes out too low and every factor looks more anomalous than it is.
+        """
+        nom, val = self.observation_set("nominal"), self.observation_set("val")
+        in_nom = set(nom.fingerprints)
+        shared = [oid for oid, fp in zip(val.data.ids, val.fingerprints) if fp in in_nom]
+        if shared:
+            more = f" and {len(shared) - 3} more" if len(shared) > 3 else ""
+            raise PipelineError(f"S_val ({val.data.root}) and S_nom ({nom.data.root}) share {len(shared)} of "
+                                f"{len(val.fingerprints)} observation(s) (val ids {', '.join(shared[:3])}{more}): "
+                                f"those score near 0 against S_nom and pull tau down; use disjoint sets")
+
+    def check_cameras(self) -> list[str]:
+        """The cameras of the run; S_nom, S_val and the edit set must all have the same ones."""
+        cams = {n: self.observation_set(n).data.cameras for n in ("nominal", "val", "edit")}
+        if len({tuple(sorted(c)) for c in cams.values()}) != 1:
+            detail = "; ".join(f"{n} ({self.observation_set(n).data.root}): {c}" for n, c in cams.items())
+            raise PipelineError(f"the observation sets have different cameras: {detail}")
+        return cams["edit"]

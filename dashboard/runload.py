@@ -1,0 +1,116 @@
+"""A run store read for the dashboard: its configuration, R_nom, truth files and policy arrays.
+
+- :func:`read_config` — the stored configuration through :class:`~roboart.core.config.RunConfig`
+  (never the raw dict), or why it is not usable.
+- :func:`resolve_r_nom` — R_nom and where it came from: the threshold last recorded in the run
+  (by the pipeline, a rescore or the dashboard's slider), else the pipeline's own resolution
+  (:meth:`Pipeline.resolve_r_nom <roboart.core.pipeline.Pipeline.resolve_r_nom>`: policy entry >
+  scoring.r_nom > truth file), else unknown, with the reason; never an invented default.
+- :func:`load_policy` — one policy's :class:`~roboart.dashboard.policydata.PolicyData`.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from roboart.core.errors import RoboartError
+
+from .policydata import NOMINAL, FactorData, PolicyData
+
+
+def read_config(store: Any) -> tuple[Any, str | None]:
+    """(RunConfig, None), or (None, why the run has no usable configuration)."""
+    from roboart.core.config import RunConfig
+
+    raw = store.config
+    if not raw:
+        return None, "the run has no configuration yet"
+    try:
+        cfg = RunConfig.from_json(raw)
+    except (RoboartError, ValueError, TypeError) as exc:
+        return None, f"the run's configuration is not usable ({exc})"
+    # a relative truth path (a hand-written store) is relative to the run directory
+    truth = {p: path if path.is_absolute() else store.root / path for p, path in cfg.truth.items()}
+    return dataclasses.replace(cfg, truth=truth), None
+
+
+def _pipeline(store: Any, config: Any) -> Any:
+    from roboart.core.pipeline import Pipeline
+
+    return Pipeline(config, store, quiet=True, audit=False)
+
+
+def resolve_r_nom(store: Any, policy: str, config: Any, config_error: str | None = None) -> tuple[float | None, str]:
+    """(R_nom, where it came from), or (None, why it is unknown)."""
+    rows = store.thresholds(policy)
+    last = rows[-1] if rows else None
+    if last is not None and last.get("r_nom") is not None and 0 < float(last["r_nom"]) < 1:
+        r_nom = float(last["r_nom"])
+        pred = store.latest_predictions(policy) or {}
+        if pred.get("r_nom") == r_nom and pred.get("r_nom_source"):
+            return r_nom, str(pred["r_nom_source"])
+        return r_nom, f"the threshold recorded by {last.get('source') or 'the run'}"
+    if config is None:
+        return None, config_error or "the run has no usable configuration"
+    try:
+        return _pipeline(store, config).resolve_r_nom(policy)
+    except RoboartError as exc:
+        return None, str(exc)
+
+
+def load_truth(store: Any, policy: str, config: Any) -> dict[str, Any] | None:
+    """The policy's truth.json as the configuration names it (``truth.<policy>``), if readable."""
+    if config is None or policy not in config.truth:
+        return None
+    try:
+        return _pipeline(store, config).truth(policy)
+    except RoboartError:  # missing or malformed: the predictions are still shown, without metrics
+        return None
+
+
+def load_policy(store: Any, policy: str, config: Any = None, config_error: str | None = None) -> PolicyData | None:
+    """One policy's arrays from the run store; None when its nominal embeddings are not there yet."""
+    try:
+        nom_ids, nom_emb = store.embeddings(policy, NOMINAL)
+    except Exception:
+        return None
+    val = store.scores(policy, "val")
+    val_ids, val_scores = (val if val is not None else ([], np.zeros(0)))
+    scoring = None if config is None else config.scoring
+    th = store.thresholds(policy)
+    last = th[-1] if th else {}
+    pred = store.latest_predictions(policy) or {}
+    k = int(last.get("k") or (scoring.k if scoring else None) or pred.get("k") or 5)
+    n_nom = last.get("n_nom") if last else (scoring.n_nom if scoring else None)
+    r_nom, r_source = resolve_r_nom(store, policy, config, config_error)
+    n_edit = len(store.observation_ids("edit"))
+    factors: dict[str, FactorData] = {}
+    for f in store.factors():
+        sc = store.scores(policy, f.name)
+        pf = (pred.get("factors") or {}).get(f.name, {})
+        if sc is None:
+            if pf and pf.get("n_kept") == 0:  # every edit discarded: still shown, as empty
+                factors[f.name] = FactorData(f.name, [], np.zeros(0), None, int(pf.get("n_discarded") or 0))
+            continue
+        ids, scores = sc
+        emb = None
+        try:
+            e_ids, e = store.embeddings(policy, f.name)
+            pos = {o: i for i, o in enumerate(e_ids)}
+            if all(o in pos for o in ids):
+                emb = np.asarray(e)[[pos[o] for o in ids]]
+        except Exception:
+            emb = None
+        n_disc = pf.get("n_discarded")
+        if n_disc is None or pf.get("n_kept") != len(ids):
+            n_disc = max(n_edit - len(ids), 0)
+        factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
+    return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, r_nom_source=r_source,
+                      truth=load_truth(store, policy, config), val_ids=list(val_ids),
+                      n_nom=None if n_nom is None else int(n_nom), seed=scoring.seed if scoring else 0,
+                      score_name=str(last.get("score") or (scoring.score if scoring else None) or "knn-cosine"),
+                      # a store written before the key was "threshold" said "method"
+                      threshold=str(last.get("threshold") or last.get("method")
+                                    or (scoring.threshold if scoring else None) or "conformal"))

@@ -1,0 +1,98 @@
+"""The layers point one way: the method (core/) imports none of its front ends, and backends and
+commands come in through entry points, the way a separately installed package adds its own."""
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+FRONT_ENDS = ("roboart.sim", "roboart.dashboard", "roboart.layouts", "roboart.cli")
+
+
+def _imports(path: Path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = "roboart." + ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1])
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against the module's package
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                yield ".".join(base + ([node.module] if node.module else []))
+            else:
+                yield node.module or ""
+
+
+def test_core_imports_no_front_end():
+    bad = [f"{p.relative_to(ROOT)}: {name}" for p in sorted((ROOT / "core").rglob("*.py"))
+           for name in _imports(p) if name.startswith(FRONT_ENDS)]
+    assert not bad, bad
+
+
+class _EntryPoint:
+    def __init__(self, name, value):
+        self.name, self.value = name, value
+
+    def load(self):
+        import importlib
+
+        module, _, attr = self.value.partition(":")
+        obj = importlib.import_module(module)
+        for part in filter(None, attr.split(".")):
+            obj = getattr(obj, part)
+        return obj
+
+
+def test_a_backend_registered_by_entry_point_is_found_by_name(monkeypatch):
+    import importlib.metadata as md
+
+    from roboart.core.registry import Registry
+
+    def entry_points(group):
+        return [_EntryPoint("mine", "roboart.core.editors.procedural:ProceduralEditor")] if group == "roboart.editors" else []
+
+    monkeypatch.setattr(md, "entry_points", entry_points)
+    reg = Registry("editor")
+    reg.register("builtin", "roboart.core.editors.procedural:ProceduralEditor")
+    assert reg.names() == ["builtin", "mine"]
+    from roboart.core.editors.procedural import ProceduralEditor
+
+    assert reg.get("mine") is ProceduralEditor
+
+
+def test_the_sample_policy_embedder_comes_in_by_entry_point():
+    from roboart.core.embedders import EMBEDDERS
+
+    assert "policy" in EMBEDDERS.names()  # declared in pyproject.toml, not registered by core
+    assert EMBEDDERS.get("policy").__module__.startswith("roboart.sim.")
+
+
+def test_a_plugin_scorer_is_a_valid_score_name(monkeypatch):
+    import importlib.metadata as md
+
+    from roboart.core import scoring
+
+    monkeypatch.setattr(md, "entry_points", lambda group: [_EntryPoint("knn-cosine-k1", "roboart.core.scoring:KNNScorer")]
+                        if group == "roboart.scorers" else [])
+    monkeypatch.setattr(scoring, "SCORERS", scoring.Registry("scorer"))
+    assert "knn-cosine-k1" in scoring.score_names()
+    assert isinstance(scoring.make_scorer("knn-cosine-k1", k=1), scoring.KNNScorer)
+    with pytest.raises(scoring.ScoringError, match="knn-cosine-k1"):
+        scoring.make_scorer("nope", k=1)
+
+
+def test_a_plugin_command_group_is_added_to_the_cli(monkeypatch, tmp_path, capsys):
+    import importlib.metadata as md
+    import sys
+
+    (tmp_path / "roboart_plugin_cmd.py").write_text(
+        "def register(sub):\n"
+        "    p = sub.add_parser('hello', help='a plugin command')\n"
+        "    p.set_defaults(func=lambda args: print('hello from a plugin') or 0)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(md, "entry_points", lambda group: [_EntryPoint("hello", "roboart_plugin_cmd")]
+                        if group == "roboart.commands" else [])
+    from roboart.cli import main
+
+    assert main(["hello"]) == 0 and "hello from a plugin" in capsys.readouterr().out
+    sys.modules.pop("roboart_plugin_cmd", None)
