@@ -181,6 +181,8 @@ class PolicyConfig:
     embedder: str  # EMBEDDERS registry name: "policy" (sample checkpoints), "torch-hook", ...
     params: dict[str, Any] = field(default_factory=dict)
     r_nom: float | None = None  # this policy's nominal success rate; overrides scoring.r_nom
+    k: int | None = None  # this policy's kNN k; overrides scoring.k
+    n_nom: int | None = None  # this policy's |S_nom| subsample; overrides scoring.n_nom
 
 
 @dataclass
@@ -258,7 +260,9 @@ class RunConfig:
         for i, raw in enumerate(raw_policies):
             r = _Reader(raw, f"policies[{i}]", base)
             pol = PolicyConfig(r.str("name", required=True), r.str("embedder", required=True), r.params(),
-                               _r_nom(r.get("r_nom"), r.name("r_nom")))
+                               _r_nom(r.get("r_nom"), r.name("r_nom")),
+                               r.int("k", None, minimum=1, optional=True),
+                               r.int("n_nom", None, minimum=1, optional=True))
             r.done()
             if pol.name in {p.name for p in policies}:
                 raise ConfigError(f"config field 'policies[{i}].name': duplicate policy name {pol.name!r}")
@@ -297,7 +301,8 @@ class RunConfig:
             "critic": {"name": self.critic.name, "params": dict(self.critic.params)},
             "edit": {"n_candidates": self.edit.n_candidates, "n_per_factor": self.edit.n_per_factor,
                      "seed": self.edit.seed},
-            "policies": [{"name": p.name, "embedder": p.embedder, "params": dict(p.params), "r_nom": p.r_nom}
+            "policies": [{"name": p.name, "embedder": p.embedder, "params": dict(p.params), "r_nom": p.r_nom,
+                          "k": p.k, "n_nom": p.n_nom}
                          for p in self.policies],
             "scoring": {"score": self.scoring.score, "k": self.scoring.k, "n_nom": self.scoring.n_nom,
                         "r_nom": self.scoring.r_nom, "threshold": self.scoring.threshold, "seed": self.scoring.seed},
@@ -314,6 +319,12 @@ class RunConfig:
                 return [strip(v) for v in d]
             return d
         return cls.from_dict(strip(data), base_dir=None, check_paths=check_paths)
+
+    def detector_settings(self, name: str) -> tuple[int, int | None]:
+        """(k, n_nom) for a policy: its own ``policies[].k`` / ``n_nom``, else ``scoring.k`` / ``n_nom``."""
+        pc = self.policy(name)
+        return (self.scoring.k if pc.k is None else pc.k,
+                self.scoring.n_nom if pc.n_nom is None else pc.n_nom)
 
     def policy(self, name: str) -> PolicyConfig:
         for p in self.policies:

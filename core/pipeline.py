@@ -150,8 +150,10 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage):
     def rescore(self, policy: str, r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
                 source: str = "rescore") -> dict[str, Any]:
         """New threshold / k / |S_nom| from the stored embeddings only (no editing, no embedding)."""
-        sc = self.config.scoring
-        k = sc.k if k is None else int(k)
+        known = policy in {p.name for p in self.config.policies}  # else: the store check below says why
+        k_cfg, n_nom_cfg = (self.config.detector_settings(policy) if known else
+                            (self.config.scoring.k, self.config.scoring.n_nom))
+        k = k_cfg if k is None else int(k)
         if k < 1:
             raise ConfigError(f"config field 'scoring.k' must be >= 1, got {k}")
         if n_nom is not None and int(n_nom) < 1:
@@ -173,7 +175,7 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage):
             elif f.name in assemblies:  # every edit discarded: still reported, as empty
                 factor_sets[f.name] = ("", [])
         pred = self._score_and_predict(policy, sets["nominal"], sets["val"], factor_sets, assemblies,
-                                       r_nom=r_nom, k=k, n_nom=n_nom if n_nom is not None else sc.n_nom,
+                                       r_nom=r_nom, k=k, n_nom=n_nom if n_nom is not None else n_nom_cfg,
                                        source=source)
         self._write_predictions({policy: pred})
         return pred

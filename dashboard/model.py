@@ -54,6 +54,7 @@ class DashboardModel:
         self.jobs = JobRunner(on_change=lambda s: self.dirty.mark("factors", "status"))
         self.job_fn = job_fn  # (model, factor, on_progress) -> None; default: the core pipeline
         self.sample_config: Any = None  # the bundled sample's RunConfig, when this is the sample run
+        self.published: dict[str, Any] = {}  # policy -> the published experiment's summary (sample run only)
         self.audit_enabled = audit
         self.config: Any = None  # the run's RunConfig (re-read on reload); None: see config_error
         self.config_error: str | None = None  # why the run has no usable configuration

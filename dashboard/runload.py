@@ -70,6 +70,15 @@ def load_truth(store: Any, policy: str, config: Any) -> dict[str, Any] | None:
         return None
 
 
+def _detector_settings(config: Any, policy: str) -> tuple[int | None, int | None]:
+    """(k, n_nom) the config gives this policy (policies[].k / n_nom, else [scoring]); Nones without one."""
+    if config is None:
+        return None, None
+    if policy not in {p.name for p in config.policies}:  # a run opened with another config
+        return config.scoring.k, config.scoring.n_nom
+    return config.detector_settings(policy)
+
+
 def load_policy(store: Any, policy: str, config: Any = None, config_error: str | None = None) -> PolicyData | None:
     """One policy's arrays from the run store; None when its nominal embeddings are not there yet."""
     try:
@@ -82,8 +91,9 @@ def load_policy(store: Any, policy: str, config: Any = None, config_error: str |
     th = store.thresholds(policy)
     last = th[-1] if th else {}
     pred = store.latest_predictions(policy) or {}
-    k = int(last.get("k") or (scoring.k if scoring else None) or pred.get("k") or 5)
-    n_nom = last.get("n_nom") if last else (scoring.n_nom if scoring else None)
+    k_cfg, n_nom_cfg = _detector_settings(config, policy)
+    k = int(last.get("k") or k_cfg or pred.get("k") or 5)
+    n_nom = last.get("n_nom") if last else n_nom_cfg
     r_nom, r_source = resolve_r_nom(store, policy, config, config_error)
     n_edit = len(store.observation_ids("edit"))
     factors: dict[str, FactorData] = {}

@@ -119,6 +119,18 @@ def load_sample_config():
     return config, note or None
 
 
+def load_published(data: Path) -> dict:
+    """policy -> the published experiment's summary (sample_data/experiment/summary.json), which the
+    README quotes; {} when it is missing or unreadable (the page then compares with nothing)."""
+    import json
+
+    try:
+        policies = json.loads((data / "experiment" / "summary.json").read_text()).get("policies")
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return {k: v for k, v in policies.items() if isinstance(v, dict)} if isinstance(policies, dict) else {}
+
+
 def open_sample(quiet: bool = True, fill: bool = True):
     """A DashboardModel on the sample run (and, with ``fill``, a background job per missing factor)."""
     from roboart.core.runstore import RunStore
@@ -128,6 +140,7 @@ def open_sample(quiet: bool = True, fill: bool = True):
     config, message = load_sample_config()
     model = DashboardModel(store, message=message or "")
     model.sample_config = config
+    model.published = load_published(sample_data_dir())
     model.sample_note = message if config is not None else None
     if config is not None and fill:
         fill_in_background(model, config, quiet=quiet)

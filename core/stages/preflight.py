@@ -55,10 +55,14 @@ def _check_sets(config: RunConfig) -> None:
         open_observations(path)  # a LeRobot dataset is imported (once, cached) here
     sc, path = config.scoring, obs.nominal
     n = len(open_observations(path))
-    if sc.n_nom is not None and sc.n_nom > n:
-        raise ConfigError(f"config field 'scoring.n_nom' ({sc.n_nom}) is larger than |S_nom| = {n} "
-                          f"observations in {path}")
-    used = n if sc.n_nom is None else sc.n_nom
-    if sc.score.startswith("knn") and sc.k > used:
-        raise ConfigError(f"config field 'scoring.k' ({sc.k}) is larger than the {used} nominal observations "
-                          f"it averages over (|S_nom| in {path}{'' if sc.n_nom is None else ', n_nom'})")
+    for i, pc in enumerate(config.policies):
+        k, n_nom = config.detector_settings(pc.name)
+        n_field = f"policies[{i}].n_nom" if pc.n_nom is not None else "scoring.n_nom"
+        k_field = f"policies[{i}].k" if pc.k is not None else "scoring.k"
+        if n_nom is not None and n_nom > n:
+            raise ConfigError(f"config field '{n_field}' ({n_nom}) is larger than |S_nom| = {n} "
+                              f"observations in {path}")
+        used = n if n_nom is None else n_nom
+        if sc.score.startswith("knn") and k > used:
+            raise ConfigError(f"config field '{k_field}' ({k}) is larger than the {used} nominal observations "
+                              f"it averages over (|S_nom| in {path}{'' if n_nom is None else ', n_nom'})")

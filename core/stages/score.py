@@ -2,7 +2,8 @@
 scores (conformal, eq. 4), then alpha_f, 1 - alpha_f, interval and ranking per factor (``Detector``).
 
 Scores are cached in the store by (S_nom embeddings, query embeddings, score, k, n_nom, seed), so
-S_nom is read only when a score is missing. R_nom comes from the policy entry, else scoring.r_nom,
+S_nom is read only when a score is missing. k and n_nom come from the policy entry
+(``policies[].k`` / ``n_nom``), else from [scoring]. R_nom comes from the policy entry, else scoring.r_nom,
 else the policy's truth file; with a truth file the predictions are also evaluated against it.
 """
 from __future__ import annotations
@@ -64,8 +65,9 @@ class ScoreStage:
         from ..detector import Detector
 
         sc = self.config.scoring
-        k = sc.k if k is None else k
-        n_nom = sc.n_nom if n_nom is None else n_nom
+        k_cfg, n_nom_cfg = self.config.detector_settings(policy)  # policies[].k / n_nom, else scoring's
+        k = k_cfg if k is None else k
+        n_nom = n_nom_cfg if n_nom is None else n_nom
         if r_nom is None:
             r_nom, r_src = self.resolve_r_nom(policy)
         else:

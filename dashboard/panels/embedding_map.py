@@ -10,6 +10,10 @@ from ..text import html_text, plain
 from .base import Panel
 
 
+CLICK_HINT = "Click a point in the 3-D view to select its observation."
+NO_EMBEDDINGS = "_No embeddings in this run yet._"
+
+
 class EmbeddingMapPanel(Panel):
     key = "embedding_map"
 
@@ -19,7 +23,7 @@ class EmbeddingMapPanel(Panel):
         self.gui_nominal = g.add_checkbox("Show nominal (S_nom)", True)
         self.gui_size = g.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.02)
         self.gui_legend = g.add_html("")
-        self.gui_info = g.add_markdown("Click a point in the 3-D view to select its observation.")
+        self.gui_info = g.add_markdown(CLICK_HINT)
         self._clouds: dict[str, object] = {}
         self._marker = None
         self._shown_policy = None
@@ -32,7 +36,7 @@ class EmbeddingMapPanel(Panel):
             hit = self.model.pick(event.ray_origin, event.ray_direction, max_distance=max(0.04, self.gui_size.value))
             if hit is None:
                 return
-            self.gui_info.content = f"Selected **{plain(hit[1])}** ({plain(hit[0])}) — see Review and Neighbours."
+            self.gui_info.content = _selected(hit[0], hit[1])
 
     def render(self) -> None:
         pass  # everything here is drawn by render_slow, after the numbers of the other panels
@@ -42,7 +46,11 @@ class EmbeddingMapPanel(Panel):
         emap = m.embedding_map()
         scene = self.server.scene
         if emap is None:
-            self.gui_info.content = "_No embeddings in this run yet._"
+            for h in list(self._clouds.values()) + ([self._marker] if self._marker is not None else []):
+                h.remove()
+            self._clouds, self._marker = {}, None
+            self.gui_legend.content = ""
+            self.gui_info.content = NO_EMBEDDINGS
             return
         th = m.threshold
         flags = {f: th.flags(f) for f in th.data.factors} if th is not None else None
@@ -83,6 +91,9 @@ class EmbeddingMapPanel(Panel):
                 pos = emap.points[emap.labels.index((sel.factor, sel.obs_id))]
             except ValueError:
                 pos = None
+        # the text follows the state: a cold fill's first map replaces "no embeddings", a selection
+        # made in Review (or gone) shows here too
+        self.gui_info.content = _selected(sel.factor, sel.obs_id) if sel.obs_id is not None else CLICK_HINT
         if pos is not None:
             self._marker = scene.add_icosphere("/map/selected", radius=self.gui_size.value * 0.9,
                                                color=(255, 215, 0), position=tuple(float(v) for v in pos))
@@ -98,3 +109,7 @@ class EmbeddingMapPanel(Panel):
             f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> "
             f"{html_text(n)}</span>"
             for n, c in items) + "<br>large points: anomalous (score &gt; τ)</div>"
+
+
+def _selected(factor: str, obs_id: str) -> str:
+    return f"Selected **{plain(obs_id)}** ({plain(factor)}) — see Review and Neighbours."

@@ -6,6 +6,7 @@ from ..text import plain
 from .base import Panel, blank, fmt, montage
 
 MAX_NEIGHBOURS = 10
+NO_SELECTION = "_Select an observation in Review or click a point in the Map._"
 
 
 class NeighboursPanel(Panel):
@@ -14,7 +15,7 @@ class NeighboursPanel(Panel):
     def build(self) -> None:
         g = self.gui
         self.gui_camera = g.add_dropdown("Camera", tuple(self.model.cameras), initial_value=self.model.cameras[0])
-        self.gui_summary = g.add_markdown("_Select an observation in Review or click a point in the Map._")
+        self.gui_summary = g.add_markdown(NO_SELECTION)
         self.gui_images = g.add_image(blank(), label="selected (framed) and its nearest S_nom observations",
                                       format="png", visible=False)
         self.gui_ids = g.add_markdown("")
@@ -30,15 +31,14 @@ class NeighboursPanel(Panel):
     def render_slow(self) -> None:
         m = self.model
         nb = m.neighbours()
-        if nb is None:
+        if nb is None or nb.get("missing"):  # every text below follows the state: no stale neighbours
+            self.gui_images.visible = False
+            self.gui_ids.content = ""
+            self.gui_summary.content = (NO_SELECTION if nb is None else
+                                        f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}) has no embedding for "
+                                        f"{plain(m.current_policy)}: {self._why_missing(nb['factor'], nb['obs_id'])}.")
             return
         cam = self.gui_camera.value
-        if nb.get("missing"):
-            self.gui_summary.content = (f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}) has no embedding for "
-                                        f"{plain(m.current_policy)}: the critic discarded it, or it is not "
-                                        f"embedded yet.")
-            self.gui_images.visible = False
-            return
         verdict = "ANOMALOUS" if nb["flagged"] else "nominal"
         self.gui_summary.content = (
             f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}, policy {plain(m.current_policy)}): "
@@ -55,6 +55,16 @@ class NeighboursPanel(Panel):
         self.gui_images.image = montage(imgs, labels, 0, color=(200, 40, 60), tile=96)
         self.gui_ids.content = "  \n".join(f"#{i + 1} **{plain(oid)}** · cosine distance {d:.4f}"
                                            for i, (oid, d) in enumerate(zip(nb["ids"], nb["distances"])))
+
+    def _why_missing(self, factor: str, obs_id: str) -> str:
+        """Why an edited observation has no embedding: who discarded it, or that it is still to come."""
+        decisions = [self.model.store.effective_decision(obs_id, factor, c) for c in self.model.cameras]
+        rejected = [d for d in decisions if d is not None and not d.accepted]
+        if any(d.source == "human" for d in rejected):
+            return "you rejected it (a human override), so it is no longer in the factor's set"
+        if rejected:
+            return "the critic discarded it"
+        return "it is not embedded yet"
 
     def _query_image(self, factor: str, obs_id: str, cam: str):
         m = self.model

@@ -81,8 +81,12 @@ class ThresholdPanel(Panel):
                                         f"**mean abs error = {fmt(met.get('mean_abs_error'), 3)}** "
                                         f"over {met.get('n_factors', len(met.get('per_factor', {})))} factors "
                                         f"(paper: ρ 0.8 / 0.10 hybrid, 0.7 / 0.19 diffusion)")
+            pub = (getattr(self.model, "published", None) or {}).get(d.name)
+            if pub:
+                self.gui_metrics.content += "  \n" + published_comparison(th, met, pub)
         else:
             self.gui_metrics.content = "_No truth file for this policy: Spearman ρ and error need real trials._"
+
     def render_slow(self) -> None:
         """The figures (matplotlib, ~0.3 s each): drawn after the numbers, skipped while the slider moves."""
         th = self.model.threshold
@@ -96,3 +100,26 @@ class ThresholdPanel(Panel):
         if fig6 is not None:
             self.gui_fig6.image = fig6
 
+
+
+def published_comparison(th, met: dict, pub: dict) -> str:
+    """One line: the published experiment's ρ / error (the README's) and why the page's may differ."""
+    det = pub.get("detector") or {}
+    n_pub = len(pub.get("factors") or {})
+    n_here = met.get("n_factors", len(met.get("per_factor", {})))
+    d = th.data
+    n_nom_here = min(d.n_nom or len(d.nominal_ids), len(d.nominal_ids))
+    why = []
+    if n_here != n_pub:
+        why.append(f"{n_here} of its {n_pub} factors scored here")
+    if det.get("k") is not None and int(det["k"]) != int(d.k):
+        why.append(f"k {plain(d.k)} here, {plain(det['k'])} there")
+    if det.get("n_nom") is not None and int(det["n_nom"]) != n_nom_here:
+        why.append(f"|S_nom| {n_nom_here} here, {plain(det['n_nom'])} there")
+    if det.get("r_nom") is not None and th.r_nom is not None and abs(float(det["r_nom"]) - th.r_nom) > 1e-9:
+        why.append(f"R_nom {th.r_nom:.2f} here, {float(det['r_nom']):.2f} there")
+    if det.get("threshold") and det["threshold"] != th.threshold:
+        why.append(f"{plain(th.threshold)} threshold here, {plain(det['threshold'])} there")
+    head = (f"Published experiment (README, sample_data/experiment): ρ {fmt(pub.get('spearman'), 2)} / "
+            f"error {fmt(pub.get('mean_abs_error'), 3)} over {n_pub} factors")
+    return head + (f"; differs because {', '.join(why)}." if why else "; same settings as here.")

@@ -362,3 +362,40 @@ def test_overlapping_nominal_and_val_sets_are_refused(tmp_path, sets):
     assert "\n" not in msg and "share 2 of 12" in msg and val[3].id in msg and val[4].id in msg
     assert "pull tau down" in msg
     assert editor.calls == []
+
+
+TWO_POLICIES = ('[[policies]]\nname = "toy"\nembedder = "fake-embedder"\nparams = { batch_size = 5 }\n\n'
+                '[[policies]]\nname = "near"\nembedder = "fake-embedder"\nparams = { batch_size = 5 }\n'
+                'k = 1\nn_nom = 6\n')
+
+
+def test_per_policy_k_and_n_nom_override_scoring(tmp_path, sets):
+    config = RunConfig.load(write_config(tmp_path, sets["clean"], policies=TWO_POLICIES))
+    assert config.detector_settings("toy") == (3, None) and config.detector_settings("near") == (1, 6)
+    again = RunConfig.from_json(config.to_json())
+    assert again.detector_settings("near") == (1, 6)
+    pipe = Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+                    embedders={"toy": FakeEmbedder(batch_size=5), "near": FakeEmbedder(batch_size=5)})
+    res = pipe.run()
+    assert (res["toy"]["k"], res["toy"]["n_nom"]) == (3, 24)
+    assert (res["near"]["k"], res["near"]["n_nom"]) == (1, 6)
+    assert (pipe.store.thresholds("near")[-1]["k"], pipe.store.thresholds("near")[-1]["n_nom"]) == (1, 6)
+    rescored = pipe.rescore("near", r_nom=0.5)  # a rescore keeps the policy's own settings
+    assert (rescored["k"], rescored["n_nom"]) == (1, 6)
+
+
+@pytest.mark.parametrize("policy_fields, message", [
+    ("k = 0", "config field 'policies[1].k' must be >= 1, got 0"),
+    ('n_nom = "all"', "config field 'policies[1].n_nom' must be an integer"),
+    ("n_nom = 99", "config field 'policies[1].n_nom' (99) is larger than |S_nom| = 24"),
+    ("k = 30", "config field 'policies[1].k' (30) is larger than the 24 nominal observations"),
+])
+def test_per_policy_detector_settings_name_their_field(tmp_path, sets, policy_fields, message):
+    from roboart.core.config import ConfigError
+    from roboart.core.stages.preflight import check_run
+
+    text = TWO_POLICIES.replace("k = 1\nn_nom = 6\n", policy_fields + "\n")
+    with pytest.raises(ConfigError) as info:
+        check_run(RunConfig.load(write_config(tmp_path, sets["clean"], policies=text)),
+                  injected=["editor", "critic", "toy", "near"])
+    assert message in str(info.value)
