@@ -1,4 +1,4 @@
-"""LeRobot v3.0 datasets read as observations, without the ``lerobot`` package (issue 15).
+"""LeRobot v3.0 datasets read as observations, without the ``lerobot`` package.
 
 A v3.0 dataset is a folder::
 

@@ -1,4 +1,4 @@
-"""Observations -> a LeRobot policy's batch, normalised as LeRobot does, for ``torch-hook`` (issue 15).
+"""Observations -> a LeRobot policy's batch, normalised as LeRobot does, for ``torch-hook``.
 
 A LeRobot policy (lerobot 0.4 and later) is fed a batch dict by the ``policy_preprocessor`` pipeline
 saved beside its weights: ``observation.images.<camera>`` (B, 3, H, W) float32 in [0, 1],

@@ -28,6 +28,11 @@ class ThresholdPanel(Panel):
         with self.gui_fig6_folder:
             self.gui_fig6 = g.add_image(blank(), label="rank vs rank, predicted vs true", format="png")
 
+        # The threshold state the slider was last set from. render() pushes the model's R_nom to the
+        # slider only for a new one (another policy, a reload): pushing on every render would undo
+        # keystrokes that arrive while a render of the previous value is under way.
+        self._slider_source: object | None = None
+
         @self.gui_r_nom.on_update
         def _(event) -> None:
             if event.client is not None:  # a user moved it (server-side syncs have client None)
@@ -47,8 +52,10 @@ class ThresholdPanel(Panel):
             self.gui_r_nom.disabled = True
             return
         self.gui_r_nom.disabled = False
-        if th.r_nom is not None and abs(self.gui_r_nom.value - th.r_nom) > 1e-9:
-            self.gui_r_nom.value = th.r_nom
+        if th.r_nom is not None and th is not self._slider_source:
+            self._slider_source = th
+            if abs(self.gui_r_nom.value - th.r_nom) > 1e-9:
+                self.gui_r_nom.value = th.r_nom
         if self.gui_threshold.value != th.threshold:
             self.gui_threshold.value = th.threshold
         d = th.data

@@ -1,4 +1,4 @@
-"""Panel texts follow the state they describe (issue 16, item 4): read on a real viser server after
+"""Panel texts follow the state they describe: read on a real viser server after
 the state changes, no browser. A cold fill's first map replaces "No embeddings in this run yet.";
 an observation rejected by hand loses its neighbour list together with its embedding."""
 from __future__ import annotations
@@ -146,3 +146,19 @@ def test_the_threshold_panel_says_why_it_differs_from_the_published_numbers(synt
     m.published = {}
     render(app)
     assert "Published experiment" not in panel.gui_metrics.content
+
+
+def test_a_render_never_undoes_a_slider_move_in_flight(synthetic_run, app_on):
+    """A keystroke on the R_nom slider that arrives while a render of the previous value is under way
+    must not be pushed back to the old value (seen as a lost ArrowRight in the browser test)."""
+    m = DashboardModel(synthetic_run, audit=False)
+    app = app_on(m)
+    panel = app.panels["threshold"]
+    start = m.threshold.r_nom
+    panel.gui_r_nom.value = round(start + 0.01, 4)  # the client's newer value reached the handle;
+    render(app)                                      # a render of the model's older value runs now
+    assert panel.gui_r_nom.value == pytest.approx(start + 0.01)
+    m.set_r_nom(0.5)
+    m.reload()  # a new threshold state (a reload, another policy): the slider follows the model
+    render(app)
+    assert panel.gui_r_nom.value == pytest.approx(m.threshold.r_nom) == pytest.approx(0.5)
