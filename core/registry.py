@@ -46,6 +46,15 @@ def version_at_least(module: Any, major_minor: tuple[int, int]) -> bool:
     return tuple(parts + [0] * (2 - len(parts))) >= major_minor
 
 
+def load_object(target: str) -> Any:
+    """The object a ``"package.module:attr.sub"`` path names (ImportError / AttributeError if none)."""
+    module, _, attr = target.partition(":")
+    obj = importlib.import_module(module)
+    for part in filter(None, attr.split(".")):
+        obj = getattr(obj, part)
+    return obj
+
+
 class Registry(Generic[T]):
     """Backends of one kind (editors, critics, embedders, scorers), registered by name.
 
@@ -85,11 +94,8 @@ class Registry(Generic[T]):
         except KeyError:
             raise BackendError(f"unknown {self.kind} {name!r}; available: {', '.join(self.names())}") from None
         if isinstance(target, str):
-            module, _, attr = target.partition(":")
             try:
-                target = importlib.import_module(module)
-                for part in attr.split("."):
-                    target = getattr(target, part)
+                target = load_object(target)
             except (ImportError, AttributeError) as exc:
                 raise BackendError(f"the {self.kind} {name!r} cannot be loaded ({exc})") from None
             self._entries[name] = target

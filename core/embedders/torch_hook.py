@@ -79,7 +79,6 @@ from __future__ import annotations
 
 import difflib
 import hashlib
-import importlib
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -87,7 +86,7 @@ import numpy as np
 from ..devices import check_device
 from ..errors import RoboartError
 from ..observations import Observation
-from ..registry import BackendError, require_package
+from ..registry import BackendError, load_object, require_package
 from .base import PolicyEmbedder
 
 REDUCTIONS = ("flatten", "mean", "cls", "none")
@@ -106,12 +105,9 @@ def _resolve(target: Any, what: str) -> Any:
     if not mod or not attr:
         raise BackendError(f"torch-hook: {what} {target!r} must be 'package.module:attribute'")
     try:
-        obj = importlib.import_module(mod)
-        for part in attr.split("."):
-            obj = getattr(obj, part)
+        return load_object(target)
     except (ImportError, AttributeError) as exc:
         raise BackendError(f"torch-hook: cannot import {what} {target!r} ({exc})") from None
-    return obj
 
 
 def _call(fn: Any, args: Sequence[Any], kwargs: Mapping[str, Any], what: str, spec: Any) -> Any:
