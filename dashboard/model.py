@@ -359,8 +359,18 @@ class DashboardModel:
         if self.audit_error is not None:
             return "**audit recording NOT written**"
         if self.audit_written_at is None:
+            path = self.store.root / "audit.rrd"
+            if path.is_file():  # written by a pipeline run (roboart run, or the sample's fill)
+                return f"audit on disk (written {time.strftime('%H:%M:%S', time.localtime(path.stat().st_mtime))})"
             return "audit not written yet"
         return f"audit written {self.audit_writes}× (last {time.strftime('%H:%M:%S', time.localtime(self.audit_written_at))})"
+
+    def note_audit(self, error: str | None) -> None:
+        """A pipeline run wrote the audit (``error`` None) or could not (the one-line reason): on the page."""
+        self.audit_error = error
+        if error is None:
+            self.audit_written_at = time.time()
+        self.dirty.mark("status")
 
     def flush_audit(self, settle_s: float = 2.0, force: bool = False, wait: bool = True) -> bool:
         """Re-write audit.rrd once changes rested ``settle_s`` (at once after the button).

@@ -164,6 +164,8 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
     def work(name):
         def job(on_progress):
             pipe.run([name], on_progress=on_progress)
+            if pipe.audit:  # the run re-wrote audit.rrd: its outcome goes on the page
+                model.note_audit(pipe.audit_error)
         return job
 
     def done_cb(_status):

@@ -174,3 +174,14 @@ def test_audit_failure_is_on_the_page_and_the_button_reports_it(synthetic_run, m
     assert m.flush_audit(settle_s=10.0, force=True)
     assert m.audit_error is None and m.message.startswith("Audit recording written: ")
     assert (synthetic_run.root / "audit.rrd").is_file()
+
+
+def test_an_audit_written_by_a_pipeline_run_shows_on_the_page(synthetic_run):
+    m = DashboardModel(synthetic_run, audit=True)
+    assert m.audit_status() == "audit not written yet"
+    (synthetic_run.root / "audit.rrd").write_bytes(b"x")  # e.g. `roboart run` wrote it
+    assert m.audit_status().startswith("audit on disk (written ")
+    m.note_audit("TypeError: no 'expanded' (rerun-sdk 0.46.1)")  # the sample fill's run could not
+    assert "NOT written" in m.audit_status() and m.audit_error.startswith("TypeError")
+    m.note_audit(None)
+    assert m.audit_status().startswith("audit written")
