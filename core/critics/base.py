@@ -18,13 +18,21 @@ class Decision:
     best: int | None  # index into the candidates, None when rejected
     reasoning: str
     source: str = "critic"  # "critic" | "human" | "critic-failure"
+    # Structured verdict, one list per candidate (index = candidate index) of measured checks:
+    # {"name", "value", "limit", "op" (">=" | "<="), "passed", "role" ("change" | "keep"), "op_index"}.
+    # None for critics that only answer in text (VLMs): their reasoning is the free text.
+    checks: list[list[dict[str, Any]]] | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"accepted": self.accepted, "best": self.best, "reasoning": self.reasoning, "source": self.source}
+        out = {"accepted": self.accepted, "best": self.best, "reasoning": self.reasoning, "source": self.source}
+        if self.checks is not None:
+            out["checks"] = self.checks
+        return out
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "Decision":
-        return cls(bool(d["accepted"]), d.get("best"), d.get("reasoning", ""), d.get("source", "critic"))
+        return cls(bool(d["accepted"]), d.get("best"), d.get("reasoning", ""), d.get("source", "critic"),
+                   d.get("checks"))
 
 
 class Critic(ABC):

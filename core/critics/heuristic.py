@@ -52,6 +52,11 @@ class Check:
     def passed(self) -> bool:
         return self.value >= self.limit if self.higher_is_better else self.value <= self.limit
 
+    def to_json(self) -> dict[str, Any]:
+        v = float(self.value)
+        return {"name": self.name, "value": round(v, 6) if np.isfinite(v) else None, "limit": float(self.limit),
+                "op": ">=" if self.higher_is_better else "<=", "passed": bool(self.passed), "role": self.role}
+
     def text(self) -> str:
         op = ">=" if self.higher_is_better else "<="
         mark = "" if self.passed else " FAIL"
@@ -103,14 +108,16 @@ class HeuristicCritic(Critic):
             except MatNotFoundError as exc:
                 if factor.category in ("background", "geometry"):
                     return Decision(False, None, f"heuristic critic: rejected all: {exc}")
-        lines, results = [], []
+        lines, results, table = [], [], []
         for i, cand in enumerate(candidates):
             cand = np.asarray(cand)
             if cand.shape != orig.shape:
                 lines.append(f"candidate {i}: FAIL size {cand.shape} != original {orig.shape}")
                 results.append((False, -np.inf))
+                table.append([Check("candidate size matches the original", 0.0, 1.0, True, "keep").to_json()])
                 continue
             checks = self._checks(orig, cand, factor, camera, keypoint, mat, zooms)
+            table.append([c.to_json() for c in checks])
             ok = all(c.passed for c in checks)
             score = _score(checks) if ok else -np.inf
             head = f"candidate {i}: {'PASS score ' + format(score, '.3f') if ok else 'FAIL'}"
@@ -120,10 +127,10 @@ class HeuristicCritic(Critic):
         what = f"{factor.category} ({factor.name}, {camera})"
         if not passing:
             return Decision(False, None, f"heuristic critic, {what}: rejected all {len(candidates)} candidates.\n"
-                            + "\n".join(lines))
+                            + "\n".join(lines), checks=table)
         best = max(passing, key=lambda i: (results[i][1], -i))
         return Decision(True, best, f"heuristic critic, {what}: best candidate {best} "
-                        f"(highest score of {len(passing)} passing).\n" + "\n".join(lines))
+                        f"(highest score of {len(passing)} passing).\n" + "\n".join(lines), checks=table)
 
     # -- checks per category ---------------------------------------------------------------------
 

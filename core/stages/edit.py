@@ -187,5 +187,15 @@ def _check_decision(d: Any, n: int) -> Decision:
         if isinstance(d.best, bool) or not isinstance(d.best, (int, np.integer)) or not 0 <= int(d.best) < n:
             return Decision(False, None, f"malformed critic answer: best={d.best!r} for {n} candidates "
                                          f"({d.reasoning})", "critic-failure")
-        return Decision(True, int(d.best), str(d.reasoning), "critic")
-    return Decision(False, None, str(d.reasoning), "critic")
+        return Decision(True, int(d.best), str(d.reasoning), "critic", _checks(d.checks, n))
+    return Decision(False, None, str(d.reasoning), "critic", _checks(d.checks, n))
+
+
+def _checks(checks: Any, n: int) -> list[list[dict]] | None:
+    """A critic's structured checks, kept when well formed (one JSON-able list per candidate)."""
+    if not isinstance(checks, list) or len(checks) != n or not all(isinstance(c, list) for c in checks):
+        return None
+    try:
+        return json.loads(canonical_json(checks))
+    except (TypeError, ValueError):
+        return None
