@@ -1,0 +1,263 @@
+"""``geometry``: a moved table or camera as an image transform: zoom in (a higher, nearer table) or
+out (a lower, farther one) about the table, shift, and a small rotation.
+
+Zooming in crops a window around the table's centre and resizes it back (:func:`zoom_on`, pixel
+for pixel the table-height edit of earlier releases). Zooming out, shifting and rotating map each
+output pixel back into the input (bilinear) and fill what the camera would newly see by
+replicating the image's border: the offline editor cannot know what lies outside the frame.
+
+The critic estimates the transform by matching transformed originals to the candidate over the
+pixels that no recolouring can explain away (the mat excluded), then judges every other op of the
+program in that aligned frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+from PIL import Image
+from scipy import ndimage
+
+from ..editors.mat import keypoint_box, pink_mask
+from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, fmt, number
+from .relight import mae
+
+CENTERS = ("table", "image")
+
+
+def zoom_on(img: np.ndarray, center: tuple[float, float], zoom: float,
+            keypoint: tuple[float, float] | None = None) -> tuple[np.ndarray, dict]:
+    """Crop a (W/zoom, H/zoom) window around ``center`` (kept inside the image) and resize back."""
+    h, w = img.shape[:2]
+    cw, ch = w / zoom, h / zoom
+    x0 = float(np.clip(center[0] - cw / 2, 0, w - cw))
+    y0 = float(np.clip(center[1] - ch / 2, 0, h - ch))
+    im = Image.fromarray(img).resize((w, h), Image.BILINEAR, box=(x0, y0, x0 + cw, y0 + ch))
+    params = {"zoom": round(float(zoom), 4), "crop": [round(x0, 2), round(y0, 2), round(x0 + cw, 2), round(y0 + ch, 2)]}
+    if keypoint is not None:
+        params["keypoint_after"] = [round((keypoint[0] - x0) * zoom, 2), round((keypoint[1] - y0) * zoom, 2)]
+    return np.asarray(im, dtype=np.uint8).copy(), params
+
+
+def affine(img: np.ndarray, center: tuple[float, float], zoom: float, shift: tuple[float, float],
+           rotate_deg: float, order: int = 1) -> np.ndarray:
+    """Output pixel p shows input pixel C + R(-a) (p - C - t) / z; outside the input: the border."""
+    h, w = img.shape[:2]
+    a = np.deg2rad(rotate_deg)
+    ca, sa = np.cos(a), np.sin(a)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    dx, dy = xx - center[0] - shift[0], yy - center[1] - shift[1]
+    sx = center[0] + (ca * dx + sa * dy) / zoom
+    sy = center[1] + (-sa * dx + ca * dy) / zoom
+    if img.ndim == 2:
+        return ndimage.map_coordinates(img, [sy, sx], order=order, mode="nearest")
+    chans = [ndimage.map_coordinates(img[..., k].astype(np.float32), [sy, sx], order=order, mode="nearest")
+             for k in range(img.shape[2])]
+    return np.clip(np.rint(np.stack(chans, -1)), 0, 255).astype(img.dtype)
+
+
+def forward(point: tuple[float, float], center: tuple[float, float], zoom: float, shift: tuple[float, float],
+            rotate_deg: float) -> tuple[float, float]:
+    """Where an input pixel lands: C + t + z R(a) (p - C)."""
+    a = np.deg2rad(rotate_deg)
+    dx, dy = point[0] - center[0], point[1] - center[1]
+    return (center[0] + shift[0] + zoom * (np.cos(a) * dx - np.sin(a) * dy),
+            center[1] + shift[1] + zoom * (np.sin(a) * dx + np.cos(a) * dy))
+
+
+@dataclass(frozen=True)
+class Geometry(Op):
+    """``zoom`` (> 1 nearer / higher table, < 1 farther / lower), ``shift`` [dx, dy] as fractions of
+    the image size (+x right, +y down), ``rotate`` degrees (counter-clockwise on screen), about
+    ``center`` = the table (the mat's centre) or the image's."""
+
+    name = "geometry"
+    geometric = True
+    category = "geometry"
+
+    zoom: float = 1.0
+    shift: tuple = (0.0, 0.0)
+    rotate: float = 0.0
+    center: str = "table"
+
+    def validate(self) -> None:
+        number(self.zoom, self.where("zoom"), 0.5, 3.0)
+        if not isinstance(self.shift, (list, tuple)) or len(self.shift) != 2:
+            raise ProgramError(f"{self.where('shift')} must be [dx, dy] (fractions of the image size), got {self.shift!r}")
+        object.__setattr__(self, "shift", tuple(number(v, self.where("shift"), -0.4, 0.4) for v in self.shift))
+        number(self.rotate, self.where("rotate"), -30.0, 30.0)
+        choice(self.center, self.where("center"), CENTERS)
+        if self.zoom == 1.0 and self.shift == (0.0, 0.0) and self.rotate == 0.0:
+            raise ProgramError("op 'geometry': changes nothing (fields 'zoom', 'shift', 'rotate' are all neutral)")
+
+    @property
+    def legacy(self) -> bool:
+        """A zoom in about the table only: the paper's table-height edit."""
+        return self.zoom >= 1.0 and self.shift == (0.0, 0.0) and self.rotate == 0.0
+
+    def global_for(self, camera: str) -> bool:
+        return False  # the critic aligns the frame first
+
+    def _center(self, ctx_or_mat, shape) -> tuple[float, float]:
+        if self.center == "table" and ctx_or_mat is not None:
+            return ctx_or_mat.centroid
+        return (shape[1] / 2.0, shape[0] / 2.0)
+
+    def apply(self, ctx: EditContext, rng: np.random.Generator) -> dict[str, Any]:
+        j = ctx.settings.zoom_jitter
+        from ..editors.mat import MatNotFoundError
+        try:
+            mat = ctx.mat() if self.center == "table" else None
+        except MatNotFoundError:
+            if self.zoom != 1.0:
+                raise
+            mat = None
+        center = self._center(mat, ctx.image.shape)
+        z = 1.0 + (self.zoom - 1.0) * rng.uniform(1 - j, 1 + j)
+        if self.legacy:
+            ctx.image, params = zoom_on(ctx.image, center, z, ctx.keypoint)
+            ctx.warps.append(lambda m, c=center, z=z: zoom_on(m.astype(np.uint8) * 255, c, z)[0] > 127)
+            if ctx.keypoint is not None:
+                ctx.keypoint = tuple(params["keypoint_after"])
+            return params
+        h, w = ctx.image.shape[:2]
+        s = rng.uniform(1 - j, 1 + j)
+        t = (self.shift[0] * w * s, self.shift[1] * h * s)
+        r = self.rotate * rng.uniform(1 - j, 1 + j)
+        ctx.image = affine(ctx.image, center, z, t, r)
+        ctx.warps.append(lambda m, c=center, z=z, t=t, r=r: affine(m.astype(np.float32), c, z, t, r) > 0.5)
+        params: dict[str, Any] = {"zoom": round(float(z), 4), "shift_px": [round(t[0], 2), round(t[1], 2)],
+                                  "rotate": round(float(r), 3), "center": [round(center[0], 2), round(center[1], 2)]}
+        if ctx.keypoint is not None:
+            ctx.keypoint = forward(ctx.keypoint, center, z, t, r)
+            params["keypoint_after"] = [round(ctx.keypoint[0], 2), round(ctx.keypoint[1], 2)]
+        return params
+
+    # -- the critic: estimate the transform, then check it ------------------------------------
+    def estimate(self, orig: np.ndarray, cand: np.ndarray, mat, keypoint, lim, table: dict) -> dict[str, Any]:
+        """Best-matching transform of ``orig`` to ``cand`` over the non-mat pixels: the checks, the
+        aligned original, its mat region and keypoint, and a mask warp (see the module docstring)."""
+        pink = pink_mask(orig)
+        h, w = orig.shape[:2]
+        centers = [mat.centroid if mat is not None else (w / 2.0, h / 2.0), (w / 2.0, h / 2.0)]
+        pink3 = np.repeat(pink[..., None].astype(np.uint8) * 255, 3, -1)
+        errors: dict = {}
+
+        def transform(img, key):
+            z, tx, ty, r, ci = key
+            if self.legacy:
+                return zoom_on(img, centers[ci], z, None)[0]
+            return affine(img, centers[ci], z, (tx, ty), r)
+
+        def score(key) -> None:
+            if key in errors:
+                return
+            if key not in table:
+                zo = transform(orig, key)
+                zp = transform(pink3, key)
+                keep = ~ndimage.binary_dilation(zp[..., 0] > 64, iterations=1)
+                table[key] = (zo, zp[..., 0] > 160, keep) if keep.mean() >= 0.05 else None
+            e = table[key]
+            if e is not None:
+                zo, zmask, keep = e
+                errors[key] = (mae(zo[keep], cand[keep]), zo, zmask)
+
+        if self.legacy:  # the table-height search of earlier releases: zooms 1-1.6, both centres
+            for z in np.arange(1.0, 1.601, 0.05):
+                for ci in range(len(centers)):
+                    score((round(float(z), 3), 0.0, 0.0, 0.0, ci))
+            if errors:
+                zc, _, _, _, cc = min(errors, key=lambda k: errors[k][0])
+                for z in np.arange(max(1.0, zc - 0.04), zc + 0.041, 0.01):
+                    score((round(float(z), 3), 0.0, 0.0, 0.0, cc))
+        else:
+            ci = 0 if self.center == "table" else 1
+            zs = np.arange(min(1.0, self.zoom * 0.8), max(1.0, 1 + (self.zoom - 1) * 1.3) + 1e-6, 0.02) \
+                if self.zoom != 1.0 else np.array([1.0])
+            fr = np.linspace(0.0, 1.3, 14)
+            shifts = [(f * self.shift[0] * w, f * self.shift[1] * h) for f in fr] if self.shift != (0.0, 0.0) else [(0.0, 0.0)]
+            rots = [f * self.rotate for f in fr] if self.rotate else [0.0]
+            for z in zs:
+                for tx, ty in shifts:
+                    for r in rots:
+                        score((round(float(z), 3), round(tx, 2), round(ty, 2), round(r, 3), ci))
+        if not errors:
+            return {"checks": [Check("transformed non-mat pixels", 0.0, 1.0, True, "change")]}
+        best = min(errors, key=lambda k: errors[k][0])
+        err_best, zo_best, zmat = errors[best]
+        identity = [v[0] for k, v in errors.items() if k[0] == 1.0 and k[1] == 0.0 and k[2] == 0.0 and k[3] == 0.0]
+        err_none = min(identity) if identity else mae(orig, cand)
+        z_best, tx, ty, r, ci = best
+        checks: list[Check] = []
+        if self.legacy:
+            checks.append(Check(f"estimated zoom (match MAE {err_best:.1f} vs {err_none:.1f} unzoomed)", z_best,
+                                lim.min_zoom, True, "change"))
+        else:
+            if self.zoom > 1.0:
+                checks.append(Check(f"estimated zoom in (match MAE {err_best:.1f} vs {err_none:.1f} unmoved)",
+                                    z_best, lim.min_zoom, True, "change"))
+            elif self.zoom < 1.0:
+                checks.append(Check(f"estimated zoom out (match MAE {err_best:.1f} vs {err_none:.1f} unmoved)",
+                                    z_best, 1.0 / lim.min_zoom, False, "change"))
+            if self.shift != (0.0, 0.0):
+                checks.append(Check("estimated shift (px)", float(np.hypot(tx, ty)), 1.5, True, "change"))
+            if self.rotate:
+                checks.append(Check("estimated rotation (deg)", abs(r), 1.5, True, "change"))
+        checks.append(Check("zoomed match MAE" if self.legacy else "transformed match MAE", err_best,
+                            1.5 * lim.max_keep_mae, False, "keep"))
+        center = centers[ci]
+        if self.legacy:
+            kp_after = None if keypoint is None else ((keypoint[0] - zoom_on(orig, center, z_best)[1]["crop"][0]) * z_best,
+                                                      (keypoint[1] - zoom_on(orig, center, z_best)[1]["crop"][1]) * z_best)
+
+            def warp(m, c=center, z=z_best):
+                return zoom_on(m.astype(np.uint8) * 255, c, z)[0] > 127
+        else:
+            kp_after = None if keypoint is None else forward(keypoint, center, z_best, (tx, ty), r)
+
+            def warp(m, c=center, z=z_best, t=(tx, ty), rr=r):
+                return affine(m.astype(np.float32), c, z, t, rr) > 0.5
+        if kp_after is not None:
+            kx, ky = kp_after
+            if 0 <= kx < w and 0 <= ky < h:
+                x0, y0, x1, y1 = keypoint_box(orig.shape, (kx, ky))
+                keep = ~ndimage.binary_dilation(zmat, iterations=1)[y0:y1, x0:x1]
+                if keep.any():
+                    checks.append(Check("keypoint-patch (moved by the zoom, off-mat pixels) MAE",
+                                        mae(zo_best[y0:y1, x0:x1][keep], cand[y0:y1, x0:x1][keep]),
+                                        2 * lim.max_keep_mae, False, "keep"))
+            else:
+                checks.append(Check("keypoint still in view", 0.0, 1.0, True, "keep"))
+        return {"checks": checks, "original": zo_best, "mat_region": ndimage.binary_erosion(zmat, iterations=1),
+                "keypoint": kp_after, "warp": warp}
+
+    def checks(self, jc: JudgeContext) -> list[Check]:
+        return list(jc.cache.get("geometry_checks", []))  # made by estimate(), which aligned the frame
+
+    def describe(self) -> str:
+        parts = []
+        if self.zoom != 1.0:
+            parts.append(f"zoom {'in' if self.zoom > 1 else 'out'} {fmt(self.zoom)}")
+        if self.shift != (0.0, 0.0):
+            parts.append(f"shift {fmt(self.shift[0])}, {fmt(self.shift[1])}")
+        if self.rotate:
+            parts.append(f"rotate {fmt(self.rotate)} deg")
+        if self.center != "table":
+            parts.append("about the image centre")
+        return f"geometry({', '.join(parts)})"
+
+    def prompt(self, camera: str) -> str:
+        bits = []
+        if self.zoom > 1:
+            bits.append("Zoom in on the table, as if it were higher and nearer the camera")
+        elif self.zoom < 1:
+            bits.append("Zoom out from the table, as if it were lower and farther from the camera")
+        if self.shift != (0.0, 0.0):
+            bits.append("shift the view as if the camera had moved")
+        if self.rotate:
+            bits.append(f"rotate the view by {fmt(self.rotate)} degrees")
+        return ", ".join(bits) + "."
+
+
+WarpFn = Callable[[np.ndarray], np.ndarray]
