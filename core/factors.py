@@ -1,7 +1,11 @@
 """The factor library: which environment changes to red-team, and how to prompt each camera.
 
 A library file (TOML) lists ``cameras`` and ``[[factor]]`` tables (see ``core/data/factors.toml``,
-the paper's twelve factors with appendix A's prompts). Prompts may reference a shared
+the paper's twelve factors with appendix A's prompts). A factor is an edit program
+(``core/programs/``): ``category`` + ``params`` read as a one-op program, or ``ops = [{op =
+"relight", intensity = 0.5}, {op = "add_object", target_object = "mug"}]`` lists the ops (then
+``category`` defaults to "program" and ``prompts`` / ``instruction`` default to the program's own
+text per camera). Prompts may reference a shared
 ``[templates]`` entry as ``"@name"``; ``<variable>`` placeholders are filled from the factor's
 ``params`` (``<target color>`` reads ``params.target_color``). Errors name the factor and field.
 """
@@ -16,7 +20,8 @@ from typing import Any, Mapping
 from .errors import RoboartError
 from .tomlfile import parse_toml, read_toml
 
-CATEGORIES = ("lighting", "background", "distractor", "person", "geometry")
+CATEGORIES = ("lighting", "background", "distractor", "person", "geometry")  # one-op programs
+PROGRAM = "program"  # the category of a factor given by its ops
 NOMINAL = "nominal"
 PAPER_FACTORS = ("light_red", "light_green", "light_blue", "mat_red", "mat_green", "mat_blue",
                  "trash_can_black", "trash_can_white", "laptop", "candle", "person", "table_height")
@@ -78,14 +83,26 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
         raise FactorError(f"{label}: field 'name' must be a non-empty identifier (letters, digits, '_', '-')")
     if name == NOMINAL:
         raise FactorError(f"{label}: field 'name': {NOMINAL!r} is reserved for the unchanged scene")
-    category = raw.get("category")
-    if category not in CATEGORIES:
-        raise FactorError(f"{label}: field 'category' is {category!r}; expected one of {', '.join(CATEGORIES)}")
+    ops = raw.get("ops")
+    category = raw.get("category", PROGRAM if ops is not None else None)
+    if category not in CATEGORIES and not (ops is not None and category in (PROGRAM, "camera")):
+        raise FactorError(f"{label}: field 'category' is {category!r}; expected one of {', '.join(CATEGORIES)}"
+                          f" (or give the factor's edit program as field 'ops')")
     params = raw.get("params") or {}
     if not isinstance(params, Mapping):
         raise FactorError(f"{label}: field 'params' must be a table of template variables, got {params!r}")
     params = dict(params)
+    program = None
+    if ops is not None:
+        from .programs import Program, ProgramError
+        try:
+            program = Program.from_json(ops)
+        except ProgramError as exc:
+            raise FactorError(f"{label}: field 'ops': {exc}") from None
+        params["ops"] = program.to_json()
     prompts_raw = raw.get("prompts")
+    if prompts_raw is None and program is not None:
+        prompts_raw = {cam: program.prompt(cam) for cam in cameras}
     if not isinstance(prompts_raw, Mapping):
         raise FactorError(f"{label}: field 'prompts' must map each camera to a prompt")
     prompts = {}
@@ -104,6 +121,8 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
     if extra:
         raise FactorError(f"{label}: field 'prompts' names camera(s) {sorted(extra)} not in the library's cameras {cameras}")
     instruction = raw.get("instruction") or ""
+    if not instruction and program is not None:
+        instruction = program.instruction(cameras[0])
     if not isinstance(instruction, str) or not instruction.strip():
         raise FactorError(f"{label}: field 'instruction' (the critic's short instruction) must be a non-empty string")
     instruction = fill_template(instruction, params, where=f"{label}: field 'instruction'")

@@ -39,6 +39,8 @@ def register(sub) -> None:
                    help="run store, rollouts, frames, demos, fine-tuned checkpoint (default: OUT/work)")
     p.add_argument("--steps", default=None, help="comma-separated subset of truth,predict,real,ablation,targeted,report")
     p.add_argument("--factors", default=None, help="comma-separated factor names (default: the preset's)")
+    p.add_argument("--library", default=None, metavar="FILE",
+                   help="factor library the predictions edit with (default: the paper's twelve factors)")
     p.add_argument("--episodes", type=int, default=None, help="truth episodes per condition")
     p.add_argument("--truth-seed", type=int, default=None, help="first truth seed")
     p.add_argument("--no-reuse-truth", action="store_true", help="roll out even when a truth.json could be reused")
@@ -121,6 +123,7 @@ def cmd_experiment(args) -> int:
                       nominal=args.nominal, val=args.val, work=args.work, workers=args.workers, quiet=args.quiet,
                       max_steps=args.max_steps, max_queries=args.max_queries,
                       steps=tuple(steps) if steps else None, factors=tuple(factors) if factors else None,
+                      library=args.library,
                       truth=truth or None, predict=predict or None, targeted=targeted or None,
                       policy_overrides=over or None)
     command = command_line(args)

@@ -217,7 +217,14 @@ class Program:
         parts = [op.prompt(camera) for op in self.ops if op.applies_to(camera)]
         if not parts:
             return "Keep the image unchanged."
+        parts = [parts[0]] + [p[:1].lower() + p[1:] for p in parts[1:]]
         return " Then ".join(parts) + " Preserve everything else in the image."
+
+    def instruction(self, camera: str | None = None) -> str:
+        """A short edit instruction for a critic (appendix B: not the full prompt): each op's first
+        sentence, joined."""
+        parts = [op.prompt(camera or "overhead").split(". ")[0].rstrip(".") for op in self.ops]
+        return "; ".join(parts) or "Keep the image unchanged"
 
     @property
     def category(self) -> str:

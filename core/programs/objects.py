@@ -252,10 +252,12 @@ class AddObject(Op):
         if self.count == 1:
             checks = [Check(f"new {name} area (fraction of image)", area, min_area, True, "change")]
         else:
-            smallest = float(sorted(sizes)[-self.count]) / changed.size if count >= self.count else 0.0
-            checks = [Check(f"new {name} count (blobs of >= {min_area:.3g} of the image)", float(len(big)),
-                            float(self.count), True, "change"),
-                      Check(f"smallest of the {self.count} new {name} areas", smallest, min_area, True, "change")]
+            # overlapping copies merge into one blob: at least half the count apart, and the area of all
+            total = float(sum(sizes[i - 1] for i in big)) / changed.size if big else 0.0
+            checks = [Check(f"new {name} blobs (of >= {min_area:.3g} of the image; asked {self.count})",
+                            float(len(big)), float(-(-self.count // 2)), True, "change"),
+                      Check(f"new {name} area (fraction of image; asked {self.count} x {min_area:.3g})", total,
+                            self.count * min_area, True, "change")]
         around = np.zeros_like(obj)
         if obj.any():
             for lab in (big[: self.count] if big else [int(np.argmax(np.bincount(labels.ravel())[1:])) + 1]):
@@ -278,7 +280,7 @@ class AddObject(Op):
         return checks
 
     def describe(self) -> str:
-        what = [("person" if self.person else (self.target_object or self.shape))]
+        what = [] if self.person else [self.target_object or self.shape]
         if self.color is not None:
             what.append(str(self.color))
         if self.size != "auto" and not self.person:
@@ -320,22 +322,25 @@ class AddPerson(AddObject):
         super().validate()
 
 
-def photometric_fit(o: np.ndarray, c: np.ndarray, bands: int = 8) -> np.ndarray:
-    """(H, W, 3) uint8: the original mapped onto the candidate by a per-band, per-channel affine fit
-    (robust: refitted without the worst 15% residuals), i.e. what a light or exposure change alone
-    would make of it; what it leaves unexplained is a local change (a new object)."""
+def photometric_fit(o: np.ndarray, c: np.ndarray, bands: int = 16) -> np.ndarray:
+    """(H, W, 3) uint8: the original mapped onto the candidate by a per-band regression of each
+    candidate channel on the original's (r, g, b, luminance^2, 1) (robust: refitted without the worst
+    15% residuals), i.e. what a light or exposure change alone would make of it; what it leaves
+    unexplained is a local change (a new object)."""
     h = o.shape[0]
-    of, cf = o.astype(np.float32), c.astype(np.float32)
-    out = np.empty_like(of)
+    of, cf = o.astype(np.float32) / 255.0, c.astype(np.float32)
+    lum = (of @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+    feats = np.concatenate([of, lum ** 2, np.ones_like(lum)], axis=-1)  # (H, W, 5)
+    out = np.empty_like(cf)
     edges = np.linspace(0, h, bands + 1).astype(int)
     for b0, b1 in zip(edges[:-1], edges[1:]):
+        x = feats[b0:b1].reshape(-1, 5)
         for ch in range(3):
-            x, y = of[b0:b1, :, ch].ravel(), cf[b0:b1, :, ch].ravel()
-            keep = np.ones_like(x, bool)
+            y = cf[b0:b1, :, ch].ravel()
+            keep = np.ones(len(y), bool)
             for _ in range(2):
-                a = np.vstack([x[keep], np.ones(keep.sum())]).T
-                coef, *_ = np.linalg.lstsq(a, y[keep], rcond=None)
-                res = np.abs(coef[0] * x + coef[1] - y)
+                coef, *_ = np.linalg.lstsq(x[keep], y[keep], rcond=None)
+                res = np.abs(x @ coef - y)
                 keep = res <= np.quantile(res, 0.85)
-            out[b0:b1, :, ch] = coef[0] * of[b0:b1, :, ch] + coef[1]
+            out[b0:b1, :, ch] = (x @ coef).reshape(b1 - b0, -1)
     return u8(out)

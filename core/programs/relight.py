@@ -136,9 +136,17 @@ class Relight(Op):
         """Appendix A's coloured light exactly (the paper's lighting factors)."""
         return self.color is not None and self.intensity is None and self.temperature is None and self.region == "auto"
 
+    def resolved_region(self, camera: str) -> str:
+        """"auto": appendix A's coloured light falls on the overhead image's lower half and the
+        whole wrist image; a light of another intensity or temperature on the whole image."""
+        if self.region != "auto":
+            return self.region
+        if self.intensity is None and self.temperature is None:
+            return "lower" if camera == "overhead" else "whole"
+        return "whole"
+
     def global_for(self, camera: str) -> bool:
-        region = self.region if self.region != "auto" else ("lower" if camera == "overhead" else "whole")
-        return region in ("whole", "left", "right")
+        return self.resolved_region(camera) in ("whole", "left", "right")
 
     def apply(self, ctx: EditContext, rng: np.random.Generator) -> dict[str, Any]:
         s = ctx.settings
@@ -147,26 +155,24 @@ class Relight(Op):
             ctx.image, params = lighting(ctx.image, parse_color(self.color), ctx.camera, strength, rng)
             return params
         f = ctx.image.astype(np.float32)
-        weight, params = region_weight(f.shape, self.region, ctx.camera, rng)  # (H, W, 1)
+        weight, params = region_weight(f.shape, self.resolved_region(ctx.camera), ctx.camera, rng)  # (H, W, 1)
         if self.color is not None:
             strength = rng.uniform(*s.light_strength)
             tinted, cparams = lighting(ctx.image, parse_color(self.color), "wrist", strength, rng)  # whole image
             f = f * (1 - weight) + tinted.astype(np.float32) * weight
             params.update(color=cparams["color"], strength=cparams["strength"], gain=cparams["gain"])
-        gains = np.ones(3, np.float32)
-        if self.intensity is not None:
-            drawn = float(self.intensity * rng.uniform(0.92, 1.08))
-            gains = gains * drawn
-            params["intensity"] = round(drawn, 4)
-        if self.temperature is not None:
-            gains = gains * kelvin_gains(self.temperature)
+        if self.temperature is not None:  # the light's colour: channel gains that keep luminance
+            wb = kelvin_gains(self.temperature)
+            f = f * (1.0 + (wb[None, None, :] - 1.0) * weight)
             params["temperature"] = self.temperature
-        if not np.allclose(gains, 1.0):
-            g = 1.0 + (gains[None, None, :] - 1.0) * weight  # (H, W, 3) per-pixel channel gain
-            x = f / 255.0
-            bright = x * g / (1.0 + (g - 1.0) * x)  # brighter: a tone curve that never clips
-            f = 255.0 * np.where(g > 1.0, bright, x * g)
-            params["gains"] = [round(float(v), 4) for v in gains]
+            params["gains"] = [round(float(v), 4) for v in wb]
+        if self.intensity is not None:  # its intensity: a luminance gain (a tone curve when brighter)
+            drawn = float(self.intensity * rng.uniform(0.92, 1.08))
+            params["intensity"] = round(drawn, 4)
+            lum = luminance(np.clip(f, 0, 255)) / 255.0  # (H, W)
+            g = 1.0 + (drawn - 1.0) * weight[..., 0]
+            new = np.where(g > 1.0, lum * g / (1.0 + (g - 1.0) * lum), lum * g)
+            f = f * (new / np.maximum(lum, 1e-3))[..., None]
         ctx.image = u8(f)
         return params
 
@@ -174,7 +180,8 @@ class Relight(Op):
     def checks(self, jc: JudgeContext) -> list[Check]:
         lim = jc.limits
         o, c = jc.original, jc.candidate
-        rows, cols = lit_rows(o.shape, self.region, jc.camera)
+        region = self.resolved_region(jc.camera)
+        rows, cols = lit_rows(o.shape, region, jc.camera)
         skip = jc.cache.get("added_mask")  # pixels of objects another op added
         keep_px = np.ones(o.shape[:2], bool) if skip is None else ~skip
         sel = keep_px[rows, cols]
@@ -208,10 +215,10 @@ class Relight(Op):
                 limit = 1.0 - 0.5 * (1.0 - self.intensity)  # at least half the asked dimming
                 checks.append(Check(f"brightness ratio (asked x{fmt(self.intensity)})", ratio, limit, False, "change"))
             else:
-                limit = 1.0 + 0.5 * (self.intensity - 1.0)
+                limit = 1.0 + 0.25 * (self.intensity - 1.0)  # a brighter light's tone curve compresses highlights
                 checks.append(Check(f"brightness ratio (asked x{fmt(self.intensity)})", ratio, limit, True, "change"))
         checks.append(Check("lit-region structure", corr(luminance(lo), luminance(lc)), lim.min_structure, True, "keep"))
-        kept = kept_rows(o.shape, self.region, jc.camera)
+        kept = kept_rows(o.shape, region, jc.camera)
         others_global = any(op.global_for(jc.camera) for op in jc.others(self))
         if kept is not None and not others_global:
             checks.append(Check("top-40% MAE" if self.region == "auto" else "unlit-region MAE",
@@ -237,7 +244,7 @@ class Relight(Op):
         return f"relight({', '.join(parts)})"
 
     def prompt(self, camera: str) -> str:
-        where = {"auto": "the bottom half of the image" if camera == "overhead" else "the entire image",
+        where = {"auto": "the bottom half of the image" if self.resolved_region(camera) == "lower" else "the entire image",
                  "whole": "the entire image", "lower": "the bottom half of the image", "upper": "the top half of the image",
                  "left": "the image, falling from the left side", "right": "the image, falling from the right side"}[self.region]
         what = []

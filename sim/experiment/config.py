@@ -191,6 +191,9 @@ class ExperimentConfig:
     val: Path  # S_val: first frames of held-out episodes (calibration, and the images edited)
     work: Path | None = None  # run store, rollouts, real frames, targeted data; None = OUT/work
     factors: tuple[str, ...] = tuple(PAPER_FACTORS)  # the paper's twelve factors
+    # the factor library the predictions edit with (None = the paper's twelve, core/data/factors.toml);
+    # its names are the cell's realisation names (sim/data/factors.toml realises both libraries)
+    library: Path | None = None
     steps: tuple[str, ...] = STEPS
     workers: int = 2  # rollout / collect processes (this machine has 2 cores)
     resolution: int = 96  # the cell's default camera resolution (the policies' input size)
@@ -208,6 +211,7 @@ class ExperimentConfig:
         if self.preset not in PRESETS:
             raise _bad("preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         self.out, self.nominal, self.val = Path(self.out), Path(self.nominal), Path(self.val)
+        self.library = Path(self.library) if self.library is not None else None
         self.work = Path(self.work) if self.work is not None else self.out / "work"
         self.factors, self.steps = tuple(self.factors), tuple(self.steps)
         if not self.policies:

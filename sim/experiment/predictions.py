@@ -59,7 +59,8 @@ def run_config(cfg: ExperimentConfig, truths: dict[str, dict[str, Any]]):
     if n_nom is not None:
         scoring["n_nom"] = n_nom
     data = {"observations": {"nominal": str(cfg.nominal.resolve()), "val": str(cfg.val.resolve())},
-            "factors": {"names": list(cfg.factors)},
+            "factors": {"names": list(cfg.factors),
+                        **({"library": str(cfg.library.resolve())} if cfg.library is not None else {})},
             "editor": {"name": cfg.predict.editor}, "critic": {"name": cfg.predict.critic},
             "edit": {"n_candidates": cfg.predict.n_candidates, "n_per_factor": cfg.predict.n_edit,
                      "seed": cfg.predict.seed},
@@ -94,6 +95,7 @@ def predict_step(cfg: ExperimentConfig, truths: dict[str, dict[str, Any]]) -> di
     """Run the pipeline (resumable through its run store) and score each policy with its detector."""
     inputs = {"step": "predict", "nominal": observations_digest(cfg.nominal), "val": observations_digest(cfg.val),
               "factors": list(cfg.factors), "predict": cfg.to_json()["predict"],
+              **({"library": _digest(cfg.library)} if cfg.library is not None else {}),
               "policies": {s.name: {"weights": policy_digest(s.path), "k": s.k, "n_nom": s.n_nom,
                                     "r_nom": r_nom_of(truths[s.name], s)[0]} for s in cfg.policies},
               "truth": {s.name: truths[s.name] for s in cfg.policies}}
@@ -152,3 +154,9 @@ def stored_embeddings(cfg: ExperimentConfig, policy: str) -> dict[str, np.ndarra
         return out
     finally:
         store.close()
+
+
+def _digest(path) -> str:
+    """The library file's content hash: an edited library re-runs the step."""
+    import hashlib
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]

@@ -37,13 +37,34 @@ def test_edit_prompt_says_what_it_understood(image, tmp_path, capsys):
     path, _ = image
     rc = main(["edit", "--prompt", "yellow light", "--image", str(path), "--out", str(tmp_path / "o"), "--n", "2"])
     assert rc == 0
-    assert "understood: lighting, target_color=yellow" in capsys.readouterr().out
+    assert "understood as: relight(yellow)" in capsys.readouterr().out
     d = json.loads((tmp_path / "o" / "decision.json").read_text())
-    assert d["understood"] == "understood: lighting, target_color=yellow" and d["accepted"]
+    assert d["understood"] == "understood as: relight(yellow)" and d["accepted"]
+    assert d["program"] == [{"op": "relight", "color": "yellow"}]
+
+
+@pytest.mark.parametrize("prompt, ops", [
+    ("dim the lights", ["relight"]),
+    ("a black and white checkered mat", ["resurface"]),
+    ("two green mugs on the left", ["add_object"]),
+    ("three people behind the table", ["add_person"]),
+    ("lower the table", ["geometry"]),
+    ("blurry camera", ["camera"]),
+    ("a red light and a candle", ["relight", "add_object"]),
+])
+def test_edit_prompt_writes_the_program_it_ran(image, tmp_path, prompt, ops):
+    path, _ = image
+    out = tmp_path / "o"
+    rc = main(["edit", "--prompt", prompt, "--image", str(path), "--out", str(out), "--n", "2", "--quiet"])
+    assert rc == 0
+    d = json.loads((out / "decision.json").read_text())
+    assert [op["op"] for op in d["program"]] == ops
+    assert len(d["checks"]) == 2 and all(row["op_index"] < len(ops) for cand in d["checks"] for row in cand)
+    assert (out / "candidate_1.png").exists()
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--prompt", "make it nicer"], "cannot interpret 'make it nicer'"),
+    (["--prompt", "make it nicer"], "cannot place 'nicer' in 'make it nicer'"),
     (["--factor", "no_such"], "unknown factor 'no_such'"),
     (["--factor", "mat_red", "--keypoint", "x"], "--keypoint 'x': expected U,V"),
     (["--factor", "mat_red", "--editor", "nope"], "unknown editor 'nope'"),

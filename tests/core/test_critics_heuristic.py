@@ -82,7 +82,7 @@ def test_no_factor_falls_back_to_the_instruction_text(critic):
     d = critic.judge(img, [cand], "Change the color of the pink mat to green", {"camera": "overhead"})
     assert d.accepted and d.best == 0
     d = critic.judge(img, [cand], "do something", {})
-    assert not d.accepted and d.source == "critic-failure" and "cannot interpret" in d.reasoning
+    assert not d.accepted and d.source == "critic-failure" and "cannot place" in d.reasoning
 
 
 def test_factor_as_json_and_size_mismatch(critic):

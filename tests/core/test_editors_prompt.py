@@ -7,10 +7,9 @@ from roboart.core.editors.procedural import PromptError, interpret_prompt, parse
 @pytest.mark.parametrize("text, category, params", [
     ("yellow light", "lighting", {"target_color": "yellow"}),
     ("Make the lighting an intense purple", "lighting", {"target_color": "purple"}),
-    ("orange lamp from the left", "lighting", {"target_color": "orange"}),
     ("add an intense cyan light", "lighting", {"target_color": "cyan"}),
     ("purple mat", "background", {"target_color": "purple"}),
-    ("change the table to light blue", "background", {"target_color": "light blue"}),
+    ("change the mat to light blue", "background", {"target_color": "light blue"}),
     ("a pale grey background", "background", {"target_color": "pale grey"}),
     ("add a large white trash can at the edge", "distractor", {"target_object": "trash can", "size": "large",
                                                               "target_color": "white"}),
@@ -18,32 +17,32 @@ from roboart.core.editors.procedural import PromptError, interpret_prompt, parse
     ("a scented candle", "distractor", {"target_object": "scented candle", "size": "small"}),
     ("add a person behind the table", "person", {}),
     ("a human watching", "person", {}),
-    ("raise the table height", "geometry", {"target_color": "pale grey", "zoom": 1.15}),
+    ("raise the table height with a pale grey mat", "geometry", {"target_color": "pale grey", "zoom": 1.15}),
     ("zoom 1.3x on a green table", "geometry", {"target_color": "green", "zoom": 1.3}),
 ])
 def test_understood(text, category, params):
+    """A prompt a paper category expresses reads as that category, as in earlier releases."""
     factor, line = interpret_prompt(text)
     assert factor.category == category
     assert factor.params == params
-    assert line.startswith(f"understood: {category}")
-    for k, v in params.items():
-        assert f"{k}={v}" in line
+    assert line.startswith("understood as: ")
     assert factor.prompts == {"overhead": " ".join(text.split()), "wrist": " ".join(text.split())}
     assert factor.instruction
 
 
 def test_message_format_and_name():
     factor, line = interpret_prompt("yellow light", cameras=("overhead",), name="my_light")
-    assert line == "understood: lighting, target_color=yellow"
+    assert line == "understood as: relight(yellow)"
     assert factor.name == "my_light" and list(factor.prompts) == ["overhead"]
     assert interpret_prompt("purple mat")[0].name == "mat_purple"
     assert parse_prompt("green light").params == {"target_color": "green"}
 
 
 @pytest.mark.parametrize("text, why", [
-    ("make it nicer", "cannot interpret 'make it nicer': name a light colour"),
-    ("brighter light", "a lighting change needs a colour"),
-    ("change the mat", "a mat/background change needs a colour"),
+    ("make it nicer", "cannot place 'nicer' in 'make it nicer': name a light"),
+    ("make the robot arm wobble", "cannot place 'robot', 'arm', 'wobble'"),
+    ("a cat sitting on the table", "cannot place 'cat'"),
+    ("change the mat", "a mat change needs a colour"),
     ("", "empty prompt"),
     ("add a red dog", "no known object to add (known: trash can, laptop"),
     ("add a red dog on the table", "no known object to add"),
@@ -84,6 +83,43 @@ def test_the_pink_of_the_pink_mat_is_not_a_request():
         parse_prompt("recolour the pink mat")
 
 
+@pytest.mark.parametrize("text, program", [
+    ("fog", "camera(haze 0.45)"),
+    ("dim the lights", "relight(intensity 0.5)"),
+    ("brighter light", "relight(intensity 1.4)"),
+    ("warm light", "relight(3000 K)"),
+    ("orange lamp from the left", "relight(orange, region left)"),
+    ("lower the table", "geometry(zoom out 0.87)"),
+    ("raise the table", "geometry(zoom in 1.15)"),
+    ("three people", "add_person(count 3)"),
+    ("a person on the left", "add_person(left)"),
+    ("a pair of green mugs", "add_object(mug, green, count 2)"),
+    ("3 red balls on the mat", "add_object(ball, red, count 3, on mat)"),
+    ("a black and white checkerboard mat", "resurface(mat, checker, black, white)"),
+    ("a striped blue and white table", "resurface(table, stripes, blue, white)"),
+    ("change the table to light blue", "resurface(table, light blue)"),
+    ("a red light and a candle", "relight(red) + add_object(candle)"),
+    ("dim the lights, add a green mug at the edge", "relight(intensity 0.5) + add_object(mug, green, mat edge)"),
+    ("a green mat with a person behind the table", "resurface(mat, green) + add_person(behind)"),
+    ("two people with red shirts", "add_person(red, count 2)"),
+    ("blur the wrist camera", "camera(blur 1.5)"),
+    ("smudge on the lens", "camera(occlusion 0.15)"),
+    ("camera moved to the left", "geometry(shift 0.08, 0)"),
+])
+def test_prompt_to_program(text, program):
+    from roboart.core.programs.parser import parse_program
+    got, _ = parse_program(text)
+    assert got.describe() == program
+
+
+def test_camera_words_limit_an_op_to_that_camera():
+    from roboart.core.programs.parser import parse_program
+    got, _ = parse_program("blur the wrist camera")
+    assert got.ops[0].cameras == ("wrist",)
+    f = parse_prompt("blur the wrist camera")
+    assert f.category == "program" and f.params["ops"] == [{"op": "camera", "blur": 1.5, "cameras": ["wrist"]}]
+
+
 def test_the_procedural_editor_takes_a_typed_prompt():
     import sys
     from pathlib import Path
@@ -95,6 +131,6 @@ def test_the_procedural_editor_takes_a_typed_prompt():
     from roboart.core.editors.procedural import ProceduralEditor
     img, _ = scene()
     cands, factor, understood = ProceduralEditor().edit_prompt(img, "make the mat purple", "overhead", n=2, seed=0)
-    assert understood == "understood: background, target_color=purple" and len(cands) == 2
+    assert understood == "understood as: resurface(mat, purple)" and len(cands) == 2
     hue = rgb_to_hsv(cands[0].image[find_mat(img).surface].mean(0))[0]
     assert 260 < hue < 300  # purple
