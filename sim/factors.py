@@ -5,7 +5,8 @@ The file (default ``sim/data/factors.toml``, documented in ``sim/README.md``) ho
 * ``[scene]``: the nominal cell (light, mat, table, floor, how many objects and how they are spread),
 * ``[[object]]``: the graspable object set (coloured primitives; the target is drawn from them),
 * ``[[factor]]``: one table per off-nominal factor, each with any of ``light``, ``mat``, ``table``,
-  ``[[factor.distractor]]`` effects, or ``combine = [names]`` to merge other factors in order.
+  ``floor``, ``camera``, ``[[factor.distractor]]`` effects, or ``combine = [names]`` to merge other
+  factors in order.
 
 Everything is validated here; errors name the file, the table and the field. No pybullet import.
 """
@@ -27,7 +28,10 @@ from .config import X_RANGE, Y_RANGE, SimError
 NOMINAL = "nominal"
 SHAPES = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}  # shape -> number of size values
 EDGES = ("front", "back", "left", "right")  # front = +x (towards the overhead camera), left = +y
-REGIONS = ("mat_edge", "beside_table")
+REGIONS = ("mat_edge", "beside_table", "on_mat")
+PATTERNS = ("solid", "checker", "stripes", "noise")
+CAMERA_NAMES = ("overhead", "wrist")  # as sim/cameras.py's CAMERAS (no pybullet import here)
+MAX_COUNT = 20  # copies of one distractor
 
 
 class RealisationError(SimError):
@@ -48,16 +52,20 @@ class Part:
     euler: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
+    def own_radius_xy(self) -> float:
+        """Horizontal bounding radius of the part around its own centre (conservative)."""
+        if self.shape == "box":
+            return math.hypot(self.size[0], self.size[1])
+        if self.shape == "sphere":
+            return self.size[0]
+        # cylinder / capsule: a tilted one may reach half its length sideways
+        tilted = abs(self.euler[0]) > 1e-6 or abs(self.euler[1]) > 1e-6
+        return self.size[0] + (self.size[1] / 2 if tilted else 0.0)
+
+    @property
     def radius_xy(self) -> float:
         """Horizontal bounding radius of the part around the body origin (conservative)."""
-        if self.shape == "box":
-            r = math.hypot(self.size[0], self.size[1])
-        elif self.shape == "sphere":
-            r = self.size[0]
-        else:  # cylinder / capsule: a tilted one may reach half its length sideways
-            tilted = abs(self.euler[0]) > 1e-6 or abs(self.euler[1]) > 1e-6
-            r = self.size[0] + (self.size[1] / 2 if tilted else 0.0)
-        return math.hypot(self.offset[0], self.offset[1]) + r
+        return math.hypot(self.offset[0], self.offset[1]) + self.own_radius_xy
 
     @property
     def top(self) -> float:
@@ -114,6 +122,7 @@ class DistractorSpec:
     along: tuple[float, float] | None = None
     yaw: tuple[float, float] = (-math.pi, math.pi)
     face_table: bool = False  # yaw so that the body's +x axis points at the mat centre (a person)
+    count: int = 1  # copies, each placed clear of the objects and of the copies before it
 
     @property
     def radius(self) -> float:
@@ -127,6 +136,52 @@ class Light:
     ambient: float = 0.6
     diffuse: float = 0.4
     specular: float = 0.05
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The look of the top of a box body (the mat, the table, the floor). ``pattern`` "solid": the
+    whole body has ``color``; otherwise the top face shows a procedural texture of the two
+    ``colors`` whose period is ``scale`` metres (checker: squares of scale / 2; stripes: a band of
+    each colour scale / 2 wide, running along x; noise: smooth blotches about ``scale`` across) and
+    the sides keep ``color``."""
+
+    color: tuple[float, float, float]
+    pattern: str = "solid"
+    colors: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    scale: float = 0.1
+
+    @property
+    def textured(self) -> bool:
+        return self.pattern != "solid"
+
+
+@dataclass(frozen=True)
+class CameraEffects:
+    """A camera's change: pose offsets in metres (``eye_offset``/``target_offset``, world frame for
+    the overhead camera, gripper frame for the wrist camera), ``fov_scale`` (multiplies the field of
+    view), and image formation: ``blur`` (defocus, Gaussian sigma in pixels at the render
+    resolution), ``noise`` (sensor noise std on 0..255), ``exposure`` (gain, clipped),
+    ``occlusion`` (fraction of the image under a dark smudge from one corner)."""
+
+    eye_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    target_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fov_scale: float = 1.0
+    blur: float = 0.0
+    noise: float = 0.0
+    exposure: float = 1.0
+    occlusion: float = 0.0
+
+    @property
+    def moved(self) -> bool:
+        return any(self.eye_offset) or any(self.target_offset) or self.fov_scale != 1.0
+
+    @property
+    def image_effects(self) -> bool:
+        return bool(self.blur or self.noise or self.occlusion) or self.exposure != 1.0
+
+
+NO_CAMERA_EFFECTS = CameraEffects()
 
 
 @dataclass(frozen=True)
@@ -154,10 +209,20 @@ class Realisation:
 
     name: str
     light: Light
-    mat_color: tuple[float, float, float]
+    mat: Surface
+    table: Surface
+    floor: Surface
     table_height_offset: float = 0.0
     distractors: tuple[DistractorSpec, ...] = ()
     description: str = ""
+    cameras: tuple[tuple[str, CameraEffects], ...] = ()  # (camera, effects) for the changed cameras
+
+    @property
+    def mat_color(self) -> tuple[float, float, float]:
+        return self.mat.color
+
+    def camera(self, name: str) -> CameraEffects:
+        return dict(self.cameras).get(name, NO_CAMERA_EFFECTS)
 
 
 @dataclass
@@ -333,19 +398,78 @@ def _objects(raw: Any, scene: SceneSpec, source: str) -> tuple[ObjectSpec, ...]:
     return tuple(out)
 
 
+def _surface(r: _Reader, base: Surface) -> Surface:
+    """The appearance fields (``color``, ``pattern``, ``colors``, ``scale``) of a mat/table/floor table.
+    A solid surface needs ``color``; a pattern needs ``colors`` and ``scale`` (``color``, the sides,
+    defaults to the base colour). The caller finishes the reader."""
+    pattern = r.string("pattern", "solid", PATTERNS)
+    if pattern == "solid":
+        for key in ("colors", "scale"):
+            if r.has(key):
+                raise r.err(key, "is only for a pattern (checker, stripes, noise); pattern is 'solid'")
+        return Surface(_color(r, "color"))
+    colors = r.get("colors")
+    if colors is None:
+        raise r.err("colors", f"is missing (pattern {pattern!r} needs two colours)")
+    if not isinstance(colors, list) or len(colors) != 2 or not all(
+            isinstance(c, list) and len(c) == 3 and all(is_number(x) and 0 <= x <= 1 for x in c) for c in colors):
+        raise r.err("colors", f"must be two colours [[r, g, b], [r, g, b]] in [0, 1], got {colors!r}")
+    return Surface(_color(r, "color", base.color), pattern, tuple(tuple(float(x) for x in c) for c in colors),  # type: ignore[arg-type]
+                   r.number("scale", lo=0.005, hi=10.0))
+
+
+APPEARANCE = ("color", "pattern", "colors", "scale")
+
+
+def _camera_effects(r: _Reader, base: CameraEffects) -> CameraEffects:
+    """One camera's table of ``[factor] camera``; missing fields keep the base value."""
+    e = CameraEffects(
+        eye_offset=r.vector("eye_offset", 3, base.eye_offset, -1.0, 1.0),  # type: ignore[arg-type]
+        target_offset=r.vector("target_offset", 3, base.target_offset, -1.0, 1.0),  # type: ignore[arg-type]
+        fov_scale=r.number("fov_scale", base.fov_scale, 0.2, 2.0),
+        blur=r.number("blur", base.blur, 0.0, 10.0), noise=r.number("noise", base.noise, 0.0, 100.0),
+        exposure=r.number("exposure", base.exposure, 0.05, 10.0),
+        occlusion=r.number("occlusion", base.occlusion, 0.0, 0.9))
+    r.finish()
+    return e
+
+
+def _cameras(raw: Any, where: str, source: str,
+             base: tuple[tuple[str, CameraEffects], ...]) -> tuple[tuple[str, CameraEffects], ...]:
+    r = _Reader(raw, where, source)
+    out = dict(base)
+    for name in CAMERA_NAMES:
+        if r.has(name):
+            out[name] = _camera_effects(_Reader(r.get(name), f"{where} {name}", source),
+                                        out.get(name, NO_CAMERA_EFFECTS))
+    r.finish()
+    return tuple((name, out[name]) for name in CAMERA_NAMES if out.get(name, NO_CAMERA_EFFECTS) != NO_CAMERA_EFFECTS)
+
+
 def _distractor(raw: Any, where: str, source: str, scene: SceneSpec) -> DistractorSpec:
     r = _Reader(raw, where, source)
     region = r.string("region", choices=REGIONS)
+    if region == "on_mat":
+        for key in ("edges", "overhang", "distance", "along"):
+            if r.has(key):
+                raise r.err(key, "does not apply to region 'on_mat' (placed anywhere on the mat, clear of the objects)")
     default_edges = ["back", "left", "right"] if region == "mat_edge" else ["left", "right"]
     edges = r.get("edges", default_edges)
     if not isinstance(edges, list) or not edges or any(e not in EDGES for e in edges):
         raise r.err("edges", f"must be a non-empty list of {', '.join(EDGES)}, got {edges!r}")
+    count = r.number("count", 1, 1, MAX_COUNT)
+    if count != int(count):
+        raise r.err("count", f"must be an integer in [1, {MAX_COUNT}], got {count!r}")
     d = DistractorSpec(
         name=r.string("name", where), region=region, parts=_parts(r.get("parts"), where, source), edges=tuple(edges),
         overhang=r.interval("overhang", (0.0, 0.04), -0.5, 0.5), distance=r.interval("distance", (0.05, 0.15), 0.0, 3.0),
         along=r.interval("along", None, -3.0, 3.0) if r.has("along") else None,
-        yaw=r.interval("yaw", (-math.pi, math.pi), -2 * math.pi, 2 * math.pi), face_table=bool(r.get("face_table", False)))
+        yaw=r.interval("yaw", (-math.pi, math.pi), -2 * math.pi, 2 * math.pi), face_table=bool(r.get("face_table", False)),
+        count=int(count))
     r.finish()
+    if region == "on_mat" and 2 * d.radius >= min(scene.mat_size):
+        raise RealisationError(f"{source}: {where}: distractor (radius {d.radius:.3f} m) does not fit on the mat "
+                               f"(mat_size {list(scene.mat_size)}): impossible placement")
     if region == "mat_edge":
         for e in d.edges:
             k = 0 if e in ("front", "back") else 1
@@ -370,15 +494,24 @@ def _factor_effects(raw: Mapping[str, Any], where: str, source: str, scene: Scen
         real = replace(real, light=_light(_Reader(r.get("light"), f"{where} light", source), real.light))
     if r.has("mat"):
         m = _Reader(r.get("mat"), f"{where} mat", source)
-        real = replace(real, mat_color=_color(m, "color"))
+        real = replace(real, mat=_surface(m, real.mat))
         m.finish()
     if r.has("table"):
         t = _Reader(r.get("table"), f"{where} table", source)
-        off = t.number("height_offset", lo=-0.5, hi=0.5)
+        if t.has("height_offset"):
+            off = t.number("height_offset", lo=-0.5, hi=0.5)
+            if scene.table_height + off < 0.1:
+                raise t.err("height_offset", f"{off} leaves a table lower than 10 cm")
+            real = replace(real, table_height_offset=off)
+        if any(t.has(k) for k in APPEARANCE):
+            real = replace(real, table=_surface(t, real.table))
         t.finish()
-        if scene.table_height + off < 0.1:
-            raise t.err("height_offset", f"{off} leaves a table lower than 10 cm")
-        real = replace(real, table_height_offset=off)
+    if r.has("floor"):
+        f = _Reader(r.get("floor"), f"{where} floor", source)
+        real = replace(real, floor=_surface(f, real.floor))
+        f.finish()
+    if r.has("camera"):
+        real = replace(real, cameras=_cameras(r.get("camera"), f"{where} camera", source, real.cameras))
     if r.has("distractor"):
         draws = r.get("distractor")
         if not isinstance(draws, list):
@@ -395,7 +528,8 @@ def library_from_dict(data: Mapping[str, Any], source: str = "<realisations>") -
         raise RealisationError(f"{source}: unknown top-level table(s) {', '.join(sorted(unknown))}")
     scene = _scene(data.get("scene"), source)
     objects = _objects(data.get("object"), scene, source)
-    nominal = Realisation(NOMINAL, scene.light, scene.mat_color, description="the unchanged cell")
+    nominal = Realisation(NOMINAL, scene.light, Surface(scene.mat_color), Surface(scene.table_color),
+                          Surface(scene.floor_color), description="the unchanged cell")
     lib = RealisationLibrary(scene, objects, {NOMINAL: nominal}, source)
     raw_factors = data.get("factor") or []
     if not isinstance(raw_factors, list):
@@ -416,11 +550,14 @@ def library_from_dict(data: Mapping[str, Any], source: str = "<realisations>") -
             if c not in lib.factors:
                 raise RealisationError(f"{source}: {where}: field 'combine' names {c!r}, which is not defined above it")
             other = lib.factors[c]
-            light = other.light if other.light != nominal.light else base.light
-            mat = other.mat_color if other.mat_color != nominal.mat_color else base.mat_color
-            base = replace(base, light=light, mat_color=mat,
-                           table_height_offset=base.table_height_offset + other.table_height_offset,
-                           distractors=base.distractors + other.distractors)
+            # an effect of a later factor replaces an earlier one's; nominal parts change nothing
+            changed = {k: getattr(other, k) for k in ("light", "mat", "table", "floor")
+                       if getattr(other, k) != getattr(nominal, k)}
+            cams = dict(base.cameras)
+            cams.update(other.cameras)
+            base = replace(base, **changed, table_height_offset=base.table_height_offset + other.table_height_offset,
+                           distractors=base.distractors + other.distractors,
+                           cameras=tuple((n, cams[n]) for n in CAMERA_NAMES if n in cams))
         if combine:
             base = replace(base, description=" + ".join(combine))
         real = _factor_effects(raw, where, source, scene, replace(base, name=name))

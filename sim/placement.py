@@ -18,6 +18,8 @@ from .factors import DistractorSpec, ObjectSpec, Realisation, RealisationLibrary
 
 MAT_THICKNESS = 0.002
 ROBOT_CLEARANCE = 0.3  # bodies beside the table stand at least this far from the robot base axis
+OBJECT_CLEARANCE = 0.015  # gap between a distractor's and an object's bounding circles (mat_edge)
+ON_MAT_CLEARANCE = 0.03  # the same for a distractor standing on the mat among the objects
 
 
 @dataclass
@@ -80,14 +82,27 @@ class PlacedDistractor:
 
 
 def place_distractors(lib: RealisationLibrary, real: Realisation, layout: Layout, seed: int) -> list[PlacedDistractor]:
-    """Poses for the factor's distractors: clear of every object (which stay where the seed put them)."""
-    sc = lib.scene
-    surface = real.table_height_offset + MAT_THICKNESS
+    """Poses for the factor's distractors (``count`` copies of each): clear of every object (which
+    stay where the seed put them) and of the distractors placed before. Copy 0 of distractor i draws
+    from the generator (seed, 1, i), copy c > 0 from (seed, 1, i, c)."""
     out: list[PlacedDistractor] = []
     for i, d in enumerate(real.distractors):
-        rng = np.random.default_rng([int(seed), 1, i])
-        r = d.radius
-        for _ in range(200):
+        for copy in range(d.count):
+            rng = np.random.default_rng([int(seed), 1, i] + ([copy] if copy else []))
+            out.append(_place_one(lib, real, d, layout, out, rng, seed))
+    return out
+
+
+def _place_one(lib: RealisationLibrary, real: Realisation, d: DistractorSpec, layout: Layout,
+               placed: list[PlacedDistractor], rng: np.random.Generator, seed: int) -> PlacedDistractor:
+    sc = lib.scene
+    surface = real.table_height_offset + MAT_THICKNESS
+    r = d.radius
+    for _ in range(200):
+        if d.region == "on_mat":  # anywhere on the mat, its footprint inside the mat
+            pos = [rng.uniform(-1, 1) * (sc.mat_size[k] / 2 - r) for k in (0, 1)]
+            z, margin = surface, ON_MAT_CLEARANCE
+        else:
             edge = d.edges[int(rng.integers(len(d.edges)))]
             k = 0 if edge in ("front", "back") else 1  # the axis the edge is normal to
             sign = 1.0 if edge in ("front", "left") else -1.0
@@ -103,19 +118,37 @@ def place_distractors(lib: RealisationLibrary, real: Realisation, layout: Layout
             pos = [0.0, 0.0]
             pos[k] = sign * normal
             pos[1 - k] = along
-            x, y = sc.mat_center[0] + pos[0], sc.mat_center[1] + pos[1]
-            yaw = rng.uniform(*d.yaw)
-            if d.face_table:
-                yaw += math.atan2(sc.mat_center[1] - y, sc.mat_center[0] - x) if d.region == "beside_table" else \
-                    math.atan2(-pos[1], -pos[0])
-            clear = all(math.hypot(x - o.x, y - o.y) >= r + o.spec.radius + 0.015 for o in layout.objects)
-            clear = clear and all(math.hypot(x - q.x, y - q.y) >= r + q.spec.radius for q in out)
-            if d.region == "beside_table":  # on the floor: only the robot is in the way
-                clear = math.hypot(x, y) >= ROBOT_CLEARANCE
-            if clear:
-                break
+            margin = OBJECT_CLEARANCE
+        x, y = sc.mat_center[0] + pos[0], sc.mat_center[1] + pos[1]
+        yaw = rng.uniform(*d.yaw)
+        if d.face_table:
+            yaw += math.atan2(sc.mat_center[1] - y, sc.mat_center[0] - x) if d.region == "beside_table" else \
+                math.atan2(-pos[1], -pos[0])
+        if d.region == "beside_table":  # on the floor: only the robot (and other bodies there) are in the way
+            clear = math.hypot(x, y) >= ROBOT_CLEARANCE
         else:
-            raise SimError(f"factor {real.name!r}: impossible placement: distractor {d.name!r} "
-                           f"(radius {r:.3f} m) cannot be placed clear of the objects of seed {seed}")
-        out.append(PlacedDistractor(d, float(x), float(y), float(z), float(wrap_angle(yaw))))
-    return out
+            clear = all(math.hypot(x - o.x, y - o.y) >= r + o.spec.radius + margin for o in layout.objects)
+        clear = clear and all(_bodies_clear(d, x, y, yaw, q) for q in placed)
+        if clear:
+            break
+    else:
+        raise SimError(f"factor {real.name!r}: impossible placement: distractor {d.name!r} "
+                       f"(radius {r:.3f} m) cannot be placed clear of the objects of seed {seed}")
+    return PlacedDistractor(d, float(x), float(y), float(z), float(wrap_angle(yaw)))
+
+
+def _footprint(d: DistractorSpec, x: float, y: float, yaw: float) -> list[tuple[float, float, float]]:
+    """Horizontal circles (x, y, radius) that cover each part of a body posed at (x, y, yaw)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [(x + c * q.offset[0] - s * q.offset[1], y + s * q.offset[0] + c * q.offset[1], q.own_radius_xy)
+            for q in d.parts]
+
+
+def _bodies_clear(d: DistractorSpec, x: float, y: float, yaw: float, other: PlacedDistractor) -> bool:
+    """No part of one distractor overlaps a part of the other (part by part: two people may stand
+    nearer each other than their bounding circles, which their outstretched arms make large)."""
+    if math.hypot(x - other.x, y - other.y) >= d.radius + other.spec.radius:
+        return True
+    theirs = _footprint(other.spec, other.x, other.y, other.yaw)
+    return all(math.hypot(ax - bx, ay - by) >= ar + br
+               for ax, ay, ar in _footprint(d, x, y, yaw) for bx, by, br in theirs)

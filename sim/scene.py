@@ -4,8 +4,9 @@
 rebuilds the whole world (``resetSimulation``: every episode starts from the same engine state, so
 an episode is a pure function of factor, seed and actions), samples the nominal layout from the
 seed only (objects, poses, target: the same under every factor, a matched-seed control), then
-applies the factor's realisation (light, mat colour, table height, distractors). The poses come
-from ``sim/placement.py`` (pure sampling), the bodies from ``sim/bodies.py``.
+applies the factor's realisation (light, mat/table/floor colour or texture, table height,
+distractors, camera pose and image formation). The poses come from ``sim/placement.py`` (pure
+sampling), the bodies from ``sim/bodies.py``, the camera effects from ``sim/cameras.py``.
 
 Control: ``step(action)`` with ``action = [dx, dy, dz, dyaw, grip]`` (clipped end-effector deltas
 of the tool centre point, gripper command 1 open / 0 close). The arm is driven kinematically
@@ -28,7 +29,7 @@ from roboart.core.observations import Instruction, Observation
 from roboart.core.registry import require_package
 
 from . import cameras
-from .bodies import box, make_body
+from .bodies import make_body, textured_box
 from .config import X_RANGE, Y_RANGE, Z_MAX, CellConfig, SimError
 from .factors import NOMINAL, Realisation, RealisationLibrary, load_realisations
 from .placement import MAT_THICKNESS, PlacedObject, place_distractors, sample_layout
@@ -109,6 +110,10 @@ class Cell:
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.config.physics_hz, numSolverIterations=30,
                                     deterministicOverlappingPairs=1)
         self.surface_z = real.table_height_offset + MAT_THICKNESS
+        self._camera_effects = {cam: real.camera(cam) for cam in cameras.CAMERAS}
+        self._proj = {cam: cameras.projection(p, fov, self._camera_effects[cam])
+                      for cam, fov in (("overhead", cameras.OVERHEAD_FOV), ("wrist", cameras.WRIST_FOV))}
+        self._overhead_view = cameras.overhead_view(p, self._camera_effects["overhead"])
         self._build_static(real)
         self._build_robot()
         for obj in self.layout.objects:
@@ -143,12 +148,12 @@ class Cell:
         p, sc = self.p, self.lib.scene
         off = real.table_height_offset
         floor_z = -sc.table_height
-        box(p, [3, 3, 0.01], [0.5, 0, floor_z - 0.01], sc.floor_color)
+        self.floor = textured_box(p, [3, 3, 0.01], [0.5, 0, floor_z - 0.01], real.floor)
         th = (sc.table_height + off) / 2
-        self.table = box(p, [sc.table_size[0] / 2, sc.table_size[1] / 2, th],
-                         [sc.mat_center[0], sc.mat_center[1], off - th], sc.table_color)
-        self.mat = box(p, [sc.mat_size[0] / 2, sc.mat_size[1] / 2, MAT_THICKNESS / 2],
-                       [sc.mat_center[0], sc.mat_center[1], off + MAT_THICKNESS / 2], real.mat_color)
+        self.table = textured_box(p, [sc.table_size[0] / 2, sc.table_size[1] / 2, th],
+                                  [sc.mat_center[0], sc.mat_center[1], off - th], real.table)
+        self.mat = textured_box(p, [sc.mat_size[0] / 2, sc.mat_size[1] / 2, MAT_THICKNESS / 2],
+                                [sc.mat_center[0], sc.mat_center[1], off + MAT_THICKNESS / 2], real.mat)
         # pedestal of the robot, from the floor to its base
         vis = p.createVisualShape(p.GEOM_CYLINDER, radius=0.1, length=sc.table_height, rgbaColor=[0.3, 0.3, 0.32, 1])
         p.createMultiBody(0, -1, vis, [0, 0, floor_z + sc.table_height / 2])
@@ -325,7 +330,7 @@ class Cell:
         if camera == "overhead":
             return self._overhead_view
         if camera == "wrist":
-            return cameras.wrist_view(self.p, *self._gripper_frame())
+            return cameras.wrist_view(self.p, *self._gripper_frame(), self._camera_effects["wrist"])
         raise SimError(f"unknown camera {camera!r}; the cell has {', '.join(cameras.CAMERAS)}")
 
     def _camera_image(self, camera: str, segmentation: bool):
@@ -340,10 +345,12 @@ class Cell:
                                 flags=0 if segmentation else p.ER_NO_SEGMENTATION_MASK)
 
     def render(self, camera: str) -> np.ndarray:
-        """RGB uint8 (H, W, 3) image of one camera under the factor's light."""
+        """RGB uint8 (H, W, 3) image of one camera under the factor's light, formed by the factor's
+        camera effects (blur, exposure, noise seeded by (seed, step, camera), occlusion)."""
         res = self._res
         rgba = np.asarray(self._camera_image(camera, False)[2], dtype=np.uint8).reshape(res, res, 4)
-        return np.ascontiguousarray(rgba[:, :, :3])
+        img = np.ascontiguousarray(rgba[:, :, :3])
+        return cameras.apply_effects(img, self._camera_effects[camera], self.seed, self.steps, camera)
 
     def segmentation(self, camera: str) -> np.ndarray:
         """(H, W) int32 body id seen at each pixel (-1: nothing); ids in ``self.bodies``."""

@@ -28,14 +28,17 @@ def test_factors_lists_the_paper_factors(capsys):
     code, out, _ = run(capsys, "sim", "factors")
     assert code == 0
     names = [line.split()[0] for line in out.strip().splitlines()]
-    assert names == ["nominal", "light_red", "light_green", "light_blue", "mat_red", "mat_green", "mat_blue",
-                     "trash_can_black", "trash_can_white", "laptop", "candle", "person", "table_height"]
+    assert names[:13] == ["nominal", "light_red", "light_green", "light_blue", "mat_red", "mat_green", "mat_blue",
+                          "trash_can_black", "trash_can_white", "laptop", "candle", "person", "table_height"]
+    assert names[13:] == ["light_dim", "light_warm", "mat_yellow", "mat_checker", "table_stripes", "table_lower",
+                          "camera_shift", "camera_blur", "cups_three", "people_two", "light_red_candle",
+                          "mat_green_person"]  # the development set, after the paper's twelve
 
 
 def test_factor_names_match_the_core_library():
     from roboart.core.factors import PAPER_FACTORS
 
-    assert set(load_realisations().names) == {"nominal", *PAPER_FACTORS}
+    assert load_realisations().names[:13] == ["nominal", *PAPER_FACTORS]
 
 
 def test_render_writes_both_cameras(tmp_path, capsys):

@@ -31,7 +31,7 @@ def test_distractors_stand_clear_of_the_seeds_objects():
     for name in with_distractors:
         layout = sample_layout(lib, 0)
         placed = place_distractors(lib, lib[name], layout, 0)
-        assert len(placed) == len(lib[name].distractors)
+        assert len(placed) == sum(d.count for d in lib[name].distractors)
         assert placed == place_distractors(lib, lib[name], layout, 0)
     assert place_distractors(lib, lib[NOMINAL], sample_layout(lib, 0), 0) == []
 
