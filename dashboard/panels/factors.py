@@ -1,9 +1,11 @@
-"""Factors panel: the run's factors (and the library's), their per-camera prompts (editable), a
-typed prompt that becomes a new factor, and "Run" in the background with a progress bar."""
+"""Factors panel: the run's factors (and the library's), their per-camera prompts and edit program
+(both editable), a typed prompt that becomes a new factor shown as editable program rows before it
+runs, and "Run" in the background with a progress bar."""
 from __future__ import annotations
 
 from typing import Any
 
+from ..programs import factor_from_rows, resolve_edit, rows_text
 from ..text import plain
 from .base import Panel, fmt
 
@@ -17,12 +19,17 @@ class FactorsPanel(Panel):
         self.gui_factor = g.add_dropdown("Factor", ("(none)",), initial_value="(none)")
         self.gui_info = g.add_markdown("")
         self.gui_prompts = {cam: g.add_text(f"Prompt: {cam}", "", multiline=True) for cam in self.model.cameras}
+        self.gui_rows = g.add_text("Program (one op per row)", "", multiline=True,
+                                   hint="what the offline editor runs; edit a row, then Run")
         self.gui_run = g.add_button("Run this factor", icon=None, hint="edit, critique, embed and score it")
+        self.gui_run_info = g.add_markdown("")
         with g.add_folder("New factor from a prompt"):
             self.gui_new_text = g.add_text("Prompt", "", hint='e.g. "yellow light" or "a purple mat"')
             self.gui_new_name = g.add_text("Name (optional)", "")
             self.gui_interpret = g.add_button("Interpret")
             self.gui_new_info = g.add_markdown("_Type a prompt and press Interpret._")
+            self.gui_new_rows = g.add_text("Understood as (one op per row)", "", multiline=True,
+                                           hint="edit the rows before running; they are what runs")
             self.gui_new_run = g.add_button("Add and run", disabled=True)
         self.gui_progress = g.add_progress_bar(0.0, animated=False)
         self.gui_job = g.add_markdown("")
@@ -38,8 +45,7 @@ class FactorsPanel(Panel):
             f = self.model.library_factor(self.gui_factor.value)
             if f is None:
                 return
-            prompts = {cam: (h.value.strip() or f.prompts.get(cam, "")) for cam, h in self.gui_prompts.items()}
-            self.model.run_factor(type(f)(f.name, f.category, dict(f.params), prompts, f.instruction))
+            self._run_selected(f)
 
         @self.gui_interpret.on_click
         def _(_event) -> None:
@@ -48,6 +54,11 @@ class FactorsPanel(Panel):
         @self.gui_new_run.on_click
         def _(_event) -> None:
             if self._pending is not None:
+                try:  # the rows as edited are what runs
+                    self._pending = factor_from_rows(self.gui_new_rows.value, self._pending, list(self.model.cameras))
+                except Exception as exc:  # ProgramError: names the row and field
+                    self.gui_new_info.content = f"**Rows not valid:** {plain(exc)}"
+                    return
                 self.model.run_factor(self._pending)
                 self.gui_new_info.content = f"Running **{plain(self._pending.name)}** in the background."
                 self._launched = self._pending.name
@@ -68,9 +79,31 @@ class FactorsPanel(Panel):
             return
         self._pending = factor
         self.gui_new_run.disabled = False
+        from roboart.core.programs import program_for
+        self.gui_new_rows.value = rows_text(program_for(factor))
         self.gui_new_info.content = (f"**{plain(factor.name)}** ({plain(factor.category)}, {plain(factor.params)}): "
                                      f"{plain(explanation)}  \n"
                                      + "  \n".join(f"{plain(cam)}: _{plain(p)}_" for cam, p in factor.prompts.items()))
+
+    def _run_selected(self, f) -> None:
+        """Run the selected factor as edited: its program rows, and its prompts (which the offline
+        editor reads as a program, saying when an edit changes nothing)."""
+        from roboart.core.programs import program_for
+        cams = list(self.model.cameras)
+        prompts = {cam: h.value for cam, h in self.gui_prompts.items()}
+        editor = getattr(getattr(self.model.config, "editor", None), "name", "procedural") or "procedural"
+        try:
+            rows_factor = factor_from_rows(self.gui_rows.value, f, cams) if self.gui_rows.value.strip() else f
+        except Exception as exc:  # ProgramError naming the row
+            self.gui_run_info.content = f"**Rows not valid:** {plain(exc)}"
+            return
+        if program_for(rows_factor).to_json() != program_for(f).to_json():
+            run, msg = rows_factor, f"running the edited rows: {program_for(rows_factor).describe()}"
+        else:
+            out = resolve_edit(f, prompts, editor, cams)
+            run, msg = out.factor, out.message
+        self.gui_run_info.content = plain(msg) if msg else ""
+        self.model.run_factor(run)
 
     def render(self) -> None:
         m = self.model
@@ -91,6 +124,12 @@ class FactorsPanel(Panel):
             if getattr(self, "_shown", None) != f.name:  # load the prompts when the selection changes
                 for cam, h in self.gui_prompts.items():
                     h.value = f.prompts.get(cam, "")
+                from roboart.core.programs import program_for
+                try:
+                    self.gui_rows.value = rows_text(program_for(f))
+                except Exception:  # a factor of a category without a program (a plugin's): no rows
+                    self.gui_rows.value = ""
+                self.gui_run_info.content = ""
                 self._shown = f.name
         jobs = list(m.jobs.jobs.values())
         launched = getattr(self, "_launched", None)
