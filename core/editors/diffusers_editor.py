@@ -236,11 +236,16 @@ def inpaint_mask(image: np.ndarray, factor: Factor, camera: str, keypoint, seed:
     if cat in ("background", "geometry"):
         mat = find_mat(image, camera)
         mask[ndimage.binary_dilation(mat.surface, iterations=1)] = 1.0
-    else:  # distractor / person: the box where the procedural editor would put its sprite, a bit larger
+    else:  # the box where the procedural editor would put its sprite, a bit larger; for another edit
+        # program, where the procedural editor changes pixels (dilated)
         cand = ProceduralEditor().edit(image, factor, camera, 1, seed, keypoint)[0]
-        x0, y0, x1, y1 = cand.params["box"]
-        pad = max(1, (x1 - x0) // 8)
-        mask[max(0, y0 - pad): max(0, y1 + pad), max(0, x0 - pad): max(0, x1 + pad)] = 1.0
+        if "box" in cand.params:
+            x0, y0, x1, y1 = cand.params["box"]
+            pad = max(1, (x1 - x0) // 8)
+            mask[max(0, y0 - pad): max(0, y1 + pad), max(0, x0 - pad): max(0, x1 + pad)] = 1.0
+        else:
+            changed = np.abs(cand.image.astype(np.int16) - image.astype(np.int16)).max(-1) > 12
+            mask[ndimage.binary_dilation(changed, iterations=2)] = 1.0
     if keypoint is not None:
         kx0, ky0, kx1, ky1 = keypoint_box(image.shape, keypoint)
         mask[ky0:ky1, kx0:kx1] = 0.0
