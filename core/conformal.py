@@ -133,3 +133,30 @@ class ConformalThreshold:
         if not hasattr(self, "tau_"):
             raise ConformalError("this ConformalThreshold is not fitted: call conformalize(val_scores)")
         return np.asarray(scores, dtype=np.float64) > self.tau_
+
+
+def conformal_pvalues(val_scores, scores) -> np.ndarray:
+    """(n,) split-conformal p-values of ``scores`` against the calibration scores S_val:
+    p_i = (1 + #{s in S_val : s >= s_i}) / (|S_val| + 1). Higher score (more anomalous) -> smaller
+    p; a nominal score's p is (super-)uniform on [0, 1]."""
+    v = _sorted_scores(val_scores)                                      # (n_val,) ascending
+    s = np.asarray(scores, dtype=np.float64).ravel()
+    if s.size and not np.all(np.isfinite(s)):
+        raise ConformalError("scores must be finite")
+    at_least = v.size - np.searchsorted(v, s, side="left")              # (n,) #{v >= s_i}
+    return (1.0 + at_least) / (v.size + 1.0)
+
+
+def graded_success(pvalues, r_nom) -> np.ndarray:
+    """(n,) per-edit success implied by conformal p-values: a ramp centred on the binary count's step.
+
+    With alpha = 1 - R_nom and w = min(alpha, 1 - alpha): clip((p - alpha + w) / (2 w), 0, 1). The
+    binary count is the step 1[p > alpha]; on nominal data (p uniform) both average to R_nom, but the
+    ramp tells an edit just past tau from one far outside S_val.
+    """
+    alpha = 1.0 - float(_check_r_nom(r_nom))
+    w = min(alpha, 1.0 - alpha)
+    p = np.asarray(pvalues, dtype=np.float64)
+    if w <= 0:  # R_nom = 0 or 1: the step itself
+        return (p > alpha).astype(np.float64)
+    return np.clip((p - alpha + w) / (2.0 * w), 0.0, 1.0)

@@ -83,3 +83,34 @@ def test_tiny_experiment_end_to_end_and_resume(setup, tmp_path, capsys):
     res = run_experiment(cfg, "resume")
     assert res["steps"]["truth:hybrid"] == "cached" and res["steps"]["predict"] == "ran"
     assert res["predict"]["policies"]["hybrid"]["factors"]["mat_red"]["n_edited"] <= 2
+
+
+def test_protocol_scores_every_setting_and_chooses_on_the_development_set(setup, tmp_path):
+    """The selection protocol on a tiny experiment (its own dev and test here: only the mechanics)."""
+    from roboart.sim.experiment import protocol
+
+    root, cks, nominal, val = setup
+    out, work = tmp_path / "out", tmp_path / "work"
+    cfg = make_config("tiny", out, policies={"hybrid": cks["hybrid"]}, names=["hybrid"], nominal=nominal, val=val,
+                      work=work, steps=("truth", "predict"), quiet=True)
+    run_experiment(cfg, "test")
+    result = protocol.run((out, work), (out, work), ["hybrid"], n_boot=20)
+    r = result["policies"]["hybrid"]
+    assert len(r["dev"]) == len(protocol.AGGREGATIONS) * len(protocol.KS) * len(protocol.N_NOMS)
+    for row in r["dev"] + r["test"]:
+        assert 0.0 <= row["mean_abs_error"] <= 1.0 and len(row["mean_abs_error_ci"]) == 2
+    assert tuple(r["chosen"]) in {(row["aggregation"], row["k"], row["n_nom"]) for row in r["dev"]}
+    assert [row["aggregation"] for row in r["test"]][0] == "binary"  # the default is always reported
+
+
+def test_graded_success_averages_to_r_nom_on_nominal_scores():
+    import numpy as np
+
+    from roboart.core.conformal import conformal_pvalues, graded_success
+    rng = np.random.default_rng(0)
+    val, nominal = rng.normal(size=400), rng.normal(size=20000)
+    for r_nom in (0.3, 0.65, 0.9):
+        g = graded_success(conformal_pvalues(val, nominal), r_nom).mean()
+        assert abs(g - r_nom) < 0.03
+    far = graded_success(conformal_pvalues(val, np.array([100.0, 0.0])), 0.7)
+    assert far[0] < 0.02 < far[1]
