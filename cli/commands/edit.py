@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="critic backend (heuristic, openai-compatible, gemini, transformers; 'none' skips)")
     p.add_argument("--editor-opt", action="append", default=[], metavar="KEY=VALUE", help="editor constructor option")
     p.add_argument("--critic-opt", action="append", default=[], metavar="KEY=VALUE", help="critic constructor option")
+    p.add_argument("--translator-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="read --prompt with a chat LLM instead of the offline parser: model=..., base_url=..., "
+                        "api_key_env=... (core/programs/translate.py; the [api] extra)")
     p.add_argument("--library", type=Path, help="factor library TOML (default: the paper's twelve factors)")
     p.add_argument("--keypoint", help="target keypoint 'U,V' in this image's pixels (kept visible)")
     p.add_argument("--out", required=True, type=Path, help="output directory")
@@ -96,7 +99,15 @@ def run(args: argparse.Namespace) -> int:
     understood = None
     if args.prompt is not None:
         from roboart.core.editors.prompt_parser import interpret_prompt
-        factor, understood = interpret_prompt(args.prompt, cameras=(args.camera,))
+        translator = None
+        if args.translator_opt:
+            from roboart.core.programs.translate import LLMTranslator
+            opts = _options(args.translator_opt, "--translator-opt")
+            try:
+                translator = LLMTranslator(**opts)
+            except TypeError as exc:
+                raise RoboartError(f"--translator-opt: {exc}") from None
+        factor, understood = interpret_prompt(args.prompt, cameras=(args.camera,), translator=translator)
         if not args.quiet:
             print(understood)
     else:

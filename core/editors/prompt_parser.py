@@ -67,9 +67,14 @@ def program_factor(program: Program, text: str, cameras: Sequence[str], name: st
 
 
 def interpret_prompt(text: str, cameras: Sequence[str] = ("overhead", "wrist"),
-                     name: str | None = None) -> tuple[Factor, str]:
-    """Typed prompt -> (Factor, "understood as: <program>") or PromptError."""
-    program, notes = parse_program(text)
+                     name: str | None = None, translator: Any = None) -> tuple[Factor, str]:
+    """Typed prompt -> (Factor, "understood as: <program>") or PromptError. ``translator`` (e.g.
+    ``core.programs.translate.LLMTranslator``) replaces the offline parser: its program is
+    validated like typed input."""
+    if translator is not None:
+        program, notes = translator.translate(text), [f"translated by {translator.name}"]
+    else:
+        program, notes = parse_program(text)
     factor = program_factor(program, text, cameras, name)
     line = f"understood as: {program.describe()}"
     return factor, line + ("" if not notes else " (" + "; ".join(notes) + ")")
