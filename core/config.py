@@ -20,7 +20,8 @@ from .conformal import THRESHOLDS  # the names of scoring.threshold, beside the 
 from .datasets.lerobot import Episodes, LeRobotError, LeRobotOptions, Timesteps, parse_cameras
 from .datasets.sources import LeRobotSource
 from .errors import RoboartError
-from .scoring import score_names  # the names of scoring.score
+from .ann import check_index  # scoring.index / index_params, checked beside the code they name
+from .scoring import KNN_SCORES, score_names  # the names of scoring.score
 from .secrets import has_userinfo
 from .tomlfile import read_toml
 from .validate import Fail, check_int, check_number, check_str
@@ -162,10 +163,82 @@ class FactorsConfig:
     names: list[str] | None = None  # a subset to run; None = every factor in the library
 
 
+MAX_CONCURRENCY = 256  # a thread (or a Ray task) per call in flight: a typo of 10000 would be 10000 threads
+
+
 @dataclass
 class BackendConfig:
     name: str
     params: dict[str, Any] = field(default_factory=dict)
+    # calls in flight at once. None: the backend's own, i.e. a remote (HTTP) backend's max_concurrency
+    # parameter (which this replaces), one call at a time for a local model in this process (not
+    # thread-safe), 2 x the cluster's CPUs for a local model on Ray (every worker busy)
+    concurrency: int | None = None
+    # a remote backend's request starts per minute. None: no pace of our own (the server's 429 and
+    # Retry-After pace us); set your tier's limit so that no paid quota goes to rejected requests
+    requests_per_minute: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "params": dict(self.params), "concurrency": self.concurrency,
+                "requests_per_minute": self.requests_per_minute}
+
+
+EXECUTION_BACKENDS = ("local", "ray")
+
+
+@dataclass
+class ExecutionConfig:
+    """Where editing, critique and embedding run: this process ("local") or Ray tasks ("ray").
+    Remote (HTTP) backends always run on threads of the driver: their work is waiting on a server."""
+
+    backend: str = "local"  # nothing to set up; "ray" needs `pip install 'roboart[ray]'`
+    address: str | None = None  # ray: None starts a Ray instance here; "auto" / "ray://head:10001" joins a cluster
+    num_cpus: int | None = None  # ray, started here: the CPUs it may use; None = Ray's count (every core)
+    num_gpus: int | None = None  # ray, started here: the GPUs it may use; None = Ray's count (every GPU)
+    # GPUs one task of each stage asks Ray for: 0 = none (the CPU models); 1 for a GPU editor, 0.5
+    # to let two tasks share a GPU
+    editor_gpus: float = 0.0
+    critic_gpus: float = 0.0
+    embedder_gpus: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"backend": self.backend, "address": self.address, "num_cpus": self.num_cpus,
+                "num_gpus": self.num_gpus, "editor_gpus": self.editor_gpus, "critic_gpus": self.critic_gpus,
+                "embedder_gpus": self.embedder_gpus}
+
+
+def _backend_config(r: _Reader, default: str) -> BackendConfig:
+    """``[editor]`` / ``[critic]``: name, params and how many calls run at once."""
+    cfg = BackendConfig(r.str("name", default), r.params(), r.int("concurrency", None, minimum=1, optional=True))
+    if cfg.concurrency is not None and cfg.concurrency > MAX_CONCURRENCY:
+        raise ConfigError(f"config field '{r.name('concurrency')}' must be <= {MAX_CONCURRENCY}, got {cfg.concurrency}")
+    rpm = r.get("requests_per_minute")
+    if rpm is not None:
+        cfg.requests_per_minute = check_number(rpm, r.fail("requests_per_minute"), 0, open_lo=True)
+    for key, param in (("concurrency", "max_concurrency"), ("requests_per_minute", "requests_per_minute")):
+        if getattr(cfg, key) is not None and param in cfg.params:
+            raise ConfigError(f"config fields '{r.name(key)}' and '{r.name('params.' + param)}' say the same "
+                              f"thing; keep '{r.name(key)}'")
+    return cfg
+
+
+def _execution_config(r: _Reader) -> ExecutionConfig:
+    ex = ExecutionConfig(r.str("backend", "local", choices=EXECUTION_BACKENDS))
+    ex.address = r.str("address", None)
+    ex.num_cpus = r.int("num_cpus", None, minimum=1, optional=True)
+    ex.num_gpus = r.int("num_gpus", None, minimum=0, optional=True)
+    for key in ("editor_gpus", "critic_gpus", "embedder_gpus"):
+        setattr(ex, key, check_number(r.get(key, 0.0), r.fail(key), 0))
+    ray_only = [k for k in ("address", "num_cpus", "num_gpus", "editor_gpus", "critic_gpus", "embedder_gpus")
+                if getattr(ex, k) not in (None, 0.0)]
+    if ex.backend != "ray" and ray_only:
+        raise ConfigError(f"config field '{r.name(ray_only[0])}' applies to backend = \"ray\" only "
+                          f"(config field '{r.name('backend')}' is {ex.backend!r})")
+    if ex.address and (ex.num_cpus is not None or ex.num_gpus is not None):
+        key = "num_cpus" if ex.num_cpus is not None else "num_gpus"
+        raise ConfigError(f"config field '{r.name(key)}' sizes a Ray instance started here; a cluster at "
+                          f"'{r.name('address')}' has its own")
+    return ex
 
 
 @dataclass
@@ -183,6 +256,8 @@ class PolicyConfig:
     r_nom: float | None = None  # this policy's nominal success rate; overrides scoring.r_nom
     k: int | None = None  # this policy's kNN k; overrides scoring.k
     n_nom: int | None = None  # this policy's |S_nom| subsample; overrides scoring.n_nom
+    index: str | None = None  # this policy's kNN search; overrides scoring.index
+    index_params: dict[str, int] | None = None  # its knobs; override scoring.index_params
 
 
 @dataclass
@@ -193,6 +268,8 @@ class ScoringConfig:
     r_nom: float | None = None  # nominal success rate R_nom in (0, 1); None = from the truth file
     threshold: str = "conformal"  # eq. 4; "empirical" = the plain quantile the paper also mentions
     seed: int = 0  # seed of the S_nom subsample
+    index: str = "auto"  # kNN search: exact below ann.AUTO_MIN_ROWS rows of S_nom, else FAISS ivf-flat
+    index_params: dict[str, int] = field(default_factory=dict)  # e.g. {nprobe = 32}; {} = from |S_nom|
 
 
 @dataclass
@@ -205,6 +282,7 @@ class RunConfig:
     edit: EditConfig = field(default_factory=EditConfig)
     scoring: ScoringConfig = field(default_factory=ScoringConfig)
     truth: dict[str, Path] = field(default_factory=dict)  # policy name -> truth.json
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)  # this process, or Ray tasks
     source: Path | None = None  # the config file this came from
 
     # --- loading ----------------------------------------------------------------------------
@@ -245,7 +323,7 @@ class RunConfig:
         backends = {}
         for key, default in (("editor", "procedural"), ("critic", "heuristic")):
             r = _Reader(top.get(key), key, base)
-            backends[key] = BackendConfig(r.str("name", default), r.params())
+            backends[key] = _backend_config(r, default)
             r.done()
 
         r = _Reader(top.get("edit"), "edit", base)
@@ -262,7 +340,8 @@ class RunConfig:
             pol = PolicyConfig(r.str("name", required=True), r.str("embedder", required=True), r.params(),
                                _r_nom(r.get("r_nom"), r.name("r_nom")),
                                r.int("k", None, minimum=1, optional=True),
-                               r.int("n_nom", None, minimum=1, optional=True))
+                               r.int("n_nom", None, minimum=1, optional=True),
+                               r.get("index"), r.get("index_params"))
             r.done()
             if pol.name in {p.name for p in policies}:
                 raise ConfigError(f"config field 'policies[{i}].name': duplicate policy name {pol.name!r}")
@@ -273,7 +352,15 @@ class RunConfig:
                                 r.int("n_nom", None, minimum=1, optional=True),
                                 _r_nom(r.get("r_nom"), "scoring.r_nom"),
                                 r.str("threshold", "conformal", choices=THRESHOLDS), r.int("seed", 0, minimum=0))
+        scoring.index, scoring.index_params = _index_fields("scoring", r.get("index", "auto"), r.get("index_params"),
+                                                            scoring.score)
         r.done()
+        for i, pol in enumerate(policies):  # a policy's index or knobs override [scoring]'s, checked together
+            if pol.index is not None or pol.index_params is not None:
+                index, params = _index_fields(f"policies[{i}]", scoring.index if pol.index is None else pol.index,
+                                              pol.index_params, scoring.score)
+                pol.index, pol.index_params = (None if pol.index is None else index,
+                                               None if pol.index_params is None else params)
 
         r = _Reader(top.get("truth"), "truth", base)
         truth = {}
@@ -282,13 +369,17 @@ class RunConfig:
                 raise ConfigError(f"config field 'truth.{name}' names no policy in 'policies'")
             truth[name] = r.path(name, check=check_paths, kind="file")
         r.done()
+
+        r = _Reader(top.get("execution"), "execution", base)
+        execution = _execution_config(r)
+        r.done()
         top.done()
 
         for i, pol in enumerate(policies):
             if pol.r_nom is None and scoring.r_nom is None and pol.name not in truth:
                 raise ConfigError(f"config field 'scoring.r_nom' is required (or 'policies[{i}].r_nom', or a "
                                   f"truth file 'truth.{pol.name}' with a nominal success rate)")
-        return cls(obs, policies, factors, backends["editor"], backends["critic"], edit, scoring, truth)
+        return cls(obs, policies, factors, backends["editor"], backends["critic"], edit, scoring, truth, execution)
 
     # --- the exact configuration as JSON ----------------------------------------------------
     def to_json(self) -> dict[str, Any]:
@@ -297,16 +388,18 @@ class RunConfig:
             "observations": {"nominal": s(self.observations.nominal), "val": s(self.observations.val),
                              "edit": s(self.observations.edit)},
             "factors": {"library": s(self.factors.library), "names": self.factors.names},
-            "editor": {"name": self.editor.name, "params": dict(self.editor.params)},
-            "critic": {"name": self.critic.name, "params": dict(self.critic.params)},
+            "editor": self.editor.to_json(),
+            "critic": self.critic.to_json(),
             "edit": {"n_candidates": self.edit.n_candidates, "n_per_factor": self.edit.n_per_factor,
                      "seed": self.edit.seed},
             "policies": [{"name": p.name, "embedder": p.embedder, "params": dict(p.params), "r_nom": p.r_nom,
-                          "k": p.k, "n_nom": p.n_nom}
+                          "k": p.k, "n_nom": p.n_nom, "index": p.index, "index_params": p.index_params}
                          for p in self.policies],
             "scoring": {"score": self.scoring.score, "k": self.scoring.k, "n_nom": self.scoring.n_nom,
-                        "r_nom": self.scoring.r_nom, "threshold": self.scoring.threshold, "seed": self.scoring.seed},
+                        "r_nom": self.scoring.r_nom, "threshold": self.scoring.threshold, "seed": self.scoring.seed,
+                        "index": self.scoring.index, "index_params": dict(self.scoring.index_params)},
             "truth": {k: str(v) for k, v in self.truth.items()},
+            "execution": self.execution.to_json(),
         }
 
     @classmethod
@@ -326,6 +419,12 @@ class RunConfig:
         return (self.scoring.k if pc.k is None else pc.k,
                 self.scoring.n_nom if pc.n_nom is None else pc.n_nom)
 
+    def index_settings(self, name: str) -> tuple[str, dict[str, int]]:
+        """(index, index_params) for a policy: its own ``policies[].index`` / ``index_params``, else [scoring]'s."""
+        pc = self.policy(name)
+        return (self.scoring.index if pc.index is None else pc.index,
+                dict(self.scoring.index_params if pc.index_params is None else pc.index_params))
+
     def policy(self, name: str) -> PolicyConfig:
         for p in self.policies:
             if p.name == name:
@@ -337,3 +436,13 @@ def _r_nom(v: Any, field_name: str) -> float | None:
     if v is None:
         return None
     return check_number(v, _field_error(field_name), 0, 1, open_lo=True, open_hi=True)
+
+
+def _index_fields(where: str, index: Any, params: Any, score: str) -> tuple[str, dict[str, int]]:
+    """``index`` / ``index_params`` of [scoring] or a policy (core/ann.py), checked; errors name the field."""
+    index, params = check_index(index, params, _field_error(f"{where}.index"),
+                                lambda name: _field_error(f"{where}.index_params" + (f".{name}" if name else "")))
+    if score not in KNN_SCORES and (index not in ("auto", "exact") or params):
+        raise ConfigError(f"config field '{where}.index' applies to the kNN scores ({', '.join(KNN_SCORES)}) only; "
+                          f"scoring.score is {score!r}")
+    return index, params

@@ -43,6 +43,7 @@ from .factors import Factor, FactorLibrary
 from .runstore import RunStore
 from .stages import PipelineError, ProgressCallback
 from .stages.assemble import AssembleStage, FactorAssembly
+from .stages.calls import BackendSpec, CallsMixin, backend_params
 from .stages.edit import MAX_FAILURES_WITHOUT_SUCCESS, EditStage, derive_seed
 from .stages.embed import EmbedStage
 from .stages.preflight import check_run
@@ -55,7 +56,7 @@ __all__ = ["Pipeline", "PipelineError", "ProgressCallback", "FactorAssembly", "M
 log = logging.getLogger("roboart.pipeline")
 
 
-class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage):
+class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, CallsMixin):
     """Runs the method for one configuration into one run store (see the module docstring)."""
 
     def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,
@@ -78,6 +79,9 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage):
         self._editor_cfg: dict[str, Any] | None = None
         self._critic_cfg: dict[str, Any] | None = None
         self._library: FactorLibrary | None = None
+        self._executor = None  # [execution]'s, made on first use (core/stages/calls.py)
+        # role ("editor", "critic", a policy) -> (the backend built from the config, how a worker builds it)
+        self._specs: dict[str, tuple[Any, BackendSpec]] = {}
         self._lock = threading.RLock()
         self.stats: Counter[str] = Counter()
 
@@ -85,20 +89,33 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage):
     @property
     def editor(self) -> Editor:
         if self._editor is None:
-            self._editor = EDITORS.create(self.config.editor.name, **self.config.editor.params)
+            self._editor = self._build("editor", EDITORS, self.config.editor.name,
+                                       backend_params(EDITORS.get(self.config.editor.name), self.config.editor))
         return self._editor
 
     @property
     def critic(self) -> Critic:
         if self._critic is None:
-            self._critic = CRITICS.create(self.config.critic.name, **self.config.critic.params)
+            self._critic = self._build("critic", CRITICS, self.config.critic.name,
+                                       backend_params(CRITICS.get(self.config.critic.name), self.config.critic))
         return self._critic
 
     def embedder(self, policy: str) -> PolicyEmbedder:
         if policy not in self._embedders:
             pc = self.config.policy(policy)
-            self._embedders[policy] = EMBEDDERS.create(pc.embedder, **pc.params)
+            self._embedders[policy] = self._build(f"policy {policy}", EMBEDDERS, pc.embedder, dict(pc.params))
         return self._embedders[policy]
+
+    def _build(self, role: str, registry: Any, name: str, params: dict[str, Any]) -> Any:
+        backend = registry.create(name, **params)
+        self._specs[role] = (backend, BackendSpec(registry.get(name), params))
+        return backend
+
+    def backend_spec(self, role: str, backend: Any) -> BackendSpec | None:
+        """How a Ray worker builds ``backend`` if the pipeline built it from the config; None for a
+        backend object passed in (it is sent as it is)."""
+        built = self._specs.get(role)
+        return built[1] if built is not None and built[0] is backend else None
 
     def editor_config(self) -> dict[str, Any]:
         """The editor's ``config()``, taken once per pipeline (it enters every edit's cache key)."""

@@ -65,8 +65,13 @@ def cmd_rollout(args) -> int:
     _require_sim()
     from .rollout import rollout
 
+    executor = None
+    if args.ray is not None:  # the episodes as Ray tasks: started here (no address) or on a cluster
+        from roboart.core.execution import RayExecutor
+
+        executor = RayExecutor(args.ray or None)
     result = rollout(args.policy, args.factor, args.episodes, args.seed, args.workers, _config(args),
-                     args.factors_file, args.save_first_frames, quiet=args.quiet)
+                     args.factors_file, args.save_first_frames, quiet=args.quiet, executor=executor)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -161,6 +166,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=1)
     p.add_argument("--save-first-frames", default=None, metavar="DIR",
                    help="also write the real first-timestep observations as an ObservationSet")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the episodes as Ray tasks instead of --workers processes (the ray extra): on a Ray "
+                        "instance started here, or on the cluster at ADDRESS (auto, ray://head:10001)")
     p.set_defaults(func=cmd_rollout)
 
     p = ssub.add_parser("observations", parents=[COMMON],

@@ -191,10 +191,34 @@ def _rollout_task(args: tuple[str, int, bool]) -> tuple[int, bool, int, Observat
     return seed, res.success, res.steps, res.first_observation
 
 
-def parallel_map(fn: Callable, tasks: list, workers: int, initargs: tuple) -> Iterable:
+class _CellTask:
+    """``fn(task)`` on an executor's worker (core/execution.py, e.g. a Ray task): the worker process
+    builds its cell from ``initargs`` once and keeps it for the next task with the same ones."""
+
+    def __init__(self, fn: Callable, initargs: tuple) -> None:
+        self.fn, self.initargs = fn, initargs
+
+    def __call__(self, task: Any) -> Any:
+        if _WORKER.get("initargs") != self.initargs:
+            if "cell" in _WORKER:
+                _WORKER.pop("cell").close()
+            _init_worker(*self.initargs, spawned=True)
+            _WORKER["initargs"] = self.initargs
+        return self.fn(task)
+
+
+def parallel_map(fn: Callable, tasks: list, workers: int, initargs: tuple, executor: Any = None) -> Iterable:
     """Yield fn(task) for each task, in completion order, over ``workers`` spawned processes
-    (``workers <= 1``: in this process)."""
+    (``workers <= 1``: in this process), or as tasks of ``executor`` (a core/execution.py Executor,
+    e.g. Ray's: ``fn`` must return its result, not write it)."""
     if not tasks:
+        return
+    if executor is not None:
+        with executor.map_unordered(_CellTask(fn, initargs), tasks, window=executor.default_window()) as calls:
+            for _, outcome in calls:
+                if not outcome.ok:
+                    raise outcome.error
+                yield outcome.value
         return
     if workers <= 1:
         _init_worker(*initargs, spawned=False)
@@ -211,8 +235,12 @@ def parallel_map(fn: Callable, tasks: list, workers: int, initargs: tuple) -> It
 
 def rollout(controller_spec: str, factor: str, episodes: int, seed: int = 0, workers: int = 1,
             config: CellConfig | None = None, factors_file: str | None = None,
-            save_first_frames: str | Path | None = None, quiet: bool = True) -> dict:
-    """Success rate of a controller under a factor over seeds ``seed .. seed + episodes - 1``."""
+            save_first_frames: str | Path | None = None, quiet: bool = True, executor: Any = None) -> dict:
+    """Success rate of a controller under a factor over seeds ``seed .. seed + episodes - 1``.
+
+    ``executor`` (core/execution.py, e.g. ``RayExecutor(address)``) runs the episodes as its tasks
+    instead of ``workers`` processes here; the policy checkpoint must be at the same path on every
+    worker. Episodes are seeded, so the result is the same either way."""
     from roboart.core.progress import progress
 
     from .factors import load_realisations
@@ -229,8 +257,8 @@ def rollout(controller_spec: str, factor: str, episodes: int, seed: int = 0, wor
     results: dict[int, tuple[bool, int]] = {}
     firsts: dict[int, Observation] = {}
     tasks = [(factor, s, save) for s in seeds]
-    for s, ok, steps, first in progress(parallel_map(_rollout_task, tasks, workers, (config, factors_file, controller_spec)),
-                                        desc=f"rollout {factor}", total=len(tasks), quiet=quiet):
+    episodes_done = parallel_map(_rollout_task, tasks, workers, (config, factors_file, controller_spec), executor)
+    for s, ok, steps, first in progress(episodes_done, desc=f"rollout {factor}", total=len(tasks), quiet=quiet):
         results[s] = (ok, steps)
         if first is not None:
             firsts[s] = first

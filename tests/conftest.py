@@ -33,6 +33,16 @@ def artifacts_dir() -> Path:
     return ARTIFACTS
 
 
+@pytest.fixture
+def screenshots_dir(tmp_path) -> Path:
+    """Where browser tests save screenshots of each view for a person to look at:
+    ``$ROBOART_SCREENSHOTS`` if set (kept), else the test's own tmp_path (pytest keeps the last runs)."""
+    path = Path(os.environ["ROBOART_SCREENSHOTS"]) if os.environ.get("ROBOART_SCREENSHOTS") else tmp_path / "screenshots"
+    path.mkdir(parents=True, exist_ok=True)
+    print(f"screenshots: {path}")
+    return path
+
+
 # --- a small synthetic run (tests/dashboard/dash_synthetic.py), for the dashboard, CLI and probes ---
 @pytest.fixture(scope="session")
 def _synthetic_template(tmp_path_factory) -> Path:
@@ -58,3 +68,25 @@ def synthetic_run(_synthetic_template, tmp_path):
     store = RunStore.open(root)
     yield store
     store.close()
+
+
+# --- one local Ray instance for every Ray test of the session (startup costs seconds) -----------
+@pytest.fixture(scope="session")
+def ray_local():
+    """``ray.init(num_cpus=2)`` without a dashboard, shut down at the end of the session; skips where
+    ray (the ``ray`` extra) is not installed. Its workers can import the test doubles of tests/core."""
+    ray = pytest.importorskip("ray")
+    import logging
+
+    before = os.environ.get("PYTHONPATH")
+    # the workers (started by this instance, with this environment) unpickle tests/core's doubles
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(Path(__file__).resolve().parent / "core"), before) if p)
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
+    finally:
+        if before is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = before
+    yield ray
+    ray.shutdown()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..editors.remote import RemoteError, api_key, client_for, png_b64
+from ..editors.remote import RemoteBackend, RemoteError, api_key, client_for, png_b64
 from .vlm import Part, VLMCritic
 
 GEMINI_URL = "https://generativelanguage.googleapis.com"
@@ -33,15 +33,15 @@ def gemini_reply_parts(reply: Any, backend: str) -> list[dict[str, Any]]:
     return parts
 
 
-class GeminiCritic(VLMCritic):
+class GeminiCritic(RemoteBackend, VLMCritic):
     name = "gemini"
 
     def __init__(self, model: str = "gemini-2.5-pro", base_url: str = GEMINI_URL, api_key_env: str = "GEMINI_API_KEY",
                  timeout: float = 120.0, max_retries: int = 4, backoff: float = 1.0, max_concurrency: int = 4,
-                 temperature: float = 0.0, format_hint: bool = True) -> None:
+                 temperature: float = 0.0, format_hint: bool = True, requests_per_minute: float | None = None) -> None:
         self.model, self.base_url, self.api_key_env = model, base_url.rstrip("/"), api_key_env
         self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
-        self.max_concurrency = int(max_concurrency)
+        self._remote_limits(max_concurrency, requests_per_minute)
         self.temperature = float(temperature)
         self.format_hint = bool(format_hint)
         key = api_key(api_key_env, f"critic {self.name}")

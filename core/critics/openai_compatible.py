@@ -11,23 +11,23 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..editors.remote import RemoteError, api_key, client_for, origin, png_b64
+from ..editors.remote import RemoteBackend, RemoteError, api_key, client_for, origin, png_b64
 from .vlm import Part, VLMCritic
 
 
-class OpenAICompatibleCritic(VLMCritic):
+class OpenAICompatibleCritic(RemoteBackend, VLMCritic):
     name = "openai-compatible"
 
     def __init__(self, model: str = "gpt-4o", base_url: str = "https://api.openai.com/v1",
                  api_key_env: str | None = None, timeout: float = 60.0, max_retries: int = 4,
                  backoff: float = 1.0, max_concurrency: int = 4, temperature: float = 0.0,
-                 max_tokens: int = 1024, format_hint: bool = True) -> None:
+                 max_tokens: int = 1024, format_hint: bool = True, requests_per_minute: float | None = None) -> None:
         self.model = model
         self.base_url = base_url.rstrip("/")
         openai_host = origin(self.base_url)[:2] == ("https", "api.openai.com")  # the host, not a substring
         self.api_key_env = api_key_env or ("OPENAI_API_KEY" if openai_host else None)
         self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
-        self.max_concurrency = int(max_concurrency)
+        self._remote_limits(max_concurrency, requests_per_minute)
         self.temperature = float(temperature)  # 0: the same answer for the same images (cacheable)
         self.max_tokens = int(max_tokens)  # room for the chain of thought
         self.format_hint = bool(format_hint)

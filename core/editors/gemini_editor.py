@@ -16,19 +16,19 @@ import numpy as np
 from ..critics.gemini_critic import GEMINI_URL, gemini_parts, gemini_reply_parts
 from ..factors import Factor
 from .base import Candidate, Editor
-from .remote import RemoteError, api_key, client_for, decode_image
+from .remote import RemoteBackend, RemoteError, api_key, client_for, decode_image
 
 
-class GeminiEditor(Editor):
+class GeminiEditor(RemoteBackend, Editor):
     name = "gemini"
 
     def __init__(self, model: str = "gemini-2.5-flash-image", base_url: str = GEMINI_URL,
                  api_key_env: str = "GEMINI_API_KEY", timeout: float = 120.0, max_retries: int = 4,
                  backoff: float = 1.0, max_concurrency: int = 4, temperature: float = 1.0,
-                 resolution: int = 1024) -> None:
+                 resolution: int = 1024, requests_per_minute: float | None = None) -> None:
         self.model, self.base_url, self.api_key_env = model, base_url.rstrip("/"), api_key_env
         self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
-        self.max_concurrency = int(max_concurrency)
+        self._remote_limits(max_concurrency, requests_per_minute)
         self.temperature = float(temperature)  # > 0 so that seeds give different candidates
         self.resolution = int(resolution)  # the input is upscaled to this (square) size: 96 px is too small
         key = api_key(api_key_env, f"editor {self.name}")

@@ -12,20 +12,20 @@ import numpy as np
 
 from ..factors import Factor
 from .base import Candidate, Editor
-from .remote import RemoteError, api_key, client_for, decode_image, png_bytes
+from .remote import RemoteBackend, RemoteError, api_key, client_for, decode_image, png_bytes
 
 
-class OpenAIEditor(Editor):
+class OpenAIEditor(RemoteBackend, Editor):
     name = "openai"
 
     def __init__(self, model: str = "gpt-image-1", base_url: str = "https://api.openai.com/v1",
                  api_key_env: str = "OPENAI_API_KEY", size: str = "1024x1024", quality: str | None = None,
                  timeout: float = 180.0, max_retries: int = 4, backoff: float = 1.0, max_concurrency: int = 2,
-                 resolution: int = 1024) -> None:
+                 resolution: int = 1024, requests_per_minute: float | None = None) -> None:
         self.model, self.base_url, self.api_key_env = model, base_url.rstrip("/"), api_key_env
         self.size, self.quality = size, quality
         self.timeout, self.max_retries, self.backoff = float(timeout), int(max_retries), float(backoff)
-        self.max_concurrency = int(max_concurrency)
+        self._remote_limits(max_concurrency, requests_per_minute)
         self.resolution = int(resolution)  # the input is upscaled to this square size before upload
         key = api_key(api_key_env, f"editor {self.name}")
         self._client = client_for(self, "editor", {"Authorization": f"Bearer {key.value}"}, key)

@@ -9,11 +9,15 @@
   redirect's target); it follows no redirect automatically (downloads follow at most
   ``MAX_REDIRECTS`` by hand, each hop judged by its own origin) and refuses a ``base_url`` with
   ``user:pass@`` in it.
-* :class:`RemoteClient` (httpx) retries 429, 5xx, timeouts and connection errors with exponential
-  backoff (``backoff * 2**attempt`` seconds, or the server's longer ``Retry-After``, capped at
-  ``max_backoff``), up to ``max_retries`` retries, then raises :class:`RemoteError`; other 4xx
-  raise :class:`RemoteRefused` (a ``BackendError``: a wrong key or model is the user's to fix) at
-  once. A ``BoundedSemaphore(max_concurrency)`` caps the requests in flight per client.
+* :class:`RemoteClient` (httpx) retries 429, 5xx, timeouts and connection errors up to
+  ``max_retries`` times, then raises :class:`RemoteError`; other 4xx raise :class:`RemoteRefused`
+  (a ``BackendError``: a wrong key or model is the user's to fix) at once. When a request starts
+  and how long a retry waits is ``core/editors/pacing.py``: at most ``max_concurrency`` requests in
+  flight and ``requests_per_minute`` starts per client, jittered exponential backoff, and a
+  ``Retry-After`` (seconds or an HTTP-date) that pauses every thread of the client; one longer
+  than ``max_retry_after`` fails the call at once (a quota reset hours away is no retry).
+* :class:`RemoteBackend` marks a backend whose calls wait on a server: the pipeline runs up to
+  ``max_concurrency`` of them at once on threads of its own process (``[editor] concurrency``).
 """
 from __future__ import annotations
 
@@ -21,7 +25,6 @@ import base64
 import json
 import logging
 import os
-import threading
 import time
 from typing import Any
 from urllib.parse import urlsplit
@@ -32,11 +35,14 @@ from .. import png
 from ..errors import RoboartError
 from ..registry import BackendError, require_package
 from ..secrets import contains_secret, has_userinfo, redact, register
+from .pacing import Pacing, parse_retry_after, retry_delay
 
 log = logging.getLogger("roboart.remote")
 RETRY_STATUS = {429, 500, 502, 503, 504}
 MAX_REDIRECTS = 5  # hops a download follows (e.g. a file URL that redirects to a CDN)
 DEFAULT_PORTS = {"http": 80, "https": 443}
+# the longest Retry-After a call waits out; a longer one (a daily quota) fails it, retried next run
+MAX_RETRY_AFTER = 120.0
 
 
 class RemoteError(RoboartError):
@@ -105,24 +111,41 @@ def origin(url: str) -> tuple[str, str, int | None]:
         return "", "", None
 
 
+class RemoteBackend:
+    """Mixin of the HTTP editors and critics: their calls wait on a server, so the pipeline runs
+    ``max_concurrency`` of them at once on threads of its own process (where the API key and the
+    one ``requests_per_minute`` pace of the client are), whatever the executor of local models."""
+
+    remote = True
+    max_concurrency: int = 4
+    requests_per_minute: float | None = None
+
+    def _remote_limits(self, max_concurrency: int, requests_per_minute: float | None) -> None:
+        self.max_concurrency = int(max_concurrency)  # requests in flight (and calls the pipeline runs at once)
+        # None: no pace of our own (the server's 429 + Retry-After pace us); set your tier's limit
+        self.requests_per_minute = None if requests_per_minute is None else float(requests_per_minute)
+
+
 def client_for(backend, kind: str, headers: dict[str, str], key: ApiKey | None) -> "RemoteClient":
     """The RemoteClient of a remote editor or critic from the settings it stores (``base_url``,
-    ``timeout``, ``max_retries``, ``backoff``, ``max_concurrency``, ``name``); ``kind`` is
-    "editor" or "critic" and names the backend in errors."""
+    ``timeout``, ``max_retries``, ``backoff``, ``max_concurrency``, ``requests_per_minute``,
+    ``name``); ``kind`` is "editor" or "critic" and names the backend in errors."""
     return RemoteClient(backend.base_url, headers, timeout=backend.timeout, max_retries=backend.max_retries,
                         backoff=backend.backoff, max_concurrency=backend.max_concurrency,
+                        requests_per_minute=getattr(backend, "requests_per_minute", None),
                         backend=f"{kind} {backend.name}", secrets=(key,))
 
 
 class RemoteClient:
-    """JSON/multipart POSTs with retries and a concurrency cap; ``secrets`` are redacted from errors.
+    """JSON/multipart POSTs with retries and pacing (``self.pacing``); ``secrets`` are redacted from errors.
 
     ``headers`` (the credentials) go only to ``base_url``'s origin; see :meth:`_headers_for`.
     """
 
     def __init__(self, base_url: str, headers: dict[str, str] | None = None, timeout: float = 60.0,
                  max_retries: int = 4, backoff: float = 1.0, max_backoff: float = 30.0, max_concurrency: int = 4,
-                 backend: str = "remote", secrets: tuple[ApiKey | None, ...] = ()) -> None:
+                 backend: str = "remote", secrets: tuple[ApiKey | None, ...] = (),
+                 requests_per_minute: float | None = None, max_retry_after: float = MAX_RETRY_AFTER) -> None:
         self.httpx = require_package("httpx", "api")
         if has_userinfo(base_url):  # the URL itself is not shown: it holds the secret
             raise BackendError(f"{backend}: base_url must not carry credentials (user:pass@host); "
@@ -134,10 +157,11 @@ class RemoteClient:
         self.max_retries = int(max_retries)
         self.backoff = float(backoff)
         self.max_backoff = float(max_backoff)
+        self.max_retry_after = float(max_retry_after)
         self.backend = backend
         for s in secrets:
             register(s.value if isinstance(s, ApiKey) else s)
-        self._slots = threading.BoundedSemaphore(max(1, int(max_concurrency)))
+        self.pacing = Pacing(max_concurrency, requests_per_minute)
         # no client-wide headers and no automatic redirects: each request gets its origin's headers
         self._client = self.httpx.Client(timeout=self.timeout, follow_redirects=False)
 
@@ -162,7 +186,7 @@ class RemoteClient:
         attempt = 0
         while True:
             try:
-                with self._slots:
+                with self.pacing.request():
                     resp = self._client.post(url, json=json_body, data=data, files=files,
                                              headers=self._headers_for(url))
             except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
@@ -212,19 +236,21 @@ class RemoteClient:
         if urlsplit(url).scheme.lower() not in DEFAULT_PORTS:
             raise RemoteError(self._clean(f"{self.backend}: GET {url}: not an http(s) URL"))
         try:
-            with self._slots:
+            with self.pacing.slot():
                 return self._client.get(url, headers=self._headers_for(url))
         except (self.httpx.TimeoutException, self.httpx.TransportError) as exc:
             raise RemoteError(self._clean(f"{self.backend}: GET {url} failed ({type(exc).__name__})")) from None
 
     def _wait(self, attempt: int, retry_after: str | None, why: str) -> None:
-        delay = self.backoff * (2 ** attempt)
-        if retry_after:
-            try:
-                delay = min(max(delay, float(retry_after)), self.max_backoff)
-            except ValueError:
-                pass
-        delay = min(delay, self.max_backoff)
+        """Sleep before retry ``attempt`` (pacing.retry_delay); a Retry-After pauses the whole client,
+        and one longer than ``max_retry_after`` fails the call now (RemoteError: retried next run)."""
+        after = parse_retry_after(retry_after)
+        if after is not None and after > self.max_retry_after:
+            raise RemoteError(self._clean(f"{self.backend}: {why} with Retry-After {after:.0f}s, longer than the "
+                                          f"{self.max_retry_after:g}s a call waits; retried on the next run"))
+        if after is not None:
+            self.pacing.pause(after)
+        delay = retry_delay(attempt, self.backoff, self.max_backoff, after)
         log.warning("%s: %s, retry %d/%d in %.2fs", self.backend, why, attempt + 1, self.max_retries, delay)
         time.sleep(delay)
 

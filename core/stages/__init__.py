@@ -11,6 +11,9 @@
     assemble   the edited observations a factor keeps (a human override wins over the critic)
     embed      embeddings per policy and set, batched, reusing rows embedded before
     score      scores, tau, predictions; R_nom and truth files; evaluation against truth
+    calls      how edit, critique and embed run their backend calls: which executor
+               (core/execution.py: threads here, or Ray tasks), how many at once, what a worker
+               is sent; the pipeline's thread alone commits their results
 
 Each of ``sets``, ``edit``, ``assemble``, ``embed`` and ``score`` is a mixin of ``Pipeline``: its
 methods use the pipeline's ``config``, ``store``, ``stats``, ``quiet`` and backends, and call one

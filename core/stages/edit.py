@@ -4,6 +4,12 @@ Per-edit seeds derive from (run seed, obs id, factor, camera), so an edit does n
 order or the subset of work. Both stages look their cache key up in the store first, so an
 unchanged rerun calls no backend and a killed run resumes where it stopped.
 
+A factor is two passes: every cell's edit, then every edited cell's critique. Each pass runs its
+calls through the executor of ``core/stages/calls.py`` (a remote backend ``concurrency`` at a time
+on threads, a local model one at a time here or as Ray tasks) and commits each result in this
+thread as it arrives (:func:`run_calls`), so a killed run loses only the calls in flight and a rerun
+repeats none that finished.
+
 Failure policy: a critic exception or malformed answer is recorded as a ``critic-failure`` decision
 (counted, the observation discarded) and retried on the next run. An editor exception or malformed
 output is counted as an edit failure, the observation is discarded for that factor, and it is
@@ -12,10 +18,11 @@ retried next run; only a ``BackendError`` (missing extra, weights, key) or an ed
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -23,12 +30,14 @@ from ..cachekeys import cache_key, canonical_json
 from ..critics.base import Decision
 from ..editors.base import Candidate
 from ..errors import RoboartError
+from ..execution import Outcome
 from ..factors import Factor
 from ..observations import Instruction, Observation
 from ..progress import progress
 from ..registry import BackendError
 from ..secrets import redact
 from . import PipelineError, ProgressCallback
+from .calls import CallPlan
 
 log = logging.getLogger("roboart.pipeline")
 
@@ -78,81 +87,151 @@ class EditStage:
                                 f"{sorted(missing)} of the observations in {s.data.root}")
         self.store.save_factor(factor)
         cells = [(i, cam) for i in self.edit_indices() for cam in s.data.cameras]
-        total = len(cells)
         obs_cache: dict[int, Observation] = {}
 
         def load(i: int) -> Observation:
-            """Decode observation i only when a stage must run (a cached rerun decodes nothing)."""
+            """Decode observation i only when a call needs it (a cached rerun decodes nothing)."""
             if i not in obs_cache:
                 obs_cache.clear()  # cells are ordered by observation: memory stays at one observation
                 obs_cache[i] = s.data[i]
             return obs_cache[i]
 
-        for done, (i, cam) in enumerate(progress(cells, desc=f"edit+critique {factor.name}", total=total,
-                                                 quiet=self.quiet), 1):
-            key, seed = self.edit_key(factor, i, cam)
-            cands, images = self.store.find_edit(key), None
-            if cands is None:
-                cands, images = self._edit_one(factor, load(i), i, cam, key, seed)
+        self._edit_cells(factor, cells, load, on_progress)
+        self._critique_cells(factor, cells, load, on_progress)
+
+    def _edit_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], load: Callable[[int], Observation],
+                    on_progress: ProgressCallback | None) -> None:
+        """Edit every cell not in the store yet, ``[editor] concurrency`` at a time; each edit is
+        committed as it arrives (a killed run loses only the edits in flight)."""
+        editor, n, total = self.editor, self.config.edit.n_candidates, len(cells)
+        plan = self.call_plan("editor", editor, "edit", self.backend_spec("editor", editor), self.config.editor)
+        done = _Counter(on_progress, "edit", total)
+
+        def todo() -> Iterator[tuple[tuple, tuple]]:
+            for i, cam in progress(cells, desc=f"edit {factor.name}", total=total, quiet=self.quiet):
+                key, seed = self.edit_key(factor, i, cam)
+                if self.store.find_edit(key) is not None:
+                    self.stats["edit_cache_hits"] += 1
+                    done.step()
+                    continue
+                obs = load(i)
+                self.stats["editor_calls"] += 1
+                yield (i, cam, key, seed, obs.id), (obs.images[cam], factor, cam, n, seed, obs.instruction)
+
+        def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
+            i, cam, key, seed, oid = tag
+            image = args[0]
+            try:
+                if not outcome.ok:
+                    raise outcome.error
+                cands = _check_candidates(outcome.value, image, f"editor {editor.name!r} on {oid}/{factor.name}/{cam}")
+            except BackendError:
+                raise  # a missing extra, weights or key: the user's to fix, not one bad image
+            except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
+                self.stats["edit_failures"] += 1
+                msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
+                log.warning("edit failed for %s/%s/%s (retried next run): %s", oid, factor.name, cam, msg)
+                done.step()
+                if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not self.stats["edit_successes"]:
+                    raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
+                                        f"last: {msg}") from None
+                return
+            self.stats["edit_successes"] += 1
+            self.store.save_edit(key, oid, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
+                                 factor.prompt(cam), self.editor_config(), n, seed, [(c.image, c.params) for c in cands])
+            done.step()
+
+        run_calls(plan, todo(), commit)
+
+    def _critique_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], load: Callable[[int], Observation],
+                        on_progress: ProgressCallback | None) -> None:
+        """Judge every edited cell without a decision yet (a critic failure is judged again),
+        ``[critic] concurrency`` at a time; each decision is committed as it arrives."""
+        s, critic, total = self.observation_set("edit"), self.critic, len(cells)
+        plan = self.call_plan("critic", critic, "judge", self.backend_spec("critic", critic), self.config.critic)
+        done = _Counter(on_progress, "critique", total)
+
+        def todo() -> Iterator[tuple[tuple, tuple]]:
+            for i, cam in progress(cells, desc=f"critique {factor.name}", total=total, quiet=self.quiet):
+                edit_key, _ = self.edit_key(factor, i, cam)
+                cands = self.store.find_edit(edit_key, touch=False)
+                if cands is None:  # the edit failed: retried next run, judged then
+                    done.step()
+                    continue
+                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+                blobs = [h for _, h, _ in cands]
+                key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
+                found = self.store.find_decision(key)
+                if found is not None and found.source != "critic-failure":
+                    self.stats["critic_cache_hits"] += 1
+                    done.step()
+                    continue
+                obs = load(i)
+                self.stats["critic_calls"] += 1
+                images = [self.store.load_image(h) for h in blobs]
+                yield (cam, edit_key, key, obs.id, len(images)), (obs.images[cam], images, factor.instruction, ctx)
+
+        def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
+            cam, edit_key, key, oid, n = tag
+            exc = outcome.error
+            if outcome.ok:
+                decision = _check_decision(outcome.value, n)
+            elif isinstance(exc, BackendError):
+                raise exc  # a missing extra, weights or key is the user's to fix, not a verdict
+            elif isinstance(exc, RoboartError):
+                decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
             else:
-                self.stats["edit_cache_hits"] += 1
-            if cands is not None:
-                self._critique_one(factor, load, i, cam, key, cands, images)
-            if on_progress:
-                on_progress("edit", done, total)
+                decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
+            if decision.source == "critic-failure":
+                self.stats["critic_failures"] += 1
+            self.store.save_decision(key, edit_key, oid, factor.name, cam, decision, self.critic_config())
+            done.step()
 
-    def _edit_one(self, factor: Factor, obs: Observation, i: int, cam: str, key: str,
-                  seed: int) -> tuple[list[tuple[int, str, dict]] | None, list[np.ndarray] | None]:
-        """Edit one cell and store it; returns (candidate rows, their images) or (None, None) on failure."""
-        n = self.config.edit.n_candidates
-        image = obs.images[cam]
-        editor = self.editor
-        self.stats["editor_calls"] += 1
-        try:
-            out = editor.edit(image, factor, cam, n, seed, obs.instruction)
-            cands = _check_candidates(out, image, f"editor {editor.name!r} on {obs.id}/{factor.name}/{cam}")
-        except BackendError:
-            raise  # a missing extra, weights or key: the user's to fix, not one bad image
-        except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
-            self.stats["edit_failures"] += 1
-            msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
-            log.warning("edit failed for %s/%s/%s (retried next run): %s", obs.id, factor.name, cam, msg)
-            if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not self.stats["edit_successes"]:
-                raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
-                                    f"last: {msg}") from None
-            return None, None
-        self.stats["edit_successes"] += 1
-        rows = self.store.save_edit(key, obs.id, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
-                                    factor.prompt(cam), self.editor_config(), n, seed, [(c.image, c.params) for c in cands])
-        return rows, [c.image for c in cands]
+        run_calls(plan, todo(), commit)
 
-    def _critique_one(self, factor: Factor, load: Callable[[int], Observation], i: int, cam: str, edit_key: str,
-                      cands: Sequence[tuple[int, str, dict]], images: list[np.ndarray] | None = None) -> Decision:
-        s = self.observation_set("edit")
-        ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
-        blobs = [h for _, h, _ in cands]
-        key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
-        found = self.store.find_decision(key)
-        if found is not None and found.source != "critic-failure":
-            self.stats["critic_cache_hits"] += 1
-            return found
-        if images is None:  # a cached edit: decode its candidates (fresh ones are still in memory)
-            images = [self.store.load_image(h) for h in blobs]
-        obs = load(i)
-        self.stats["critic_calls"] += 1
+
+class _Counter:
+    """Cells done (called, cached or failed) of one pass, reported to ``on_progress``."""
+
+    def __init__(self, on_progress: ProgressCallback | None, stage: str, total: int) -> None:
+        self.on_progress, self.stage, self.total, self.done = on_progress, stage, total, 0
+
+    def step(self) -> None:
+        self.done += 1
+        if self.on_progress:
+            self.on_progress(self.stage, self.done, self.total)
+
+
+def run_calls(plan: CallPlan, items: Iterable[tuple[tuple, tuple]],
+              commit: Callable[[tuple, tuple, Outcome], None]) -> None:
+    """Run a pass's calls and ``commit(tag, args, outcome)`` each as it arrives, in this thread.
+
+    An error ``commit`` raises (a BackendError, too many failed edits) starts no further call, but
+    the calls in flight are still committed (they are paid for), then it is raised. So is an
+    interruption (Ctrl-C, a dashboard's stop): the calls in flight are waited for and committed
+    first; a second Ctrl-C abandons them.
+    """
+    fatal: Exception | None = None
+    with plan.map(items) as calls:
         try:
-            decision = self.critic.judge(obs.images[cam], images, factor.instruction, ctx)
-            decision = _check_decision(decision, len(images))
-        except BackendError:
-            raise  # a missing extra, weights or key is the user's to fix, not a verdict
-        except RoboartError as exc:
-            decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
-        except Exception as exc:
-            decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
-        if decision.source == "critic-failure":
-            self.stats["critic_failures"] += 1
-        self.store.save_decision(key, edit_key, obs.id, factor.name, cam, decision, self.critic_config())
-        return decision
+            for (tag, args), outcome in calls:
+                try:
+                    commit(tag, args, outcome)
+                except Exception as exc:
+                    if fatal is None:
+                        fatal = exc
+                    calls.cancel()
+        except BaseException:
+            calls.cancel()
+            if calls.in_flight:
+                log.warning("interrupted: storing the %d call(s) in flight first (interrupt again to abandon them)",
+                            calls.in_flight)
+            for (tag, args), outcome in calls:
+                with contextlib.suppress(Exception):
+                    commit(tag, args, outcome)
+            raise
+    if fatal is not None:
+        raise fatal
 
 
 # --- checks on editor and critic output ----------------------------------------------------

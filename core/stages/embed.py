@@ -2,7 +2,9 @@
 
 A set's embeddings are cached by (policy config, the set's fingerprints); a set not cached yet
 reuses every row an earlier embedding with the same policy config already holds (same fingerprint),
-so only new observations reach the embedder. Its output is checked: shape (n, D), finite.
+so only new observations reach the embedder. Its output is checked: shape (n, D), finite. Batches
+run through the stage's executor (``core/stages/calls.py``: one at a time here, or as Ray tasks)
+and are written in set order as they come back.
 """
 from __future__ import annotations
 
@@ -34,30 +36,58 @@ class EmbedStage:
         reuse = self._reusable_rows(policy, pkey, set(fingerprints))
         bs = max(1, int(getattr(emb, "batch_size", 64) or 64))
         n = len(ids)
-        state = {"done": 0}
+        plan = self.call_plan("embedder", emb, "embed", self.backend_spec(f"policy {policy}", emb))
+        ready: dict[int, np.ndarray] = {}  # batch number -> its (b, D) rows, until written in order
+        waiting: dict[int, tuple[list, list[int]]] = {}  # batch number -> (rows so far, rows to embed)
 
-        def batches() -> Iterator[np.ndarray]:
-            for start in progress(range(0, n, bs), desc=f"embed {policy}/{set_name}", total=-(-n // bs),
-                                  quiet=self.quiet):
+        def todo() -> Iterator[tuple[int, tuple]]:
+            """The batches with rows to embed, as (batch number, embed's arguments); reused rows only
+            go straight to ``ready``."""
+            for b, start in enumerate(range(0, n, bs)):
                 idx = list(range(start, min(n, start + bs)))
                 out: list[np.ndarray | None] = [None] * len(idx)
-                todo = []
+                rows = []
                 for j, r in enumerate(idx):
                     hit = reuse.get(fingerprints[r])
                     if hit is not None:
                         out[j] = np.asarray(hit[0][hit[1]], dtype=np.float32)
                     else:
-                        todo.append(j)
-                if todo:
-                    obs = [load(idx[j]) for j in todo]
-                    self.stats["embed_calls"] += 1
-                    self.stats["embedded_observations"] += len(obs)
-                    X = _check_embeddings(emb.embed(obs), len(obs), f"embedder of policy {policy!r}")
-                    for j, row in zip(todo, X):
+                        rows.append(j)
+                self.stats["embedding_rows_reused"] += len(idx) - len(rows)
+                if not rows:
+                    ready[b] = np.stack(out)
+                    continue
+                obs = [load(idx[j]) for j in rows]
+                self.stats["embed_calls"] += 1
+                self.stats["embedded_observations"] += len(obs)
+                waiting[b] = (out, rows)
+                yield b, (obs,)
+
+        def in_order() -> Iterator[np.ndarray]:
+            """Each batch's rows as (b, D), in set order, as the calls come back in any order."""
+            written = 0
+            with plan.map(todo()) as calls:
+                for (b, _), outcome in calls:
+                    if not outcome.ok:
+                        raise outcome.error
+                    out, rows = waiting.pop(b)
+                    X = _check_embeddings(outcome.value, len(rows), f"embedder of policy {policy!r}")
+                    for j, row in zip(rows, X):
                         out[j] = row
-                self.stats["embedding_rows_reused"] += len(idx) - len(todo)
-                yield np.stack(out)  # (b, D)
-                state["done"] += len(idx)
+                    ready[b] = np.stack(out)
+                    while written in ready:
+                        yield ready.pop(written)
+                        written += 1
+            while written in ready:  # trailing batches of reused rows only
+                yield ready.pop(written)
+                written += 1
+
+        state = {"done": 0}
+
+        def batches() -> Iterator[np.ndarray]:
+            for batch in progress(in_order(), desc=f"embed {policy}/{set_name}", total=-(-n // bs), quiet=self.quiet):
+                yield batch  # (b, D)
+                state["done"] += len(batch)
                 if on_progress:
                     on_progress("embed", state["done"], n)
 

@@ -11,14 +11,15 @@ from ..editors.base import EDITORS
 from ..embedders.base import EMBEDDERS
 from ..factors import Factor, FactorLibrary
 from ..registry import BackendError, BackendParamError, Registry
+from .calls import check_concurrency
 
 
 def check_run(config: RunConfig, factors: Sequence[str | Factor] | None = None, *,
               library: FactorLibrary | None = None, injected: Sequence[str] = ()) -> None:
     """What can be checked before any work (``roboart run`` calls it before it creates the run
-    directory): backend names and parameter names, factor names, and ``k`` / ``n_nom`` against
-    |S_nom|. Errors name the config field. ``injected``: "editor", "critic" or policy names whose
-    backend object was passed in (not built from the config)."""
+    directory): backend names and parameter names, a ``concurrency`` the backend can use, factor
+    names, and ``k`` / ``n_nom`` against |S_nom|. Errors name the config field. ``injected``:
+    "editor", "critic" or policy names whose backend object was passed in (not built from the config)."""
     backends = [("editor", "name", EDITORS, config.editor.name, config.editor.params),
                 ("critic", "name", CRITICS, config.critic.name, config.critic.params)]
     backends += [(f"policies[{i}]", "embedder", EMBEDDERS, p.embedder, p.params)
@@ -27,6 +28,9 @@ def check_run(config: RunConfig, factors: Sequence[str | Factor] | None = None, 
                                                            [p.name for p in config.policies]):
         if owner not in injected:
             _check_backend(registry, name, params, where, key)
+    for where, registry, cfg in (("editor", EDITORS, config.editor), ("critic", CRITICS, config.critic)):
+        if where not in injected:  # concurrency a local model cannot use, a pace for no requests
+            check_concurrency(where, f"the {where} {cfg.name!r}", registry.get(cfg.name), cfg, config.execution)
     library = library if library is not None else FactorLibrary.load(config.factors.library)
     for name in config.factors.names or []:
         if name not in library.names:

@@ -106,7 +106,11 @@ class SetsStage:
         if self.allow_config_change or not old or not self.store.edited_factors():
             return
         new = self.config.to_json()
-        changed = [k for k in ("editor", "critic") if canonical_json(old.get(k)) != canonical_json(new[k])]
+
+        def work(backend: Any) -> Any:  # what makes the edits (how many run at once does not)
+            return {k: backend.get(k) for k in ("name", "params")} if isinstance(backend, Mapping) else backend
+
+        changed = [k for k in ("editor", "critic") if canonical_json(work(old.get(k))) != canonical_json(work(new[k]))]
         changed += [f"edit.{k}" for k in ("n_candidates", "seed") if (old.get("edit") or {}).get(k) != new["edit"][k]]
         if changed:
             self._refuse_change(", ".join(changed))

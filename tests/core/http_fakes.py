@@ -53,35 +53,54 @@ Reply = tuple[int, dict[str, str], bytes] | Callable[[dict[str, Any]], tuple[int
 
 
 class FakeServer:
-    """Serve scripted replies in order (the last one repeats); ``delay`` seconds before each reply."""
+    """Serve scripted replies in order (the last one repeats); ``delay`` seconds before each reply.
+
+    ``requests`` records every request as it arrives; ``replied`` those whose reply was written
+    (in reply order); ``peak`` the most requests in flight at once (arrived, not yet replied).
+    """
 
     def __init__(self, replies: list[Reply], delay: float = 0.0) -> None:
         self.replies = list(replies)
         self.delay = delay
         self.requests: list[dict[str, Any]] = []
+        self.replied: list[dict[str, Any]] = []
+        self.in_flight = self.peak = 0
+        self.lock = threading.Lock()
         outer = self
 
         class Handler(BaseHTTPRequestHandler):
+            disable_nagle_algorithm = True  # headers and body go out at once, not 40 ms apart (delayed ACK)
+
             def _serve(self) -> None:
                 length = int(self.headers.get("Content-Length") or 0)
                 body = self.rfile.read(length) if length else b""
                 req = {"method": self.command, "path": self.path, "headers": dict(self.headers), "body": body}
-                outer.requests.append(req)
-                reply = outer.replies[min(len(outer.requests), len(outer.replies)) - 1]
-                if callable(reply):
-                    reply = reply(req)
-                status, headers, payload = reply
-                if outer.delay:
-                    time.sleep(outer.delay)
+                with outer.lock:
+                    outer.requests.append(req)
+                    outer.in_flight += 1
+                    outer.peak = max(outer.peak, outer.in_flight)
+                    reply = outer.replies[min(len(outer.requests), len(outer.replies)) - 1]
                 try:
-                    self.send_response(status)
-                    for k, v in headers.items():
-                        self.send_header(k, v)
-                    self.send_header("Content-Length", str(len(payload)))
-                    self.end_headers()
-                    self.wfile.write(payload)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass  # the client timed out and left
+                    if callable(reply):
+                        reply = reply(req)
+                    status, headers, payload = reply
+                    if outer.delay:
+                        time.sleep(outer.delay)
+                    try:
+                        self.send_response(status)
+                        for k, v in headers.items():
+                            self.send_header(k, v)
+                        self.send_header("Content-Length", str(len(payload)))
+                        self.end_headers()
+                        self.wfile.write(payload)
+                        self.wfile.flush()
+                        with outer.lock:
+                            outer.replied.append(req)
+                    except (BrokenPipeError, ConnectionResetError):
+                        pass  # the client timed out and left
+                finally:
+                    with outer.lock:
+                        outer.in_flight -= 1
 
             do_POST = _serve
             do_GET = _serve
@@ -108,3 +127,34 @@ class FakeServer:
 
 def json_reply(obj: Any, status: int = 200) -> tuple[int, dict[str, str], bytes]:
     return status, {"Content-Type": "application/json"}, json.dumps(obj).encode()
+
+
+def png_b64(color: tuple[int, int, int], size: int = 16) -> str:
+    """A flat ``color`` PNG of ``size`` x ``size``, base64 (an image a fake API returns)."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.new("RGB", (size, size), tuple(int(c) for c in color)).save(buf, format="PNG")
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def gemini_api(req: dict[str, Any]) -> tuple[int, dict[str, str], bytes]:
+    """A deterministic Gemini ``generateContent``: an edit (a request with a ``seed``) returns a flat
+    image whose colour is a function of the seed; a critique (no seed) a verdict that is a function
+    of the request's bytes (its images), so that a rerun gets the same answer for the same request."""
+    import hashlib
+
+    body = json.loads(req["body"])
+    seed = (body.get("generationConfig") or {}).get("seed")
+    if seed is not None:
+        colour = ((seed * 37) % 256, (seed * 91) % 256, (seed * 53) % 256)
+        return json_reply({"candidates": [{"content": {"parts": [
+            {"inlineData": {"mimeType": "image/png", "data": png_b64(colour)}}]}}]})
+    parts = body["contents"][0]["parts"]
+    n = sum(1 for p in parts if "inline_data" in p) - 1  # the original, then the candidates
+    h = int(hashlib.sha256(req["body"]).hexdigest(), 16)
+    text = f"Image {h % n} shows the change.\nAnswer: True, index {h % n}" if h % 4 else "None does.\nAnswer: False"
+    return json_reply({"candidates": [{"content": {"parts": [{"text": text}], "role": "model"}}]})

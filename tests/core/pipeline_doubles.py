@@ -183,8 +183,10 @@ instruction = "Change the mat to <target color>"
 
 
 def write_config(root: Path, sets: dict[str, Path], n_per_factor: int = 100, r_nom: float = 0.75,
-                 extra: str = "", policies: str | None = None) -> Path:
-    """A tiny run config using the doubles (registered under their names)."""
+                 extra: str = "", policies: str | None = None, editor: str = 'name = "fake-editor"',
+                 critic: str = 'name = "fake-critic"', name: str = "run.toml") -> Path:
+    """A tiny run config using the doubles (registered under their names); ``editor`` / ``critic``:
+    the body of those tables."""
     (root / "library.toml").write_text(LIBRARY)
     pol = policies if policies is not None else (
         '[[policies]]\nname = "toy"\nembedder = "fake-embedder"\nparams = { batch_size = 5 }\n')
@@ -197,10 +199,10 @@ val = "{os.path.relpath(sets['val'], root)}"
 library = "library.toml"
 
 [editor]
-name = "fake-editor"
+{editor}
 
 [critic]
-name = "fake-critic"
+{critic}
 
 [edit]
 n_candidates = 3
@@ -213,6 +215,26 @@ k = 3
 r_nom = {r_nom}
 {extra}
 """
-    path = root / "run.toml"
+    path = root / name
     path.write_text(text)
     return path
+
+
+_ROBOART_RUN = """
+import sys
+sys.path.insert(0, {here!r})
+from pipeline_doubles import register_doubles
+register_doubles()
+from roboart.cli import main
+sys.exit(main(["run", {cfg!r}, "--out", {run!r}, "--quiet"]))
+"""
+
+
+def roboart_run(cfg: Path, run: Path, env: dict[str, str] | None = None):
+    """`roboart run CFG --out RUN --quiet` in a subprocess that knows the doubles by name (to be killed)."""
+    import subprocess
+    import sys
+
+    code = _ROBOART_RUN.format(here=str(HERE), cfg=str(cfg), run=str(run))
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=env)

@@ -1,0 +1,137 @@
+"""How a stage's backend calls run: which executor, how many at once, what a worker is sent.
+
+The rule, one for every stage (edit, critique, embed):
+
+* a **remote** backend (``remote = True``: the HTTP editors and critics) runs on threads of this
+  process, ``[editor] concurrency`` of them (default: its ``max_concurrency``), whatever
+  ``[execution] backend`` says: its calls wait on a server, its API key is in this process's
+  environment only, and one client paces every request (requests per minute, Retry-After);
+* a **local** model (procedural, diffusers, heuristic, transformers, embedders) runs one call at a
+  time in this process with ``backend = "local"`` (today's behaviour: a model is not thread-safe),
+  or as Ray tasks with ``backend = "ray"``, ``concurrency`` in flight (default: twice the cluster's
+  CPUs), each asking Ray for ``execution.<stage>_gpus`` GPUs.
+
+A Ray worker builds a backend named in the config itself (:class:`BackendSpec`: the class, pickled
+by reference, and its parameters; built once per worker process); a backend object passed to the
+pipeline is pickled and sent instead. Either way the worker only returns results: the pipeline's
+thread commits them to the run store.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping
+
+from ..cachekeys import canonical_json
+from ..config import BackendConfig, ConfigError, ExecutionConfig
+from ..execution import Completions, Executor, LocalExecutor, RayExecutor, TaskResources
+
+_BUILT: dict[str, Any] = {}  # in a worker: the backends built there, by class and parameters
+_BUILT_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """A backend a worker builds for itself: its class and its constructor's parameters."""
+
+    cls: type
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def build(self) -> Any:
+        key = canonical_json([self.cls.__module__, self.cls.__qualname__, dict(self.params)])
+        with _BUILT_LOCK:
+            if key not in _BUILT:
+                _BUILT[key] = self.cls(**self.params)
+            return _BUILT[key]
+
+
+@dataclass(frozen=True)
+class BackendCall:
+    """``backend.<method>(*args)`` for an executor; ``backend`` is the object or a BackendSpec."""
+
+    backend: Any
+    method: str
+    describe: str = "a backend"
+
+    def __call__(self, item: tuple[Any, tuple]) -> Any:
+        """``item`` is (the caller's tag, the call's arguments); the tag stays with the caller."""
+        backend = self.backend.build() if isinstance(self.backend, BackendSpec) else self.backend
+        return getattr(backend, self.method)(*item[1])
+
+
+@dataclass
+class CallPlan:
+    """One stage's calls: executor, function, calls in flight, resources per Ray task."""
+
+    executor: Executor
+    fn: BackendCall
+    window: int
+    resources: TaskResources
+
+    def map(self, items: Iterable[tuple[Any, tuple]]) -> Completions:
+        """(tag, args) items -> ((tag, args), Outcome) as the calls finish (core/execution.py)."""
+        return self.executor.map_unordered(self.fn, items, window=self.window, resources=self.resources)
+
+
+def is_remote(backend: Any) -> bool:
+    return bool(getattr(backend, "remote", False))
+
+
+def check_concurrency(where: str, what: str, backend: Any, cfg: BackendConfig, execution: ExecutionConfig) -> None:
+    """Refuse ``concurrency`` / ``requests_per_minute`` a backend cannot use (``backend``: its class
+    or object; ``where``: "editor" or "critic", the config table; ``what``: its name in messages)."""
+    if is_remote(backend):
+        return
+    if cfg.requests_per_minute is not None:
+        raise ConfigError(f"config field '{where}.requests_per_minute': {what} is a local model; it sends "
+                          f"no requests to pace")
+    if cfg.concurrency is not None and cfg.concurrency > 1 and execution.backend == "local":
+        raise ConfigError(f"config field '{where}.concurrency': {what} is a local model, run one call at a "
+                          f"time in this process (it is not thread-safe); concurrency is for remote (HTTP) "
+                          f"backends, or set [execution] backend = \"ray\" to run it as Ray tasks")
+
+
+def backend_params(cls: type, cfg: BackendConfig) -> dict[str, Any]:
+    """The constructor parameters of a configured backend: its params, plus the table's
+    ``concurrency`` / ``requests_per_minute`` for a remote backend (its max_concurrency / pace)."""
+    params = dict(cfg.params)
+    if is_remote(cls):
+        if cfg.concurrency is not None:
+            params["max_concurrency"] = cfg.concurrency
+        if cfg.requests_per_minute is not None:
+            params["requests_per_minute"] = cfg.requests_per_minute
+    return params
+
+
+class CallsMixin:
+    """Pipeline methods: the run's executor and each stage's :class:`CallPlan`."""
+
+    _LOCAL = LocalExecutor()
+
+    @property
+    def executor(self) -> Executor:
+        """``[execution]``'s executor, made on first use (Ray is imported, started or joined then)."""
+        if getattr(self, "_executor", None) is None:
+            ex = self.config.execution
+            self._executor = (RayExecutor(ex.address, ex.num_cpus, ex.num_gpus) if ex.backend == "ray"
+                              else self._LOCAL)
+        return self._executor
+
+    def call_plan(self, stage: str, backend: Any, method: str, spec: BackendSpec | None,
+                  cfg: BackendConfig | None = None) -> CallPlan:
+        """How ``backend.<method>`` calls of ``stage`` ("editor", "critic" or "embedder") run.
+        ``spec``: how a worker builds it (None: send the object); ``cfg``: its config table."""
+        execution = self.config.execution
+        cfg = cfg or BackendConfig(getattr(backend, "name", stage))
+        what = f"the {stage} {getattr(backend, 'name', type(backend).__name__)!r}"
+        if stage in ("editor", "critic"):
+            check_concurrency(stage, what, backend, cfg, execution)
+        if is_remote(backend):
+            window = cfg.concurrency or int(getattr(backend, "max_concurrency", 1) or 1)
+            return CallPlan(self._LOCAL, BackendCall(backend, method, what), window, TaskResources())
+        if execution.backend == "ray":
+            executor = self.executor
+            gpus = float(getattr(execution, f"{stage}_gpus"))
+            return CallPlan(executor, BackendCall(spec or backend, method, what),
+                            cfg.concurrency or executor.default_window(), TaskResources(num_gpus=gpus))
+        return CallPlan(self._LOCAL, BackendCall(backend, method, what), 1, TaskResources())
