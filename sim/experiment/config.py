@@ -76,7 +76,9 @@ class TruthConfig:
     """Step 1: success rates measured by rollouts in the cell (the paper's hardware trials)."""
 
     episodes: int = 50  # >= 50 matched-seed episodes per condition (the paper ran 20+)
-    seed: int = 0  # seeds seed .. seed + episodes - 1 under every condition (matched-seed control)
+    # seeds seed .. seed + episodes - 1 under every condition (matched-seed control); 200000 as the
+    # shipped truth files: disjoint from the training seeds (0 ..), whose layouts the policies have seen
+    seed: int = 200_000
     reuse: bool = True  # reuse a policy's truth.json when it covers the factors with enough trials
     _where: str = field(default="truth", repr=False, compare=False)
 
