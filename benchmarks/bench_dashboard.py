@@ -9,8 +9,16 @@
    directory = cold, then the same one again = warm), Debian's Chromium headless via Playwright;
    time from process start until the Threshold panel's text is on the page. Target < 5 s.
    Without sample_data/ it measures the same on a synthetic 12-factor run and says so.
+3. All factors shown: on the same starts, the time from process start until the page's header
+   says every factor of both policies is scored ("hybrid: 12 of 12 factors scored · diffusion: 12
+   of 12 factors scored"). Target < 10 s on a fresh checkout's state (an empty sample-run
+   directory): the bundled snapshot (``sample_data/sample_run/``) seeds it.
 
-    python benchmarks/bench_dashboard.py [--repeats 50] [--skip-paint]
+4. With ``--first-review``, on the cold start also the time until the first edited observation is
+   under review (the background fill's first factor: edits, critic verdicts, and the embedding of
+   S_nom and S_val by both policies).
+
+    python benchmarks/bench_dashboard.py [--repeats 50] [--skip-paint] [--first-review]
 """
 from __future__ import annotations
 
@@ -123,8 +131,13 @@ PEER = ("import time, viser; s = viser.ViserServer(host='127.0.0.1', port={port}
         "s.gui.add_markdown('roboart: quantile level'); time.sleep(600)")
 
 
-def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60.0, peer: bool = False) -> dict:
-    """Seconds from `roboart dashboard` start until the Threshold panel's text shows in Chromium.
+ALL_SCORED = "text=/hybrid: 12 of 12 factors scored . diffusion: 12 of 12 factors scored/"
+
+
+def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60.0, peer: bool = False,
+                all_factors: bool = False, first_review: bool = False) -> dict:
+    """Seconds from `roboart dashboard` start until the Threshold panel's text shows in Chromium
+    (and, with ``all_factors``, until the header says all 12 factors of both policies are scored).
 
     ``peer=True`` measures the same for viser's minimal page (one markdown element): the floor.
     """
@@ -156,14 +169,52 @@ def first_paint(run_dir: Path | None, env: dict, label: str, timeout: float = 60
             page.locator("text=/quantile level|No scored policy/").first.wait_for(timeout=timeout * 1000)
             painted = time.perf_counter() - t0
             numbers = page.get_by_text("quantile level").count() > 0
+            everything, metrics = None, {}
+            if all_factors:
+                try:
+                    page.locator(ALL_SCORED).first.wait_for(timeout=timeout * 1000)
+                    everything = time.perf_counter() - t0
+                except Exception:  # not within the timeout: reported as such
+                    everything = None
+                else:
+                    metrics = _shown_metrics(page)
+            review = None
+            if first_review:
+                try:
+                    page.locator("text=/1 of [0-9]+ in this queue/").first.wait_for(timeout=600_000)
+                    review = time.perf_counter() - t0
+                except Exception:
+                    review = None
         finally:
             proc.terminate()
-            proc.wait(10)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:  # a background fill stops at its next step: not waited for
+                proc.kill()
+                proc.wait(10)
             browser.close()
-    return {"label": label, "served_s": served, "paint_s": painted, "with_numbers": numbers}
+    return {"label": label, "served_s": served, "paint_s": painted, "with_numbers": numbers, "all_s": everything,
+            "all_asked": all_factors, "timeout_s": timeout, "metrics": metrics, "review_s": review,
+            "review_asked": first_review}
 
 
-def bench_paint() -> list[dict]:
+def _shown_metrics(page) -> dict:
+    """Spearman rho and mean abs error per policy as the Policies tab shows them side by side."""
+    import re
+
+    page.get_by_role("tab", name="Policies").click()
+    page.get_by_text("Compare side by side").first.click()
+    out = {}
+    for policy in ("hybrid", "diffusion"):
+        el = page.locator(f"text=/{policy}: R_nom .* error [0-9.]+/").first
+        el.wait_for(timeout=20_000)
+        m = re.search(rf"{policy}: R_nom ([0-9.]+).*?ρ ([0-9.]+|n/a), error ([0-9.]+)", el.inner_text())
+        if m:
+            out[policy] = {"r_nom": m.group(1), "rho": m.group(2), "error": m.group(3)}
+    return out
+
+
+def bench_paint(first_review: bool = False) -> list[dict]:
     from roboart.cli.commands.dashboard import sample_data_dir
 
     results = []
@@ -172,9 +223,10 @@ def bench_paint() -> list[dict]:
         env = dict(os.environ, ROBOART_SAMPLE_RUN=str(tmp / "sample-run"))
         results.append(first_paint(None, env, "peer: viser's minimal page", peer=True))
         if (sample_data_dir() / "observations" / "nominal").is_dir():
-            results.append(first_paint(None, env, "sample, cold run directory"))
+            results.append(first_paint(None, env, "sample, cold run directory (fresh checkout)", all_factors=True,
+                                       first_review=first_review))
             time.sleep(1)
-            results.append(first_paint(None, env, "sample, warm run directory"))
+            results.append(first_paint(None, env, "sample, warm run directory", all_factors=True))
         else:
             store, _n, _q = build_store(tmp / "synthetic")
             store.close()
@@ -188,6 +240,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--skip-paint", action="store_true")
+    ap.add_argument("--first-review", action="store_true",
+                    help="also time the cold start until the first edited observation is under review (minutes)")
     args = ap.parse_args()
     r = bench_slider(args.repeats)
     print("slider -> predictions (12 factors x 100 obs, n_val 200, |S_nom| 3000, D 512, with truth metrics)")
@@ -203,12 +257,21 @@ def main() -> None:
     if not Path("/usr/bin/chromium").exists():
         print("first paint: skipped (needs /usr/bin/chromium)")
         return
-    results = bench_paint()
+    results = bench_paint(args.first_review)
     floor = results[0]["paint_s"]
     for p in results:
         print(f"first paint, {p['label']}: page served {p['served_s']:.2f} s, painted {p['paint_s']:.2f} s "
               f"({'with predictions' if p['with_numbers'] else 'run still filling in'}); "
               f"target 5 s: {5 / p['paint_s']:.2f}x; vs viser's minimal page: {p['paint_s'] / floor:.2f}x")
+        if p.get("all_asked"):
+            print(f"  all 12 factors x 2 policies shown: " + (f"{p['all_s']:.2f} s (target 10 s)" if p["all_s"]
+                  else f"not within {p['timeout_s']:.0f} s"))
+            if p.get("review_asked"):
+                print("  first edited observation under review: " + (f"{p['review_s']:.1f} s" if p["review_s"]
+                      else "not within 600 s"))
+            for policy, v in p.get("metrics", {}).items():
+                print(f"  the page shows {policy}: R_nom {v['r_nom']}, Spearman rho {v['rho']}, "
+                      f"mean abs error {v['error']}")
     print(f"(machine load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 

@@ -68,7 +68,7 @@ class EditRecords(BlobStore, RunDatabase):
 
     # --- decisions --------------------------------------------------------------------------
     def find_decision(self, key: str, touch: bool = True) -> Decision | None:
-        rows = self._query("SELECT accepted, best, reasoning, source FROM decisions WHERE cache_key = ?", (key,))
+        rows = self._query("SELECT accepted, best, reasoning, source, checks FROM decisions WHERE cache_key = ?", (key,))
         if not rows:
             return None
         if touch:
@@ -77,22 +77,27 @@ class EditRecords(BlobStore, RunDatabase):
 
     def save_decision(self, key: str, edit_key: str, obs_id: str, factor: str, camera: str, decision: Decision,
                       critic_config: Mapping[str, Any]) -> None:
+        checks = None if decision.checks is None else canonical_json(decision.checks)
         with self.transaction() as con:
-            con.execute("INSERT OR REPLACE INTO decisions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            con.execute("INSERT OR REPLACE INTO decisions (cache_key, edit_key, obs_id, factor, camera, accepted, best, "
+                        "reasoning, source, critic_config, created_at, last_used, checks) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         (key, edit_key, obs_id, factor, camera, int(bool(decision.accepted)),
                          None if decision.best is None else int(decision.best), str(decision.reasoning),
-                         decision.source, canonical_json(critic_config), now(), self._tick(con)))
+                         decision.source, canonical_json(critic_config), now(), self._tick(con), checks))
 
     @staticmethod
     def _decision(r: sqlite3.Row) -> Decision:
-        return Decision(bool(r["accepted"]), r["best"], r["reasoning"], r["source"])
+        checks = r["checks"] if "checks" in r.keys() else None
+        return Decision(bool(r["accepted"]), r["best"], r["reasoning"], r["source"],
+                        None if checks is None else json.loads(checks))
 
     def critic_decision(self, obs_id: str, factor: str, camera: str) -> Decision | None:
         """The critic's latest verdict on the current candidates (source critic | critic-failure)."""
         key = self.latest_edit_key(obs_id, factor, camera)
         if key is None:
             return None
-        rows = self._query("SELECT accepted, best, reasoning, source FROM decisions WHERE edit_key = ? "
+        rows = self._query("SELECT accepted, best, reasoning, source, checks FROM decisions WHERE edit_key = ? "
                            "ORDER BY last_used DESC LIMIT 1", (key,))
         return self._decision(rows[0]) if rows else None
 
@@ -104,12 +109,14 @@ class EditRecords(BlobStore, RunDatabase):
             return None
         d = dict(rows[0])
         d["accepted"], d["critic_config"] = bool(d["accepted"]), json.loads(d["critic_config"])
+        d["checks"] = None if d.get("checks") is None else json.loads(d["checks"])
         return d
 
     # --- overrides --------------------------------------------------------------------------
     def set_override(self, obs_id: str, factor: str, camera: str, accepted: bool, best: int | None,
-                     reason: str = "") -> int:
-        """Record a human decision (appended: history is kept, the latest wins). Returns its id."""
+                     reason: str = "", reviewer: str | None = None) -> int:
+        """Record a human decision (appended: history is kept, the latest wins) and who made it
+        (``reviewer``; None: not said). Returns its id."""
         edit_key = self.latest_edit_key(obs_id, factor, camera)
         if accepted:
             cands = [] if edit_key is None else (self.find_edit(edit_key, touch=False) or [])
@@ -120,9 +127,9 @@ class EditRecords(BlobStore, RunDatabase):
             best = None
         with self.transaction() as con:
             cur = con.execute("INSERT INTO overrides (obs_id, factor, camera, accepted, best, reason, edit_key, "
-                              "created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                              "created_at, reviewer) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                               (obs_id, factor, camera, int(bool(accepted)), None if best is None else int(best),
-                               str(reason), edit_key, now()))
+                               str(reason), edit_key, now(), None if reviewer is None else str(reviewer)))
             return int(cur.lastrowid)
 
     def overrides(self, obs_id: str | None = None, factor: str | None = None, camera: str | None = None,
@@ -146,14 +153,53 @@ class EditRecords(BlobStore, RunDatabase):
 
     def override_for(self, obs_id: str, factor: str, camera: str, edit_key: str | None) -> Decision | None:
         """The latest human override of this cell made on the candidates ``edit_key`` (or on none recorded)."""
-        rows = self._query("SELECT accepted, best, reason, edit_key FROM overrides WHERE obs_id = ? AND factor = ? "
-                           "AND camera = ? ORDER BY id DESC LIMIT 1", (obs_id, factor, camera))
+        r = self.override_record(obs_id, factor, camera, edit_key)
+        if r is None:
+            return None
+        return Decision(bool(r["accepted"]), r["best"], r["reason"] or "human override", "human")
+
+    def override_record(self, obs_id: str, factor: str, camera: str, edit_key: str | None = None) -> dict[str, Any] | None:
+        """The row of the override that ``override_for`` applies (id, accepted, best, reason, edit_key,
+        created_at, reviewer), or None; ``edit_key`` None: the cell's latest edit."""
+        if edit_key is None:
+            edit_key = self.latest_edit_key(obs_id, factor, camera)
+        rows = self._query("SELECT * FROM overrides WHERE obs_id = ? AND factor = ? AND camera = ? "
+                           "ORDER BY id DESC LIMIT 1", (obs_id, factor, camera))
         if not rows:
             return None
-        r = rows[0]
+        r = dict(rows[0])
         if r["edit_key"] is not None and edit_key is not None and r["edit_key"] != edit_key:
             return None  # made on other candidates: the index would point at a different image
-        return Decision(bool(r["accepted"]), r["best"], r["reason"] or "human override", "human")
+        r["accepted"] = bool(r["accepted"])
+        return r
+
+    def review_cells(self) -> dict[tuple[str, str, str], dict[str, Any]]:
+        """Every edited (obs_id, factor, camera) at once, for a review queue: its latest edit's key and
+        candidate blobs, the critic's latest decision on them (``Decision``, reasoning left out) and the
+        override ``override_for`` applies (its row, or None). Three queries, however large the run."""
+        cells: dict[tuple[str, str, str], dict[str, Any]] = {}
+        for r in self._query("SELECT obs_id, factor, camera, cache_key FROM edits ORDER BY last_used"):
+            cells[(r["obs_id"], r["factor"], r["camera"])] = {"edit_key": r["cache_key"], "blobs": [],
+                                                               "critic": None, "override": None}
+        by_key = {c["edit_key"]: c for c in cells.values()}
+        for r in self._query("SELECT cache_key, blob FROM candidates ORDER BY cache_key, idx"):
+            c = by_key.get(r["cache_key"])
+            if c is not None:
+                c["blobs"].append(r["blob"])
+        for r in self._query("SELECT edit_key, accepted, best, '' AS reasoning, source, checks FROM decisions "
+                             "ORDER BY last_used"):
+            c = by_key.get(r["edit_key"])
+            if c is not None:
+                c["critic"] = self._decision(r)
+        for r in self._query("SELECT * FROM overrides ORDER BY id"):
+            c = cells.get((r["obs_id"], r["factor"], r["camera"]))
+            if c is None:
+                continue
+            row = dict(r)
+            row["accepted"] = bool(row["accepted"])
+            ok = row["edit_key"] is None or row["edit_key"] == c["edit_key"]
+            c["override"] = row if ok else None  # the latest wins, also when it was made on other candidates
+        return cells
 
     def effective_decision(self, obs_id: str, factor: str, camera: str) -> Decision | None:
         """The human override if any (source "human"), else the critic's decision."""

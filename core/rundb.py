@@ -26,9 +26,14 @@ from typing import Any, Iterator, Mapping, Sequence
 from .errors import RoboartError
 from .secrets import redact
 
-SCHEMA_VERSION = 1
-# version v -> the statements that take a store from v to v + 1 (none yet: version 1 is the first)
-MIGRATIONS: dict[int, tuple[str, ...]] = {}
+SCHEMA_VERSION = 2
+# version v -> the statements that take a store from v to v + 1
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    # 1 -> 2: a critic's structured checks (Decision.checks, JSON; NULL for text-only critics and for
+    # decisions recorded before), and who made a human override (NULL for overrides recorded before)
+    1: ("ALTER TABLE decisions ADD COLUMN checks TEXT",
+        "ALTER TABLE overrides ADD COLUMN reviewer TEXT"),
+}
 BUSY_TIMEOUT_MS = 30_000  # the dashboard and the CLI wait for each other's short transactions
 
 
@@ -83,12 +88,16 @@ CREATE TABLE IF NOT EXISTS candidates (
 CREATE TABLE IF NOT EXISTS decisions (
     cache_key TEXT PRIMARY KEY, edit_key TEXT NOT NULL, obs_id TEXT NOT NULL, factor TEXT NOT NULL,
     camera TEXT NOT NULL, accepted INTEGER NOT NULL, best INTEGER, reasoning TEXT NOT NULL,
-    source TEXT NOT NULL, critic_config TEXT NOT NULL, created_at TEXT NOT NULL, last_used INTEGER NOT NULL);
+    source TEXT NOT NULL, critic_config TEXT NOT NULL, created_at TEXT NOT NULL, last_used INTEGER NOT NULL,
+    checks TEXT);
 CREATE INDEX IF NOT EXISTS decisions_by_cell ON decisions (obs_id, factor, camera, last_used);
+-- critic_decision looks a decision up by its edit (every cell of the audit and the review); without
+-- this index each lookup scanned the table: 58 s of a 3000-observation run (benchmarks/README_scale.md)
+CREATE INDEX IF NOT EXISTS decisions_by_edit ON decisions (edit_key, last_used);
 CREATE TABLE IF NOT EXISTS overrides (
     id INTEGER PRIMARY KEY AUTOINCREMENT, obs_id TEXT NOT NULL, factor TEXT NOT NULL,
     camera TEXT NOT NULL, accepted INTEGER NOT NULL, best INTEGER, reason TEXT NOT NULL,
-    edit_key TEXT, created_at TEXT NOT NULL);
+    edit_key TEXT, created_at TEXT NOT NULL, reviewer TEXT);
 CREATE INDEX IF NOT EXISTS overrides_by_cell ON overrides (obs_id, factor, camera, id);
 CREATE TABLE IF NOT EXISTS embeddings (
     cache_key TEXT PRIMARY KEY, policy TEXT NOT NULL, policy_config TEXT NOT NULL,

@@ -15,9 +15,9 @@ from __future__ import annotations
 import threading
 import time
 import traceback
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
-from roboart.layouts.dashboard import DOCK, PANELS, THEME
+from roboart.layouts.dashboard import DOCK, PANELS, THEME, WORKBENCH_TITLE, WORKBENCH_WIDTH
 
 from .model import DashboardModel
 from .origin import OriginCheck, allowed_origins, check_origins, guard, is_loopback
@@ -28,7 +28,9 @@ from .panels.factors import FactorsPanel
 from .panels.neighbours import NeighboursPanel
 from .panels.policies import PoliciesPanel
 from .panels.review import ReviewPanel
+from .panels.search import SearchPanel
 from .panels.threshold import ThresholdPanel
+from .panels.workbench import WorkbenchPanel
 
 PANEL_CLASSES = {c.key: c for c in (ThresholdPanel, FactorsPanel, ReviewPanel, NeighboursPanel,
                                     EmbeddingMapPanel, PoliciesPanel)}
@@ -41,10 +43,14 @@ QUIET_AFTER_CONNECT_S = 2.5
 
 
 class DashboardApp:
-    """A running dashboard: ``DashboardApp(model).start()``; ``url``; ``stop()``."""
+    """A running dashboard: ``DashboardApp(model).start()``; ``url``; ``stop()``.
 
-    def __init__(self, model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, title: str = "roboart",
-                 allow_origins: Iterable[str] = ()) -> None:
+    ``DashboardApp(None, ...)`` serves the page at once (it says the run is loading) and
+    :meth:`attach` builds the panels on a model made meanwhile: the browser loads viser's client
+    while the run is read (the sample's first start is then not their sum)."""
+
+    def __init__(self, model: DashboardModel | None, host: str = "127.0.0.1", port: int = 8080,
+                 title: str = "roboart", allow_origins: Iterable[str] = ()) -> None:
         import viser
 
         self.model = model
@@ -71,11 +77,26 @@ class DashboardApp:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
+        self._connected = False  # a browser has connected since the start
         self.server.on_client_connect(self._on_connect)
+        self._loading = None
+        if model is None:
+            self._loading = self.server.gui.add_markdown("**roboart** · loading the run…")
+        else:
+            self._build()
+
+    def attach(self, model: DashboardModel) -> "DashboardApp":
+        """Build the panels on ``model`` (for an app started with ``DashboardApp(None, ...)``)."""
+        self.model = model
+        if self._loading is not None:
+            self._loading.remove()
+            self._loading = None
         self._build()
+        return self
 
     def _on_connect(self, _client: Any) -> None:
         self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
+        self._connected = True
 
     @property
     def url(self) -> str:
@@ -84,6 +105,7 @@ class DashboardApp:
     def _build(self) -> None:
         gui, m = self.server.gui, self.model
         self.gui_header = gui.add_markdown("")
+        self.gui_view = gui.add_button_group("View", ("Review", "Map"))
         self.gui_audit = gui.add_button("Write audit recording now", hint="audit.rrd in the run directory")
         self.server.initial_camera.position = (2.2, -2.2, 1.6)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
@@ -96,6 +118,23 @@ class DashboardApp:
                 panel = PANEL_CLASSES[spec.key](self.server, m)
                 panel.build()
                 self.panels[spec.key] = panel
+        with tabs.add_tab(SearchPanel.title):  # the rounds of a `roboart search` (RUN/search.json)
+            panel = SearchPanel(self.server, m)
+            panel.build()
+            self.panels[panel.key] = panel
+        # the observation under review fills the page: a panel docked on the left of the 3-D canvas
+        self.workbench = gui.add_panel()
+        with self.workbench.add_tab(WORKBENCH_TITLE):
+            panel = WorkbenchPanel(self.server, m)
+            panel.build()
+            self.panels[panel.key] = panel
+        self.workbench.dock_left()
+        self.workbench.set_width(WORKBENCH_WIDTH)
+        self._shown_view = "review"
+
+        @self.gui_view.on_click
+        def _(event) -> None:
+            m.set_view("map" if event.target.value == "Map" else "review")
 
         @self.gui_audit.on_click
         def _(_event) -> None:
@@ -109,6 +148,7 @@ class DashboardApp:
         with self.server.atomic():
             if "status" in names or "factors" in names:
                 self._render_header()
+                self._render_view()
             for key, panel in self.panels.items():
                 if key in names:
                     self._guard(panel.render)
@@ -138,8 +178,20 @@ class DashboardApp:
         job = f" · running {running[0].name} ({100 * running[0].progress:.0f}%)" if running else ""
         msg = f"\n\n{plain(m.message)}" if m.message else ""
         audit = f"\n\n**Audit recording could not be written:** {plain(m.audit_error)}" if m.audit_error else ""
+        names = m.factor_names()
+        scored = " · ".join(f"{plain(p)}: {len(d.factors)} of {len(names)} factors scored"
+                            for p, d in list(m.policies.items()))
         self.gui_header.content = (f"**roboart** · run {plain(m.store.root)} · policy **{plain(m.current_policy or '–')}**"
-                                   f" · {m.audit_status()}{plain(job)}{audit}{msg}")
+                                   f" · {m.audit_status()}{plain(job)}  \n{scored or 'no policy scored yet'}"
+                                   f"{audit}{msg}")
+
+    def _render_view(self) -> None:
+        """The review view: the workbench fills the page; the map view: it folds away for the 3-D map."""
+        view = self.model.view
+        if view == self._shown_view:
+            return
+        self._shown_view = view
+        (self.workbench.minimize if view == "map" else self.workbench.expand)()
 
     def _loop(self) -> None:
         m = self.model
@@ -150,6 +202,8 @@ class DashboardApp:
                 self.render(names)
             if self._slow and time.time() >= self._quiet_until:
                 self.render_slow()
+            if self._connected and not self._slow and not m.page_served.is_set():
+                m.page_served.set()  # a browser has the page, figures drawn: background fills may start
             m.tick(THRESHOLD_SETTLE_S, AUDIT_SETTLE_S)  # thresholds recorded, audit re-written
 
     def start(self) -> "DashboardApp":
@@ -181,13 +235,22 @@ class DashboardApp:
         self.wait()
 
 
-def serve(model: DashboardModel, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
-          allow_origins: Iterable[str] = ()) -> DashboardApp:
-    app = DashboardApp(model, host=host, port=port, allow_origins=allow_origins)
+def serve(model: DashboardModel | Callable[[], DashboardModel], host: str = "127.0.0.1", port: int = 8080,
+          block: bool = True, allow_origins: Iterable[str] = ()) -> DashboardApp:
+    """Serve ``model``; given a function that makes one, the page is served first and the model made
+    while the browser loads it (a failure stops the server and is raised)."""
+    make = model if callable(model) else None
+    app = DashboardApp(None if make else model, host=host, port=port, allow_origins=allow_origins)
     print(f"roboart dashboard: {app.url}  (Ctrl+C to stop)", flush=True)
     if not is_loopback(host):
         print(f"roboart dashboard: note: bound to {host}, so other machines can reach this page; pages at "
               f"{', '.join(sorted(app.origin_check.allowed))} may drive it (add one with --allow-origin)", flush=True)
+    if make is not None:
+        try:
+            app.attach(make())
+        except BaseException:
+            app.server.stop()
+            raise
     if block:
         app.serve_forever()
     else:

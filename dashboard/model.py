@@ -2,8 +2,9 @@
 
 ``DashboardModel`` reads the run's configuration through ``RunConfig`` and each policy's arrays
 from the run store (``runload.py``), keeps one :class:`~roboart.dashboard.threshold.ThresholdState`
-per policy, the shared selection, the review walker, the embedding maps and the background job
-runner, and marks panels dirty when something changed. The viser app (``app.py``) only reads it
+per policy, the shared selection, the review queue (ordered by impact, ``queue.py``; the reviewer's
+name; the decisions' export), which view fills the page (review or map), the embedding maps and
+the background job runner, and marks panels dirty when something changed. The viser app (``app.py``) only reads it
 and calls its public methods, so everything a user can do in the browser is a method call here,
 which the tests call directly.
 
@@ -13,6 +14,9 @@ overrides and threshold changes, so that the audit stays complete.
 """
 from __future__ import annotations
 
+import getpass
+import math
+import os
 import sys
 import threading
 import time
@@ -25,14 +29,25 @@ from ..layouts.audit import blueprint_for
 from .embedding_map import EmbeddingMap, neighbours
 from .jobs import DirtyFlags, JobRunner
 from .policydata import NOMINAL, PolicyData
+from .queue import Signals, critic_margin
 from .review import ReviewItem, ReviewState, Selection
 from .runload import load_policy, read_config
 from .threshold import ThresholdState
 
-__all__ = ["DashboardModel", "PANELS", "load_policy"]
+__all__ = ["DashboardModel", "PANELS", "VIEWS", "load_policy"]
 
 # Every panel name the model can mark dirty (the app renders them).
-PANELS = ("factors", "review", "neighbours", "embedding_map", "threshold", "policies", "status")
+PANELS = ("factors", "review", "neighbours", "embedding_map", "threshold", "policies", "status", "workbench")
+# What fills the page: the selected observation under review, or the 3-D embedding map.
+VIEWS = ("review", "map")
+
+
+def default_reviewer() -> str:
+    """Whom overrides are recorded for until the page says otherwise: $ROBOART_REVIEWER, else the login."""
+    try:
+        return os.environ.get("ROBOART_REVIEWER") or getpass.getuser()
+    except Exception:  # no login name (some containers)
+        return "reviewer"
 
 
 class DashboardModel:
@@ -58,7 +73,10 @@ class DashboardModel:
         self.audit_enabled = audit
         self.config: Any = None  # the run's RunConfig (re-read on reload); None: see config_error
         self.config_error: str | None = None  # why the run has no usable configuration
-        self.review = ReviewState(store, [], self._is_flagged)
+        self.view = "review"
+        self.reviewer = default_reviewer()
+        self.export_message = ""  # what the last "Export decisions" wrote (or why it could not)
+        self.review = ReviewState(store, [], self._is_flagged, self._queue_signals, order="impact")
         self._pending_threshold: dict[str, float] = {}  # policy -> time of the last slider move
         self._audit_due: float | None = None
         self._audit_force = False  # the "Write audit recording now" button
@@ -67,6 +85,9 @@ class DashboardModel:
         self.audit_error: str | None = None  # why the last write of audit.rrd failed (shown on the page)
         self.audit_written_at: float | None = None  # wall-clock time of the last successful write
         self.audit_requested = False  # the button asked for a write: its outcome is reported in `message`
+        # set once a browser has the page and its figures are drawn (the app sets it): background
+        # fills that import torch and embed wait for it, so that they do not slow the first paint
+        self.page_served = threading.Event()
         self.reload()
 
     # -- loading ------------------------------------------------------------------------------
@@ -135,12 +156,14 @@ class DashboardModel:
         cams = self.cameras
         obs = self.store.observation_ids("edit")
         # only cells that were edited (a run edits n_per_factor of the edit set per factor)
-        items = [ReviewItem(o, f, c) for f in self.factor_names() for o in obs for c in cams
-                 if self.store.latest_edit_key(o, f, c) is not None]
+        edited = self.store.review_cells()
+        items = [ReviewItem(o, f, c) for f in self.factor_names() for o in obs for c in cams if (o, f, c) in edited]
         pos = self.review.current
-        filters, factor = self.review.filters, self.review.factor
-        self.review = ReviewState(self.store, items, self._is_flagged)
-        self.review.filters, self.review.factor = filters, factor
+        filters, factor, order = self.review.filters, self.review.factor, self.review.order
+        # the queue keeps its order through a reload (an override's re-score): no reshuffle mid-review
+        self.review = ReviewState(self.store, items, self._is_flagged, self._queue_signals, order=order,
+                                  rank=self.review.rank)
+        self.review.filters, self.review.factor, self.review.reviewer = filters, factor, self.reviewer
         self.review.refresh()
         if pos is not None:
             self.review.go_to(pos.obs_id, pos.factor, pos.camera)
@@ -162,9 +185,9 @@ class DashboardModel:
             if th is None or not th.set_r_nom(r_nom):
                 return False
             self._pending_threshold[policy] = time.time()
-            if self.review.filters.flagged_only:
+            if self.review.filters.flagged_only or self.review.filters.status == "flagged":
                 self.review.refresh()
-        self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies")
+        self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies", "workbench", "factors")
         return True
 
     def set_threshold(self, threshold: str, policy: str | None = None) -> bool:
@@ -175,7 +198,7 @@ class DashboardModel:
             if th is None or not th.set_threshold(threshold):
                 return False
             self._pending_threshold[policy] = time.time()
-        self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies")
+        self.dirty.mark("threshold", "review", "neighbours", "embedding_map", "policies", "workbench", "factors")
         return True
 
     def flush_thresholds(self, settle_s: float = 0.0) -> int:
@@ -229,18 +252,18 @@ class DashboardModel:
             self.selection.select(factor=factor, obs_id=obs_id, camera=camera or self.selection.camera or self.cameras[0])
             if factor != NOMINAL:
                 self.review.go_to(obs_id, factor, self.selection.camera)
-        self.dirty.mark("review", "neighbours", "embedding_map")
+        self.dirty.mark("review", "neighbours", "embedding_map", "workbench")
 
     def select_current_review(self) -> None:
         it = self.review.current
         if it is not None:
             self.selection.select(factor=it.factor, obs_id=it.obs_id, camera=it.camera)
-        self.dirty.mark("review", "neighbours", "embedding_map")
+        self.dirty.mark("review", "neighbours", "embedding_map", "workbench")
 
     def embedding_map(self, policy: str | None = None) -> EmbeddingMap | None:
         policy = policy or self.current_policy
-        if policy not in self.policies:
-            return None
+        if policy not in self.policies or not len(self.policies[policy].nominal_ids):
+            return None  # no embeddings yet (e.g. the sample's snapshot while the fill computes them)
         with self.lock:
             if policy not in self.maps:
                 self.maps[policy] = EmbeddingMap(self.policies[policy]).fit()
@@ -254,35 +277,57 @@ class DashboardModel:
             self.select(*hit)
         return hit
 
-    def neighbours(self, k: int | None = None) -> dict[str, Any] | None:
-        """The selected observation's k nearest S_nom observations and its score against tau."""
+    def neighbours(self, k: int | None = None, factor: str | None = None,
+                   obs_id: str | None = None) -> dict[str, Any] | None:
+        """An observation's (default: the selected one's) k nearest S_nom observations and its score
+        against tau, for the current policy."""
         data, th, sel = self.data, self.threshold, self.selection
-        if data is None or sel.obs_id is None or sel.factor is None:
+        factor, obs_id = (factor, obs_id) if obs_id is not None else (sel.factor, sel.obs_id)
+        if data is None or obs_id is None or factor is None:
             return None
-        emb = data.embedding(sel.factor, sel.obs_id)
+        emb = data.embedding(factor, obs_id) if len(data.nominal_ids) else None
         if emb is None:
-            return {"factor": sel.factor, "obs_id": sel.obs_id, "missing": True}
+            return {"factor": factor, "obs_id": obs_id, "missing": True}
         k = k or data.k
-        dist, ids = neighbours(data, emb, k + (1 if sel.factor == NOMINAL else 0))
-        if sel.factor == NOMINAL:  # a nominal point is its own nearest neighbour: leave it out
-            keep = [i for i, o in enumerate(ids) if o != sel.obs_id][:k]
+        dist, ids = neighbours(data, emb, k + (1 if factor == NOMINAL else 0))
+        if factor == NOMINAL:  # a nominal point is its own nearest neighbour: leave it out
+            keep = [i for i, o in enumerate(ids) if o != obs_id][:k]
             dist, ids = dist[keep], [ids[i] for i in keep]
-        score = data.score(sel.factor, sel.obs_id)
+        score = data.score(factor, obs_id)
         if score is None:
             score = float(np.mean(dist[: data.k]))
-        return {"factor": sel.factor, "obs_id": sel.obs_id, "ids": ids, "distances": dist.tolist(),
+        return {"factor": factor, "obs_id": obs_id, "ids": ids, "distances": dist.tolist(),
                 "score": score, "tau": th.tau if th else float("inf"),
                 "flagged": bool(th is not None and score > th.tau), "missing": False}
 
+    def why_no_embedding(self, factor: str, obs_id: str) -> str:
+        """Why an observation has no embedding here: who discarded it, or that it is still to come."""
+        data = self.data
+        if data is not None and not len(data.nominal_ids):
+            return "the policy's embeddings are still being computed (S_nom is not embedded yet)"
+        if factor == NOMINAL:
+            return "it is not embedded yet"
+        decisions = [self.store.effective_decision(obs_id, factor, c) for c in self.cameras]
+        rejected = [d for d in decisions if d is not None and not d.accepted]
+        if any(d.source == "human" for d in rejected):
+            return "you rejected it (a human override), so it is no longer in the factor's set"
+        if rejected:
+            return "the critic discarded it"
+        return "it is not embedded yet"
+
     # -- review and overrides -----------------------------------------------------------------
-    def override(self, action: str, index: int | None = None) -> None:
-        """accept | reject | choose (with ``index``): a human override, persisted in the run store.
+    def override(self, action: str, index: int | None = None, advance: bool = False) -> None:
+        """accept | reject | choose (with ``index``): a human override, persisted in the run store
+        (with ``reviewer``). ``advance``: then move on to the next item of the queue (the page's
+        one-click buttons).
 
         With a pipeline attached (``job_fn``), the factor is then re-assembled, re-embedded where
         needed and re-scored in the background, so that the override shows in the predictions.
         """
         item = self.review.current
         with self.lock:
+            self.review.reviewer = self.reviewer
+            nxt = self.review.next_after(item) if advance else None
             if action == "accept":
                 self.review.accept(index)
             elif action == "reject":
@@ -291,10 +336,74 @@ class DashboardModel:
                 self.review.choose(int(index or 0))
             else:
                 raise ValueError(f"unknown review action {action!r}")
+            if nxt is not None and nxt in self.review.visible:
+                self.review.go_to(nxt.obs_id, nxt.factor, nxt.camera)
+        if advance:
+            self.select_current_review()
         self.schedule_audit()
-        self.dirty.mark("review", "status")
+        self.dirty.mark("review", "status", "workbench")
         if self.job_fn is not None and item is not None:
             self.apply_overrides(item.factor)
+
+    def set_reviewer(self, name: str) -> None:
+        self.reviewer = name.strip() or default_reviewer()
+        self.dirty.mark("review")
+
+    def set_view(self, view: str) -> None:
+        """What fills the page: "review" (the selected observation) or "map" (the embedding map)."""
+        if view not in VIEWS:
+            raise ValueError(f"unknown view {view!r}; expected one of {', '.join(VIEWS)}")
+        self.view = view
+        self.dirty.mark("status", "embedding_map", "workbench")
+
+    def export_decisions(self) -> tuple[Any, Any, int]:
+        """Every human decision of the run into RUN/decisions.json and RUN/decisions.csv (for
+        ``roboart run CONFIG --import-decisions``); the outcome is kept in ``export_message``."""
+        from roboart.core.review_decisions import write_decisions
+
+        try:
+            j, c, n = write_decisions(self.store)
+        except Exception as exc:
+            self.export_message = f"Decisions could not be exported: {exc}"
+            self.dirty.mark("review")
+            raise
+        self.export_message = (f"Exported {n} human decision(s) at {time.strftime('%H:%M:%S')}: {j} and {c} "
+                               f"(roboart run CONFIG --out RUN --import-decisions {j.name})")
+        self.dirty.mark("review")
+        return j, c, n
+
+    # -- the queue's order --------------------------------------------------------------------
+    def _queue_signals(self, items: list[ReviewItem], cells: dict) -> dict[ReviewItem, Signals]:
+        """Each item's impact signals (dashboard/queue.py) from every policy's scores, τ and intervals."""
+        per_policy = []
+        widths: dict[str, float] = {}
+        for th in list(self.thresholds.values()):
+            if th.predictions is None or not math.isfinite(th.tau):
+                continue
+            sigma = float(np.std(th.data.val_scores)) if len(th.data.val_scores) > 1 else 0.0
+            scores = {f: dict(zip(fd.obs_ids, fd.scores.tolist())) for f, fd in th.data.factors.items()}
+            per_policy.append((th.tau, sigma or 1.0, scores))
+            for f, fp in th.predictions.factors.items():
+                if fp.ci_low is not None and fp.ci_high is not None:
+                    widths[f] = max(widths.get(f, 0.0), fp.ci_high - fp.ci_low)
+        out = {}
+        for it in items:
+            cell = cells.get((it.obs_id, it.factor, it.camera)) or {}
+            crit, ov = cell.get("critic"), cell.get("override")
+            kept = bool(ov["accepted"]) if ov is not None else bool(crit is not None and crit.accepted)
+            dist, flags = None, set()
+            for tau, sigma, scores in per_policy:
+                s = scores.get(it.factor, {}).get(it.obs_id)
+                if s is None:
+                    continue
+                flags.add(s > tau)
+                d = abs(s - tau) / sigma
+                dist = d if dist is None else min(dist, d)
+            margin = None if crit is None else critic_margin(crit.checks, crit.best if crit.accepted else None)
+            out[it] = Signals(tau_distance=dist if kept else None, critic_margin=margin,
+                              policies_disagree=len(flags) > 1, interval_width=widths.get(it.factor),
+                              reviewed=ov is not None)
+        return out
 
     def apply_overrides(self, factor_name: str) -> Any:
         """Re-run one factor through the (cached) pipeline so that human overrides count."""

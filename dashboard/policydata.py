@@ -54,9 +54,17 @@ class PolicyData:
     score_name: str = "knn-cosine"
     threshold: str = "conformal"  # threshold rule: eq. 4, or "empirical" (config field scoring.threshold)
     r_nom_source: str = ""
+    n_nominal_set: int | None = None  # |S_nom| when its embeddings are not loaded (None: len(nominal_ids))
 
     def __post_init__(self) -> None:
         self.val_scores = np.asarray(self.val_scores, dtype=np.float64).reshape(-1)
+        if self.n_nominal_set is None or len(self.nominal_ids):
+            self.n_nominal_set = len(self.nominal_ids)
+
+    @property
+    def n_nom_used(self) -> int:
+        """The |S_nom| the scores compare against: the n_nom subsample, else the whole set."""
+        return min(self.n_nom or self.n_nominal_set, self.n_nominal_set)
 
     def locate(self, factor: str, obs_id: str) -> int | None:
         """Row of ``obs_id`` in ``factor`` (or in S_nom for ``factor == "nominal"``)."""

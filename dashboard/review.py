@@ -2,14 +2,23 @@
 
 - :class:`Selection` — the selected observation (policy, factor, observation, camera), shared by
   the Review, Neighbours and Embedding map panels.
-- :class:`ReviewState` — walks a run store's (observation, factor, camera) items with filters
-  (rejected / overridden / flagged only, one factor) and records human accept / reject / choose
-  overrides in the store (source "human").
+- :class:`ReviewState` — the review queue: a run store's (observation, factor, camera) items with
+  filters (factor, camera, status; the older rejected / overridden / flagged only), in the run's
+  order or by impact (``dashboard/queue.py``: the decisions that can change a prediction most
+  first), with progress ("reviewed 37 of 120"), and human accept / reject / choose overrides
+  recorded in the store (source "human", with the reviewer's name).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
+
+from .queue import order_by_impact
+
+# the queue's status filter: every item, those without a human decision yet, those with one, those
+# whose decision (human, else critic) keeps / discards the edit, those the threshold flags
+STATUSES = ("all", "to review", "reviewed", "kept", "discarded", "flagged")
+ORDERS = ("impact", "run")
 
 
 @dataclass
@@ -41,31 +50,48 @@ class ReviewFilters:
     rejected_only: bool = False
     overridden_only: bool = False
     flagged_only: bool = False
+    camera: str | None = None  # one camera (None = all)
+    status: str = "all"  # one of STATUSES
 
 
 class ReviewState:
-    """Walks (observation, factor, camera) items of a run store; accept / reject / choose = override.
+    """The review queue over (observation, factor, camera) items of a run store; accept / reject /
+    choose = a human override.
 
     ``store`` is a :class:`roboart.core.runstore.RunStore` (``effective_decision``, ``candidates``,
-    ``set_override``); ``is_flagged(factor, obs_id)`` says whether the current threshold flags it.
+    ``set_override``, ``review_cells``); ``is_flagged(factor, obs_id)`` says whether the current
+    threshold flags it; ``signals(items, cells)`` gives each item's :class:`~roboart.dashboard.queue.Signals`
+    for the impact order (without it, or with ``order = "run"``, the queue keeps the run's order).
     """
 
     def __init__(self, store: Any, items: Sequence[ReviewItem],
-                 is_flagged: Callable[[str, str], bool] | None = None) -> None:
+                 is_flagged: Callable[[str, str], bool] | None = None,
+                 signals: Callable[[list[ReviewItem], dict], dict] | None = None, order: str = "run",
+                 rank: dict | None = None) -> None:
         self.store = store
         self.all_items = list(items)
         self.is_flagged = is_flagged or (lambda factor, obs: False)
+        self.signals = signals
+        self.order = order
+        self.reviewer: str | None = None  # who the overrides are recorded for
         self.filters = ReviewFilters()
         self.factor: str | None = None  # restrict to one factor (None = all)
         self._visible: list[ReviewItem] = list(self.all_items)
+        self.ranked: list[tuple[ReviewItem, float | None, str]] = [(it, None, "") for it in self.all_items]
+        self.cells: dict[tuple[str, str, str], dict] = {}
         self.position = 0
+        self._ordered = order == "run"  # else: the first refresh() orders it, and the queue starts at its top
+        # item -> (rank, impact, why) as last ordered by impact: kept while the queue is worked through
+        # (a decision, or its re-score, does not reshuffle it), re-made by rerank() or a new order
+        self._rank: dict[ReviewItem, tuple[int, float, str]] | None = rank
 
     # -- filtering --------------------------------------------------------------------------
     def decision(self, item: ReviewItem) -> Any:
         return self.store.effective_decision(item.obs_id, item.factor, item.camera)
 
     def set_filters(self, *, rejected_only: bool | None = None, overridden_only: bool | None = None,
-                    flagged_only: bool | None = None, factor: str | None | bool = False) -> None:
+                    flagged_only: bool | None = None, factor: str | None | bool = False,
+                    camera: str | None | bool = False, status: str | None = None) -> None:
         f = self.filters
         if rejected_only is not None:
             f.rejected_only = rejected_only
@@ -75,31 +101,92 @@ class ReviewState:
             f.flagged_only = flagged_only
         if factor is not False:
             self.factor = factor or None
+        if camera is not False:
+            f.camera = camera or None
+        if status is not None:
+            if status not in STATUSES:
+                raise ValueError(f"unknown status {status!r}; expected one of {', '.join(STATUSES)}")
+            f.status = status
         self.refresh()
 
-    def refresh(self) -> None:
-        """Re-apply the filters (after an override or a threshold change), keeping the current item."""
-        current = self.current
+    def set_order(self, order: str) -> None:
+        if order not in ORDERS:
+            raise ValueError(f"unknown order {order!r}; expected one of {', '.join(ORDERS)}")
+        self.order = order
+        self.refresh(rerank=True)
+
+    def rerank(self) -> None:
+        """Order the queue by impact anew (after threshold changes or many decisions)."""
+        self.refresh(rerank=True)
+
+    @property
+    def rank(self) -> dict | None:
+        return self._rank
+
+    def _cell_state(self, it: ReviewItem) -> tuple[bool | None, bool]:
+        """(does the decision keep the edit (None: no decision), is it a human one) from the cells."""
+        cell = self.cells.get((it.obs_id, it.factor, it.camera))
+        if cell is None:
+            dec = self.decision(it)
+            return (None if dec is None else bool(dec.accepted)), bool(dec is not None and dec.source == "human")
+        if cell["override"] is not None:
+            return bool(cell["override"]["accepted"]), True
+        crit = cell["critic"]
+        return (None if crit is None else bool(crit.accepted)), False
+
+    def _shown(self, it: ReviewItem) -> bool:
         f = self.filters
-        vis = []
-        for it in self.all_items:
-            if self.factor and it.factor != self.factor:
-                continue
-            if f.rejected_only or f.overridden_only:
-                dec = self.decision(it)
-                if f.rejected_only and (dec is None or dec.accepted):
-                    continue
-                if f.overridden_only and (dec is None or dec.source != "human"):
-                    continue
-            if f.flagged_only and not self.is_flagged(it.factor, it.obs_id):
-                continue
-            vis.append(it)
+        if self.factor and it.factor != self.factor:
+            return False
+        if f.camera and it.camera != f.camera:
+            return False
+        kept, human = self._cell_state(it)
+        if f.rejected_only and kept is not False:
+            return False
+        if f.overridden_only and not human:
+            return False
+        status = f.status
+        if (status == "to review" and human) or (status == "reviewed" and not human) or \
+                (status == "kept" and kept is not True) or (status == "discarded" and kept is not False):
+            return False
+        if (f.flagged_only or status == "flagged") and not self.is_flagged(it.factor, it.obs_id):
+            return False
+        return True
+
+    def refresh(self, rerank: bool = False) -> None:
+        """Re-apply the filters (after an override or a threshold change), keeping the current item
+        and the impact order it was given (``rerank``: order every item anew)."""
+        current = self.current if self._ordered else None  # a new queue starts at its top
+        self._ordered = True
+        cells = getattr(self.store, "review_cells", None)
+        self.cells = cells() if callable(cells) else {}
+        items = self.all_items
+        if self.order == "impact" and self.signals is not None:
+            if rerank or self._rank is None or any(it not in self._rank for it in items):
+                ranked = order_by_impact(items, self.signals(items, self.cells))
+                self._rank = {it: (i, value, why) for i, (it, value, why) in enumerate(ranked)}
+            rank = self._rank
+            items = sorted(items, key=lambda it: rank[it][0])
+            self.ranked = [(it, rank[it][1], rank[it][2]) for it in items if self._shown(it)]
+        else:
+            self.ranked = [(it, None, "") for it in items if self._shown(it)]
+        vis = [it for it, _v, _w in self.ranked]
         self._visible = vis
         self.position = vis.index(current) if current in vis else min(self.position, max(len(vis) - 1, 0))
 
     @property
     def visible(self) -> list[ReviewItem]:
         return self._visible
+
+    def progress(self) -> tuple[int, int]:
+        """(items of the queue with a human decision, items in the queue)."""
+        return sum(1 for it in self._visible if self._cell_state(it)[1]), len(self._visible)
+
+    def impact_of(self, item: ReviewItem | None) -> tuple[float | None, str]:
+        for it, value, why in self.ranked:
+            if it == item:
+                return value, why
+        return None, ""
 
     @property
     def current(self) -> ReviewItem | None:
@@ -115,6 +202,13 @@ class ReviewState:
         if self._visible:
             self.position = (self.position - 1) % len(self._visible)
         return self.current
+
+    def next_after(self, item: ReviewItem | None) -> ReviewItem | None:
+        """The item after ``item`` in the queue (None at its end)."""
+        if item not in self._visible:
+            return None
+        i = self._visible.index(item)
+        return self._visible[i + 1] if i + 1 < len(self._visible) else None
 
     def go_to(self, obs_id: str, factor: str | None = None, camera: str | None = None) -> bool:
         """Jump to an item (e.g. a point clicked in the embedding map); clears filters that hide it."""
@@ -140,12 +234,12 @@ class ReviewState:
         if best is None:
             dec = self.decision(it)
             best = dec.best if dec is not None and dec.best is not None else 0
-        self.store.set_override(it.obs_id, it.factor, it.camera, True, int(best), reason)
+        self.store.set_override(it.obs_id, it.factor, it.camera, True, int(best), reason, reviewer=self.reviewer)
         self.refresh()
 
     def reject(self, reason: str = "rejected by a human reviewer") -> None:
         it = self._need_current()
-        self.store.set_override(it.obs_id, it.factor, it.camera, False, None, reason)
+        self.store.set_override(it.obs_id, it.factor, it.camera, False, None, reason, reviewer=self.reviewer)
         self.refresh()
 
     def choose(self, index: int, reason: str | None = None) -> None:

@@ -80,12 +80,16 @@ def _detector_settings(config: Any, policy: str) -> tuple[int | None, int | None
 
 
 def load_policy(store: Any, policy: str, config: Any = None, config_error: str | None = None) -> PolicyData | None:
-    """One policy's arrays from the run store; None when its nominal embeddings are not there yet."""
+    """One policy's arrays from the run store; None when neither its nominal embeddings nor its S_val
+    scores are there yet. Scores without embeddings (the sample's snapshot, before the fill embeds
+    S_nom) give predictions without a map or neighbours."""
+    val = store.scores(policy, "val")
     try:
         nom_ids, nom_emb = store.embeddings(policy, NOMINAL)
     except Exception:
-        return None
-    val = store.scores(policy, "val")
+        if val is None:
+            return None
+        nom_ids, nom_emb = [], np.zeros((0, 0), np.float32)
     val_ids, val_scores = (val if val is not None else ([], np.zeros(0)))
     scoring = None if config is None else config.scoring
     th = store.thresholds(policy)
@@ -96,6 +100,8 @@ def load_policy(store: Any, policy: str, config: Any = None, config_error: str |
     n_nom = last.get("n_nom") if last else n_nom_cfg
     r_nom, r_source = resolve_r_nom(store, policy, config, config_error)
     n_edit = len(store.observation_ids("edit"))
+    if config is not None and n_edit:  # a run edits n_per_factor of the edit set per factor
+        n_edit = min(n_edit, int(config.edit.n_per_factor))
     factors: dict[str, FactorData] = {}
     for f in store.factors():
         sc = store.scores(policy, f.name)
@@ -117,7 +123,9 @@ def load_policy(store: Any, policy: str, config: Any = None, config_error: str |
         if n_disc is None or pf.get("n_kept") != len(ids):
             n_disc = max(n_edit - len(ids), 0)
         factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
+    n_set = len(nom_ids) or pred.get("n_nominal_set")
     return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, r_nom_source=r_source,
+                      n_nominal_set=None if n_set is None else int(n_set),
                       truth=load_truth(store, policy, config), val_ids=list(val_ids),
                       n_nom=None if n_nom is None else int(n_nom), seed=scoring.seed if scoring else 0,
                       score_name=str(last.get("score") or (scoring.score if scoring else None) or "knn-cosine"),

@@ -14,6 +14,8 @@ one module per job, all importable from here:
   (review items, filters, navigation and human overrides in the run store).
 - ``jobs.py`` — :class:`JobRunner` (background runs with progress, one at a time, so the UI stays
   responsive) and :class:`DirtyFlags` (which panels must be re-rendered).
+- ``queue.py`` — :func:`order_by_impact` and :class:`Signals`: the review queue's order (the
+  decisions that can change a prediction most first), :func:`critic_margin` from a critic's checks.
 
 The GUI state is server-side and shared: every browser tab sees (and edits) the same state, and
 a tab that reconnects gets the current state.
@@ -26,10 +28,11 @@ from .embedding_map import (FLAG_COLOR, NOMINAL_COLOR, OK_COLOR, PALETTE, Embedd
                             nearest_on_ray, neighbours)
 from .jobs import DirtyFlags, JobRunner, JobStatus
 from .policydata import NOMINAL, FactorData, PolicyData
+from .queue import Signals, critic_margin, order_by_impact
 from .review import ReviewFilters, ReviewItem, ReviewState, Selection
 from .threshold import ThresholdState, predicted_ranks, true_ranks
 
 __all__ = ["average_ranks", "FLAG_COLOR", "NOMINAL_COLOR", "OK_COLOR", "PALETTE", "EmbeddingMap", "factor_color",
            "nearest_on_ray", "neighbours", "DirtyFlags", "JobRunner", "JobStatus", "NOMINAL", "FactorData",
-           "PolicyData", "ReviewFilters", "ReviewItem", "ReviewState", "Selection", "ThresholdState",
-           "predicted_ranks", "true_ranks"]
+           "PolicyData", "ReviewFilters", "ReviewItem", "ReviewState", "Selection", "Signals", "ThresholdState",
+           "critic_margin", "order_by_impact", "predicted_ranks", "true_ranks"]

@@ -6,7 +6,8 @@ string goes through :func:`plain` (Markdown) or :func:`html_text` (``gui.add_htm
 reaches a page; panels never put outside text into Markdown or HTML themselves. "Outside" is
 anything not written in this project's code: run-store contents (critic reasoning, factor names
 and prompts, observation, camera and policy names), typed text, paths, exception and job messages.
-Both also mask the secret values this process knows (``core/secrets.py``).
+Both also mask the secret values this process knows (``core/secrets.py``). Images go into HTML only as
+:func:`html_image` writes them: a ``data:`` URI of PNG bytes this process encoded.
 """
 from __future__ import annotations
 
@@ -49,3 +50,18 @@ def plain(text: object, limit: int | None = None, one_line: bool = False) -> str
 def html_text(text: object) -> str:
     """``text`` shown literally inside an HTML element (or a quoted attribute) of ``gui.add_html``."""
     return html.escape(redact("" if text is None else str(text)), quote=True)
+
+
+def png_data_uri(png: bytes) -> str:
+    """A PNG as a ``data:`` URI (base64: letters, digits, ``+/=`` only, so it cannot leave an attribute)."""
+    import base64
+
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def html_image(png: bytes, css_class: str = "rbw-img") -> str:
+    """An ``<img>`` of this process's own PNG bytes for ``gui.add_html``: the only attributes are a
+    class named in code and the data URI; nothing from outside goes into the tag."""
+    if not css_class.replace("-", "").isalnum():
+        raise ValueError(f"css class {css_class!r}: letters, digits and '-' only")
+    return f'<img class="{css_class}" src="{png_data_uri(png)}">'

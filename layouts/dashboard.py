@@ -19,15 +19,20 @@ class PanelSpec:
 PANELS: tuple[PanelSpec, ...] = (
     PanelSpec("threshold", "Threshold"),
     PanelSpec("factors", "Factors"),
-    PanelSpec("review", "Review"),
+    PanelSpec("review", "Queue"),
     PanelSpec("neighbours", "Neighbours"),
     PanelSpec("embedding_map", "Map"),
     PanelSpec("policies", "Policies"),
 )
 
-# The control panel is wide and docked on the right (DOCK): tables, histograms and candidate
-# images need the room, and the 3-D embedding map fills the rest of the page.
+# The control panel is wide and docked on the right (DOCK): tables and histograms need the room.
+# The observation under review fills the rest of the page: the workbench, a panel docked on the
+# left WORKBENCH_WIDTH px wide (1600 px page = 384 px control panel + 1096 px workbench + viser's
+# 120 px minimum of 3-D canvas). The embedding map is the other view: the workbench minimized,
+# the 3-D canvas takes the page.
 DOCK = "right"
+WORKBENCH_WIDTH = 1096
+WORKBENCH_TITLE = "Review"
 THEME: dict[str, Any] = {
     "control_width": "large",
     "dark_mode": False,
@@ -38,4 +43,5 @@ THEME: dict[str, Any] = {
 
 def dashboard_layout() -> dict[str, Any]:
     """The layout as data: ``{"panels": [(key, title, icon), ...], "theme": {...}}``."""
-    return {"panels": [(p.key, p.title, p.icon) for p in PANELS], "theme": dict(THEME), "dock": DOCK}
+    return {"panels": [(p.key, p.title, p.icon) for p in PANELS], "theme": dict(THEME), "dock": DOCK,
+            "workbench": {"title": WORKBENCH_TITLE, "width": WORKBENCH_WIDTH}}

@@ -132,19 +132,28 @@ def load_published(data: Path) -> dict:
 
 
 def open_sample(quiet: bool = True, fill: bool = True):
-    """A DashboardModel on the sample run (and, with ``fill``, a background job per missing factor)."""
+    """A DashboardModel on the sample run (and, with ``fill``, a background job per missing factor).
+
+    An empty sample run is first seeded from the bundled snapshot of the sample's results
+    (``roboart.dashboard.snapshot``), so that every factor's predictions show at once."""
     from roboart.core.runstore import RunStore
+    from roboart.dashboard import snapshot
     from roboart.dashboard.model import DashboardModel
 
     store = RunStore.open(sample_run_dir())
     config, message = load_sample_config()
-    model = DashboardModel(store, message=message or "")
+    seeded = None if config is None else snapshot.seed(store, config, snapshot.default_path(sample_data_dir()))
+    model = DashboardModel(store, message=" ".join(m for m in (message, seeded) if m))
     model.sample_config = config
     model.published = load_published(sample_data_dir())
     model.sample_note = message if config is not None else None
+    model.snapshot_note = seeded
     if config is not None and fill:
         fill_in_background(model, config, quiet=quiet)
     return model
+
+
+FILL_WAITS_FOR_PAGE_S = 20.0  # at most: without a browser, the fill starts after this long
 
 
 def fill_in_background(model, config, quiet: bool = True) -> None:
@@ -155,14 +164,23 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
     names = config.factors.names or pipe.library.names
     scored = [n for n in names if model.policies and all(n in d.factors for d in model.policies.values())]
-    todo = [n for n in names if n not in scored]
+    edited = set(model.store.edited_factors())  # a factor seeded from the snapshot has scores, no edits yet
+    todo = [n for n in names if n not in scored or n not in edited]
     if not todo:
         return
-    model.message = (f"Filling in the sample run in the background ({len(todo)} factor(s) to compute; "
-                     f"cached results are reused).")
+
+    def note(left: int) -> str:  # the page's message follows the fill: how many factors are still to come
+        return " ".join(m for m in (getattr(model, "snapshot_note", None),
+                                    f"Filling in the sample run in the background ({left} of {len(todo)} "
+                                    f"factor(s) still to compute; cached results are reused).") if m)
+
+    model.message = note(len(todo))
 
     def work(name):
         def job(on_progress):
+            # the first paint first: a fill imports torch and embeds, which slows a page still loading
+            if not model.page_served.wait(FILL_WAITS_FOR_PAGE_S):
+                model.page_served.set()  # no browser came: the next jobs need not wait either
             pipe.run([name], on_progress=on_progress)
             if pipe.audit:  # the run re-wrote audit.rrd: its outcome goes on the page
                 model.note_audit(pipe.audit_error)
@@ -170,8 +188,8 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
 
     def done_cb(_status):
         model.reload()
-        if sum(j.state in ("queued", "running") for j in model.jobs.jobs.values()) <= 1:
-            model.message = getattr(model, "sample_note", None) or ""  # this was the last one
+        left = sum(j.state in ("queued", "running") for j in model.jobs.jobs.values()) - 1  # not this one
+        model.message = note(left) if left > 0 else (getattr(model, "sample_note", None) or "")
         model.dirty.mark("status")
 
     for n in todo:
@@ -197,14 +215,18 @@ def run_dashboard(args: argparse.Namespace) -> int:
 
     check_origins(args.allow_origin)  # before the run is opened
     if args.run_dir is None:
-        model = open_sample(quiet=True, fill=False)
+        def make():
+            return open_sample(quiet=True, fill=False)
     else:
-        model = DashboardModel(_open_run_dir(args.run_dir))
-    try:
-        app = serve(model, host=args.host, port=args.port, block=False,  # first paint before the heavy imports
-                    allow_origins=args.allow_origin)
+        store = _open_run_dir(args.run_dir)  # a missing or unreadable run: one line, before serving
+
+        def make():
+            return DashboardModel(store)
+    try:  # the page is served first, the run read while the browser loads it (and before the heavy imports)
+        app = serve(make, host=args.host, port=args.port, block=False, allow_origins=args.allow_origin)
     except OSError as exc:
         raise RoboartError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
+    model = app.model
     if args.run_dir is None:
         if model.sample_config is not None:
             fill_in_background(model, model.sample_config, quiet=True)

@@ -1,12 +1,16 @@
 """``roboart run`` (the whole pipeline into a run directory) and ``roboart rescore``.
 
-    roboart run CONFIG [--out RUN_DIR] [--factor NAME ...] [--allow-config-change] [--quiet]
+    roboart run CONFIG [--out RUN_DIR] [--factor NAME ...] [--allow-config-change]
+                [--import-decisions FILE] [--quiet]
     roboart rescore RUN_DIR [--policy NAME] [--r-nom R] [--k K] [--n-nom M] [--quiet]
 
 ``run`` reads a TOML config (see ``core/data/example_run.toml``), writes every record to the run
 store in RUN_DIR (default ``runs/<config stem>``) and prints where ``predictions.json`` and
 ``report.md`` are. Re-running resumes: finished edits, decisions and embeddings are reused.
 ``rescore`` recomputes tau, predictions and the report from the stored embeddings only.
+``--import-decisions FILE`` applies a reviewer's exported decisions (the dashboard's JSON or CSV)
+to the cells whose candidates are the same (``core/review_decisions.py``), then re-assembles the
+factors they change, and prints one line: applied, already there, skipped and why.
 
 A RUN_DIR whose edits were made with another edit set, editor, critic, ``edit.seed`` or
 ``edit.n_candidates`` is refused (its earlier factors would read "0 kept"): use a new ``--out``,
@@ -33,6 +37,9 @@ def register(sub) -> None:
     p.add_argument("--allow-config-change", action="store_true",
                    help="run into a RUN_DIR whose edits were made with another edit set, editor, critic or "
                         "edit seed (refused by default: its earlier factors would no longer apply)")
+    p.add_argument("--import-decisions", default=None, metavar="FILE",
+                   help="apply the human review decisions exported by the dashboard (decisions.json or .csv) "
+                        "to the same observations, factors, cameras and candidates of this run")
     p.set_defaults(func=cmd_run)
 
     r = sub.add_parser("rescore", parents=[COMMON], help="new R_nom / k / |S_nom| from a run's stored embeddings")
@@ -81,12 +88,19 @@ def cmd_run(args) -> int:
     _logging(args.quiet)
     config = RunConfig.load(args.config)
     check_run(config, args.factor)  # before the run directory exists or anything is paid for
+    decisions = None
+    if getattr(args, "import_decisions", None):  # read (and refused in one line) before anything runs
+        from roboart.core.review_decisions import read_decisions
+
+        decisions = read_decisions(args.import_decisions)
     run_dir = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
     store = RunStore.open(run_dir)
     try:
         pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
                         audit_layout=blueprint_for)
         results = pipe.run(factors=args.factor or None)
+        if decisions is not None:
+            results = _import_decisions(pipe, store, decisions, args.import_decisions, args.factor or None, results)
         _summary(results, store.root, pipe.audit_path, pipe.audit_error)
         failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
         if failures:
@@ -96,6 +110,18 @@ def cmd_run(args) -> int:
     finally:
         store.close()
     return 0
+
+
+def _import_decisions(pipe, store, decisions, source, factors, results):
+    """Apply imported decisions to the run's edits (made by now), then re-run: the edits and the
+    critic's verdicts are cached, so only the factors whose kept set changed are embedded again."""
+    from roboart.core.review_decisions import import_decisions
+
+    report = import_decisions(store, decisions, source=str(source))
+    if report.applied:
+        results = pipe.run(factors=factors)
+    print(report.line())
+    return results
 
 
 def cmd_rescore(args) -> int:

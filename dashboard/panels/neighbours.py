@@ -36,7 +36,7 @@ class NeighboursPanel(Panel):
             self.gui_ids.content = ""
             self.gui_summary.content = (NO_SELECTION if nb is None else
                                         f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}) has no embedding for "
-                                        f"{plain(m.current_policy)}: {self._why_missing(nb['factor'], nb['obs_id'])}.")
+                                        f"{plain(m.current_policy)}: {m.why_no_embedding(nb['factor'], nb['obs_id'])}.")
             return
         cam = self.gui_camera.value
         verdict = "ANOMALOUS" if nb["flagged"] else "nominal"
@@ -55,16 +55,6 @@ class NeighboursPanel(Panel):
         self.gui_images.image = montage(imgs, labels, 0, color=(200, 40, 60), tile=96)
         self.gui_ids.content = "  \n".join(f"#{i + 1} **{plain(oid)}** · cosine distance {d:.4f}"
                                            for i, (oid, d) in enumerate(zip(nb["ids"], nb["distances"])))
-
-    def _why_missing(self, factor: str, obs_id: str) -> str:
-        """Why an edited observation has no embedding: who discarded it, or that it is still to come."""
-        decisions = [self.model.store.effective_decision(obs_id, factor, c) for c in self.model.cameras]
-        rejected = [d for d in decisions if d is not None and not d.accepted]
-        if any(d.source == "human" for d in rejected):
-            return "you rejected it (a human override), so it is no longer in the factor's set"
-        if rejected:
-            return "the critic discarded it"
-        return "it is not embedded yet"
 
     def _query_image(self, factor: str, obs_id: str, cam: str):
         m = self.model

@@ -1,12 +1,16 @@
-"""Review panel: per observation and camera, the original, the candidates, the critic's choice
-and reasoning; accept / reject / choose another (a human override, persisted and shown as
-human); previous / next; filters (rejected only, overridden only, flagged only)."""
+"""Queue panel: the review queue, ordered by impact (``dashboard/queue.py``) or as the run made it,
+filtered by factor, camera and status; progress ("reviewed 37 of 120 in this queue"); previous /
+next; the next items and why they come first; the reviewer's name the decisions are recorded
+under; and the export of every human decision (JSON and CSV, for ``roboart run --import-decisions``).
+The item itself, its images and verdicts, fill the page (the workbench panel)."""
 from __future__ import annotations
 
+from ..review import ORDERS, STATUSES
 from ..text import plain
-from .base import Panel, blank, fmt, montage
+from .base import Panel
 
-MAX_CANDIDATES = 8
+UPCOMING = 8
+ORDER_LABELS = {"impact": "by impact (can change a prediction most)", "run": "as the run made them"}
 
 
 class ReviewPanel(Panel):
@@ -14,53 +18,59 @@ class ReviewPanel(Panel):
 
     def build(self) -> None:
         g = self.gui
+        self.gui_order = g.add_dropdown("Order", tuple(ORDER_LABELS[o] for o in ORDERS),
+                                        initial_value=ORDER_LABELS[self.model.review.order])
         with g.add_folder("Filters"):
             self.gui_factor = g.add_dropdown("Factor", ("all",), initial_value="all")
-            self.gui_rejected = g.add_checkbox("Rejected only", False)
-            self.gui_overridden = g.add_checkbox("Overridden only", False)
-            self.gui_flagged = g.add_checkbox("Flagged only", False, hint="score above tau for the current policy")
-        self.gui_nav = g.add_button_group("Navigate", ("◀ Previous", "Next ▶"))
-        self.gui_where = g.add_markdown("")
+            self.gui_camera = g.add_dropdown("Camera", ("all",) + tuple(self.model.cameras), initial_value="all")
+            self.gui_status = g.add_dropdown("Status", STATUSES, initial_value="all",
+                                             hint="to review: no human decision yet; kept / discarded: what the "
+                                                  "decision (human, else critic) does; flagged: score above tau")
+        self.gui_progress_bar = g.add_progress_bar(0.0, animated=False)
+        self.gui_progress = g.add_markdown("")
+        self.gui_nav = g.add_button_group("Navigate", ("◀ Previous", "Next ▶", "Re-rank"))
         self.gui_decision = g.add_markdown("")
-        self.gui_actions = g.add_button_group("Decision", ("Accept", "Reject"))
-        self.gui_choose = g.add_button_group("Choose candidate", tuple(str(i) for i in range(4)))
-        self.gui_images = g.add_image(blank(), label="original and candidates (framed: the kept one)",
-                                      format="png")
+        self.gui_upcoming = g.add_markdown("")
+        self.gui_reviewer = g.add_text("Reviewer", self.model.reviewer, hint="recorded with every decision you make")
+        self.gui_export = g.add_button("Export decisions (JSON + CSV)",
+                                       hint="every human decision of this run, into the run directory")
+        self.gui_export_info = g.add_markdown("")
 
         def filt(event) -> None:
             if event.client is None:
                 return
             with self.model.lock:
-                factor = self.gui_factor.value
-                self.model.review.set_filters(rejected_only=self.gui_rejected.value,
-                                              overridden_only=self.gui_overridden.value,
-                                              flagged_only=self.gui_flagged.value,
-                                              factor=None if factor == "all" else factor)
+                factor, camera = self.gui_factor.value, self.gui_camera.value
+                order = next(o for o, label in ORDER_LABELS.items() if label == self.gui_order.value)
+                if order != self.model.review.order:
+                    self.model.review.set_order(order)
+                self.model.review.set_filters(factor=None if factor == "all" else factor,
+                                              camera=None if camera == "all" else camera,
+                                              status=self.gui_status.value)
             self.model.select_current_review()
 
-        for h in (self.gui_factor, self.gui_rejected, self.gui_overridden, self.gui_flagged):
+        for h in (self.gui_order, self.gui_factor, self.gui_camera, self.gui_status):
             h.on_update(filt)
 
         @self.gui_nav.on_click
         def _(event) -> None:
-            with self.model.lock:
-                (self.model.review.prev if event.target.value.startswith("◀") else self.model.review.next)()
+            v = event.target.value
+            with self.model.lock:  # Re-rank: order by impact anew (the queue keeps its order while worked on)
+                rv = self.model.review
+                (rv.prev if v.startswith("◀") else rv.rerank if v == "Re-rank" else rv.next)()
             self.model.select_current_review()
 
-        @self.gui_actions.on_click
+        @self.gui_reviewer.on_update
         def _(event) -> None:
-            self._act("accept" if event.target.value == "Accept" else "reject")
+            if event.client is not None:
+                self.model.set_reviewer(self.gui_reviewer.value)
 
-        @self.gui_choose.on_click
-        def _(event) -> None:
-            if event.target.value.isdigit():
-                self._act("choose", int(event.target.value))
-
-    def _act(self, action: str, index: int | None = None) -> None:
-        try:
-            self.model.override(action, index)
-        except Exception as exc:  # e.g. nothing to review, or an index the candidates don't have
-            self.gui_decision.content = f"⚠ {plain(exc)}"
+        @self.gui_export.on_click
+        def _(_event) -> None:
+            try:
+                self.model.export_decisions()
+            except Exception:  # the model keeps the reason in export_message
+                pass
 
     def render(self) -> None:
         m = self.model
@@ -69,49 +79,35 @@ class ReviewPanel(Panel):
         if tuple(self.gui_factor.options) != options:
             self.gui_factor.options = options
         f = rv.filters
-        for h, v in ((self.gui_rejected, f.rejected_only), (self.gui_overridden, f.overridden_only),
-                     (self.gui_flagged, f.flagged_only)):
-            if h.value != v:
+        for h, v in ((self.gui_factor, rv.factor or "all"), (self.gui_camera, f.camera or "all"),
+                     (self.gui_status, f.status), (self.gui_order, ORDER_LABELS[rv.order])):
+            if h.value != v and v in h.options:
                 h.value = v
-        want = rv.factor or "all"
-        if self.gui_factor.value != want and want in options:
-            self.gui_factor.value = want
+        if self.gui_reviewer.value != m.reviewer:
+            self.gui_reviewer.value = m.reviewer
+        self.gui_export_info.content = plain(m.export_message) if m.export_message else ""
+        reviewed, total = rv.progress()
+        self.gui_progress_bar.value = 100.0 * reviewed / total if total else 0.0
+        self.gui_progress.content = f"Reviewed **{reviewed} of {total}** in this queue" + (
+            f" ({len(rv.all_items)} in the run)" if total != len(rv.all_items) else "")
         it = rv.current
         if it is None:
-            self.gui_where.content = ("_Nothing to review_" + (" with these filters." if rv.all_items else
-                                                              ": no edited observations in this run yet."))
-            self.gui_decision.content = ""
-            self.gui_images.visible = False
+            self.gui_decision.content = ("_Nothing to review_" + (" with these filters." if rv.all_items else
+                                                                 ": no edited observations in this run yet."))
+            self.gui_upcoming.content = ""
             return
-        self.gui_where.content = (f"**{rv.position + 1} / {len(rv.visible)}** · observation **{plain(it.obs_id)}** · "
-                                  f"factor **{plain(it.factor)}** · camera **{plain(it.camera)}**")
         dec = rv.decision(it)
-        crit = m.store.critic_decision(it.obs_id, it.factor, it.camera)
-        th = m.threshold
-        score = th.data.score(it.factor, it.obs_id) if th is not None and it.factor in th.data.factors else None
-        score_txt = ("not kept, so not scored" if score is None else
-                     f"score {fmt(score, 4)} vs τ {fmt(th.tau, 4)}: "
-                     f"**{'ANOMALOUS' if score > th.tau else 'nominal'}** ({plain(th.data.name)})")
         if dec is None:
-            verdict = "_no decision yet_"
+            verdict = "no decision yet"
         else:
-            what = f"accepted candidate {plain(dec.best)}" if dec.accepted else "rejected all candidates"
-            who = "**HUMAN override**" if dec.source == "human" else f"**{plain(dec.source)}**"
-            verdict = f"{who}: **{what}**  \n{plain(dec.reasoning)}"
-        if dec is not None and dec.source == "human" and crit is not None:
-            verdict += (f"  \n_critic said: {'accept ' + plain(crit.best) if crit.accepted else 'reject'} — "
-                        f"{plain(crit.reasoning)}_")
-        self.gui_decision.content = f"{verdict}  \n{score_txt}"
-        orig = m.original(it.obs_id, it.camera)
-        cands = m.candidate_images(it)[:MAX_CANDIDATES]
-        opts = tuple(str(i) for i in range(len(cands))) or ("–",)
-        if tuple(self.gui_choose.options) != opts:
-            self.gui_choose.options = opts
-        best = dec.best if dec is not None and dec.accepted else None
-        human = dec is not None and dec.source == "human"
-        imgs = [orig if orig is not None else blank()] + cands
-        labels = ["original"] + [f"{i}" + (" kept (human)" if human and best == i else " kept" if best == i else "")
-                                 for i in range(len(cands))]
-        self.gui_images.visible = True
-        self.gui_images.image = montage(imgs, labels, None if best is None else best + 1,
-                                        color=(230, 120, 0) if human else (40, 170, 60))
+            what = f"keeps candidate {plain(dec.best)}" if dec.accepted else "discards the edit"
+            verdict = ("**HUMAN override**" if dec.source == "human" else f"**{plain(dec.source)}**") + f" {what}"
+        self.gui_decision.content = (f"**{rv.position + 1} / {total}** · {plain(it.obs_id)} · {plain(it.factor)} · "
+                                     f"{plain(it.camera)}: {verdict}")
+        lines = []
+        start = rv.position
+        for n, (item, value, why) in enumerate(rv.ranked[start:start + UPCOMING], start + 1):
+            impact = "" if value is None else f" — impact {value:.2f}" + (f", {plain(why)}" if why else "")
+            lines.append(f"**{n}** {plain(item.obs_id, one_line=True)} · {plain(item.factor, one_line=True)} · "
+                         f"{plain(item.camera, one_line=True)}{impact}")
+        self.gui_upcoming.content = "Next in the queue:  \n" + "  \n".join(lines)

@@ -70,7 +70,7 @@ class ThresholdPanel(Panel):
             f"**Policy {plain(d.name)}** · R_nom = **{th.r_nom:.2f}** (from {plain(th.r_nom_source)}) · quantile level "
             f"⌈(n_val+1)·R_nom⌉/n_val = **{th.quantile_level:.3f}** · "
             f"τ = **{fmt(th.tau, 4)}**  \n"
-            f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom or len(d.nominal_ids))}, "
+            f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom_used)}, "
             f"score = {plain(d.score_name)}, threshold = {plain(th.threshold)}; "
             f"S_val flagged: {pct(th.detector.val_anomaly_rate_)}{warn}")
         lines = ["| # | factor | α | predicted success | 95% interval | kept / discarded | true |",
@@ -115,7 +115,7 @@ def published_comparison(th, met: dict, pub: dict) -> str:
     n_pub = len(pub.get("factors") or {})
     n_here = met.get("n_factors", len(met.get("per_factor", {})))
     d = th.data
-    n_nom_here = min(d.n_nom or len(d.nominal_ids), len(d.nominal_ids))
+    n_nom_here = d.n_nom_used
     why = []
     if n_here != n_pub:
         why.append(f"{n_here} of its {n_pub} factors scored here")

@@ -82,7 +82,7 @@ def test_a_new_store_records_the_schema_version(tmp_path):
 
 
 @pytest.mark.parametrize("version, says", [(SCHEMA_VERSION + 1, "newer than this roboart's"),
-                                           (SCHEMA_VERSION - 1, "older than this roboart's")])
+                                           (0, "older than this roboart's")])  # no step from version 0
 def test_a_store_of_another_schema_version_is_refused_in_one_line(tmp_path, capsys, version, says):
     run = tmp_path / "run"
     store = RunStore.open(run)

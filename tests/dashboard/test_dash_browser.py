@@ -136,6 +136,7 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
             page2.close()
 
             # click a point of the 3-D embedding map: its observation becomes the selection
+            page.get_by_role("button", name="Map", exact=True).click()  # the map fills the page
             page.get_by_role("tab", name=re.compile("Map")).click()
             time.sleep(2.0)  # the map (a slow render) and the client's camera report
             assert _wait(lambda: len(app.server.get_clients()) == 1 and all(
@@ -145,10 +146,12 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
                 (label, model.selection)
             page.get_by_text(f"Selected {label[1]}").first.wait_for(timeout=10_000)
 
-            # review: accept the current candidate -> a human override in the run store
-            page.get_by_role("tab", name=re.compile("Review")).click()
-            page.get_by_text("observation", exact=False).first.wait_for(timeout=10_000)
+            # review: the clicked observation is under review; accept its candidate -> a human override
+            page.get_by_role("button", name="Review", exact=True).click()
+            page.get_by_role("tab", name="Queue").click()
+            page.get_by_text(f"observation {label[1]}", exact=False).first.wait_for(timeout=10_000)
             item = model.review.current
+            assert (item.factor, item.obs_id) == label
             assert not store.overrides()
             page.get_by_role("button", name="Accept", exact=True).click()
             assert _wait(lambda: len(store.overrides()) == 1)
@@ -156,7 +159,7 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
             assert (row["obs_id"], row["factor"], row["camera"]) == (item.obs_id, item.factor, item.camera)
             assert row["accepted"]
             assert store.effective_decision(item.obs_id, item.factor, item.camera).source == "human"
-            page.get_by_text("HUMAN override").first.wait_for(timeout=10_000)
+            page.get_by_text("Reviewed 1 of", exact=False).first.wait_for(timeout=10_000)  # and on to the next
             time.sleep(0.5)
             page.screenshot(path=str(artifacts_dir / "dashboard-review.png"))
 

@@ -17,32 +17,14 @@ from roboart.core.runstore import RunStore  # noqa: E402
 from roboart.dashboard.model import DashboardModel  # noqa: E402
 from roboart.dashboard.panels.embedding_map import CLICK_HINT, NO_EMBEDDINGS  # noqa: E402
 from roboart.dashboard.text import plain  # noqa: E402
+from dash_app import app_factory, render  # noqa: E402
 
 
 @pytest.fixture
 def app_on(tmp_path):
     """A started-and-rendered DashboardApp factory (port 0); every server is stopped afterwards."""
-    from roboart.dashboard.app import DashboardApp
-
-    apps = []
-
-    def make(model):
-        app = DashboardApp(model, host="127.0.0.1", port=0)
-        apps.append(app)
-        render(app)
-        return app
-
-    yield make
-    for app in apps:
-        app.server.stop()
-
-
-def render(app) -> None:
-    """One full render of every dirty panel, figures and kNN searches too."""
-    names = app.model.dirty.take() | set(app.panels) | {"status"}
-    app.render(names)
-    app.render_slow()
-    assert not app.render_errors, app.render_errors
+    with app_factory() as make:
+        yield make
 
 
 def _pipeline(tmp_path):

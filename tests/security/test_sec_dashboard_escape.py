@@ -78,6 +78,10 @@ def _handles(app):
                 yield f"{type(owner).__name__}.{name}", h
 
 
+# the only images the page's HTML may hold: a class named in code and a data URI of this process's PNG
+OWN_IMAGE = re.compile(r'<img class="rbw-img" src="data:image/png;base64,[A-Za-z0-9+/=]+">')
+
+
 def _check(app, md, seen):
     import viser
 
@@ -87,7 +91,7 @@ def _check(app, md, seen):
             assert "<" not in content, f"{where}: {content!r}"
             rendered = md.render(content)
         else:
-            rendered = content
+            rendered = OWN_IMAGE.sub("", content)
         assert not re.search(r"<(iframe|img|script|i|u|s|b|a)\b", rendered), f"{where}: {rendered!r}"
         seen[where] = content
 
@@ -112,7 +116,7 @@ def test_every_panel_escapes_outside_text(hostile_run):
         app.render(everything)
         app.render_slow()
         _check(app, md, seen)
-        assert "looks fine" in app.panels["review"].gui_decision.content
+        assert html.escape(REASONING) in app.panels["workbench"].gui_view.content  # shown, as text
 
         evil = NAMES["laptop"]
         factors = app.panels["factors"]
@@ -123,12 +127,16 @@ def test_every_panel_escapes_outside_text(hostile_run):
         model.run_factor(store.factor(evil))  # fails with the hostile message
         assert model.jobs.wait(30)
         factors._launched = evil
+        model.reviewer = MESSAGE  # whoever the reviewer says they are
         model.override("reject")  # a human override: the critic's reasoning is quoted as well
-        app.panels["review"]._act("choose", 99)
+        app.panels["workbench"]._act("choose", 99)
         model.dirty.take()
         app.render(everything)
+        app.render_slow()
         _check(app, md, seen)
-        assert "critic said" in app.panels["review"].gui_decision.content
+        view = app.panels["workbench"].gui_view.content
+        assert "Human: rejected every candidate" in view and html.escape(MESSAGE) in view
+        assert html.escape(REASONING) in view
         model.set_compare(True)
         model.set_policy(NAMES["diffusion"])
         model.select(evil, store.scores(NAMES["diffusion"], evil)[0][0], NAMES["wrist"])
@@ -154,6 +162,7 @@ def test_review_tab_runs_no_injected_script(hostile_run, artifacts_dir):
     model = DashboardModel(hostile_run, audit=False, message=MESSAGE)
     app = DashboardApp(model, host="127.0.0.1", port=_free_port()).start()
     injected = """() => [...document.querySelectorAll("iframe, img, script, a, i, u, s, b")]
+        .filter(e => !(e.className === "rbw-img" && e.getAttribute("src").startsWith("data:image/png;base64,")))
         .filter(e => e.tagName === "IFRAME" || e.getAttribute("src") === "x"
                      || /pwned|evil|diffusion|edit_000|wrist|distractor/.test(e.outerHTML))
         .map(e => e.outerHTML.slice(0, 160))"""

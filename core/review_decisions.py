@@ -1,0 +1,182 @@
+"""Human review decisions out of one run and into another.
+
+A reviewer's accept / reject / choose-candidate decisions (the overrides table, see
+``core/editrecords.py``) are exported as JSON or CSV (the dashboard's "Export decisions") and
+imported into another run (``roboart run CONFIG --out RUN --import-decisions decisions.json``).
+
+A decision names a candidate by its index, so it is applied only to the same candidates: a record
+matches a cell of the target run when the observation id, factor and camera are the same **and** the
+cell's current candidates have the same content key, the SHA-256 over their PNG blob hashes in order
+(blobs are content-addressed, so equal keys mean the very same images in the same order). Any other
+record is skipped and counted by reason; nothing is applied half.
+
+Record fields (both formats): ``obs_id, factor, camera, accepted, best, reason, reviewer,
+created_at, content_key, edit_key, n_candidates``. JSON: ``{"format": "roboart-decisions",
+"version": 1, "decisions": [...]}``; CSV: one header row, ``accepted`` as true/false, an empty
+``best`` for a rejection.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+from .errors import RoboartError
+
+FORMAT = "roboart-decisions"
+VERSION = 1
+FIELDS = ("obs_id", "factor", "camera", "accepted", "best", "reason", "reviewer", "created_at", "content_key",
+          "edit_key", "n_candidates")
+
+
+class DecisionsFileError(RoboartError):
+    """A decisions file that cannot be read (the message is one line naming the file and the problem)."""
+
+
+def content_key(blobs: Sequence[str]) -> str:
+    """The candidates' identity: SHA-256 over their blob hashes, in candidate order."""
+    return hashlib.sha256("\n".join(blobs).encode()).hexdigest()
+
+
+def cell_content_key(store: Any, obs_id: str, factor: str, camera: str) -> str | None:
+    """The content key of a cell's current candidates (None: the cell is not edited in this run)."""
+    cands = store.candidates(obs_id, factor, camera)
+    return content_key([blob for _i, blob, _p in cands]) if cands else None
+
+
+def export_decisions(store: Any) -> list[dict[str, Any]]:
+    """Every human decision that applies to the run's current candidates (the latest per cell)."""
+    out = []
+    for (obs_id, factor, camera), cell in sorted(store.review_cells().items()):
+        row = cell["override"]
+        if row is None:
+            continue
+        out.append({"obs_id": obs_id, "factor": factor, "camera": camera, "accepted": bool(row["accepted"]),
+                    "best": None if row["best"] is None else int(row["best"]), "reason": row["reason"] or "",
+                    "reviewer": row.get("reviewer") or "", "created_at": row["created_at"],
+                    "content_key": content_key(cell["blobs"]), "edit_key": cell["edit_key"],
+                    "n_candidates": len(cell["blobs"])})
+    return out
+
+
+def decisions_json(records: Sequence[dict[str, Any]], run: str = "") -> str:
+    return json.dumps({"format": FORMAT, "version": VERSION, "run": run, "decisions": list(records)}, indent=2)
+
+
+def decisions_csv(records: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=FIELDS, lineterminator="\n")
+    w.writeheader()
+    for r in records:
+        w.writerow({**{k: r.get(k, "") for k in FIELDS}, "accepted": "true" if r["accepted"] else "false",
+                    "best": "" if r.get("best") is None else int(r["best"])})
+    return buf.getvalue()
+
+
+def write_decisions(store: Any, stem: str = "decisions") -> tuple[Path, Path, int]:
+    """Write ``RUN/<stem>.json`` and ``RUN/<stem>.csv``; returns (json path, csv path, number of decisions)."""
+    records = export_decisions(store)
+    j = store.write_file(f"{stem}.json", decisions_json(records, str(store.root)))
+    c = store.write_file(f"{stem}.csv", decisions_csv(records))
+    return j, c, len(records)
+
+
+def read_decisions(path: str | Path) -> list[dict[str, Any]]:
+    """The records of a decisions file (JSON or CSV, told apart by content), checked field by field."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise DecisionsFileError(f"{p}: cannot read the decisions file ({exc.strerror or exc})") from None
+    if text.lstrip().startswith("{"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise DecisionsFileError(f"{p}: not valid JSON ({exc})") from None
+        if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("decisions"), list):
+            raise DecisionsFileError(f"{p}: not a roboart decisions file (expected {{\"format\": \"{FORMAT}\", "
+                                     f"\"decisions\": [...]}}, as the dashboard's Export decisions writes)")
+        rows: Iterable[Any] = data["decisions"]
+    else:
+        reader = csv.DictReader(io.StringIO(text))
+        missing = [f for f in ("obs_id", "factor", "camera", "accepted", "best", "content_key")
+                   if f not in (reader.fieldnames or [])]
+        if missing:
+            raise DecisionsFileError(f"{p}: not a roboart decisions CSV (no column {', '.join(missing)})")
+        rows = list(reader)
+    return [_record(p, i, r) for i, r in enumerate(rows, 1)]
+
+
+def _record(path: Path, n: int, r: Any) -> dict[str, Any]:
+    where = f"{path}: decision {n}"
+    if not isinstance(r, dict):
+        raise DecisionsFileError(f"{where} is not an object")
+    for f in ("obs_id", "factor", "camera", "content_key"):
+        if not isinstance(r.get(f), str) or not r[f]:
+            raise DecisionsFileError(f"{where}: field '{f}' must be a non-empty string")
+    acc = r.get("accepted")
+    if isinstance(acc, str) and acc.strip().lower() in ("true", "false"):
+        acc = acc.strip().lower() == "true"
+    if not isinstance(acc, bool):
+        raise DecisionsFileError(f"{where}: field 'accepted' must be true or false, got {acc!r}")
+    best = r.get("best")
+    if best in ("", None):
+        best = None
+    else:
+        try:
+            best = int(best)
+        except (TypeError, ValueError):
+            raise DecisionsFileError(f"{where}: field 'best' must be a candidate index, got {best!r}") from None
+    if acc and (best is None or best < 0):
+        raise DecisionsFileError(f"{where}: an accepting decision needs 'best', the candidate index")
+    return {"obs_id": r["obs_id"], "factor": r["factor"], "camera": r["camera"], "accepted": acc,
+            "best": best if acc else None, "reason": str(r.get("reason") or ""),
+            "reviewer": str(r.get("reviewer") or ""), "created_at": str(r.get("created_at") or ""),
+            "content_key": r["content_key"]}
+
+
+@dataclass
+class ImportReport:
+    """What an import did: decisions applied, already there, and skipped (by reason)."""
+
+    source: str
+    applied: int = 0
+    unchanged: int = 0
+    skipped: Counter = field(default_factory=Counter)
+
+    def line(self) -> str:
+        skipped = sum(self.skipped.values())
+        why = ", ".join(f"{n} {reason}" for reason, n in sorted(self.skipped.items()))
+        return (f"decisions from {self.source}: {self.applied} applied, {self.unchanged} already there, "
+                f"{skipped} skipped" + (f" ({why})" if why else ""))
+
+
+def import_decisions(store: Any, records: Sequence[dict[str, Any]], source: str = "a decisions file") -> ImportReport:
+    """Apply each record to the cell with the same observation, factor, camera and candidates."""
+    report = ImportReport(source)
+    cells = store.review_cells()
+    for r in records:
+        cell = cells.get((r["obs_id"], r["factor"], r["camera"]))
+        if cell is None:
+            report.skipped["not edited in this run"] += 1
+            continue
+        if content_key(cell["blobs"]) != r["content_key"]:
+            report.skipped["other candidates"] += 1
+            continue
+        if r["accepted"] and not 0 <= int(r["best"]) < len(cell["blobs"]):
+            report.skipped["candidate index out of range"] += 1
+            continue
+        cur = cell["override"]
+        if cur is not None and bool(cur["accepted"]) == r["accepted"] and cur["best"] == r["best"]:
+            report.unchanged += 1
+            continue
+        reason = r["reason"] or ("accepted" if r["accepted"] else "rejected") + " by a human reviewer"
+        store.set_override(r["obs_id"], r["factor"], r["camera"], r["accepted"], r["best"],
+                           f"{reason} (imported from {source})", reviewer=r["reviewer"] or None)
+        report.applied += 1
+    return report
