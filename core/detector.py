@@ -18,6 +18,13 @@ in ``_``; MAPIE's name ``conformalize`` for the calibration step):
    predicted success of factor f is 1 - alpha_f, with its Wilson interval (``ci_level``) and the
    factors ranked most adverse first (see :mod:`roboart.core.predict`).
 
+The scores of S_val (which fix tau) and of every factor come from the one scorer ``fit`` made, so
+with an approximate search (``index``, :mod:`roboart.core.ann`) both carry the same approximation:
+a neighbour the index misses raises a score, and tau rises with the S_val scores it sits among.
+Never mix scores of two searches under one tau (the pipeline's score cache keys on the search). S_val
+rows are not S_nom rows (the pipeline refuses shared observations: ``check_disjoint_sets``), so no
+query finds itself at distance 0, exactly or approximately.
+
 Every step also takes scores computed earlier (``conformalize_scores``, ``predict_scores``): the
 pipeline caches scores in its run store, and the dashboard's R_nom slider re-conformalizes the
 cached S_val scores on every move without touching an embedding.
@@ -51,8 +58,12 @@ class Detector:
     threshold : "conformal" (eq. 4) or "empirical" (the plain quantile).
     seed : seed of the S_nom subsample.
     ci_level : level of the Wilson interval of each predicted success.
+    index : the kNN search: "auto" (exact below ``ann.AUTO_MIN_ROWS`` nominal rows, else
+        "ivf-flat"), "exact", "ivf-flat", "ivf-sq8", "ivf-pq" or "hnsw" (:mod:`roboart.core.ann`).
+    index_params : that index's knobs (``{"nprobe": 32}``); None = defaults from |S_nom|.
 
-    Fitted by ``fit``: ``scorer_`` (the fitted scorer), ``n_nom_`` (|S_nom| used), ``dim_`` (D).
+    Fitted by ``fit``: ``scorer_`` (the fitted scorer), ``n_nom_`` (|S_nom| used), ``dim_`` (D),
+    ``index_`` (the search that ran: "exact" or an approximate index).
     Fitted by ``conformalize`` / ``conformalize_scores``: ``r_nom_``, ``val_scores_`` ((n_val,)
     float64, in input order), ``n_val_``, ``tau_`` (float, +inf when n_val is too small for R_nom),
     ``rank_`` (1-based rank of tau among the sorted S_val scores; None when tau_ is +inf) and
@@ -60,21 +71,24 @@ class Detector:
     """
 
     def __init__(self, score: str = "knn-cosine", k: int = 5, n_nom: int | None = None,
-                 threshold: str = "conformal", seed: int = 0, ci_level: float = 0.95):
+                 threshold: str = "conformal", seed: int = 0, ci_level: float = 0.95, index: str = "auto",
+                 index_params: dict | None = None):
         self.score = score
         self.k = k
         self.n_nom = n_nom
         self.threshold = threshold
         self.seed = seed
         self.ci_level = ci_level
+        self.index = index
+        self.index_params = index_params
 
     # -- parameters (scikit-learn's get_params / set_params) -----------------------------------
     def get_params(self) -> dict[str, Any]:
         return {"score": self.score, "k": self.k, "n_nom": self.n_nom, "threshold": self.threshold,
-                "seed": self.seed, "ci_level": self.ci_level}
+                "seed": self.seed, "ci_level": self.ci_level, "index": self.index, "index_params": self.index_params}
 
     def set_params(self, **params: Any) -> "Detector":
-        """Change parameters; a changed score, k, n_nom or seed needs a new ``fit``, a changed
+        """Change parameters; a changed score, k, n_nom, seed or index needs a new ``fit``, a changed
         threshold a new ``conformalize`` (fitted attributes are kept until then)."""
         unknown = sorted(set(params) - set(self.get_params()))
         if unknown:
@@ -94,10 +108,12 @@ class Detector:
     # -- eq. 2: scores --------------------------------------------------------------------------
     def fit(self, nominal_embeddings) -> "Detector":
         """Fit the scorer on S_nom ((N, D); kept by reference unless subsampled: do not modify it)."""
-        scorer = make_scorer(self.score, self.k, self.n_nom, self.seed).fit(nominal_embeddings)
+        scorer = make_scorer(self.score, self.k, self.n_nom, self.seed, self.index,
+                             self.index_params).fit(nominal_embeddings)
         self.scorer_ = scorer
         self.n_nom_ = scorer.n_nom_
         self.dim_ = scorer.dim_
+        self.index_ = getattr(scorer, "index_", "exact")
         return self
 
     def score_samples(self, X) -> np.ndarray:
@@ -107,7 +123,9 @@ class Detector:
 
     # -- eq. 4: the threshold -------------------------------------------------------------------
     def conformalize(self, val_embeddings, r_nom: float) -> "Detector":
-        """tau from the held-out nominal embeddings S_val ((n_val, D)) at nominal success R_nom."""
+        """tau from the held-out nominal embeddings S_val ((n_val, D)) at nominal success R_nom.
+
+        Scored by the fitted scorer, the same one (same index) ``predict`` scores the factors with."""
         return self.conformalize_scores(self.score_samples(val_embeddings), r_nom)
 
     def conformalize_scores(self, val_scores, r_nom: float) -> "Detector":

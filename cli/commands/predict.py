@@ -2,7 +2,8 @@
 
     roboart predict --nominal N.npy --val V.npy --factor NAME=F.npy [--factor ...] --r-nom R --k K
                     [--n-nom M --seed S] [--score knn-cosine|knn-euclidean|mahalanobis]
-                    [--threshold conformal|empirical] --out pred.json
+                    [--threshold conformal|empirical] [--index auto|exact|ivf-flat|ivf-sq8|ivf-pq|hnsw
+                    --index-param NAME=INT ...] --out pred.json
     roboart evaluate --predictions pred.json --truth truth.json --out eval.json
     roboart ablate --nominal N.npy --val V.npy --factor NAME=F.npy ... --truth truth.json --r-nom R
                    [--ks 1,5,10,25,50,100] [--n-noms 200,500,1000,2000,3000] [--out ablation.json]
@@ -27,6 +28,7 @@ DEFAULT_N_NOMS = "200,500,1000,2000,3000"
 
 
 def register(sub) -> None:
+    from roboart.core.ann import INDEXES
     from roboart.core.conformal import THRESHOLDS
     from roboart.core.scoring import SCORES
 
@@ -38,6 +40,10 @@ def register(sub) -> None:
     p.add_argument("--threshold", choices=THRESHOLDS, default="conformal",
                    help="eq. 4 conformal quantile (default) or the plain empirical quantile")
     p.add_argument("--ci-level", type=float, default=0.95, help="Wilson interval level")
+    p.add_argument("--index", choices=INDEXES, default="auto",
+                   help="kNN search: exact, or FAISS approximate (the ann extra); auto = exact for a small S_nom")
+    p.add_argument("--index-param", action="append", default=[], metavar="NAME=INT",
+                   help="a knob of --index, e.g. nprobe=32 (repeat per knob)")
     p.add_argument("--out", required=True, help="pred.json")
     p.set_defaults(func=cmd_predict)
 
@@ -159,6 +165,18 @@ def write_json(path: str, doc: dict, what: str = "--out") -> None:
         raise RoboartError(f"{what}: cannot write {path} ({exc.strerror or type(exc).__name__})") from None
 
 
+def _index_params(pairs: list[str]) -> dict[str, int]:
+    """--index-param NAME=INT ... as a dict (the scorer checks names and values)."""
+    out = {}
+    for pair in pairs:
+        name, _, value = pair.partition("=")
+        try:
+            out[name.strip()] = int(value)
+        except ValueError:
+            raise RoboartError(f"--index-param expects NAME=INT, got {pair!r}") from None
+    return out
+
+
 def _ints(text: str, flag: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -180,7 +198,8 @@ def cmd_predict(args) -> int:
     _check_r_nom(args.r_nom)
     nominal, val, factors = _load_all(args)
     detector = Detector(score=args.score, k=args.k, n_nom=args.n_nom, threshold=args.threshold, seed=args.seed,
-                        ci_level=args.ci_level).fit(nominal)
+                        ci_level=args.ci_level, index=args.index,
+                        index_params=_index_params(args.index_param)).fit(nominal)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         detector.conformalize(val, args.r_nom)
@@ -190,7 +209,7 @@ def cmd_predict(args) -> int:
     doc = preds.to_json({
         "r_nom": args.r_nom, "k": args.k, "n_val": detector.n_val_, "score": args.score,
         "threshold": args.threshold, "rank": detector.rank_, "n_nom": detector.n_nom_,
-        "seed": args.seed, "dim": detector.dim_,
+        "seed": args.seed, "dim": detector.dim_, "index": detector.index_,
     })
     write_json(args.out, doc)
     if not args.quiet:

@@ -1,8 +1,11 @@
 """Score, calibrate, predict: kNN cosine (or another scorer) against S_nom, tau from the S_val
 scores (conformal, eq. 4), then alpha_f, 1 - alpha_f, interval and ranking per factor (``Detector``).
 
-Scores are cached in the store by (S_nom embeddings, query embeddings, score, k, n_nom, seed), so
-S_nom is read only when a score is missing. k and n_nom come from the policy entry
+Scores are cached in the store by (S_nom embeddings, query embeddings, score, k, n_nom, seed, and
+the search when it is approximate), so S_nom is read only when a score is missing. The S_val scores
+that fix tau and the factor scores come from one Detector, hence one search (``scoring.index``,
+resolved once per policy: "auto" is exact below ``ann.AUTO_MIN_ROWS`` rows of S_nom): an approximate
+index raises the scores of both alike, and tau follows. k and n_nom come from the policy entry
 (``policies[].k`` / ``n_nom``), else from [scoring]. R_nom comes from the policy entry, else scoring.r_nom,
 else the policy's truth file; with a truth file the predictions are also evaluated against it.
 """
@@ -62,7 +65,9 @@ class ScoreStage:
                            factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
                            r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
                            source: str = "pipeline", on_progress: ProgressCallback | None = None) -> dict[str, Any]:
+        from ..ann import resolve_index
         from ..detector import Detector
+        from ..scoring import KNN_SCORES
 
         sc = self.config.scoring
         k_cfg, n_nom_cfg = self.config.detector_settings(policy)  # policies[].k / n_nom, else scoring's
@@ -73,13 +78,20 @@ class ScoreStage:
         else:
             r_src = source
         nom_key, _ = nom
-        detector = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed)
+        index, index_params = self.config.index_settings(policy)
+        n_used = len(nom[1]) if n_nom is None else min(int(n_nom), len(nom[1]))
+        index, index_params = (resolve_index(index, n_used, index_params) if sc.score in KNN_SCORES
+                               else ("exact", {}))
+        # exact scores keep their old cache keys; an approximate search's key names it and its knobs
+        searched = {} if index == "exact" else {"index": index, "index_params": index_params}
+        detector = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed, index=index,
+                            index_params=index_params)
         fitted = False  # S_nom is read only when a score is not in the store yet
 
         def scores_of(set_name: str, emb_key: str) -> np.ndarray:
             nonlocal fitted
             key = cache_key(stage="score", nominal=nom_key, query=emb_key, score=sc.score, k=k, n_nom=n_nom,
-                            seed=sc.seed)
+                            seed=sc.seed, **searched)
             hit = self.store.find_scores(key)
             if hit is not None:
                 self.stats["score_cache_hits"] += 1
@@ -118,7 +130,7 @@ class ScoreStage:
                  "score": sc.score, "threshold": sc.threshold, "rank": detector.rank_,
                  "n_nom": n_set if n_nom is None else min(int(n_nom), n_set),  # |S_nom| used, as `roboart predict`
                  "n_nominal_set": n_set, "seed": sc.seed, "dim": None if rec is None else rec["dim"],
-                 "val_anomaly_rate": detector.val_anomaly_rate_}
+                 "val_anomaly_rate": detector.val_anomaly_rate_, "index": index}
         out = pred.to_json(extra)
         for name, v in out["factors"].items():
             a = assemblies.get(name)

@@ -129,7 +129,7 @@ def test_bad_parameters_are_refused_where_they_are_used():
 def test_params_in_init_like_scikit_learn():
     det = Detector(score="knn-euclidean", k=7, n_nom=50, threshold="empirical", seed=2, ci_level=0.8)
     assert det.get_params() == {"score": "knn-euclidean", "k": 7, "n_nom": 50, "threshold": "empirical",
-                                "seed": 2, "ci_level": 0.8}
+                                "seed": 2, "ci_level": 0.8, "index": "auto", "index_params": None}
     assert repr(det).startswith("Detector(score='knn-euclidean', k=7")
     assert not [a for a in vars(det) if a.endswith("_")]  # nothing fitted by __init__
 
