@@ -121,6 +121,15 @@ def choose(rows: list[dict[str, Any]], default: tuple[str, int, int]) -> dict[st
     return close[0]
 
 
+def evidence_of_difference(best: dict[str, Any], default: dict[str, Any]) -> bool:
+    """The protocol's last clause: the development-set best replaces the default only when its rho
+    beats the default's by at least the half-width of its own bootstrap interval."""
+    if best is default or best["spearman"] is None or best["spearman_ci"] is None:
+        return False
+    half = (best["spearman_ci"][1] - best["spearman_ci"][0]) / 2.0
+    return best["spearman"] - (default["spearman"] if default["spearman"] is not None else -1.0) >= half
+
+
 def run(dev: tuple[Path, Path], test: tuple[Path, Path], policies: list[str], n_boot: int) -> dict[str, Any]:
     out: dict[str, Any] = {"grid": {"aggregation": list(AGGREGATIONS), "k": list(KS), "n_nom": list(N_NOMS)},
                            "n_boot": n_boot, "policies": {}}
@@ -128,10 +137,14 @@ def run(dev: tuple[Path, Path], test: tuple[Path, Path], policies: list[str], n_
         d, t = load_set(*dev, pol), load_set(*test, pol)
         dev_rows = [evaluate_setting(d, a, k, n, n_boot) for a in AGGREGATIONS for k in KS for n in N_NOMS]
         default = DEFAULTS.get(pol, DEFAULTS["hybrid"])
-        chosen = choose(dev_rows, default)
-        setting = (chosen["aggregation"], chosen["k"], chosen["n_nom"])
-        test_rows = [evaluate_setting(t, *s, n_boot) for s in dict.fromkeys([default, setting])]
+        best = choose(dev_rows, default)
+        best_setting = (best["aggregation"], best["k"], best["n_nom"])
+        base = next(r for r in dev_rows if (r["aggregation"], r["k"], r["n_nom"]) == default)
+        evidence = evidence_of_difference(best, base)
+        setting = best_setting if evidence else default
+        test_rows = [evaluate_setting(t, *s, n_boot) for s in dict.fromkeys([default, best_setting])]
         out["policies"][pol] = {"r_nom": {"dev": d["r_nom"], "test": t["r_nom"]}, "default": list(default),
+                                "best_on_dev": list(best_setting), "evidence_of_difference": evidence,
                                 "chosen": list(setting), "dev": dev_rows, "test": test_rows}
     return out
 
@@ -149,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     result["command"] = "python -m roboart.sim.experiment.protocol " + " ".join(argv if argv is not None else sys.argv[1:])
     Path(a.out).write_text(json.dumps(result, indent=1) + "\n")
     for pol, r in result["policies"].items():
-        print(f"{pol}: default {r['default']} chosen {r['chosen']} on the development set")
+        print(f"{pol}: default {r['default']}, best on the development set {r['best_on_dev']}, evidence of a "
+              f"difference: {r['evidence_of_difference']} -> chosen {r['chosen']}")
         for row in r["test"]:
             print(f"  test {row['aggregation']} k={row['k']} n_nom={row['n_nom']}: rho {row['spearman']} "
                   f"{row['spearman_ci']}, error {row['mean_abs_error']} {row['mean_abs_error_ci']}")
