@@ -22,6 +22,7 @@ from roboart.core.secrets import redact
 COMMANDS = [
     "roboart.cli.commands.predict",       # predict, evaluate, ablate (bring your own embeddings)
     "roboart.cli.commands.run",           # run (the whole pipeline into a run store)
+    "roboart.cli.commands.search",        # search (red teaming that searches: rounds of proposals)
     "roboart.cli.commands.edit",          # edit (try a factor on one image)
     "roboart.cli.commands.embed",         # embed, train (sample policies)
     "roboart.cli.commands.dashboard",     # dashboard, audit

@@ -1,4 +1,4 @@
-"""``roboart sim collect | rollout | factors | render``: the PyBullet cell from the command line.
+"""``roboart sim collect | rollout | factors | realise | render``: the PyBullet cell from the command line.
 
 No pybullet import here (``roboart --help`` stays fast); a missing pybullet is one clear line.
 """
@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from roboart.cli.commands import COMMON
+from roboart.cli.commands import int_at_least as _int_at_least
 
 
 def _require_sim() -> None:
@@ -22,19 +23,6 @@ def _config(args):
     from .config import CellConfig
 
     return CellConfig(resolution=args.resolution, shadows=getattr(args, "shadows", False))
-
-
-def _int_at_least(minimum: int, name: str):
-    """argparse type: an integer >= ``minimum`` (errors name the option)."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {v}")
-        return v
-    return parse
 
 
 def cmd_collect(args) -> int:
@@ -133,6 +121,48 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_realise(args) -> int:
+    from roboart.core.search import read_search
+
+    from .config import SimError
+    from .program_realise import ProgramRealiseError, realise_program, write_realisations
+
+    if (args.search is None) == (args.library is None):
+        raise SimError("give one of --search RUN_DIR and --library FILE")
+    if args.search is not None:
+        programs = {f["name"]: f["program"] for f in read_search(args.search)["factors"]}
+    else:
+        from roboart.core.factors import FactorLibrary
+        from roboart.core.programs import program_for
+
+        programs = {f.name: program_for(f).to_json() for f in FactorLibrary.load(args.library)}
+    if args.factor:
+        unknown = [n for n in args.factor if n not in programs]
+        if unknown:
+            raise SimError(f"unknown factor(s) {', '.join(unknown)}; the source has: {', '.join(programs)}")
+        programs = {n: programs[n] for n in args.factor}
+    chosen, skipped = {}, []
+    for name, prog in programs.items():
+        try:
+            realise_program(prog, name, zoom_mapping=args.zoom_mapping)
+        except ProgramRealiseError as exc:
+            if args.factor:
+                raise
+            skipped.append(str(exc))
+            continue
+        chosen[name] = prog
+    if not chosen:
+        raise SimError("no factor of the source can be realised in the cell" + (f" ({skipped[0]})" if skipped else ""))
+    write_realisations(args.out, chosen, zoom_mapping=args.zoom_mapping,
+                       header=f"realised from {args.search or args.library}")
+    if not args.quiet:
+        print(f"{args.out}: {len(chosen)} factor(s) realised" + (f"; {len(skipped)} skipped:" if skipped else ""),
+              file=sys.stderr)
+        for why in skipped:
+            print(f"  {why}", file=sys.stderr)
+    return 0
+
+
 def register(sub) -> None:
     sim = sub.add_parser("sim", help="the PyBullet robot cell: collect demos, roll out policies, render factors")
     ssub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
@@ -182,6 +212,18 @@ def register(sub) -> None:
 
     p = ssub.add_parser("factors", parents=[COMMON, cell], help="list the factors of the realisation file")
     p.set_defaults(func=cmd_factors)
+
+    p = ssub.add_parser("realise", parents=[COMMON],
+                        help="a realisation file for edit programs: a search's factors or a factor library's")
+    p.add_argument("--search", default=None, metavar="RUN_DIR", help="a run directory with search.json (or the file)")
+    p.add_argument("--library", default=None, metavar="FILE", help="a factor library (TOML) instead")
+    p.add_argument("--factor", action="append", default=None, metavar="NAME",
+                   help="only this factor (repeatable; default: every factor the cell can realise)")
+    p.add_argument("--zoom-mapping", choices=("measured", "paper"), default="measured",
+                   help="zoom about the table -> table height: the measured mat width (default) or the "
+                        "paper's anchor (zoom 1.15 = +6 cm)")
+    p.add_argument("--out", required=True, help="the realisation file to write (for --factors-file)")
+    p.set_defaults(func=cmd_realise)
 
     p = ssub.add_parser("render", parents=[COMMON, cell], help="overhead.png and wrist.png of one scene")
     p.add_argument("--factor", default="nominal")
