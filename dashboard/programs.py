@@ -15,7 +15,7 @@ import shlex
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from roboart.core.factors import Factor, make_factor
+from roboart.core.factors import Factor
 from roboart.core.programs import Program, ProgramError, program_for
 
 
@@ -60,10 +60,7 @@ def parse_rows(text: str) -> Program:
         ops.append(op)
     if not ops:
         raise ProgramError("the program has no rows: one op per row, e.g. 'relight intensity=0.5'")
-    try:
-        return Program.from_json(ops)
-    except ProgramError as exc:
-        raise ProgramError(f"{exc}") from None
+    return Program.from_json(ops)
 
 
 def factor_from_rows(rows: str, base: Factor, cameras: list[str]) -> Factor:
@@ -115,9 +112,3 @@ def resolve_edit(factor: Factor, prompts: Mapping[str, str], editor: str, camera
     run = Factor(factor.name, made.category, made.params, edited, factor.instruction)
     return EditOutcome(run, f"the edited prompt reads as {program.describe()} (was {current.describe()}): "
                             f"Run uses it", True)
-
-
-def raw_factor(rows: str, name: str, cameras: list[str]) -> Factor:
-    """A new factor straight from rows (no typed prompt): prompts and instruction are the program's."""
-    program = parse_rows(rows)
-    return make_factor({"name": name, "ops": program.to_json()}, cameras)

@@ -1,7 +1,7 @@
 """Edit programs: an edit is an ordered list of ops (relight, resurface, add_object, add_person,
 geometry, camera), each applied by the offline editor and checked by the offline critic.
 
-``program_for(factor)`` gives a factor's program; ``parse_prompt_program(text)`` reads a typed
+``program_for(factor)`` gives a factor's program; ``parser.parse_program(text)`` reads a typed
 prompt into one; ``Program.from_json`` validates one written by hand or by an LLM translator.
 """
 from .base import OPS, Check, EditContext, JudgeContext, Op, Program, ProgramError

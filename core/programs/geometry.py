@@ -208,8 +208,9 @@ class Geometry(Op):
                             1.5 * lim.max_keep_mae, False, "keep"))
         center = centers[ci]
         if self.legacy:
-            kp_after = None if keypoint is None else ((keypoint[0] - zoom_on(orig, center, z_best)[1]["crop"][0]) * z_best,
-                                                      (keypoint[1] - zoom_on(orig, center, z_best)[1]["crop"][1]) * z_best)
+            kp_after = None
+            if keypoint is not None:
+                kp_after = tuple(zoom_on(orig, center, z_best, keypoint)[1]["keypoint_after"])
 
             def warp(m, c=center, z=z_best):
                 return zoom_on(m.astype(np.uint8) * 255, c, z)[0] > 127

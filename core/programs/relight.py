@@ -59,11 +59,9 @@ def kelvin_gains(kelvin: float) -> np.ndarray:
     return (gains / (gains @ np.array([0.299, 0.587, 0.114]))).astype(np.float32)
 
 
-def region_weight(shape: tuple[int, ...], region: str, camera: str, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+def region_weight(shape: tuple[int, ...], region: str, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
     """(H, W, 1) float weight of the light's reach in [0, 1] and how it was drawn."""
     h, w = shape[:2]
-    if region == "auto":
-        region = "lower" if camera == "overhead" else "whole"
     if region == "whole":
         return np.ones((h, w, 1), np.float32), {"region": "whole image"}
     if region in ("lower", "upper"):
@@ -80,11 +78,9 @@ def region_weight(shape: tuple[int, ...], region: str, camera: str, rng: np.rand
     return np.broadcast_to(wgt, (h, w, 1)).astype(np.float32), {"region": f"gradient from the {region}", "far_weight": round(float(low), 3)}
 
 
-def lit_rows(shape: tuple[int, ...], region: str, camera: str) -> tuple[slice, slice]:
+def lit_rows(shape: tuple[int, ...], region: str) -> tuple[slice, slice]:
     """(rows, cols) where the light is measured: the region with most of its weight."""
     h, w = shape[:2]
-    if region == "auto":
-        region = "lower" if camera == "overhead" else "whole"
     if region == "lower":
         return slice(int(0.55 * h), h), slice(0, w)
     if region == "upper":
@@ -96,11 +92,9 @@ def lit_rows(shape: tuple[int, ...], region: str, camera: str) -> tuple[slice, s
     return slice(0, h), slice(0, w)
 
 
-def kept_rows(shape: tuple[int, ...], region: str, camera: str) -> tuple[slice, slice] | None:
+def kept_rows(shape: tuple[int, ...], region: str) -> tuple[slice, slice] | None:
     """Where the light must not reach (overhead top 40% for the lower half, ...), or None."""
     h, w = shape[:2]
-    if region == "auto":
-        region = "lower" if camera == "overhead" else "whole"
     if region == "lower":
         return slice(0, int(0.40 * h)), slice(0, w)
     if region == "upper":
@@ -155,7 +149,7 @@ class Relight(Op):
             ctx.image, params = lighting(ctx.image, parse_color(self.color), ctx.camera, strength, rng)
             return params
         f = ctx.image.astype(np.float32)
-        weight, params = region_weight(f.shape, self.resolved_region(ctx.camera), ctx.camera, rng)  # (H, W, 1)
+        weight, params = region_weight(f.shape, self.resolved_region(ctx.camera), rng)  # (H, W, 1)
         if self.color is not None:
             strength = rng.uniform(*s.light_strength)
             tinted, cparams = lighting(ctx.image, parse_color(self.color), "wrist", strength, rng)  # whole image
@@ -181,7 +175,7 @@ class Relight(Op):
         lim = jc.limits
         o, c = jc.original, jc.candidate
         region = self.resolved_region(jc.camera)
-        rows, cols = lit_rows(o.shape, region, jc.camera)
+        rows, cols = lit_rows(o.shape, region)
         skip = jc.cache.get("added_mask")  # pixels of objects another op added
         keep_px = np.ones(o.shape[:2], bool) if skip is None else ~skip
         sel = keep_px[rows, cols]
@@ -218,7 +212,7 @@ class Relight(Op):
                 limit = 1.0 + 0.25 * (self.intensity - 1.0)  # a brighter light's tone curve compresses highlights
                 checks.append(Check(f"brightness ratio (asked x{fmt(self.intensity)})", ratio, limit, True, "change"))
         checks.append(Check("lit-region structure", corr(luminance(lo), luminance(lc)), lim.min_structure, True, "keep"))
-        kept = kept_rows(o.shape, region, jc.camera)
+        kept = kept_rows(o.shape, region)
         others_global = any(op.global_for(jc.camera) for op in jc.others(self))
         if kept is not None and not others_global:
             checks.append(Check("top-40% MAE" if self.region == "auto" else "unlit-region MAE",

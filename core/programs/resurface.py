@@ -172,8 +172,8 @@ class Resurface(Op):
         else:
             texture = _load_texture(self.texture) if self.pattern == "image" else None
             fld = pattern_field(surf, self.pattern, self.scale * rng.uniform(0.9, 1.1), rng, texture)[..., None]
-            if self.pattern == "image":
-                new = fld * 255.0 * shade if fld.ndim == 3 and fld.shape[-1] == 1 else fld
+            if self.pattern == "image":  # a grey texture, shaded like the surface
+                new = fld * 255.0 * shade
             else:
                 c0, c1 = (np.asarray(parse_color(c), np.float32) for c in self.colors)
                 new = (c0 * (1 - fld) + c1 * fld) * jitter * shade
