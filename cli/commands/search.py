@@ -1,11 +1,13 @@
 """``roboart search``: red teaming that searches (``core/search/``).
 
     roboart search CONFIG --out RUN_DIR [--rounds N] [--budget EDITS] [--per-round K]
-                   [--parents P] [--seed S] [--policy NAME] [--allow-config-change] [--quiet]
+                   [--parents P] [--seed S] [--space SPACE.toml] [--policy NAME]
+                   [--allow-config-change] [--no-audit] [--quiet]
 
 Round 0 predicts the config's factors; each of the N rounds after it proposes up to K new factors
 near the P worst-predicted ones (one-parameter mutations of their edit programs and pairwise
-combinations) and predicts them into the same run store, until the edit budget is spent. Prints
+combinations, stepped and bounded by the program space: ``--space``, a TOML file of
+``ProgramSpace`` fields, default its defaults) and predicts them into the same run store, until the edit budget is spent. Prints
 one line per round and the ten worst factors; writes RUN_DIR/search.json (ranked: program, round,
 parents, predicted success and its Wilson interval) beside the run's predictions.json, so that
 ``roboart dashboard RUN_DIR`` shows the search.
@@ -34,9 +36,15 @@ def register(sub) -> None:
     p.add_argument("--parents", type=int_at_least(1, "--parents"), default=3, metavar="P",
                    help="worst-predicted factors expanded per round (default 3)")
     p.add_argument("--seed", type=int_at_least(0, "--seed"), default=0, help="seed of the proposals (default 0)")
+    p.add_argument("--space", default=None, metavar="SPACE.toml",
+                   help="the program space: a TOML file of ProgramSpace fields (steps, ranges, palette, kinds; "
+                        "default: core/search/space.py's defaults)")
     p.add_argument("--policy", default=None, help="the policy whose predictions rank (default: the config's first)")
     p.add_argument("--allow-config-change", action="store_true",
                    help="search in a RUN_DIR whose edits were made with another configuration (see `roboart run`)")
+    p.add_argument("--no-audit", action="store_true",
+                   help="do not write RUN_DIR/audit.rrd at the end (minutes for a large store; "
+                        "`roboart run` on the same directory writes it later)")
     p.set_defaults(func=cmd_search)
 
 
@@ -46,11 +54,12 @@ def cmd_search(args) -> int:
     from roboart.core.config import RunConfig
     from roboart.core.pipeline import Pipeline, check_run
     from roboart.core.runstore import RunStore
-    from roboart.core.search import Search, SearchError, SearchSettings
+    from roboart.core.search import ProgramSpace, Search, SearchError, SearchSettings
 
     logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING, format="roboart: %(message)s",
                         stream=sys.stderr)
     config = RunConfig.load(args.config)
+    space = ProgramSpace.load(args.space) if args.space else ProgramSpace()
     settings = SearchSettings(rounds=args.rounds, per_round=args.per_round, parents=args.parents,
                               budget=args.budget, seed=args.seed, policy=args.policy)
     policies = [p.name for p in config.policies]
@@ -67,8 +76,9 @@ def cmd_search(args) -> int:
             print(f"round {r['round']}: {len(r['factors'])} factor(s), {r['edits']} edits "
                   f"({r['edits_used']} in all); lowest predicted success: {best}", flush=True)
 
-        result = Search(pipe, settings=settings, on_round=on_round).run()
-        pipe.write_audit()  # once, at the end (every round rewrote predictions.json and report.md)
+        result = Search(pipe, space=space, settings=settings, on_round=on_round).run()
+        if not args.no_audit:
+            pipe.write_audit()  # once, at the end (every round rewrote predictions.json and report.md)
     finally:
         store.close()
     print(f"stopped: {result['stopped']}; {result['edits_used']} edits; R_nom = {result['r_nom']}")
@@ -77,6 +87,8 @@ def cmd_search(args) -> int:
             f"{f['predicted_success']:.2f} [{f['ci_low']:.2f}, {f['ci_high']:.2f}]")
         print(f"  {f['name']:36s} round {f['round']}  {pred}  {f['describe']}")
     print(f"search:      {Path(args.out) / 'search.json'}")
-    if pipe.audit_error is not None:  # as `roboart run`: a missing audit is never silent
+    if args.no_audit:
+        print("audit:       not written (--no-audit)")
+    elif pipe.audit_error is not None:  # as `roboart run`: a missing audit is never silent
         print(f"audit:       NOT WRITTEN, the audit recording could not be written: {pipe.audit_error}")
     return 0

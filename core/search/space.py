@@ -33,7 +33,7 @@ are (the sim cell cannot realise the last three: ``sim/program_realise.py``).
 distractor, ``add_object``, is always added unless it is the same op), ordered by kind as a scene
 forms an image (surfaces, objects, people, geometry, light, camera); at most ``max_ops`` ops.
 
-**Random programs** (``random_program``): 1 to ``random_max_ops`` distinct op kinds, each with its
+**Random programs** (``random_program``): 1 to ``random_max_ops`` distinct op kinds of ``kinds``, each with its
 parameters drawn uniformly from the grids and choices above (colours from ``palette``).
 
 Colours stepped in hue are written ``"#rrggbb"``. Every program made here is built through the
@@ -44,6 +44,7 @@ from __future__ import annotations
 import colorsys
 import json
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -112,6 +113,32 @@ class ProgramSpace:
                                 "white", "black", "grey", "brown")
     max_ops: int = 3
     random_max_ops: int = 2
+    kinds: tuple[str, ...] = KIND_ORDER  # the op kinds random programs draw from
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any], where: str = "search space") -> "ProgramSpace":
+        """A space from plain data (a TOML table, search.json's ``space``); lists become tuples and
+        an unknown field is one line naming it."""
+        if not isinstance(raw, dict):
+            raise SearchError(f"{where} must be a table of ProgramSpace fields, got {type(raw).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(raw) - names)
+        if unknown:
+            raise SearchError(f"{where}: unknown field(s) {unknown}; expected some of {', '.join(sorted(names))}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ProgramSpace":
+        """A space from a TOML file of ProgramSpace fields (``roboart search --space``)."""
+        import tomllib
+
+        try:
+            raw = tomllib.loads(Path(path).read_text())
+        except OSError as exc:
+            raise SearchError(f"{path}: cannot read the search space ({exc.strerror or exc})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise SearchError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(raw, where=f"{path}")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -140,6 +167,13 @@ class ProgramSpace:
                 raise SearchError(f"search space field {name!r}: unknown {bad}; expected some of {', '.join(allowed)}")
         for c in self.palette:
             _rgb(c, "search space field 'palette'")
+        bad = [k for k in self.kinds if k not in KIND_ORDER]
+        if bad or len(set(self.kinds)) != len(self.kinds):
+            raise SearchError(f"search space field 'kinds' must be distinct op kinds of {', '.join(KIND_ORDER)}, "
+                              f"got {list(self.kinds)}")
+        if self.random_max_ops > len(self.kinds):
+            raise SearchError(f"search space field 'random_max_ops' ({self.random_max_ops}) exceeds the "
+                              f"{len(self.kinds)} op kind(s) of 'kinds'")
 
     # -- neighbours ---------------------------------------------------------------------------
     def neighbours(self, program: Program) -> list[Proposal]:
@@ -299,7 +333,7 @@ class ProgramSpace:
     def random_program(self, rng: np.random.Generator) -> Program:
         """1 to ``random_max_ops`` distinct op kinds, parameters uniform over the space."""
         n = int(rng.integers(1, self.random_max_ops + 1))
-        kinds = [KIND_ORDER[int(i)] for i in rng.choice(len(KIND_ORDER), size=n, replace=False)]
+        kinds = [self.kinds[int(i)] for i in rng.choice(len(self.kinds), size=n, replace=False)]
         ops = [self._random_op(kind, rng) for kind in kinds]
         order = {k: i for i, k in enumerate(KIND_ORDER)}
         return Program(tuple(sorted(ops, key=lambda op: order[op.name])))

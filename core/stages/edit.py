@@ -14,7 +14,8 @@ Failure policy: a critic exception or malformed answer is recorded as a ``critic
 (counted, the observation discarded) and retried on the next run. An editor exception or malformed
 output is counted as an edit failure, the observation is discarded for that factor, and it is
 retried next run; only a ``BackendError`` (missing extra, weights, key) or an editor that fails
-``MAX_FAILURES_WITHOUT_SUCCESS`` times before any success stops the run (finished work is kept).
+``MAX_FAILURES_WITHOUT_SUCCESS`` times before any success (a fresh edit or a cached one of the same
+configuration) stops the run (finished work is kept).
 """
 from __future__ import annotations
 
@@ -132,7 +133,10 @@ class EditStage:
                 msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
                 log.warning("edit failed for %s/%s/%s (retried next run): %s", oid, factor.name, cam, msg)
                 done.step()
-                if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not self.stats["edit_successes"]:
+                # a cached edit of this configuration is a success too: the editor works, the
+                # failures are this factor's (an object with no room), not a misconfigured backend
+                worked = self.stats["edit_successes"] or self.stats["edit_cache_hits"]
+                if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not worked:
                     raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
                                         f"last: {msg}") from None
                 return

@@ -46,8 +46,7 @@ from ..program_realise import placement_failure, realisation_library, write_real
 def _space(search: dict[str, Any]):
     from roboart.core.search import ProgramSpace
 
-    raw = dict(search.get("space") or {})
-    return ProgramSpace(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+    return ProgramSpace.from_dict(dict(search.get("space") or {}), where="search.json 'space'")
 
 
 def _realisable(name: str, program: Program, seeds: list[int]) -> str | None:

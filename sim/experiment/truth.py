@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import ExperimentConfig, ExperimentError, PolicySpec
-from .results import load_step, policy_digest, read_json, save_step
+from .results import file_digest, load_step, policy_digest, read_json, save_step
 
 log = logging.getLogger("roboart.experiment")
 
@@ -64,15 +64,24 @@ def normalise(truth: dict[str, Any], factors: tuple[str, ...]) -> dict[str, Any]
 def rollout_condition(cfg: ExperimentConfig, policy: str | Path, factor: str, seed: int, episodes: int,
                       cache: Path, label: str) -> dict[str, Any]:
     """One condition's rollout result, cached in ``cache`` (keyed by policy weights, seeds, cell)."""
+    return cached_rollout(policy, factor, seed, episodes, cache, label, cfg.cell_config(), cfg.workers, cfg.quiet)
+
+
+def cached_rollout(policy: str | Path, factor: str, seed: int, episodes: int, cache: Path, label: str,
+                   config: Any, workers: int, quiet: bool, factors_file: str | Path | None = None) -> dict[str, Any]:
+    """``roboart sim rollout`` of ``policy`` under ``factor`` (realised by ``factors_file``, default
+    the cell's own), cached in ``cache`` keyed by the policy's weights, the seeds and the cell."""
     from roboart.sim.rollout import rollout
 
     inputs = {"policy": policy_digest(policy) if policy != "scripted" else "scripted", "factor": factor,
-              "seed": seed, "episodes": episodes, "cell": cfg.cell_config().to_json()}
+              "seed": seed, "episodes": episodes, "cell": config.to_json()}
+    if factors_file is not None:
+        inputs["factors_file"] = file_digest(factors_file)
     hit = load_step(cache, inputs)
     if hit is not None:
         return hit
-    res = rollout(str(policy), factor, episodes, seed=seed, workers=cfg.workers, config=cfg.cell_config(),
-                  quiet=cfg.quiet)
+    res = rollout(str(policy), factor, episodes, seed=seed, workers=workers, config=config,
+                  factors_file=None if factors_file is None else str(factors_file), quiet=quiet)
     log.info("%s %s: %d/%d", label, factor, res["successes"], res["episodes"])
     return save_step(cache, inputs, res)
 

@@ -54,3 +54,24 @@ def test_bad_numbers_are_refused_by_the_parser(tmp_path, capsys, args):
     with pytest.raises(SystemExit) as exc:
         main(["search", "cfg.toml", "--out", str(tmp_path / "run")] + args)
     assert exc.value.code == 2 and args[0] in capsys.readouterr().err
+
+
+def test_space_file_sets_the_program_space(tmp_path, sets, capsys):
+    cfg = write_config(tmp_path, sets, n_per_factor=3)
+    space = tmp_path / "space.toml"
+    space.write_text('intensity_factor = 0.9\nkinds = ["relight", "camera"]\n')
+    out = tmp_path / "run"
+    assert main(["search", str(cfg), "--out", str(out), "--rounds", "1", "--per-round", "1", "--space", str(space),
+                 "--no-audit", "--quiet"]) == 0
+    assert "audit:       not written (--no-audit)" in capsys.readouterr().out and not (out / "audit.rrd").exists()
+    doc = json.loads((out / "search.json").read_text())
+    assert doc["space"]["intensity_factor"] == 0.9 and doc["space"]["kinds"] == ["relight", "camera"]
+
+
+def test_a_bad_space_file_is_one_line_before_any_work(tmp_path, sets, capsys):
+    cfg = write_config(tmp_path, sets, n_per_factor=3)
+    space = tmp_path / "space.toml"
+    space.write_text("zoom_rang = [0.9, 1.1]\n")
+    assert main(["search", str(cfg), "--out", str(tmp_path / "run"), "--space", str(space), "--quiet"]) == 2
+    _one_line_error(capsys, "unknown field(s) ['zoom_rang']")
+    assert not (tmp_path / "run").exists()

@@ -190,6 +190,24 @@ def test_malformed_editor_output_is_a_clear_error(tmp_path, sets):
     assert pipe.stats["editor_calls"] == 5 and pipe.store.counts()["edits"] == 0
 
 
+class _FailsOnMatBlue(FakeEditor):
+    def edit(self, image, factor, camera, n, seed, instruction=None):
+        if factor.name == "mat_blue":
+            raise ValueError("no place for a sprite")
+        return super().edit(image, factor, camera, n, seed, instruction)
+
+
+def test_cached_edits_count_as_success_for_the_failure_guard(tmp_path, sets):
+    first, *_ = _pipe(tmp_path, sets)
+    first.run(factors=["light_red"])  # every light_red edit is now cached
+    again, *_ = _pipe(tmp_path, sets)
+    again._editor = _FailsOnMatBlue()
+    res = again.run(factors=["light_red", "mat_blue"])["toy"]["factors"]  # no fresh success, but cache hits
+    assert again.stats["edit_successes"] == 0 and again.stats["edit_cache_hits"] > 0
+    assert again.stats["edit_failures"] >= 5 and "light_red" in res
+    assert res.get("mat_blue", {}).get("n_kept", 0) == 0
+
+
 def test_factor_without_a_prompt_for_a_camera(tmp_path, sets):
     pipe, *_ = _pipe(tmp_path, sets)
     typed = make_factor({"name": "purple", "category": "background", "params": {"target_color": "purple"},

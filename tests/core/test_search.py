@@ -109,6 +109,28 @@ def test_random_programs_are_seeded_and_valid():
                 assert SPACE.count_range[0] <= j.get("count", 1) <= SPACE.count_range[1]
 
 
+def test_kinds_limit_the_random_draws_and_a_toml_file_sets_the_space(tmp_path):
+    space = ProgramSpace(kinds=("add_object", "camera"), count_range=(1, 2))
+    drawn = [space.random_program(np.random.default_rng([3, i])) for i in range(40)]
+    assert {op.name for p in drawn for op in p.ops} == {"add_object", "camera"}
+    f = tmp_path / "space.toml"
+    f.write_text('kinds = ["add_object", "camera"]\ncount_range = [1, 2]\nblur_range = [0.0, 1.2]\n')
+    loaded = ProgramSpace.load(f)
+    assert loaded.kinds == ("add_object", "camera") and loaded.blur_range == (0.0, 1.2)
+    assert ProgramSpace.from_dict(json.loads(json.dumps({"kinds": list(loaded.kinds)}))).kinds == loaded.kinds
+
+
+@pytest.mark.parametrize("raw,needle", [
+    ({"hue_stp": 5}, "unknown field(s) ['hue_stp']"),
+    ({"kinds": ["relight", "weather"]}, "'kinds' must be distinct op kinds"),
+    ({"kinds": ["camera"], "random_max_ops": 2}, "'random_max_ops' (2) exceeds the 1 op kind(s)"),
+])
+def test_a_bad_space_table_is_one_line(raw, needle):
+    with pytest.raises(SearchError) as exc:
+        ProgramSpace.from_dict(raw)
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
 @pytest.mark.parametrize("kwargs,needle", [
     ({"hue_step": -5}, "'hue_step' must be a positive number"),
     ({"zoom_range": (1.2, 0.9)}, "'zoom_range' must be [low, high]"),

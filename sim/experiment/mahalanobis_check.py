@@ -1,0 +1,167 @@
+"""Why the Mahalanobis score ranks well but predicts badly (issue #17): where edits and real frames
+move in the policy's embedding space, measured against the principal subspace of S_nom.
+
+    python -m roboart.sim.experiment.mahalanobis_check --set NAME=OUT:WORK [--set ...] \\
+        [--policies hybrid,diffusion] [--ranks 4,8,16,32] --out FILE
+
+For each set (an experiment's ``--out`` and ``--work``: truth, predictions and the run store's
+embeddings; real first frames from ``WORK/real_embeddings/<policy>/`` where the ``real`` step ran)
+and policy:
+
+1. **Spectrum**: the eigenvalues ``lambda_j`` of S_nom's covariance (``Xc = U L V^T``, ``lambda =
+   L^2 / N``); the share of variance in the first r directions.
+2. **Where each factor moves**: the squared whitened distance to the mean of S_nom split into its
+   principal part (the first ``r`` directions, ``sum_{j<=r} (v_j . (z - m))^2 / lambda_j``) and its
+   residual (the rest), as the median over the factor's edits (and real frames) divided by the
+   median over S_val. A ratio near 1: the factor looks nominal in that part.
+3. **Scores built from those parts**, each thresholded by split conformal on S_val at R_nom
+   (eq. 4) and compared with the truth by Spearman rho and mean absolute error, on edits and on
+   real frames: ``mahalanobis`` (the product's scorer: Ledoit-Wolf shrinkage, all directions),
+   ``principal-r`` (Mahalanobis in the first r directions only: the low-rank subspace),
+   ``residual-r`` (the unwhitened distance outside them: PCA reconstruction error) and
+   ``knn-cosine`` (the default detector, the experiment's k and |S_nom|).
+
+This is a diagnosis, not a selection: no setting is chosen from it (PROTOCOL.md's round 2 says
+what was run where).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .protocol import DEFAULTS, load_set, predicted
+
+RANKS = (4, 8, 16, 32)
+
+
+def _real(work: Path, policy: str, factors: list[str]) -> dict[str, np.ndarray]:
+    d = work / "real_embeddings" / policy
+    return {f: np.load(d / f"{f}.npy") for f in ("nominal", *factors) if (d / f"{f}.npy").is_file()}
+
+
+class Spectrum:
+    """The principal directions of S_nom and the whitened parts of a query's distance to its mean."""
+
+    def __init__(self, nominal: np.ndarray) -> None:
+        X = np.asarray(nominal, np.float64)                       # (N, D)
+        self.mean_ = X.mean(0)                                    # (D,)
+        _, L, Vt = np.linalg.svd(X - self.mean_, full_matrices=False)
+        self.components_ = Vt                                     # (min(N, D), D)
+        self.lambdas_ = np.maximum(L ** 2 / len(X), 1e-12)        # (min(N, D),)
+
+    def explained(self, r: int) -> float:
+        return float(self.lambdas_[:r].sum() / self.lambdas_.sum())
+
+    def project(self, Z: np.ndarray) -> np.ndarray:
+        return (np.asarray(Z, np.float64) - self.mean_) @ self.components_.T  # (n, min(N, D))
+
+    def principal(self, Z: np.ndarray, r: int) -> np.ndarray:
+        P = self.project(Z)
+        return (P[:, :r] ** 2 / self.lambdas_[:r]).sum(1)
+
+    def residual_whitened(self, Z: np.ndarray, r: int) -> np.ndarray:
+        P = self.project(Z)
+        return (P[:, r:] ** 2 / self.lambdas_[r:]).sum(1)
+
+    def residual(self, Z: np.ndarray, r: int) -> np.ndarray:
+        """Unwhitened squared distance outside the first r directions (PCA reconstruction error)."""
+        Zc = np.asarray(Z, np.float64) - self.mean_
+        P = Zc @ self.components_[:r].T
+        return np.maximum((Zc ** 2).sum(1) - (P ** 2).sum(1), 0.0)
+
+
+def _agreement(p: list[float], t: list[float]) -> dict[str, Any]:
+    from roboart.core.evaluate import spearman
+
+    rho = spearman(p, t) if len(p) >= 2 else float("nan")
+    return {"spearman": None if not math.isfinite(rho) else round(float(rho), 3),
+            "mean_abs_error": round(float(np.mean(np.abs(np.array(p) - np.array(t)))), 3) if p else None,
+            "predicted": [round(float(x), 3) for x in p]}
+
+
+def analyse(s: dict[str, Any], real: dict[str, np.ndarray], policy: str, ranks: tuple[int, ...]) -> dict[str, Any]:
+    from roboart.core.detector import Detector
+
+    nominal, val = s["emb"]["nominal"], s["emb"]["val"]
+    sp = Spectrum(nominal)
+    names = [f for f in s["factors"] if f in s["emb"]]
+    truth = [float(s["truth"]["factors"][f]["success_rate"]) for f in names]
+    r_mid = ranks[len(ranks) // 2 - 1] if len(ranks) > 1 else ranks[0]
+    vp, vr = np.median(sp.principal(val, r_mid)), np.median(sp.residual_whitened(val, r_mid))
+    moves = {}
+    for f in names:
+        row = {"true": truth[names.index(f)]}
+        for src, Z in (("edits", s["emb"][f]), ("real", real.get(f))):
+            if Z is not None:
+                row[src] = {"principal_ratio": round(float(np.median(sp.principal(Z, r_mid)) / vp), 2),
+                            "residual_ratio": round(float(np.median(sp.residual_whitened(Z, r_mid)) / vr), 2)}
+        moves[f] = row
+    k, n_nom = DEFAULTS.get(policy, DEFAULTS["hybrid"])[1:]
+    sub = n_nom if n_nom < len(nominal) else None
+    knn = Detector(score="knn-cosine", k=min(k, len(nominal)), n_nom=sub).fit(nominal)
+    maha = Detector(score="mahalanobis", n_nom=sub).fit(nominal)
+    scores = {"knn-cosine": knn.score_samples, "mahalanobis": maha.score_samples}
+    for r in ranks:
+        scores[f"principal-{r}"] = lambda Z, r=r: sp.principal(Z, r)
+        scores[f"residual-{r}"] = lambda Z, r=r: sp.residual(Z, r)
+    variants = {}
+    for name, fn in scores.items():
+        val_s = fn(val)
+        row = {"edits": _agreement([predicted(val_s, fn(s["emb"][f]), s["r_nom"], "binary") for f in names], truth)}
+        have = [f for f in names if f in real]
+        if have:
+            row["real"] = _agreement([predicted(val_s, fn(real[f]), s["r_nom"], "binary") for f in have],
+                                     [truth[names.index(f)] for f in have])
+            row["real"]["factors"] = have
+        variants[name] = row
+    return {"dim": int(nominal.shape[1]), "n_nom": int(nominal.shape[0]), "n_val": int(val.shape[0]),
+            "r_nom": s["r_nom"], "explained": {str(r): round(sp.explained(r), 3) for r in ranks},
+            "ratio_rank": r_mid, "factors": names, "true": truth, "moves": moves, "variants": variants}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m roboart.sim.experiment.mahalanobis_check",
+                                 description=__doc__.split("\n")[0])
+    ap.add_argument("--set", action="append", required=True, metavar="NAME=OUT:WORK")
+    ap.add_argument("--policies", default="hybrid,diffusion")
+    ap.add_argument("--ranks", default=",".join(map(str, RANKS)))
+    ap.add_argument("--out", required=True, type=Path)
+    a = ap.parse_args(argv)
+    try:
+        ranks = tuple(int(x) for x in a.ranks.split(","))
+        sets = {}
+        for text in a.set:
+            name, _, pair = text.partition("=")
+            out, _, work = pair.partition(":")
+            if not (name and out and work):
+                raise ValueError(f"--set expects NAME=OUT:WORK, got {text!r}")
+            sets[name] = (Path(out), Path(work))
+        result: dict[str, Any] = {"command": "python -m roboart.sim.experiment.mahalanobis_check "
+                                             + " ".join(argv if argv is not None else sys.argv[1:]), "sets": {}}
+        for name, (out, work) in sets.items():
+            result["sets"][name] = {}
+            for pol in a.policies.split(","):
+                s = load_set(out, work, pol)
+                result["sets"][name][pol] = analyse(s, _real(work, pol, s["factors"]), pol, ranks)
+    except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(result, indent=1) + "\n")
+    for name, pols in result["sets"].items():
+        for pol, r in pols.items():
+            for v, row in r["variants"].items():
+                e, re_ = row["edits"], row.get("real")
+                real = f"; real rho {re_['spearman']} error {re_['mean_abs_error']}" if re_ else ""
+                print(f"{name} {pol} {v}: edits rho {e['spearman']} error {e['mean_abs_error']}{real}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
