@@ -9,7 +9,8 @@ embeddings; real first frames from ``WORK/real_embeddings/<policy>/`` where the 
 and policy:
 
 1. **Spectrum**: the eigenvalues ``lambda_j`` of S_nom's covariance (``Xc = U L V^T``, ``lambda =
-   L^2 / N``); the share of variance in the first r directions.
+   L^2 / N``); the share of variance in the first r directions; the Ledoit-Wolf shrinkage the
+   product's Mahalanobis score applies (its whitening is used below).
 2. **Where each factor moves**: the squared whitened distance to the mean of S_nom split into its
    principal part (the first ``r`` directions, ``sum_{j<=r} (v_j . (z - m))^2 / lambda_j``) and its
    residual (the rest), as the median over the factor's edits (and real frames) divided by the
@@ -46,17 +47,28 @@ def _real(work: Path, policy: str, factors: list[str]) -> dict[str, np.ndarray]:
 
 
 class Spectrum:
-    """The principal directions of S_nom and the whitened parts of a query's distance to its mean."""
+    """The principal directions of S_nom and the whitened parts of a query's distance to its mean,
+    whitened as the product's Mahalanobis score is (``core/mahalanobis.py``: Ledoit-Wolf shrunk
+    covariance ``(1 - s) S + s mu I``): ``principal(Z, r) + residual_whitened(Z, r)`` is that score.
+    When D > N the directions outside S_nom's span have variance ``s mu`` only; they belong to the
+    residual."""
 
-    def __init__(self, nominal: np.ndarray) -> None:
+    def __init__(self, nominal: np.ndarray, shrinkage: float | None = None) -> None:
+        from sklearn.covariance import ledoit_wolf_shrinkage
+
         X = np.asarray(nominal, np.float64)                       # (N, D)
         self.mean_ = X.mean(0)                                    # (D,)
         _, L, Vt = np.linalg.svd(X - self.mean_, full_matrices=False)
+        lam = L ** 2 / len(X)                                     # (min(N, D),) sample-covariance eigenvalues
+        self.shrinkage_ = float(ledoit_wolf_shrinkage(X) if shrinkage is None else shrinkage)
+        self.mu_ = float(lam.sum() / X.shape[1])                  # trace(S) / D
         self.components_ = Vt                                     # (min(N, D), D)
-        self.lambdas_ = np.maximum(L ** 2 / len(X), 1e-12)        # (min(N, D),)
+        self.raw_lambdas_ = lam
+        self.lambdas_ = (1.0 - self.shrinkage_) * lam + self.shrinkage_ * self.mu_
+        self.floor_ = self.shrinkage_ * self.mu_                  # the variance off the span
 
     def explained(self, r: int) -> float:
-        return float(self.lambdas_[:r].sum() / self.lambdas_.sum())
+        return float(self.raw_lambdas_[:r].sum() / self.raw_lambdas_.sum())
 
     def project(self, Z: np.ndarray) -> np.ndarray:
         return (np.asarray(Z, np.float64) - self.mean_) @ self.components_.T  # (n, min(N, D))
@@ -66,8 +78,10 @@ class Spectrum:
         return (P[:, :r] ** 2 / self.lambdas_[:r]).sum(1)
 
     def residual_whitened(self, Z: np.ndarray, r: int) -> np.ndarray:
-        P = self.project(Z)
-        return (P[:, r:] ** 2 / self.lambdas_[r:]).sum(1)
+        Zc = np.asarray(Z, np.float64) - self.mean_
+        P = Zc @ self.components_.T
+        off_span = np.maximum((Zc ** 2).sum(1) - (P ** 2).sum(1), 0.0)
+        return (P[:, r:] ** 2 / self.lambdas_[r:]).sum(1) + (off_span / self.floor_ if self.floor_ > 0 else 0.0)
 
     def residual(self, Z: np.ndarray, r: int) -> np.ndarray:
         """Unwhitened squared distance outside the first r directions (PCA reconstruction error)."""
@@ -121,7 +135,7 @@ def analyse(s: dict[str, Any], real: dict[str, np.ndarray], policy: str, ranks: 
             row["real"]["factors"] = have
         variants[name] = row
     return {"dim": int(nominal.shape[1]), "n_nom": int(nominal.shape[0]), "n_val": int(val.shape[0]),
-            "r_nom": s["r_nom"], "explained": {str(r): round(sp.explained(r), 3) for r in ranks},
+            "r_nom": s["r_nom"], "shrinkage": round(sp.shrinkage_, 4), "explained": {str(r): round(sp.explained(r), 3) for r in ranks},
             "ratio_rank": r_mid, "factors": names, "true": truth, "moves": moves, "variants": variants}
 
 

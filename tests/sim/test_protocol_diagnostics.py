@@ -21,9 +21,14 @@ def test_parts_add_up_and_the_residual_is_the_reconstruction_error():
     X, _ = _nominal()
     sp = Spectrum(X)
     Z = np.random.default_rng(1).normal(size=(7, X.shape[1]))
-    P = sp.project(Z)
-    full = (P ** 2 / sp.lambdas_).sum(1)
-    np.testing.assert_allclose(sp.principal(Z, 3) + sp.residual_whitened(Z, 3), full, rtol=1e-9)
+    from sklearn.covariance import LedoitWolf
+
+    full = LedoitWolf().fit(X).mahalanobis(Z)  # the product's score (core/mahalanobis.py equals it)
+    np.testing.assert_allclose(sp.principal(Z, 3) + sp.residual_whitened(Z, 3), full, rtol=1e-6)
+    wide = np.random.default_rng(3).normal(size=(20, 40))  # D > N: the off-span directions count too
+    np.testing.assert_allclose(Spectrum(wide).principal(Z[:, :1].repeat(40, 1), 5)
+                               + Spectrum(wide).residual_whitened(Z[:, :1].repeat(40, 1), 5),
+                               LedoitWolf().fit(wide).mahalanobis(Z[:, :1].repeat(40, 1)), rtol=1e-6)
     V = sp.components_[:3]
     recon = (Z - sp.mean_) @ V.T @ V + sp.mean_
     np.testing.assert_allclose(sp.residual(Z, 3), ((Z - recon) ** 2).sum(1), rtol=1e-9, atol=1e-12)
