@@ -56,15 +56,27 @@ def load_set(out: Path, work: Path, policy: str) -> dict[str, Any]:
     return {"truth": truth, "emb": emb, "r_nom": r_nom, "factors": factors}
 
 
-def factor_scores(s: dict[str, Any], k: int, n_nom: int, seed: int = 0) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(val scores, factor -> scores) of the kNN cosine detector with (k, |S_nom|)."""
+def factor_scores(s: dict[str, Any], k: int, n_nom: int, seed: int = 0,
+                  columns: slice | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(val scores, factor -> scores) of the kNN cosine detector with (k, |S_nom|), on the
+    embedding's ``columns`` (default all of them)."""
     from roboart.core.detector import Detector
 
-    nominal = s["emb"]["nominal"]
+    cols = columns or slice(None)
+    nominal = s["emb"]["nominal"][:, cols]
     n = min(int(n_nom), len(nominal))
     det = Detector(score="knn-cosine", k=min(k, n), n_nom=n if n < len(nominal) else None, seed=seed).fit(nominal)
-    val = det.score_samples(s["emb"]["val"])
-    return val, {f: det.score_samples(s["emb"][f]) for f in s["factors"] if f in s["emb"]}
+    val = det.score_samples(s["emb"]["val"][:, cols])
+    return val, {f: det.score_samples(s["emb"][f][:, cols]) for f in s["factors"] if f in s["emb"]}
+
+
+def token_groups(policy_dir: Path) -> dict[str, slice]:
+    """Round 2's candidate embeddings: the columns of each token group of the checkpoint's
+    embedding (``PolicyNetConfig.token_groups``; empty for a pooled, hybrid embedding)."""
+    from roboart.sim.policies.config import PolicyNetConfig
+
+    cfg = json.loads((policy_dir / "config.json").read_text())["config"]
+    return PolicyNetConfig.from_json(cfg, where=f"{policy_dir / 'config.json'}: field 'config'").token_groups()
 
 
 def predicted(val: np.ndarray, scores: np.ndarray, r_nom: float, aggregation: str) -> float:
@@ -77,9 +89,9 @@ def predicted(val: np.ndarray, scores: np.ndarray, r_nom: float, aggregation: st
 
 
 def evaluate_setting(s: dict[str, Any], aggregation: str, k: int, n_nom: int, n_boot: int = 1000,
-                     seed: int = 0) -> dict[str, Any]:
+                     seed: int = 0, columns: slice | None = None) -> dict[str, Any]:
     """rho and mean abs error with 95% bootstrap intervals (episodes and edits resampled)."""
-    val, fs = factor_scores(s, k, n_nom)
+    val, fs = factor_scores(s, k, n_nom, columns=columns)
     names = [f for f in s["factors"] if f in fs]
     truth = s["truth"]["factors"]
     t = np.array([truth[f]["success_rate"] for f in names])
@@ -105,8 +117,9 @@ def evaluate_setting(s: dict[str, Any], aggregation: str, k: int, n_nom: int, n_
                            for f, pi, ti in zip(names, p, t)}}
 
 
-def choose(rows: list[dict[str, Any]], default: tuple[str, int, int]) -> dict[str, Any]:
-    """The protocol's rule on development rows: best rho; within TIE the lower error, then the default."""
+def choose(rows: list[dict[str, Any]], default: Any, key=lambda r: (r["aggregation"], r["k"], r["n_nom"])) -> dict[str, Any]:
+    """The protocol's rule on development rows: best rho; within TIE the lower error, then the
+    default (the row whose ``key`` is ``default``)."""
     def rho(r: dict[str, Any]) -> float:  # an undefined rho (constant predictions) ranks last
         v = r["spearman"]
         return float(v) if v is not None and math.isfinite(v) else -1.0
@@ -116,7 +129,7 @@ def choose(rows: list[dict[str, Any]], default: tuple[str, int, int]) -> dict[st
     low = min(r["mean_abs_error"] for r in tied)
     close = [r for r in tied if r["mean_abs_error"] <= low + 1e-9]
     for r in close:
-        if (r["aggregation"], r["k"], r["n_nom"]) == default:
+        if key(r) == default:
             return r
     return close[0]
 
@@ -149,15 +162,63 @@ def run(dev: tuple[Path, Path], test: tuple[Path, Path], policies: list[str], n_
     return out
 
 
+def run_tokens(dev: tuple[Path, Path], test: tuple[Path, Path], policies: dict[str, Path], n_boot: int) -> dict[str, Any]:
+    """Round 2 (PROTOCOL.md): the token group of a flattened-token embedding, chosen on the
+    development set by round 1's rule at the policy's default (aggregation, k, |S_nom|); the test
+    set reported for the default ("all") and the development-best group."""
+    out: dict[str, Any] = {"n_boot": n_boot, "policies": {}}
+    for pol, ckpt in policies.items():
+        groups = token_groups(ckpt)
+        if not groups:
+            out["policies"][pol] = {"skipped": "a pooled embedding has no token groups"}
+            continue
+        d, t = load_set(*dev, pol), load_set(*test, pol)
+        agg, k, n_nom = DEFAULTS.get(pol, DEFAULTS["hybrid"])
+        dev_rows = [{**evaluate_setting(d, agg, k, n_nom, n_boot, columns=sl), "tokens": g,
+                     "columns": [sl.start, sl.stop]} for g, sl in groups.items()]
+        default = next(r for r in dev_rows if r["tokens"] == "all")
+        best = choose(dev_rows, "all", key=lambda r: r["tokens"])
+        evidence = evidence_of_difference(best, default)
+        chosen = best if evidence else default
+        test_rows = [{**evaluate_setting(t, agg, k, n_nom, n_boot, columns=groups[g]), "tokens": g}
+                     for g in dict.fromkeys(["all", best["tokens"]])]
+        out["policies"][pol] = {"setting": [agg, k, n_nom], "default": "all", "best_on_dev": best["tokens"],
+                                "evidence_of_difference": evidence, "chosen": chosen["tokens"],
+                                "dev": dev_rows, "test": test_rows}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dev", required=True, metavar="OUT:WORK")
     ap.add_argument("--test", required=True, metavar="OUT:WORK")
     ap.add_argument("--policies", default="hybrid,diffusion")
     ap.add_argument("--n-boot", type=int, default=1000)
+    ap.add_argument("--tokens", action="store_true",
+                    help="round 2: choose the token group of flattened-token embeddings instead of the round-1 grid")
+    ap.add_argument("--policy-dir", default="sample_data/policies",
+                    help="where the checkpoints are (their config.json gives the token layout; with --tokens)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     pair = lambda s: tuple(Path(x) for x in s.split(":", 1))
+    if a.tokens:
+        result = run_tokens(pair(a.dev), pair(a.test), {p: Path(a.policy_dir) / p for p in a.policies.split(",")},
+                            a.n_boot)
+        result["command"] = "python -m roboart.sim.experiment.protocol " + " ".join(argv if argv is not None else sys.argv[1:])
+        Path(a.out).write_text(json.dumps(result, indent=1) + "\n")
+        for pol, r in result["policies"].items():
+            if "skipped" in r:
+                print(f"{pol}: skipped ({r['skipped']})")
+                continue
+            print(f"{pol}: best token group on the development set {r['best_on_dev']!r}, evidence of a difference: "
+                  f"{r['evidence_of_difference']} -> chosen {r['chosen']!r}")
+            for row in r["dev"]:
+                print(f"  dev {row['tokens']}: rho {row['spearman']} {row['spearman_ci']}, error {row['mean_abs_error']} "
+                      f"{row['mean_abs_error_ci']}")
+            for row in r["test"]:
+                print(f"  test {row['tokens']}: rho {row['spearman']} {row['spearman_ci']}, error {row['mean_abs_error']} "
+                      f"{row['mean_abs_error_ci']}")
+        return 0
     result = run(pair(a.dev), pair(a.test), a.policies.split(","), a.n_boot)
     result["command"] = "python -m roboart.sim.experiment.protocol " + " ".join(argv if argv is not None else sys.argv[1:])
     Path(a.out).write_text(json.dumps(result, indent=1) + "\n")

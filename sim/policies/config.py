@@ -95,6 +95,21 @@ class PolicyNetConfig:
         (n_context_tokens * d_model = 18 * 64 = 1152)."""
         return 2 * self.d_model if self.hybrid else self.n_context_tokens * self.d_model
 
+    def token_groups(self) -> dict[str, slice]:
+        """The embedding columns of each group of context tokens, for the diffusion architecture
+        (its embedding is the tokens flattened in order: ``tokens_per_camera`` per camera, then the
+        instruction token, then the proprio token): ``all``, one per camera, ``cameras`` and
+        ``instruction+proprio``. Empty for the hybrid architecture (it pools every token)."""
+        if self.hybrid:
+            return {}
+        d, t, n = self.d_model, self.tokens_per_camera, len(self.cameras)
+        groups = {"all": slice(0, (n * t + 2) * d)}
+        for i, c in enumerate(self.cameras):
+            groups[c] = slice(i * t * d, (i + 1) * t * d)
+        groups["cameras"] = slice(0, n * t * d)
+        groups["instruction+proprio"] = slice(n * t * d, (n * t + 2) * d)
+        return groups
+
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["cameras"] = list(self.cameras)

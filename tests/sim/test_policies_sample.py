@@ -36,6 +36,21 @@ def test_sample_policy_embeds_with_documented_shape(arch):
     assert not np.allclose(e[0], e[1])  # different scenes embed differently
 
 
+def test_a_token_group_keeps_its_columns_of_the_embedding():
+    from roboart.sim.policies import PolicyCheckpointEmbedder
+    from roboart.sim.policies.config import PolicyError
+
+    obs = ObservationSet(SAMPLE / "observations" / "val")[:3]
+    full = PolicyCheckpointEmbedder(SAMPLE / "policies" / "diffusion", batch_size=4)
+    over = PolicyCheckpointEmbedder(SAMPLE / "policies" / "diffusion", batch_size=4, tokens="overhead")
+    assert over.dim == 8 * 64 and np.array_equal(over.embed(obs), full.embed(obs)[:, :512])
+    assert over.config()["tokens"] == "overhead" and "tokens" not in full.config()  # old cache keys stay valid
+    with pytest.raises(PolicyError, match="tokens must be one of all, overhead, wrist, cameras"):
+        PolicyCheckpointEmbedder(SAMPLE / "policies" / "diffusion", tokens="left")
+    with pytest.raises(PolicyError, match="a hybrid policy pools every token"):
+        PolicyCheckpointEmbedder(SAMPLE / "policies" / "hybrid", tokens="overhead")
+
+
 @pytest.mark.parametrize("arch", list(DIMS))
 def test_sample_policy_acts_in_the_cell(arch):
     pytest.importorskip("pybullet")

@@ -74,3 +74,26 @@ def test_fewer_edits_give_wider_intervals_and_episodes_do_not_depend_on_them():
         lo, hi = row["episodes"]["spearman_ci"]
         assert -1 <= lo <= hi <= 1
     assert edit_counts.intervals(_set(), "hybrid", (10, 100), n_boot=200) == res  # seeded
+
+
+def test_token_groups_follow_the_policy_layout(tmp_path):
+    from roboart.sim.experiment.protocol import choose, token_groups
+
+    d = tmp_path / "dfn"
+    d.mkdir()
+    d.joinpath("config.json").write_text('{"config": {"arch": "diffusion", "d_model": 4, "tokens_per_camera": 2, '
+                                         '"cameras": ["overhead", "wrist"]}}')
+    g = token_groups(d)
+    assert g["all"] == slice(0, 24) and g["overhead"] == slice(0, 8) and g["wrist"] == slice(8, 16)
+    assert g["cameras"] == slice(0, 16) and g["instruction+proprio"] == slice(16, 24)
+    h = tmp_path / "hyb"
+    h.mkdir()
+    h.joinpath("config.json").write_text('{"config": {"arch": "hybrid", "d_model": 4, "tokens_per_camera": 2, '
+                                         '"cameras": ["overhead"]}}')
+    assert token_groups(h) == {}
+    rows = [{"tokens": "all", "spearman": 0.70, "mean_abs_error": 0.10},
+            {"tokens": "wrist", "spearman": 0.71, "mean_abs_error": 0.10},
+            {"tokens": "overhead", "spearman": 0.60, "mean_abs_error": 0.01}]
+    assert choose(rows, "all", key=lambda r: r["tokens"])["tokens"] == "all"  # a tie in rho and error: the default
+    rows[1]["mean_abs_error"] = 0.05
+    assert choose(rows, "all", key=lambda r: r["tokens"])["tokens"] == "wrist"  # tied rho, lower error
