@@ -84,6 +84,19 @@ def mean_abs_error(pred, true) -> float:
 # --------------------------------------------------------------------------------------------
 
 
+def agreement(pred, true) -> dict:
+    """Spearman rho and mean absolute error of predicted against true success rates; both None with
+    fewer than 2 factors, rho None when undefined (constant predictions)."""
+    import math
+
+    n = len(pred)
+    if n < 2:
+        return {"spearman": None, "mean_abs_error": None, "n_predicted": n}
+    rho = spearman(pred, true)
+    return {"spearman": rho if math.isfinite(rho) else None, "mean_abs_error": mean_abs_error(pred, true),
+            "n_predicted": n}
+
+
 def _factor_table(doc, what: str, key: str) -> dict:
     if not isinstance(doc, dict) or not isinstance(doc.get("factors"), dict):
         raise EvaluationError(f'{what}: expected an object with a "factors" object')

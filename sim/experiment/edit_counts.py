@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from .protocol import DEFAULTS, factor_scores, load_set, predicted
+from .results import command_line, write_json
 
 COUNTS = (10, 25, 50, 100)
 
@@ -78,16 +79,14 @@ def main(argv: list[str] | None = None) -> int:
         counts = tuple(int(x) for x in a.counts.split(","))
         if any(c < 1 for c in counts) or a.n_boot < 1:
             raise ValueError("--counts and --n-boot must be positive")
-        result: dict[str, Any] = {"command": "python -m roboart.sim.experiment.edit_counts "
-                                             + " ".join(argv if argv is not None else sys.argv[1:]),
+        result: dict[str, Any] = {"command": command_line("roboart.sim.experiment.edit_counts", argv),
                                   "n_boot": a.n_boot, "policies": {}}
         for pol in a.policies.split(","):
             result["policies"][pol] = intervals(load_set(Path(out_dir), Path(work), pol), pol, counts, a.n_boot)
     except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_json(a.out, result)
     for pol, r in result["policies"].items():
         for row in r["rows"]:
             w = {k: (row[k]["spearman_width"], row[k]["mean_abs_error_width"]) for k in ("edits", "episodes", "both")}

@@ -36,14 +36,17 @@ from typing import Any
 
 import numpy as np
 
+from roboart.core.evaluate import agreement
+
 from .protocol import DEFAULTS, load_set, predicted
+from .results import command_line, write_json
 
 RANKS = (4, 8, 16, 32)
 
 
 def _real(work: Path, policy: str, factors: list[str]) -> dict[str, np.ndarray]:
     d = work / "real_embeddings" / policy
-    return {f: np.load(d / f"{f}.npy") for f in ("nominal", *factors) if (d / f"{f}.npy").is_file()}
+    return {f: np.load(d / f"{f}.npy") for f in factors if (d / f"{f}.npy").is_file()}
 
 
 class Spectrum:
@@ -91,11 +94,9 @@ class Spectrum:
 
 
 def _agreement(p: list[float], t: list[float]) -> dict[str, Any]:
-    from roboart.core.evaluate import spearman
-
-    rho = spearman(p, t) if len(p) >= 2 else float("nan")
-    return {"spearman": None if not math.isfinite(rho) else round(float(rho), 3),
-            "mean_abs_error": round(float(np.mean(np.abs(np.array(p) - np.array(t)))), 3) if p else None,
+    a = agreement(p, t)
+    rnd = lambda x: None if x is None else round(float(x), 3)  # noqa: E731
+    return {"spearman": rnd(a["spearman"]), "mean_abs_error": rnd(a["mean_abs_error"]),
             "predicted": [round(float(x), 3) for x in p]}
 
 
@@ -156,8 +157,8 @@ def main(argv: list[str] | None = None) -> int:
             if not (name and out and work):
                 raise ValueError(f"--set expects NAME=OUT:WORK, got {text!r}")
             sets[name] = (Path(out), Path(work))
-        result: dict[str, Any] = {"command": "python -m roboart.sim.experiment.mahalanobis_check "
-                                             + " ".join(argv if argv is not None else sys.argv[1:]), "sets": {}}
+        result: dict[str, Any] = {"command": command_line("roboart.sim.experiment.mahalanobis_check", argv),
+                                  "sets": {}}
         for name, (out, work) in sets.items():
             result["sets"][name] = {}
             for pol in a.policies.split(","):
@@ -166,8 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_json(a.out, result)
     for name, pols in result["sets"].items():
         for pol, r in pols.items():
             for v, row in r["variants"].items():

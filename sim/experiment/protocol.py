@@ -16,11 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .results import command_line, write_json
 
 AGGREGATIONS = ("binary", "graded")
 KS = (5, 10)
@@ -204,31 +205,36 @@ def main(argv: list[str] | None = None) -> int:
     if a.tokens:
         result = run_tokens(pair(a.dev), pair(a.test), {p: Path(a.policy_dir) / p for p in a.policies.split(",")},
                             a.n_boot)
-        result["command"] = "python -m roboart.sim.experiment.protocol " + " ".join(argv if argv is not None else sys.argv[1:])
-        Path(a.out).write_text(json.dumps(result, indent=1) + "\n")
-        for pol, r in result["policies"].items():
-            if "skipped" in r:
-                print(f"{pol}: skipped ({r['skipped']})")
-                continue
-            print(f"{pol}: best token group on the development set {r['best_on_dev']!r}, evidence of a difference: "
-                  f"{r['evidence_of_difference']} -> chosen {r['chosen']!r}")
-            for row in r["dev"]:
-                print(f"  dev {row['tokens']}: rho {row['spearman']} {row['spearman_ci']}, error {row['mean_abs_error']} "
-                      f"{row['mean_abs_error_ci']}")
-            for row in r["test"]:
-                print(f"  test {row['tokens']}: rho {row['spearman']} {row['spearman_ci']}, error {row['mean_abs_error']} "
-                      f"{row['mean_abs_error_ci']}")
-        return 0
-    result = run(pair(a.dev), pair(a.test), a.policies.split(","), a.n_boot)
-    result["command"] = "python -m roboart.sim.experiment.protocol " + " ".join(argv if argv is not None else sys.argv[1:])
-    Path(a.out).write_text(json.dumps(result, indent=1) + "\n")
+    else:
+        result = run(pair(a.dev), pair(a.test), a.policies.split(","), a.n_boot)
+    result["command"] = command_line("roboart.sim.experiment.protocol", argv)
+    write_json(a.out, result)
+    (_print_tokens if a.tokens else _print_grid)(result)
+    return 0
+
+
+def _line(row: dict[str, Any]) -> str:
+    return f"rho {row['spearman']} {row['spearman_ci']}, error {row['mean_abs_error']} {row['mean_abs_error_ci']}"
+
+
+def _print_grid(result: dict[str, Any]) -> None:
     for pol, r in result["policies"].items():
         print(f"{pol}: default {r['default']}, best on the development set {r['best_on_dev']}, evidence of a "
               f"difference: {r['evidence_of_difference']} -> chosen {r['chosen']}")
         for row in r["test"]:
-            print(f"  test {row['aggregation']} k={row['k']} n_nom={row['n_nom']}: rho {row['spearman']} "
-                  f"{row['spearman_ci']}, error {row['mean_abs_error']} {row['mean_abs_error_ci']}")
-    return 0
+            print(f"  test {row['aggregation']} k={row['k']} n_nom={row['n_nom']}: {_line(row)}")
+
+
+def _print_tokens(result: dict[str, Any]) -> None:
+    for pol, r in result["policies"].items():
+        if "skipped" in r:
+            print(f"{pol}: skipped ({r['skipped']})")
+            continue
+        print(f"{pol}: best token group on the development set {r['best_on_dev']!r}, evidence of a difference: "
+              f"{r['evidence_of_difference']} -> chosen {r['chosen']!r}")
+        for which in ("dev", "test"):
+            for row in r[which]:
+                print(f"  {which} {row['tokens']}: {_line(row)}")
 
 
 if __name__ == "__main__":

@@ -60,6 +60,13 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
     return path
 
 
+def command_line(module: str, argv: list[str] | None) -> str:
+    """The command a module's ``main(argv)`` was run with, as a user would type it (for result files)."""
+    import sys
+
+    return f"python -m {module} " + " ".join(argv if argv is not None else sys.argv[1:])
+
+
 def read_json(path: str | os.PathLike) -> Any:
     return json.loads(Path(path).read_text())
 

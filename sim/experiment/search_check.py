@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from roboart.core.errors import RoboartError
-from roboart.core.evaluate import mean_abs_error, spearman
+from roboart.core.evaluate import agreement
 from roboart.core.predict import wilson_interval
 from roboart.core.programs import Program
 
@@ -178,11 +178,7 @@ def summarise(out: Path) -> dict[str, Any]:
 
 
 def _agreement(pairs: list[tuple[float, float]]) -> dict[str, Any]:
-    if len(pairs) < 2:
-        return {"spearman": None, "mean_abs_error": None, "n_predicted": len(pairs)}
-    p, t = zip(*pairs)
-    rho = spearman(p, t)
-    return {"spearman": None if math.isnan(rho) else rho, "mean_abs_error": mean_abs_error(p, t), "n_predicted": len(pairs)}
+    return agreement([p for p, _ in pairs], [t for _, t in pairs])
 
 
 def main(argv: list[str] | None = None) -> int:

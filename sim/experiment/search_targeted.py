@@ -38,7 +38,7 @@ import numpy as np
 
 from roboart.core.errors import RoboartError
 
-from .config import ExperimentError, TargetedConfig
+from .config import ExperimentError, TargetedConfig, TruthConfig
 from .results import file_digest, load_step, policy_digest, read_json, save_step
 from .targeted import by_kind, collect_demos, cofinetune, condition_row, link_dataset, original_data_for, seed_range
 from .truth import cached_rollout
@@ -124,7 +124,7 @@ def run(check_dir: Path, policy: Path, work: Path, out: Path, t: TargetedConfig,
     finetune = cofinetune(t, policy, orig, new_data, ck, {**train_key, "original": str(orig)}, quiet)
 
     def after(factor: str, entry: dict[str, Any], ff: Path | None) -> dict[str, Any]:
-        seed, n = seed_range(entry, 200_000, 50)
+        seed, n = seed_range(entry, TruthConfig.seed, TruthConfig.episodes)  # the truth files' defaults
         return cached_rollout(ck, factor, seed, n, work / "rollouts" / f"{factor}.json", "fine-tuned", cell,
                               workers, quiet, factors_file=ff)
 

@@ -41,10 +41,6 @@ def collect_demos(out: Path, n: int, factor: str, seed_offset: int, workers: int
     return out
 
 
-def _collect(cfg: ExperimentConfig, out: Path, n: int, factor: str, seed_offset: int) -> Path:
-    return collect_demos(out, n, factor, seed_offset, cfg.workers, cfg.resolution, cfg.quiet)
-
-
 def link_dataset(sources: list[Path], out: Path) -> Path:
     """One collect-style directory whose episodes/ links every episode of ``sources``."""
     ep = out / "episodes"
@@ -61,11 +57,6 @@ def link_dataset(sources: list[Path], out: Path) -> Path:
             except OSError:
                 shutil.copy2(f, dst)
     return out
-
-
-def original_data(cfg: ExperimentConfig, spec: PolicySpec) -> tuple[Path, str]:
-    return original_data_for(spec.path, cfg.targeted.original_data, cfg.targeted.original_episodes,
-                             cfg.work / "targeted" / "original", cfg.workers, cfg.resolution, cfg.quiet)
 
 
 def original_data_for(ckpt: Path, given: Path | None, episodes: int | None, recollect_to: Path, workers: int,
@@ -156,20 +147,19 @@ def targeted_step(cfg: ExperimentConfig, spec: PolicySpec, truth: dict[str, Any]
         return hit
 
     root = cfg.work / "targeted"
-    sources = []
-    for i, f in enumerate(worst):
-        sources.append(_collect(cfg, root / "demos" / f, t.demos, f, t.seed + i * max(t.demos, 1000)))
+    sources = [collect_demos(root / "demos" / f, t.demos, f, t.seed + i * max(t.demos, 1000), cfg.workers,
+                             cfg.resolution, cfg.quiet) for i, f in enumerate(worst)]
     demo_stats = {f: read_json(s / "collect.json") for f, s in zip(worst, sources)}
     new_data = link_dataset(sources, root / "demos" / "combined")
-    orig, orig_src = original_data(cfg, spec)
-    finetune = cofinetune(t, spec.path, orig, new_data, root / "finetuned", {**inputs, "original": str(orig)},
-                          cfg.quiet)
+    orig, orig_src = original_data_for(spec.path, t.original_data, t.original_episodes, root / "original",
+                                       cfg.workers, cfg.resolution, cfg.quiet)
     ck = root / "finetuned"
+    finetune = cofinetune(t, spec.path, orig, new_data, ck, {**inputs, "original": str(orig)}, cfg.quiet)
 
     conditions: dict[str, Any] = {}
     for c in measured_conditions(cfg, worst):
         entry = truth["nominal"] if c == "nominal" else truth["factors"][c]
-        seed, n = _seed_range(entry, cfg)
+        seed, n = seed_range(entry, cfg.truth.seed, cfg.truth.episodes)
         if t.episodes is not None:  # a cheaper matched pair: both policies on the first N truth seeds
             n = min(n, t.episodes)
             entry = rollout_condition(cfg, spec.path, c, seed, n, root / "rollouts_original" / f"{c}.json", spec.name)
@@ -199,10 +189,6 @@ def read_json_line(line: str) -> dict[str, Any]:
     import json
 
     return json.loads(line)
-
-
-def _seed_range(entry: dict[str, Any], cfg: ExperimentConfig) -> tuple[int, int]:
-    return seed_range(entry, cfg.truth.seed, cfg.truth.episodes)
 
 
 def seed_range(entry: dict[str, Any], default_seed: int, default_n: int) -> tuple[int, int]:
