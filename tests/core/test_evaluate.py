@@ -149,3 +149,12 @@ def test_ablation_mahalanobis_and_euclidean_run():
         rows = ablation_grid(nominal, val, factors, truth, ks=[1, 5], n_noms=[200], r_nom=0.6, score=score)
         assert all("spearman" in r for r in rows)
         assert rows[0]["spearman"] is None or -1 <= rows[0]["spearman"] <= 1
+
+
+def test_agreement_names_what_is_undefined():
+    from roboart.core.evaluate import agreement
+
+    a = agreement([0.1, 0.5, 0.9], [0.0, 0.6, 0.8])
+    assert a["spearman"] == pytest.approx(1.0) and a["mean_abs_error"] == pytest.approx(0.1) and a["n_predicted"] == 3
+    assert agreement([0.0, 0.0, 0.0], [0.1, 0.5, 0.2])["spearman"] is None  # constant predictions
+    assert agreement([0.3], [0.2]) == {"spearman": None, "mean_abs_error": None, "n_predicted": 1}
