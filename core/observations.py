@@ -85,7 +85,7 @@ class Observation:
         self.timestep = int(self.timestep)
         if not self.id:
             self.id = f"{self.episode_id}-t{self.timestep:04d}"
-        if not _SAFE_ID.match(self.id):
+        if not _SAFE_ID.fullmatch(self.id) or self.id in (".", ".."):
             raise ObservationError(f"observation id {self.id!r}: use letters, digits, '.', '_' and '-' only")
         for cam, img in self.images.items():
             check_image(img, where=f"observation {self.id} camera {cam!r}")
@@ -348,6 +348,9 @@ class ObservationSetWriter:
                                        f"the set's is {first.dtype} {first.shape}")
         rel = {}
         for cam, img in obs.images.items():
+            if not isinstance(cam, str) or not _SAFE_ID.fullmatch(cam) or cam in (".", ".."):
+                raise ObservationError(f"observation {obs.id}: camera name {str(cam)[:80]!r}: use letters, digits, "
+                                       f"'.', '_' and '-' only (it names the image's file)")
             rel[cam] = f"images/{obs.id}/{cam}.png"
             save_png(img, self.root / rel[cam])
         if has:

@@ -99,7 +99,21 @@ from .rundb import SCHEMA_VERSION, RunStoreError, RunStoreVersionError, now
 from .scorerecords import ScoreRecords
 from .secrets import redact, redact_obj
 
-__all__ = ["RunStore", "RunStoreError", "RunStoreVersionError", "SCHEMA_VERSION"]
+__all__ = ["RunStore", "RunStoreError", "RunStoreVersionError", "SCHEMA_VERSION", "pid_alive"]
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` may be running on this machine: False only when it certainly is not
+    (so a temporary file named by a pid is removed only when its writer is gone)."""
+    if pid <= 0 or pid == os.getpid():
+        return pid > 0
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, OverflowError):  # PermissionError: another user's process
+        return True
+    return True
 
 
 class RunStore(EditRecords, ScoreRecords):

@@ -31,7 +31,7 @@ def register(sub) -> None:
     p = osub.add_parser("import-lerobot", parents=[COMMON], help="a LeRobot v3.0 dataset as an ObservationSet",
                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dataset", metavar="DATASET", help="the LeRobot dataset folder (meta/, data/, videos/)")
-    p.add_argument("--out", required=True, metavar="OBS", help="output ObservationSet folder (replaced whole)")
+    p.add_argument("--out", required=True, metavar="OBS", help="output ObservationSet folder (an earlier import there is replaced whole; nothing else is)")
     p.add_argument("--cameras", default=None, metavar="KEY[=NAME],...",
                    help="image/video features to read and their camera names (default: all)")
     p.add_argument("--timesteps", default="0", metavar="SPEC", help="0 (default), 0,5,-1, every:N or all")

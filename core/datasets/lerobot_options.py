@@ -6,13 +6,16 @@ the option.
 """
 from __future__ import annotations
 
+import bisect
 import re
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-from .lerobot_meta import CAMERA_PREFIX, LeRobotError
+from .lerobot_meta import CAMERA_PREFIX, MAX_INDEX, LeRobotError
 
-_CAMERA_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+_CAMERA_NAME = re.compile(r"[A-Za-z0-9_\-]+")
+_RANGES = re.compile(r"\d+(:\d+)?(,\d+(:\d+)?)*")
+MAX_SPEC_CHARS = 100_000  # an episode or timestep spec longer than this is refused
 
 
 @dataclass(frozen=True)
@@ -53,12 +56,14 @@ class Timesteps:
             raise bad from None
         return cls(",".join(str(t) for t in steps))
 
-    def frames(self, length: int) -> tuple[list[int], int]:
-        """(the frame indices of an episode of ``length`` frames, in order; how many fell outside it)."""
+    def frames(self, length: int) -> tuple[Sequence[int], int]:
+        """(the frame indices of an episode of ``length`` frames, in order; how many fell outside it).
+
+        ``all`` and ``every:N`` give a ``range`` (nothing is allocated for a long episode)."""
         if self.spec == "all":
-            return list(range(length)), 0
+            return range(length), 0
         if self.spec.startswith("every:"):
-            return list(range(0, length, int(self.spec[6:]))), 0
+            return range(0, length, int(self.spec[6:])), 0
         asked = [int(t) for t in self.spec.split(",")]
         inside = {t if t >= 0 else length + t for t in asked if -length <= t < length}
         return sorted(inside), len(asked) - sum(-length <= t < length for t in asked)
@@ -90,7 +95,7 @@ class Episodes:
         text = value.strip().replace(" ", "")
         if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", text):
             return cls(text)  # "all" or a split name (checked against the dataset when read)
-        if not re.fullmatch(r"\d+(:\d+)?(,\d+(:\d+)?)*", text):
+        if len(text) > MAX_SPEC_CHARS or not _RANGES.fullmatch(text):
             raise bad
         return cls(text)
 
@@ -105,21 +110,58 @@ class Episodes:
                 raise LeRobotError(f"{info_where}: no split {spec!r} in its field 'splits' "
                                    f"(it has: {', '.join(splits) or 'none'})")
             spec = str(splits[spec])
-        wanted: set[int] = set()
-        for part in spec.split(","):
-            lo, _, hi = part.partition(":")
-            wanted.update(range(int(lo), int(hi)) if hi else [int(lo)])
-        have = set(available)
-        missing = sorted(wanted - have)
-        if missing:
-            raise LeRobotError(f"{where}: no episode {missing[0]} (field 'episode_index' holds "
-                               f"{min(have)}..{max(have)}, {len(have)} episodes)")
-        return [e for e in available if e in wanted]
+        if not isinstance(spec, str) or len(spec) > MAX_SPEC_CHARS or not _RANGES.fullmatch(spec.replace(" ", "")):
+            raise LeRobotError(f"{info_where}: field 'splits': split {self.spec!r} is {str(spec)[:80]!r}, not episode "
+                               f"indices and ranges such as '0:8'")
+        return select_ranges(spec.replace(" ", ""), available, where)
+
+
+def select_ranges(spec: str, available: Sequence[int], where: str) -> list[int]:
+    """The episodes of ``available`` that ``spec`` (indices and half-open ranges, checked) names, in
+    dataset order; one it names that is not there raises LeRobotError. Ranges are never expanded:
+    ``0:100000000000`` costs what the dataset's own episodes cost."""
+    have = sorted(set(available))
+    ranges = []
+    for part in spec.split(","):
+        lo, _, hi = part.partition(":")
+        if len(lo) > 12 or len(hi) > 12 or int(lo) > MAX_INDEX or (hi and int(hi) > MAX_INDEX + 1):
+            raise LeRobotError(f"{where}: episode {part[:40]!r} is past the largest index this reader reads "
+                               f"({MAX_INDEX})")
+        a = int(lo)
+        ranges.append((a, int(hi) if hi else a + 1))
+    merged: list[list[int]] = []
+    for a, b in sorted(r for r in ranges if r[0] < r[1]):
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    wanted: set[int] = set()
+    for a, b in merged:
+        i, j = bisect.bisect_left(have, a), bisect.bisect_left(have, b)
+        if j - i < b - a:  # some index in [a, b) is not there: the first one
+            expected = a
+            while i < j and have[i] == expected:
+                i, expected = i + 1, expected + 1
+            raise LeRobotError(f"{where}: no episode {expected} (field 'episode_index' holds "
+                               f"{min(have)}..{max(have)}, {len(have)} episodes)" if have else
+                               f"{where}: no episode {expected} (the episode table is empty)")
+        wanted.update(have[i:j])
+    return [e for e in available if e in wanted]
 
 
 def default_camera_name(key: str) -> str:
-    """``observation.images.<name>`` -> ``<name>``; any other key -> its dots as underscores."""
-    return key[len(CAMERA_PREFIX):] if key.startswith(CAMERA_PREFIX) else key.replace(".", "_")
+    """``observation.images.<name>`` -> ``<name>``; any other key -> its dots as underscores
+    (``<name>``'s own dots too: a camera name is a file name, letters, digits, '_' and '-')."""
+    return (key[len(CAMERA_PREFIX):] if key.startswith(CAMERA_PREFIX) else key).replace(".", "_")
+
+
+def check_camera_name(name: Any, where: str) -> str:
+    """A camera name (it names each image's file): letters, digits, '_' and '-'."""
+    if not isinstance(name, str) or len(name) > 100 or not _CAMERA_NAME.fullmatch(name):
+        text = repr(name) if len(repr(name)) <= 80 else repr(name)[:77] + "..."
+        raise LeRobotError(f"{where}: camera name {text}: camera names use letters, digits, '_' and '-' "
+                           f"(at most 100); name the camera (cameras = KEY=NAME)")
+    return name
 
 
 def parse_cameras(value: Any, where: str = "cameras") -> tuple[tuple[str, str], ...] | None:
@@ -144,7 +186,7 @@ def parse_cameras(value: Any, where: str = "cameras") -> tuple[tuple[str, str], 
         raise LeRobotError(f"{where}: name at least one camera key")
     names = []
     for key, name in pairs:
-        if not isinstance(key, str) or not key or not isinstance(name, str) or not _CAMERA_NAME.match(name):
+        if not isinstance(key, str) or not key or not isinstance(name, str) or not _CAMERA_NAME.fullmatch(name):
             raise LeRobotError(f"{where}: {key!r} -> {name!r}: camera names use letters, digits, '_' and '-'")
         names.append(name)
     if len(set(names)) != len(names) or len({k for k, _ in pairs}) != len(pairs):

@@ -50,12 +50,43 @@ def cache_dir() -> Path:
     return Path(os.environ.get("ROBOART_DATASET_CACHE") or Path.home() / ".cache" / "roboart" / "datasets")
 
 
-def dataset_digest(root: Path) -> list[tuple[str, int, str]]:
+def dataset_files(root: Path, confine: Path | None = None) -> list[Path]:
+    """Every regular file of the dataset's meta/, data/ and videos/, sorted. A symlink (a file or a
+    folder) is followed only inside the dataset folder (or ``confine``): one leading outside is a
+    LeRobotError; a folder reached twice (a symlink loop) is walked once; FIFOs, sockets and
+    devices are left out (nothing the reader opens)."""
+    from .lerobot_meta import LeRobotError, is_inside
+
+    real_root = Path(confine if confine is not None else root).resolve()
+    files, seen = [], set()
+    for d in DATASET_DIRS:
+        if not (root / d).is_dir():
+            continue
+        for dirpath, dirnames, filenames in os.walk(root / d, followlinks=True):
+            here = Path(dirpath)
+            real = here.resolve()
+            if not is_inside(real, real_root):
+                raise LeRobotError(f"{here}: a symlink leading outside the dataset folder {root} (to {real})")
+            if real in seen:
+                dirnames[:] = []
+                continue
+            seen.add(real)
+            dirnames.sort()
+            for name in filenames:
+                p = here / name
+                target = p.resolve()
+                if not is_inside(target, real_root):
+                    raise LeRobotError(f"{p}: a symlink leading outside the dataset folder {root} (to {target})")
+                if p.is_file():
+                    files.append(p)
+    return sorted(files)
+
+
+def dataset_digest(root: Path, confine: Path | None = None) -> list[tuple[str, int, str]]:
     """(relative path, size, sha256) of every file of the dataset's meta/, data/ and videos/."""
     from ..editors.weights import file_digest  # content hashes, kept per machine by (path, size, mtime)
 
-    files = sorted(p for d in DATASET_DIRS for p in (root / d).rglob("*") if p.is_file())
-    return [(p.relative_to(root).as_posix(), p.stat().st_size, file_digest(p)) for p in files]
+    return [(p.relative_to(root).as_posix(), p.stat().st_size, file_digest(p)) for p in dataset_files(root, confine)]
 
 
 def import_key(source: LeRobotSource) -> str:
@@ -71,15 +102,25 @@ def open_observations(source: ObservationSource, quiet: bool = True):
 
     if not isinstance(source, LeRobotSource):
         return ObservationSet(source)
-    from .lerobot import LeRobotDataset, import_lerobot
+    from .lerobot import LeRobotReader, import_lerobot, is_import
 
-    LeRobotDataset(source.path)  # not a v3.0 dataset: one line before any hashing
+    reader = LeRobotReader(source.path, source.options)  # a bad dataset or option: one line before any hashing
     out = cache_dir() / f"lerobot-{import_key(source)[:24]}"
     if not (out / "manifest.json").is_file():
-        if out.exists():  # an import interrupted by hand (they are renamed into place whole)
+        from ..runstore import pid_alive
+        from .lerobot_meta import LeRobotError
+
+        if out.exists() or out.is_symlink():  # an import interrupted by hand (they are renamed into place whole)
+            if not is_import(out):
+                raise LeRobotError(f"{out}: an incomplete dataset import that roboart did not write (it has no "
+                                   f"marker file); remove it")
             shutil.rmtree(out)
+        for old in out.parent.glob(f"{out.name}.*"):  # imports of killed processes, never renamed into place
+            pid = old.name[len(out.name) + 1:]
+            if pid.isdigit() and not pid_alive(int(pid)) and is_import(old):
+                shutil.rmtree(old, ignore_errors=True)
         tmp = out.with_name(f"{out.name}.{os.getpid()}")
-        import_lerobot(source.path, tmp, source.options, quiet=quiet)
+        import_lerobot(reader.dataset.root, tmp, source.options, quiet=quiet)
         try:
             os.replace(tmp, out)
         except OSError:  # another process imported the same dataset first: keep its copy

@@ -87,7 +87,8 @@ def test_cameras_are_chosen_and_renamed():
     ("-1,-1,13", 14, [13], 0),
 ])
 def test_timesteps(spec, length, frames, skipped):
-    assert Timesteps.parse(spec).frames(length) == (frames, skipped)
+    got, n_skipped = Timesteps.parse(spec).frames(length)
+    assert (list(got), n_skipped) == (frames, skipped)
 
 
 @pytest.mark.parametrize("bad", ["x", "every:0", "", "1.5", True, [], [1, "a"], 2.0])
@@ -109,6 +110,20 @@ def test_episodes():
         Episodes.parse("test").select(have, splits, "E", "I")
     with pytest.raises(LeRobotError, match="^--episodes must be"):
         Episodes.parse("0:-1", "--episodes")
+
+
+def test_episode_ranges_are_never_expanded():
+    have = list(range(6))
+    assert Episodes.parse("0:3,2:5,1").select(have, {}, "E", "I") == [0, 1, 2, 3, 4]  # overlapping ranges
+    assert Episodes.parse("5:3,1").select(have, {}, "E", "I") == [1]  # an empty range names nothing
+    with pytest.raises(LeRobotError, match=r"^E: no episode 6 "):
+        Episodes.parse("0:100000000").select(have, {}, "E", "I")  # answered from the 6 episodes, at once
+    with pytest.raises(LeRobotError, match=r"^E: no episode 3 "):
+        Episodes.parse("4,0:4,7").select([0, 1, 2, 4, 7], {}, "E", "I")  # the first one missing is named
+    with pytest.raises(LeRobotError, match=r"past the largest index"):
+        Episodes.parse("0:100000000000").select(have, {}, "E", "I")
+    with pytest.raises(LeRobotError, match=r"^I: field 'splits': split 'train' is 'a:b'"):
+        Episodes.parse("train").select(have, {"train": "a:b"}, "E", "I")
 
 
 def test_the_command_imports_and_prints_a_summary(tmp_path, capsys):
