@@ -22,7 +22,7 @@ from .rundb import RunStoreError
 def atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
     """Write ``data`` to ``path`` so that readers see the whole file or none (tmp + rename; fsync optional)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{os.getpid()}-", dir=path.parent)  # the pid: see RunStore's cleanup
     try:
         os.fchmod(fd, 0o644)  # mkstemp makes 0600; run files are meant to be shared like any output
         with os.fdopen(fd, "wb") as fh:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -116,12 +117,30 @@ def check_image(img: Any, where: str) -> None:
         raise ObservationError(f"{where}: image dtype must be uint8, got {img.dtype}")
 
 
-def load_png(path: Path, where: str) -> np.ndarray:
-    """Decode an RGB PNG fully (truncated or corrupt files raise ObservationError naming the file)."""
+def read_image_file(path: Path, where: str) -> bytes:
+    """The bytes of an image file; only a regular file is read (a FIFO, a device or a folder in its
+    place is one ObservationError, never a read that blocks)."""
     try:
-        return decode_image(path, exact=True)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise ObservationError(f"{path}: {where}: image file is missing") from None
+    except OSError as exc:
+        raise ObservationError(f"{path}: {where}: cannot read the image ({exc.strerror or type(exc).__name__})") from None
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+            raise ObservationError(f"{path}: {where}: the image is not a regular file")
+        try:
+            return fh.read()
+        except OSError as exc:
+            raise ObservationError(f"{path}: {where}: cannot read the image "
+                                   f"({exc.strerror or type(exc).__name__})") from None
+
+
+def load_png(path: Path, where: str) -> np.ndarray:
+    """Decode an RGB PNG fully (truncated or corrupt files raise ObservationError naming the file)."""
+    data = read_image_file(path, where)
+    try:
+        return decode_image(data, exact=True)
     except ImageModeError as exc:
         raise ObservationError(f"{path}: {where}: {exc}") from None
     except ImageDecodeError as exc:
@@ -279,15 +298,9 @@ class ObservationSet(Sequence[Observation]):
         return path
 
     def image_bytes(self, i: int, camera: str) -> bytes:
-        """The undecoded file of observation ``i``'s ``camera`` image; a missing or unreadable file
-        raises ObservationError naming it."""
-        path = self.image_path(i, camera)
-        try:
-            return path.read_bytes()
-        except OSError as exc:
-            what = "image file is missing" if isinstance(exc, FileNotFoundError) else \
-                f"cannot read the image ({exc.strerror or type(exc).__name__})"
-            raise ObservationError(f"{path}: observation {self._entries[i]['id']} camera {camera!r}: {what}") from None
+        """The undecoded file of observation ``i``'s ``camera`` image; a missing or unreadable file,
+        or one that is not a regular file (a FIFO), raises ObservationError naming it."""
+        return read_image_file(self.image_path(i, camera), f"observation {self._entries[i]['id']} camera {camera!r}")
 
     def index_of(self, obs_id: str) -> int:
         for i, e in enumerate(self._entries):

@@ -31,8 +31,9 @@ the last run used.
 
 Concurrency: the CLI and the dashboard may use one run at the same time, from several processes
 and threads. A pipeline run (edit, critique, embed) holds ``store.lock()``; reading, overrides and
-threshold changes need no lock. Opening a store removes the ``embeddings/.tmp-*.npy`` files a
-killed run left, when no run holds the lock.
+threshold changes need no lock. Opening a store removes the temporary files killed writers left:
+``embeddings/.tmp-*.npy`` when no run holds the lock, the others (named by their writer's pid)
+when that process is gone (``RunStore._remove_orphans``).
 
 Public read API (used by the dashboard; everything returns plain Python / numpy objects)::
 
@@ -84,7 +85,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import sqlite3
+import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -100,6 +103,23 @@ from .scorerecords import ScoreRecords
 from .secrets import redact, redact_obj
 
 __all__ = ["RunStore", "RunStoreError", "RunStoreVersionError", "SCHEMA_VERSION", "pid_alive"]
+
+
+STALE_S = 24 * 3600  # a temporary file untouched this long has no live writer (each is written in one go)
+# .tmp-PID-XXXXXXXX (atomic_write), .NAME.tmp-PID-TID (the audit recording), or an older roboart's
+# .tmp-XXXXXXXX (atomic_write without the pid)
+_TMP_NAME = re.compile(r"^(?:\.tmp-(?P<pid>\d+)-[a-z0-9_]{8}|\.[^/]+\.tmp-(?P<pid2>\d+)-\d+|\.tmp-[a-z0-9_]{8}"
+                       r"|\.[^/]+\.jpg\.(?P<pid3>\d+))$")  # the last: audit-cache/.KEY.jpg.PID (core/audit.py)
+
+
+def _stale(path: Path) -> bool:
+    """Whether the temporary file ``path`` (named as _TMP_NAME says) has no live writer: its pid's
+    process is gone, or it has not been written to for STALE_S."""
+    m = _TMP_NAME.match(path.name)
+    pid = m and (m.group("pid") or m.group("pid2") or m.group("pid3"))
+    if pid and not pid_alive(int(pid)):
+        return True
+    return time.time() - path.lstat().st_mtime > STALE_S
 
 
 def pid_alive(pid: int) -> bool:
@@ -146,14 +166,30 @@ class RunStore(EditRecords, ScoreRecords):
 
     # --- hygiene and the run lock ------------------------------------------------------------
     def _remove_orphans(self) -> None:
-        """Delete the ``embeddings/.tmp-*.npy`` files a killed run left behind. Embeddings are
-        written only under the run lock, so when it is free no such file is being written; when
-        another process holds it, its files are left alone (it cleaned up when it took the lock)."""
+        """Delete the temporary files killed writers left behind, never a live writer's:
+
+        - ``.tmp-PID-*`` (``atomic_write``: the top-level files, blobs) and ``.NAME.tmp-PID-TID``
+          (the audit recording) in the run folder and ``blobs/*/``, and ``audit-cache/.KEY.jpg.PID``
+          (the recording's thumbnails), when process PID is gone;
+          and any of them (one without a pid: an older roboart's) untouched for ``STALE_S``;
+        - ``embeddings/.tmp-*.npy``: embeddings are written only under the run lock, so when it is
+          free no such file is being written (when another process holds it, its files are left
+          alone: it cleaned up when it took the lock)."""
+        for tmp in self._temporary_files():
+            with contextlib.suppress(OSError):
+                if _stale(tmp):
+                    tmp.unlink()
         if not any(self.embedding_dir.glob(".tmp-*.npy")):
             return
         with contextlib.suppress(RunStoreError):
             with self.lock("cleaning up after a killed run"):
                 pass  # taking the lock the first time in this process removes them
+
+    def _temporary_files(self) -> list[Path]:
+        found = [p for p in self.root.glob(".*") if _TMP_NAME.match(p.name)]
+        if self.blob_dir.is_dir():
+            found += [p for p in self.blob_dir.glob("*/.tmp-*") if _TMP_NAME.match(p.name)]
+        return found + [p for p in (self.root / "audit-cache").glob(".*.jpg.*") if _TMP_NAME.match(p.name)]
 
     def _unlink_tmp_embeddings(self) -> None:
         for tmp in self.embedding_dir.glob(".tmp-*.npy"):

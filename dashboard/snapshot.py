@@ -28,6 +28,7 @@ from typing import Any
 FORMAT = "roboart-sample-snapshot"
 VERSION = 1
 SOURCE = "sample snapshot"  # the threshold rows it seeds say so
+MAX_SNAPSHOT_BYTES = 16 * 2**20  # the sample's is 30 kB (0.13 MB as JSON); a larger one is not read
 
 
 def default_path(sample_data: Path) -> Path:
@@ -104,14 +105,30 @@ def write_snapshot(store: Any, config: Any, out: Path) -> Path:
     return out
 
 
+def read_snapshot(path: Path) -> dict[str, Any] | None:
+    """The snapshot's JSON object, or None for a file that is not one: unreadable, not gzip, not
+    JSON, or larger than MAX_SNAPSHOT_BYTES compressed or decompressed (decompression stops there:
+    a gzip bomb costs that much memory, not its expanded size)."""
+    try:
+        if path.stat().st_size > MAX_SNAPSHOT_BYTES:
+            return None
+        with gzip.open(path, "rb") as fh:
+            raw = fh.read(MAX_SNAPSHOT_BYTES + 1)
+        if len(raw) > MAX_SNAPSHOT_BYTES:
+            return None
+        data = json.loads(raw)
+    except (OSError, EOFError, ValueError, RecursionError):  # BadGzipFile is an OSError
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def seed(store: Any, config: Any, path: Path) -> str | None:
     """Fill an empty run store from the snapshot at ``path``; returns a note for the page, or None
     when nothing was seeded (no snapshot, a store that holds results, another configuration)."""
     if not path.is_file() or store.policies() or store.factors():
         return None
-    try:
-        data = json.loads(gzip.decompress(path.read_bytes()))
-    except (OSError, ValueError):
+    data = read_snapshot(path)
+    if data is None:
         return None
     if data.get("format") != FORMAT or data.get("fingerprint") != fingerprint(config):
         return None
