@@ -268,3 +268,45 @@ def test_a_missing_extra_is_one_line_naming_it(monkeypatch, capsys):
     monkeypatch.setattr(importlib, "import_module", no_av)
     err = _error(capsys, FIXTURE)
     assert err == "this backend needs the package 'av': install it with  pip install 'roboart[lerobot]'"
+
+
+def test_a_hub_snapshots_symlinks_are_followed_only_inside_the_folder_named_to_confine(tmp_path):
+    """A Hugging Face hub snapshot's files are symlinks into its repository's blobs/: outside the
+    snapshot folder, so refused by default, read when ``confine`` names the repository."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from hf_cache import put
+
+    snapshot = put(tmp_path / "hub", "org/kuka", FIXTURE, "a" * 40)
+    with pytest.raises(LeRobotError, match="a symlink leading outside the dataset folder"):
+        LeRobotReader(snapshot)
+    repo = snapshot.parents[1]
+    [o] = list(LeRobotReader(snapshot, LeRobotOptions.parse(episodes="3"), confine=repo))
+    assert o.id == "episode_000003-t0000" and o.cameras == ["overhead", "wrist"]
+    with pytest.raises(LeRobotError, match="lies outside"):
+        LeRobotReader(snapshot, confine=tmp_path / "elsewhere")
+
+
+def test_an_import_killed_midway_is_cleaned_up_by_the_next_one(tmp_path):
+    """What a killed import leaves beside --out (a marked folder named by its pid) goes when that
+    process is gone; a live one's stays, and so does anything without the marker."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "obs"
+    dead = tmp_path / ".obs.import-4194000-abc"
+    unmarked = tmp_path / ".obs.import-4194001-abc"
+    live_proc = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.readline()"], stdin=subprocess.PIPE)
+    live = tmp_path / f".obs.import-{live_proc.pid}-abc"
+    try:
+        for d in (dead, live):
+            d.mkdir()
+            (d / ".roboart-import.json").write_text("{}")
+        unmarked.mkdir()
+        (unmarked / "keep.txt").write_text("mine")
+        import_lerobot(FIXTURE, out, LeRobotOptions.parse(episodes="0"))
+        assert not dead.exists() and live.exists() and (unmarked / "keep.txt").is_file()
+        assert (out / ".roboart-import.json").is_file() and len(ObservationSet(out)) == 1
+    finally:
+        live_proc.communicate(b"\n", timeout=30)
