@@ -26,7 +26,8 @@ class EmptyStore:
     def factors(self): return []
 
 print(snapshot.seed(EmptyStore(), None, Path(sys.argv[1])))
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)  # peak MiB
+hwm = [line for line in open("/proc/self/status") if line.startswith("VmHWM:")][0]
+print(int(hwm.split()[1]) // 1024)  # this process's peak resident MiB (ru_maxrss would count the parent's)
 """
 
 
