@@ -41,6 +41,7 @@ from .png import ImageDecodeError, ImageModeError, decode_image, encode_png
 FORMAT = "roboart.observations"
 VERSION = 1
 _SAFE_ID = re.compile(r"^[A-Za-z0-9_.\-]+$")
+MAX_SIDE = 65535  # an image side (H or W) the manifest may declare
 
 
 class ObservationError(RoboartError, ValueError):
@@ -185,6 +186,8 @@ class ObservationSet(Sequence[Observation]):
             self.manifest = json.loads(mpath.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise ObservationError(f"{mpath}: invalid JSON ({exc})") from None
+        except RecursionError:
+            raise ObservationError(f"{mpath}: invalid JSON (nested too deeply)") from None
         except UnicodeDecodeError:
             raise ObservationError(f"{mpath}: not UTF-8 text") from None
         if not isinstance(self.manifest, dict):
@@ -197,11 +200,21 @@ class ObservationSet(Sequence[Observation]):
         cams = self.manifest.get("cameras")
         if not isinstance(cams, dict) or not cams:
             raise ObservationError(f"{mpath}: field 'cameras' must map camera names to [H, W]")
+        bad = [c for c, s in cams.items() if not (isinstance(s, list) and len(s) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_SIDE for v in s))]
+        if bad:
+            raise ObservationError(f"{mpath}: field 'cameras.{str(bad[0])[:80]}' must be [H, W], two integers in "
+                                   f"1..{MAX_SIDE}")
         self.camera_shapes: dict[str, tuple[int, int]] = {c: (int(s[0]), int(s[1])) for c, s in cams.items()}
         self._entries = self._read_index()
         self._proprio = None
         if self.manifest.get("proprio_dim") is not None:
             ppath = self.root / "proprio.npy"
+            dim = self.manifest["proprio_dim"]
+            if not isinstance(dim, int) or isinstance(dim, bool) or not 0 < dim <= 2**20:
+                raise ObservationError(f"{mpath}: field 'proprio_dim' must be a positive integer or null")
+            if ppath.exists() and not ppath.is_file():
+                raise ObservationError(f"{ppath}: not a regular file")
             try:
                 self._proprio = np.load(ppath, mmap_mode="r", allow_pickle=False)
             except FileNotFoundError:
@@ -226,9 +239,15 @@ class ObservationSet(Sequence[Observation]):
                     e = json.loads(line)
                 except json.JSONDecodeError as exc:
                     raise ObservationError(f"{where}: invalid JSON ({exc})") from None
+                except RecursionError:
+                    raise ObservationError(f"{where}: invalid JSON (nested too deeply)") from None
+                if not isinstance(e, dict):
+                    raise ObservationError(f"{where}: must hold a JSON object")
                 for key in ("id", "episode_id", "timestep", "images"):
                     if key not in e:
                         raise ObservationError(f"{where}: field {key!r} is missing")
+                if not isinstance(e.get("id"), str):
+                    raise ObservationError(f"{where}: field 'id' must be a string")
                 if e["id"] in seen:
                     raise ObservationError(f"{where}: field 'id': duplicate id {e['id']!r}")
                 seen.add(e["id"])

@@ -225,3 +225,61 @@ def test_writer_refuses_mixed_proprio_shape_or_dtype(tmp_path):
     bad.proprio = np.zeros(3, np.float32)
     with pytest.raises(ObservationError, match="field 'proprio'"):
         w.add(bad)
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda m: {**m, "cameras": {"overhead": [12]}}, r"'cameras.overhead' must be \[H, W\]"),
+    (lambda m: {**m, "cameras": {"overhead": ["12", 10]}}, r"'cameras.overhead' must be \[H, W\]"),
+    (lambda m: {**m, "cameras": {"overhead": [12, 10**9]}}, r"two integers in 1\.\.65535"),
+    (lambda m: {**m, "proprio_dim": "5"}, r"'proprio_dim' must be a positive integer"),
+])
+def test_a_hostile_manifest_is_one_error(tmp_path, change, match):
+    root = tmp_path / "set"
+    _write(root)
+    m = json.loads((root / "manifest.json").read_text())
+    (root / "manifest.json").write_text(json.dumps(change(m)))
+    with pytest.raises(ObservationError, match=match):
+        ObservationSet(root)
+    (root / "manifest.json").write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(ObservationError, match="nested too deeply"):
+        ObservationSet(root)
+
+
+@pytest.mark.parametrize("line, match", [("[" * 100000 + "]" * 100000, r"invalid JSON \(nested too deeply\)"),
+                                         ("[1, 2]", "must hold a JSON object"),
+                                         ('{"id": ["x"], "episode_id": "e", "timestep": 0, "images": {}}',
+                                          "field 'id' must be a string")])
+def test_a_hostile_index_line_is_one_error(tmp_path, line, match):
+    root = tmp_path / "set"
+    _write(root)
+    (root / "observations.jsonl").write_text((root / "observations.jsonl").read_text() + line + "\n")
+    with pytest.raises(ObservationError, match=r"observations\.jsonl:7: " + match):
+        ObservationSet(root)
+
+
+def test_fifos_in_a_set_are_refused_without_blocking(tmp_path):
+    import os
+
+    root = tmp_path / "set"
+    s = _write(root)
+    image = s.image_path(2, "wrist")
+    image.unlink()
+    os.mkfifo(image)
+    with pytest.raises(ObservationError, match="not a regular file"):
+        s[2]
+    with pytest.raises(ObservationError, match="not a regular file"):
+        s.image_bytes(2, "wrist")
+    (root / "proprio.npy").unlink()
+    os.mkfifo(root / "proprio.npy")
+    with pytest.raises(ObservationError, match="proprio.npy: not a regular file"):
+        ObservationSet(root)
+
+
+@pytest.mark.parametrize("camera", ["../x", "a/b", "..", ""])
+def test_the_writer_refuses_a_camera_name_that_is_no_file_name(tmp_path, camera):
+    w = ObservationSetWriter(tmp_path / "set")
+    obs = _obs(0, cams=("overhead",))
+    obs.images[camera] = obs.images.pop("overhead")
+    with pytest.raises(ObservationError, match="camera name"):
+        w.add(obs)
+    assert sorted(p.name for p in (tmp_path / "set").rglob("*.png")) == []
