@@ -204,7 +204,9 @@ class Program:
     ops: tuple[Op, ...]
 
     def describe(self) -> str:
-        return " + ".join(op.describe() for op in self.ops) or "no change"
+        """One line: each op's ``describe()``, and the cameras of an op limited to some
+        (``camera(blur 1.5, wrist camera)``)."""
+        return " + ".join(_with_cameras(op) for op in self.ops) or "no change"
 
     def to_json(self) -> list[dict[str, Any]]:
         return [op.to_json() for op in self.ops]
@@ -252,6 +254,14 @@ class Program:
 
 
 # -- helpers shared by the ops --------------------------------------------------------------------
+def _with_cameras(op: Op) -> str:
+    text = op.describe()
+    if not op.cameras or not text.endswith(")"):
+        return text
+    cams = " and ".join(op.cameras) + (" camera" if len(op.cameras) == 1 else " cameras")
+    return text[:-1] + ("" if text.endswith("()") else ", ") + cams + ")"
+
+
 def warp_mat(mat, warp):
     """The mat with its masks moved by ``warp`` ((H, W) bool -> (H, W) bool)."""
     from ..editors.mat import Mat

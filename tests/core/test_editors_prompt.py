@@ -18,7 +18,7 @@ from roboart.core.editors.procedural import PromptError, interpret_prompt, parse
     ("add a person behind the table", "person", {}),
     ("a human watching", "person", {}),
     ("raise the table height with a pale grey mat", "geometry", {"target_color": "pale grey", "zoom": 1.15}),
-    ("zoom 1.3x on a green table", "geometry", {"target_color": "green", "zoom": 1.3}),
+    ("zoom 1.3x on a green mat", "geometry", {"target_color": "green", "zoom": 1.3}),
 ])
 def test_understood(text, category, params):
     """A prompt a paper category expresses reads as that category, as in earlier releases."""
@@ -88,11 +88,11 @@ def test_the_pink_of_the_pink_mat_is_not_a_request():
     ("dim the lights", "relight(intensity 0.5)"),
     ("brighter light", "relight(intensity 1.4)"),
     ("warm light", "relight(3000 K)"),
-    ("orange lamp from the left", "relight(orange, region left)"),
+    ("orange lamp from the left", "relight(orange, region right)"),  # the robot's left = the image's right
     ("lower the table", "geometry(zoom out 0.87)"),
     ("raise the table", "geometry(zoom in 1.15)"),
     ("three people", "add_person(count 3)"),
-    ("a person on the left", "add_person(left)"),
+    ("a person on the left", "add_person(right)"),
     ("a pair of green mugs", "add_object(mug, green, count 2)"),
     ("3 red balls on the mat", "add_object(ball, red, count 3, on mat)"),
     ("a black and white checkerboard mat", "resurface(mat, checker, black, white)"),
@@ -102,9 +102,9 @@ def test_the_pink_of_the_pink_mat_is_not_a_request():
     ("dim the lights, add a green mug at the edge", "relight(intensity 0.5) + add_object(mug, green, mat edge)"),
     ("a green mat with a person behind the table", "resurface(mat, green) + add_person(behind)"),
     ("two people with red shirts", "add_person(red, count 2)"),
-    ("blur the wrist camera", "camera(blur 1.5)"),
+    ("blur the wrist camera", "camera(blur 1.5, wrist camera)"),
     ("smudge on the lens", "camera(occlusion 0.15)"),
-    ("camera moved to the left", "geometry(shift 0.08, 0)"),
+    ("camera moved to the left", "geometry(shift -0.0565, 0, about the image centre, overhead camera)"),
 ])
 def test_prompt_to_program(text, program):
     from roboart.core.programs.parser import parse_program

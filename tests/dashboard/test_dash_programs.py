@@ -13,7 +13,8 @@ def test_rows_round_trip():
     program, _ = parse_program("dim the lights and add two green mugs on the left, blur")
     rows = rows_text(program)
     assert rows.splitlines()[0] == "relight intensity=0.5"
-    assert "add_object target_object=mug color=green count=2 placement=left" in rows
+    # "on the left" is the robot's left: the overhead image's right (core/programs/units.py)
+    assert "add_object target_object=mug color=green count=2 placement=right" in rows
     assert parse_rows(rows) == program
 
 
