@@ -24,6 +24,7 @@ COMMANDS = [
     "roboart.cli.commands.run",           # run (the whole pipeline into a run store)
     "roboart.cli.commands.search",        # search (red teaming that searches: rounds of proposals)
     "roboart.cli.commands.edit",          # edit (try a factor on one image)
+    "roboart.cli.commands.factors",       # factors check (what each factor of a library will edit)
     "roboart.cli.commands.embed",         # embed, train (sample policies)
     "roboart.cli.commands.dashboard",     # dashboard, audit
     "roboart.cli.commands.experiment",    # experiment (paper section 5 in the sim cell)

@@ -7,7 +7,11 @@ the paper's twelve factors with appendix A's prompts). A factor is an edit progr
 ``category`` defaults to "program" and ``prompts`` / ``instruction`` default to the program's own
 text per camera). Prompts may reference a shared
 ``[templates]`` entry as ``"@name"``; ``<variable>`` placeholders are filled from the factor's
-``params`` (``<target color>`` reads ``params.target_color``). Errors name the factor and field.
+``params`` (``<target color>`` reads ``params.target_color``). A factor may also be written as a
+typed prompt, ``prompt = "raise the table by 2 cm"``: it is read by the offline prompt parser
+(``core/programs/parser.py``) into its program when the library loads (a prompt it cannot read is
+an error naming the factor), and ``Factor.reading`` keeps what was understood, so that ``roboart
+run`` and ``roboart factors check`` print it before anything is spent. Errors name the factor and field.
 """
 from __future__ import annotations
 
@@ -54,6 +58,8 @@ class Factor:
     params: dict[str, Any] = field(default_factory=dict)
     prompts: dict[str, str] = field(default_factory=dict)  # camera -> filled edit prompt
     instruction: str = ""  # short edit instruction for the critic (appendix B)
+    # a factor written as a prompt: (the prompt, the program read from it, the parser's notices)
+    reading: tuple[str, str, tuple[str, ...]] | None = field(default=None, compare=False, repr=False)
 
     def prompt(self, camera: str) -> str:
         try:
@@ -79,6 +85,8 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
         raise FactorError(f"factor #{index}: must be a table with name, category, params, prompts, instruction")
     name = raw.get("name")
     label = f"factor {name!r}" if name else f"factor #{index}"
+    if "prompt" in raw:
+        return _prompt_factor(raw, cameras, templates, index, label)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
         raise FactorError(f"{label}: field 'name' must be a non-empty identifier (letters, digits, '_', '-')")
     if name == NOMINAL:
@@ -127,6 +135,43 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
         raise FactorError(f"{label}: field 'instruction' (the critic's short instruction) must be a non-empty string")
     instruction = fill_template(instruction, params, where=f"{label}: field 'instruction'")
     return Factor(name, category, params, prompts, instruction)
+
+
+def _prompt_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[str, str], index: int | None,
+                   label: str) -> Factor:
+    """A factor written as ``prompt = "..."``: its program read by the offline parser."""
+    text = raw["prompt"]
+    clash = sorted(set(raw) & {"ops", "category", "params"})
+    if clash:
+        raise FactorError(f"{label}: field 'prompt' is the factor's program: give it or {', '.join(clash)}, not both")
+    if not isinstance(text, str) or not text.strip():
+        raise FactorError(f"{label}: field 'prompt' must be a non-empty string")
+    from .editors.prompt_parser import legacy_params
+    from .programs.parser import parse_program
+    try:
+        program, notes = parse_program(text)
+    except FactorError as exc:
+        raise FactorError(f"{label}: field 'prompt': {exc}") from None
+    clean = " ".join(text.split()).replace("<", "(").replace(">", ")")
+    out = {k: v for k, v in raw.items() if k != "prompt"}
+    legacy = legacy_params(program)
+    if legacy is not None:
+        out.update(category=legacy[0], params=legacy[1])
+    else:
+        out["ops"] = program.to_json()
+    out.setdefault("prompts", {cam: clean for cam in cameras})
+    out.setdefault("instruction", clean[:200])
+    factor = make_factor(out, cameras, templates, index)
+    return Factor(factor.name, factor.category, factor.params, factor.prompts, factor.instruction,
+                  reading=(" ".join(text.split()), program.describe(), tuple(notes)))
+
+
+def reading_line(factor: Factor) -> str:
+    """One line: what a factor written as a prompt was read as (``roboart run``, ``factors check``)."""
+    if factor.reading is None:
+        return f"{factor.name}: {factor.category} factor"
+    text, program, notes = factor.reading
+    return f"{factor.name}: {text!r} read as {program}" + (f" ({'; '.join(notes)})" if notes else "")
 
 
 @dataclass

@@ -4,9 +4,10 @@
                 [--import-decisions FILE] [--quiet]
     roboart rescore RUN_DIR [--policy NAME] [--r-nom R] [--k K] [--n-nom M] [--quiet]
 
-``run`` reads a TOML config (see ``core/data/example_run.toml``), writes every record to the run
-store in RUN_DIR (default ``runs/<config stem>``) and prints where ``predictions.json`` and
-``report.md`` are. Re-running resumes: finished edits, decisions and embeddings are reused.
+``run`` reads a TOML config (see ``core/data/example_run.toml``), prints the program read from every
+factor written as a prompt (before anything is edited: ``roboart factors check`` prints the same
+without running), writes every record to the run store in RUN_DIR (default ``runs/<config stem>``)
+and prints where ``predictions.json`` and ``report.md`` are. Re-running resumes: finished edits, decisions and embeddings are reused.
 ``rescore`` recomputes tau, predictions and the report from the stored embeddings only.
 ``--import-decisions FILE`` applies a reviewer's exported decisions (the dashboard's JSON or CSV)
 to the cells whose candidates are the same (``core/review_decisions.py``), then re-assembles the
@@ -88,6 +89,7 @@ def cmd_run(args) -> int:
     _logging(args.quiet)
     config = RunConfig.load(args.config)
     check_run(config, args.factor)  # before the run directory exists or anything is paid for
+    _print_readings(config, args.factor, args.quiet)
     decisions = None
     if getattr(args, "import_decisions", None):  # read (and refused in one line) before anything runs
         from roboart.core.review_decisions import read_decisions
@@ -110,6 +112,19 @@ def cmd_run(args) -> int:
     finally:
         store.close()
     return 0
+
+
+def _print_readings(config, names, quiet: bool) -> None:
+    """The program of every selected factor written as a prompt, before anything is spent."""
+    if quiet:
+        return
+    from roboart.core.factors import FactorLibrary, reading_line
+
+    library = FactorLibrary.load(config.factors.library)
+    selected = list(names or config.factors.names or library.names)
+    for name in selected:
+        if name in library.factors and library[name].reading is not None:
+            print(f"factor {reading_line(library[name])}")
 
 
 def _import_decisions(pipe, store, decisions, source, factors, results):

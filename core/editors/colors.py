@@ -1,7 +1,8 @@
 """Colour names and colour-space helpers shared by the procedural editor and the heuristic critic.
 
 Factor params name colours in words (``target_color = "pale grey"``); :func:`parse_color` turns a
-name (with an optional ``light``/``dark``/``pale``/``bright``/``deep`` modifier) or ``#rrggbb``
+name (with an optional ``light``/``pale``/``pastel`` (paler), ``dark``/``deep`` (darker) or
+``bright``/``vivid`` (the colour itself) modifier) or ``#rrggbb``
 into an RGB triple. ``rgb_to_hsv`` works on whole images in numpy: hue in degrees [0, 360),
 saturation and value in [0, 1].
 """
@@ -24,7 +25,9 @@ COLORS: dict[str, tuple[int, int, int]] = {
     "olive": (120, 130, 40), "maroon": (120, 20, 30), "indigo": (70, 30, 150), "amber": (250, 180, 20),
     "crimson": (190, 20, 50),
 }
-MODIFIERS = {"light": 0.45, "pale": 0.55, "bright": 0.2, "dark": -0.45, "deep": -0.3}
+# "bright" / "vivid" keep the named colour (a saturated one, not a paler one); a bright *light* is a
+# brighter light (the prompt parser reads "a bright red light" as red, intensity 1.4)
+MODIFIERS = {"light": 0.45, "pale": 0.55, "pastel": 0.55, "bright": 0.0, "vivid": 0.0, "dark": -0.45, "deep": -0.3}
 _HEX = re.compile(r"^#?([0-9a-fA-F]{6})$")
 
 
@@ -46,7 +49,7 @@ def parse_color(name: object, where: str = "target_color") -> tuple[int, int, in
             amount = MODIFIERS.get(w)
             if amount is None:
                 continue  # "scented", "matte", ... carry no colour
-            base = base + (255 - base) * amount if amount > 0 else base * (1 + amount)
+            base = base + (255 - base) * amount if amount >= 0 else base * (1 + amount)
         return tuple(int(round(v)) for v in np.clip(base, 0, 255))  # type: ignore[return-value]
     raise FactorError(f"{where}: unknown colour {name!r}; known: {', '.join(sorted(COLORS))} "
                       f"(optionally with light/pale/bright/dark/deep) or #rrggbb")

@@ -35,7 +35,7 @@ SURFACES = {"mat": "mat", "mats": "mat", "tablecloth": "mat", "background": "mat
             "surface": "mat", "table": "table", "tabletop": "table", "table top": "table", "desk": "table",
             "floor": "floor", "ground": "floor", "carpet": "floor", "rug": "floor"}
 PATTERNS = {"checker": "checker", "checkered": "checker", "checkerboard": "checker", "chequered": "checker",
-            "checked": "checker", "checkers": "checker", "plaid": "checker", "tiled": "checker", "tiles": "checker",
+            "checked": "checker", "checkers": "checker", "checks": "checker", "plaid": "checker", "tiled": "checker", "tiles": "checker",
             "patterned": "checker", "pattern": "checker", "stripes": "stripes", "striped": "stripes",
             "stripy": "stripes", "stripe": "stripes", "speckled": "noise", "mottled": "noise", "marble": "noise",
             "marbled": "noise", "granite": "noise", "camouflage": "noise", "spotted": "noise", "textured": "noise",
@@ -62,9 +62,10 @@ LIGHT_WORDS = ("lighting", "light", "lights", "lamp", "lamps", "illumination", "
                "ceiling light", "lamp light")
 DIM = {"dim": 0.5, "dimmer": 0.5, "dimmed": 0.5, "darker": 0.5, "darken": 0.5, "darkened": 0.5, "gloomy": 0.45,
        "dusk": 0.45, "low": 0.55, "dark": 0.35, "night": 0.3, "pitch dark": 0.2, "pitch black": 0.2,
-       "blackout": 0.15, "off": 0.15, "switched off": 0.15, "turned off": 0.15, "weak": 0.6, "weaker": 0.6, "dull": 0.6, "murky": 0.45, "shadowy": 0.5}
+       "blackout": 0.15, "night time": 0.3, "nighttime": 0.3, "reduce": 0.5, "reduced": 0.5, "decrease": 0.5,
+       "decreased": 0.5, "off": 0.15, "switched off": 0.15, "turned off": 0.15, "weak": 0.6, "weaker": 0.6, "dull": 0.6, "murky": 0.45, "shadowy": 0.5}
 BRIGHT = {"bright": 1.4, "brighter": 1.4, "brighten": 1.4, "brightened": 1.4, "strong": 1.6, "stronger": 1.6,
-          "harsh": 1.8, "glare": 1.8, "glaring": 1.8, "blinding": 2.2, "dazzling": 2.2}
+          "harsh": 1.8, "glare": 1.8, "increase": 1.4, "increased": 1.4, "boost": 1.4, "boosted": 1.4, "glaring": 1.8, "blinding": 2.2, "dazzling": 2.2}
 INTENSE = ("intense", "vivid", "saturated", "deeply")  # appendix A's "extremely intense" coloured light
 TEMPERATURE = {"warm": 3000.0, "warmer": 3000.0, "tungsten": 2700.0, "incandescent": 2700.0, "candlelight": 1900.0,
                "sunset": 2500.0, "cool": 8000.0, "cooler": 8000.0, "cold": 9000.0, "daylight": 6500.0,
@@ -126,7 +127,8 @@ FUNCTION = set("""the of it its is are be make made making add added adding put 
     recolour recolor repaint paint painted repainted cover covered give given use using same while being
     each every whole entire everything modify modified alter altered replace replaced apply applied
     preserve keep keeping other aspects composition details objects object thing things only should
-    realistically seamlessly fitting existing covering covers specifically interacting realistic seamless environment
+    realistically seamlessly fitting existing covering covers
+    simulate simulating portion part contains containing look looks looking room specifically interacting realistic seamless environment
     amount degrees""".split())
 
 
@@ -237,7 +239,7 @@ def tokens(text: str) -> list[Token]:
         w = raw[i]
         m = re.fullmatch(r"(\d+(?:\.\d+)?)\s*(.*)", w)
         if m:
-            tok = Word("NUM", w)
+            tok = Word("NUM", w.strip())
             tok.meta = (float(m.group(1)), _unit(m.group(2)))  # type: ignore[attr-defined]
             out.append(tok)
             i += 1
@@ -300,8 +302,8 @@ KINDS = ("NUM", "COLOR", "CMOD", "UNKNOWN", "EFFECT", "COUNT", "AMOUNT", "OBJECT
 GRAMMAR = r"""
 // Every phrase costs one (priority -1): of the readings of a clause, the one with the fewest
 // phrases wins, i.e. noun phrases take all the modifiers next to them ("two green mugs").
-start: clause (_sep clause)*
-_sep: SEP | AND | WITH | SEP AND
+start: _sep? clause (_sep clause)* _sep?
+_sep: (SEP | AND | WITH)+
 clause: _part+
 
 _part: object_np | person_np | surface_np | light_np | effect_np | target | camera_np | free | lone
@@ -314,9 +316,10 @@ colour: CMOD* COLOR
 colours: colour (AND colour)?
 amount: AMOUNT+
 
-object_np.-1: COUNT? FUNC? amount? SIZE? colours? SIZE? (UNKNOWN* OBJECT | SHAPE | NEAR)  // "a soccer ball"
-     | COUNT FUNC? amount? SIZE? colours? SIZE? UNKNOWN | colours UNKNOWN     // a thing no one knows
-person_np.-1: COUNT? colours? PERSON ((WITH | IN) (FUNC | COUNT)? colours SHIRT?)?
+object_np.-1: _objmod* (UNKNOWN* OBJECT | SHAPE | NEAR) | _objmod+ UNKNOWN   // "a soccer ball"; "a red dog"
+_objmod: COUNT | amount | SIZE | colours
+person_np.-1: (COUNT | colours)* PERSON _shirt?
+_shirt: (WITH | IN) (FUNC | COUNT)? colours SHIRT?
 surface_np.-1: (colours | PATTERN | PSCALE | SIZE | COUNT)* SURFACE
 light_np.-1: (colours | DIM | BRIGHT | INTENSE | TEMP | amount | quantity | COUNT)* LIGHT
 effect_np.-1: amount? EFFECT
@@ -408,13 +411,31 @@ def _phrase(node: Any) -> Phrase:
 def parse(text: str) -> list[list[Phrase]]:
     """Prompt -> clauses, each a list of phrases (raises GrammarError naming the words)."""
     toks = tokens(text)
-    if not toks:
-        return []
-    try:
-        tree = parser().parse(toks)
-    except LarkError as exc:
-        raise GrammarError(f"the phrase structure of {text!r} could not be read ({type(exc).__name__})") from None
-    return [[_phrase(p) for p in clause.children] for clause in tree.children if isinstance(clause, Tree)]
+    out: list[list[Phrase]] = []
+    for segment in _segments(toks):  # the grammar's own separators, cut first: Earley is cubic in length
+        try:
+            tree = parser().parse(segment)
+        except LarkError as exc:
+            raise GrammarError(f"the phrase structure of {text!r} could not be read ({type(exc).__name__})") from None
+        out += [[_phrase(p) for p in clause.children] for clause in tree.children if isinstance(clause, Tree)]
+    return out
+
+
+def _segments(toks: list[Token]) -> list[list[Token]]:
+    """Cut at the separators that cannot be inside a phrase: every SEP, an "and" not between two
+    colours, a "with" not followed by a shirt colour ("two people with red shirts")."""
+    segs: list[list[Token]] = [[]]
+    for k, t in enumerate(toks):
+        prev = toks[k - 1].type if k else ""
+        nxt = toks[k + 1].type if k + 1 < len(toks) else ""
+        cut = t.type == "SEP" or (t.type == "AND" and not (prev == "COLOR" and nxt in ("COLOR", "CMOD"))) or \
+            (t.type == "WITH" and not any(x.type == "SHIRT" for x in toks[k + 1:k + 5]))
+        if cut:
+            if segs[-1]:
+                segs.append([])
+            continue
+        segs[-1].append(t)
+    return [s for s in segs if s]
 
 
 class GrammarError(ValueError):

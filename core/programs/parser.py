@@ -279,6 +279,8 @@ def _relight(c: _Clause, idx: list[int]) -> Op:
         intensity = max(brights) ** amount
     elif intensity is None and intense and color is None:
         intensity = 1.4 ** amount  # "an intense light": brighter
+    elif amount != 1.0 and intensity is None and intense:
+        pass  # "an extremely intense red light": appendix A's coloured light (the editor's strength range)
     elif amount != 1.0 and intensity is None:
         raise c.refuse([w for p in c.phrases for w in p.fields.get("amount_words", [])] or [c.text],
                        "a coloured light has no strength to scale; give an intensity ('a dim red light', "
@@ -329,13 +331,15 @@ def _resurface(c: _Clause, i: int) -> Op | None:
         if j not in c.used and len(_surfaces(c)) == 1:
             if c.phrases[j].kind == "PATTERN":
                 patterns.append(c.phrases[j].fields["value"])
-                k = j - 1  # "blue and white stripes on the floor": the colours before the pattern word
-                if k >= 0 and k not in c.used and c.phrases[k].kind == "colours" and "colours" in c.phrases[k].fields:
+                k = j - 1  # "fine blue and white stripes on the floor": the words before the pattern word
+                if k >= 0 and k not in c.used and c.phrases[k].kind == "colours":
                     colours = colours + c.phrases[k].fields["colours"]
                     c.use(k)
-                    if k - 1 >= 0 and c.phrases[k - 1].kind == "PSCALE" and k - 1 not in c.used:
-                        scale = c.phrases[k - 1].fields["value"]
-                        c.use(k - 1)
+                    k -= 1
+                if k >= 0 and k not in c.used and c.phrases[k].kind in ("PSCALE", "SIZE"):
+                    v = c.phrases[k].fields["value"]
+                    scale = v if c.phrases[k].kind == "PSCALE" else {"small": 0.08, "large": 0.3}[v]
+                    c.use(k)
             else:
                 scale = c.phrases[j].fields["value"]
             c.use(j)
@@ -575,6 +579,12 @@ def _read_clause(c: _Clause) -> list[Op]:
     for i in c.of("object_np"):
         ops.append((i, _object(c, i, person=False)))
     geo = [i for k in GEO_KINDS for i in c.of(k)]
+    if c.of("light_np") and not c.of("surface_np", "camera_np"):
+        # "lower the lights" / "raise the lighting": the light's intensity, not the table
+        for i in c.of("RAISE", "LOWER"):
+            bright = c.phrases[i].kind == "RAISE"
+            c.phrases[i] = Phrase("BRIGHT" if bright else "DIM", c.phrases[i].words, {"value": 1.4 if bright else 0.5})
+        geo = [i for k in GEO_KINDS for i in c.of(k)]
     surf_ops = []
     for i in _surfaces(c):
         op = _resurface(c, i)
@@ -623,6 +633,20 @@ def _hint() -> str:
             f"table by 5 cm'), or a camera effect ('blur', 'fog', 'noise')")
 
 
+def _merge_camera(ops: list[Op]) -> list[Op]:
+    """"blur and noise": one camera op with both effects (when their fields and cameras do not clash)."""
+    out: list[Op] = []
+    for op in ops:
+        prev = out[-1] if out else None
+        if isinstance(op, Camera) and isinstance(prev, Camera) and op.cameras == prev.cameras:
+            a, b = prev.to_json(), op.to_json()
+            if not (set(a) & set(b)) - {"op", "cameras"}:
+                out[-1] = Camera.from_json({**a, **b})
+                continue
+        out.append(op)
+    return out
+
+
 def parse_program(text: str) -> tuple[Program, list[str]]:
     """Prompt -> (Program, notices), or PromptError naming the words it could not place."""
     if not isinstance(text, str) or not text.strip():
@@ -642,13 +666,30 @@ def parse_program(text: str) -> tuple[Program, list[str]]:
     ops: list[Op] = []
     previous: list[Phrase] | None = None
     prev_ops = 0
-    for phrases in clauses:
+    k = 0
+    while k < len(clauses):
+        phrases = clauses[k]
+        k += 1
         text_ = " ".join(p.text for p in phrases)
         c = _Clause(text_, clean, list(phrases))
         try:
             got = _read_clause(c)
         except ProgramError as exc:
             raise PromptError(f"cannot place {text_!r} in {clean!r}: {exc}") from None
+        except PromptError:
+            if k >= len(clauses):
+                raise
+            # "colorize the bottom half with an intense red hue": the next clause completes this one
+            c = _Clause(text_ + " " + " ".join(p.text for p in clauses[k]), clean, list(phrases) + list(clauses[k]))
+            try:
+                got = _read_clause(c)
+            except (PromptError, ProgramError):
+                got = None
+            if not got:
+                _read_clause(_Clause(text_, clean, list(phrases)))  # raises the first clause's own refusal
+            phrases = list(phrases) + list(clauses[k])
+            text_ = c.text
+            k += 1
         if not got and previous is not None:
             # a refinement of the clause before ("a red light, from the left")
             merged = _Clause(" ".join(p.text for p in previous + phrases), clean, list(previous) + list(phrases))
@@ -672,6 +713,7 @@ def parse_program(text: str) -> tuple[Program, list[str]]:
         ops.extend(got)
         notes.extend(n for n in c.notes if n not in notes)
         previous, prev_ops = list(phrases), len(got)
+    ops = _merge_camera(ops)
     # recolour first, then move: the paper's table height order (the colour follows the zoom)
     ops = [op for op in ops if not op.geometric] + [op for op in ops if op.geometric] \
         if any(isinstance(o, Resurface) for o in ops) and any(o.geometric for o in ops) else ops
