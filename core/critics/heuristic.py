@@ -6,9 +6,16 @@ a threshold of this critic, and a candidate passes when all checks of all ops pa
 (``programs/judge.py`` orders them: a geometric op is estimated first and the other ops are judged
 in its aligned frame). The checks per op:
 
+Where an op asks an amount, its check is two-sided: the measured amount within ``amount_tolerance``
+(50%) of the asked change, each side, e.g. "dim" x0.5 passes for a measured brightness ratio in
+[0.35, 0.71] (half the log change either way) and fails at 0.3 or 0.8; a zoom of 1.027 (a table
+raised 2 cm) passes for an estimated 1.014-1.041 and fails for 1.0 (not realised) or 1.1. Each
+such check is two rows (at least / at most) whose label says what was asked and what was measured.
+
 * ``relight``: chromaticity shift of the lit region (overhead, region auto: rows below 55% of H;
   wrist: all) toward the light's colour (or colour temperature) >= ``min_light_shift``; for an
-  intensity, the brightness ratio at least half-way to the asked one; the region's luminance
+  intensity, the brightness ratio within the tolerance of the asked one (a brighter light: from a
+  quarter of the asked gain, as its tone curve compresses highlights, to the gain + 50%); the region's luminance
   structure kept (correlation >= ``min_structure``); where the light must not reach (overhead top
   40%) unchanged (MAE <= ``max_keep_mae``); the keypoint patch's contrast kept (luminance std ratio
   >= ``min_contrast`` x the asked intensity, when dimmer: the target is not washed out).
@@ -17,17 +24,22 @@ in its aligned frame). The checks per op:
   ``min_color_progress``) over >= ``min_recolored`` of its pixels; a pattern: its two colours
   cover >= 60% of the surface, the rarer >= 10%; outside the surface and the objects on the mat
   unchanged.
-* ``add_object`` / ``add_person``: a new object (largest connected region of changed pixels;
-  under a light change in the same program, of pixels a per-band affine colour fit cannot explain)
-  covering >= ``min_new_object`` of the image (small objects: a tenth of that); for a count N, N
-  such blobs; the target keypoint's patch not covered (<= ``max_patch_changed`` of it changed); the
+* ``add_object`` / ``add_person``: each op its own new objects: the connected regions of changed
+  pixels (under a light change in the same program, of pixels a per-band affine colour fit cannot
+  explain) are shared out among the program's add ops, people and large objects taking the largest
+  first; each op's blob covers >= ``min_new_object`` of the image (small objects: a tenth of that);
+  for a count N, between N/2 (touching copies merge) and N such blobs, and no further blob of their
+  size where nothing else changes; the target keypoint's patch not covered (<= ``max_patch_changed`` of it changed); the
   objects on the mat not occluded; the image outside the new objects unchanged.
 * ``geometry``: the transform (zoom in or out, shift, rotation) estimated by matching transformed
-  originals over the non-mat pixels; for a zoom in >= ``min_zoom``, out <= 1 / ``min_zoom``, a
-  shift >= 1.5 px, a rotation >= 1.5 deg; the match error <= 1.5 x ``max_keep_mae``.
-* ``camera``: a sharpness (Laplacian variance) drop for blur, added high-frequency noise, the
-  brightness ratio for exposure, a contrast drop for haze, a smudged area for an occlusion; the
-  scene's luminance structure kept.
+  originals over the non-mat pixels (after a per-band colour fit when a light or exposure change is
+  in the same program: the light is explained before the geometry is judged); the estimated zoom,
+  shift and rotation each within the tolerance of the asked one (the zoom at least +-0.01, the
+  search's step; a shift +-1.5 px, a rotation +-1.5 deg); the match error <= 1.5 x ``max_keep_mae``.
+* ``camera``: a sharpness (Laplacian variance) drop for blur, added high-frequency noise (within
+  the tolerance of the asked std), the brightness ratio for exposure (two-sided, as a light's
+  intensity), a contrast drop for haze, a smudged area for an occlusion (between half and twice the
+  asked fraction); the scene's luminance structure kept.
 
 Score of a passing candidate (documented in ``programs/judge.py``, higher is better):
 ``0.5 * change + 0.5 * keep`` where ``change`` is the weakest op's main change metric over its
@@ -57,8 +69,8 @@ class HeuristicCritic(Critic):
 
     def __init__(self, min_light_shift: float = 0.05, min_structure: float = 0.5, max_keep_mae: float = 8.0,
                  min_color_progress: float = 0.6, min_recolored: float = 0.8, min_new_object: float = 0.02,
-                 max_patch_changed: float = 0.02, max_objects_occluded: float = 0.15, min_zoom: float = 1.04,
-                 diff_threshold: int = 35, min_contrast: float = 0.3) -> None:
+                 max_patch_changed: float = 0.02, max_objects_occluded: float = 0.15,
+                 amount_tolerance: float = 0.5, diff_threshold: int = 35, min_contrast: float = 0.3) -> None:
         self.min_light_shift = min_light_shift  # chromaticity units (r/(r+g+b)); a visible tint is ~0.1
         self.min_structure = min_structure  # luminance correlation: the scene is still recognisable
         self.min_contrast = min_contrast  # the target's patch keeps 30% of its luminance contrast
@@ -68,7 +80,10 @@ class HeuristicCritic(Critic):
         self.min_new_object = min_new_object  # 2% of the image ~ a 14x14 object at 96x96
         self.max_patch_changed = max_patch_changed  # the policy must still see its target
         self.max_objects_occluded = max_objects_occluded
-        self.min_zoom = min_zoom
+        # an asked amount (a zoom's or shift's change, a rotation, log intensity, exposure, blur) must be
+        # realised within +-50% of the asked change: the editor's own jitter is +-15% (+-8% for a light),
+        # and half the change is what tells "a little" from "not at all" (a zoom of 1.03 from 1.0)
+        self.amount_tolerance = amount_tolerance
         self.diff_threshold = diff_threshold  # per-pixel max channel change that counts as "changed"
 
     def config(self) -> dict[str, Any]:

@@ -68,6 +68,24 @@ class Check:
         return f"{self.name} {self.value:.3f} {op} {self.limit:g}{mark}"
 
 
+def amount_checks(what: str, measured: float, asked: str, lo: float, hi: float, role: str = "change") -> list[Check]:
+    """A two-sided check of an asked amount: the measured value within [``lo``, ``hi``] (two rows,
+    so that every consumer of ``Check`` reads them as before). The label says what was asked and
+    what was measured: ``brightness ratio: asked x0.5, measured x0.31 (at least)``."""
+    label = f"{what}: asked {asked}, measured {measured:.3g}"
+    return [Check(f"{label} (at least)", measured, lo, True, role),
+            Check(f"{label} (at most)", measured, hi, False, role)]
+
+
+def band(asked: float, tolerance: float, floor: float, neutral: float = 1.0) -> tuple[float, float]:
+    """[lo, hi] around ``asked``: the asked change from ``neutral`` scaled by 1 -/+ ``tolerance``,
+    and at least ``floor`` either side (the measurement's resolution)."""
+    change = asked - neutral
+    lo, hi = neutral + change * (1 - tolerance), neutral + change * (1 + tolerance)
+    lo, hi = min(lo, hi), max(lo, hi)
+    return min(lo, asked - floor), max(hi, asked + floor)
+
+
 # -- contexts -------------------------------------------------------------------------------------
 class EditContext:
     """What an op sees while a candidate is made: the image so far, the camera, the keypoint (moved

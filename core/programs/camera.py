@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from ..editors.colors import luminance
 from ..editors.mat import keypoint_box
-from .base import Check, EditContext, JudgeContext, Op, ProgramError, fmt, number
+from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, fmt, number
 from .relight import corr, u8
 
 FOG = 0.82 * 255.0  # the veil's grey level
@@ -25,6 +25,18 @@ SMUDGE = np.array([38.0, 34.0, 30.0], np.float32)  # a dark, slightly warm smear
 def sharpness(img: np.ndarray) -> float:
     """Variance of the Laplacian of the luminance (higher = sharper)."""
     return float(ndimage.laplace(luminance(img.astype(np.float32))).var())
+
+
+def estimate_blur(o: np.ndarray, c: np.ndarray, asked: float) -> float:
+    """The Gaussian sigma (px) that best turns ``o`` into ``c`` (luminance MAE), searched from 0 to
+    2.5 x the asked sigma in steps of a tenth of it."""
+    lo_, lc = luminance(o.astype(np.float32)), luminance(c.astype(np.float32))
+    best, best_err = 0.0, float(np.abs(lo_ - lc).mean())
+    for s in np.linspace(0.1, 2.5, 25) * asked:
+        err = float(np.abs(ndimage.gaussian_filter(lo_, s) - lc).mean())
+        if err < best_err:
+            best, best_err = float(s), err
+    return round(best, 3)
 
 
 def high_pass(img: np.ndarray) -> np.ndarray:
@@ -107,30 +119,38 @@ class Camera(Op):
         lim = jc.limits
         o, c = jc.original, jc.candidate
         checks: list[Check] = []
+        tol = lim.amount_tolerance
         if self.blur:
             ratio = sharpness(c) / max(sharpness(o), 1e-6)
             checks.append(Check(f"sharpness ratio (blur sigma {fmt(self.blur)} px)", ratio,
                                 float(np.clip(1.0 / (1.0 + self.blur), 0.15, 0.8)), False, "change"))
+            lo, hi = band(self.blur, tol, 0.25, neutral=0.0)
+            checks += amount_checks("estimated blur sigma in px", estimate_blur(o, c, self.blur), f"{fmt(self.blur)} px",
+                                    lo, hi)
         if self.noise:
             added = float((high_pass(c) - high_pass(o)).std())
-            checks.append(Check(f"added high-frequency noise std (asked {fmt(self.noise)})", added,
-                                0.4 * self.noise, True, "change"))
+            # the high-pass keeps ~90% of white noise's std (measured on the sample's images)
+            lo, hi = band(0.9 * self.noise, tol, 1.0, neutral=0.0)
+            checks += amount_checks("added high-frequency noise std", added, fmt(self.noise), lo, hi)
         if self.exposure != 1.0:
             ratio = float(luminance(c).mean() / max(1.0, luminance(o).mean()))
-            if self.exposure < 1:
-                checks.append(Check(f"brightness ratio (exposure x{fmt(self.exposure)})", ratio,
-                                    1.0 - 0.5 * (1.0 - self.exposure), False, "change"))
-            else:
-                checks.append(Check(f"brightness ratio (exposure x{fmt(self.exposure)})", ratio,
-                                    1.0 + 0.4 * (self.exposure - 1.0), True, "change"))
+            e = self.exposure
+            if e < 1:  # a gain: the brightness ratio is the gain, within the tolerance of its log
+                d = max(tol * abs(np.log(e)), 0.1)
+                lo, hi = float(e * np.exp(-d)), float(min(e * np.exp(d), 0.995))
+            else:  # clipping compresses an over-exposure: from 40% of the asked gain to the gain + 50%
+                lo, hi = 1.0 + 0.4 * (e - 1.0), 1.0 + (1.0 + tol) * (e - 1.0)
+            checks += amount_checks("brightness ratio (exposure)", ratio, f"x{fmt(e)}", lo, hi)
         if self.haze:
             ratio = float(luminance(c).std() / max(1.0, luminance(o).std()))
-            checks.append(Check(f"contrast ratio (haze {fmt(self.haze)})", ratio, 1.0 - 0.5 * self.haze, False, "change"))
+            # a veil of weight a leaves 1 - a of the contrast
+            lo, hi = band(1.0 - self.haze, tol, 0.05, neutral=1.0)
+            checks += amount_checks("contrast ratio (haze)", ratio, f"veil {fmt(self.haze)}", max(lo, 0.0), hi)
         if self.occlusion:
             diff = np.abs(o.astype(np.int16) - c.astype(np.int16)).max(-1)
             dark = (luminance(c) < 70) & (diff > lim.diff_threshold)
-            checks.append(Check(f"lens area smudged (asked {fmt(self.occlusion)})", float(dark.mean()),
-                                0.5 * self.occlusion, True, "change"))
+            lo, hi = band(self.occlusion, tol, 0.01, neutral=0.0)
+            checks += amount_checks("lens area smudged (fraction)", float(dark.mean()), fmt(self.occlusion), lo, hi)
             if jc.keypoint is not None:
                 x0, y0, x1, y1 = keypoint_box(o.shape, jc.keypoint)
                 checks.append(Check("keypoint patch covered (fraction smudged)", float(dark[y0:y1, x0:x1].mean()),

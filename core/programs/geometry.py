@@ -20,7 +20,7 @@ from PIL import Image
 from scipy import ndimage
 
 from ..editors.mat import keypoint_box, pink_mask
-from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, fmt, number
+from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, choice, fmt, number
 from .relight import mae
 
 CENTERS = ("table", "image")
@@ -135,9 +135,13 @@ class Geometry(Op):
         return params
 
     # -- the critic: estimate the transform, then check it ------------------------------------
-    def estimate(self, orig: np.ndarray, cand: np.ndarray, mat, keypoint, lim, table: dict) -> dict[str, Any]:
+    def estimate(self, orig: np.ndarray, cand: np.ndarray, mat, keypoint, lim, table: dict,
+                 photometric: bool = False) -> dict[str, Any]:
         """Best-matching transform of ``orig`` to ``cand`` over the non-mat pixels: the checks, the
-        aligned original, its mat region and keypoint, and a mask warp (see the module docstring)."""
+        aligned original, its mat region and keypoint, and a mask warp (see the module docstring).
+        ``photometric``: another op of the program changes the light (or exposure): each transformed
+        original is first fitted to the candidate's colours band by band (:func:`band_fit`), so that
+        the match error measures the geometry, not the light."""
         pink = pink_mask(orig)
         h, w = orig.shape[:2]
         centers = [mat.centroid if mat is not None else (w / 2.0, h / 2.0), (w / 2.0, h / 2.0)]
@@ -161,21 +165,29 @@ class Geometry(Op):
             e = table[key]
             if e is not None:
                 zo, zmask, keep = e
-                errors[key] = (mae(zo[keep], cand[keep]), zo, zmask)
+                ref = band_fit(zo, cand, keep) if photometric else zo
+                errors[key] = (mae(ref[keep], cand[keep]), zo, zmask, ref)
 
-        if self.legacy:  # the table-height search of earlier releases: zooms 1-1.6, both centres
-            for z in np.arange(1.0, 1.601, 0.05):
+        tol = lim.amount_tolerance
+        if self.legacy:  # the table-height search: zooms 1 to past the asked one's tolerance, both centres
+            for z in np.arange(1.0, max(1.6, 1 + 2.2 * (self.zoom - 1)) + 1e-6, 0.05):
                 for ci in range(len(centers)):
                     score((round(float(z), 3), 0.0, 0.0, 0.0, ci))
+            # a fine grid from no zoom to past the asked one's tolerance (a 1.03 lies between the coarse steps)
+            fine = max(0.004, (self.zoom - 1) / 10)
+            for z in np.arange(1.0, 1 + 2 * (self.zoom - 1) + 0.0201, fine):
+                for ci in range(len(centers)):
+                    score((round(float(z), 4), 0.0, 0.0, 0.0, ci))
             if errors:
                 zc, _, _, _, cc = min(errors, key=lambda k: errors[k][0])
                 for z in np.arange(max(1.0, zc - 0.04), zc + 0.041, 0.01):
                     score((round(float(z), 3), 0.0, 0.0, 0.0, cc))
         else:
             ci = 0 if self.center == "table" else 1
-            zs = np.arange(min(1.0, self.zoom * 0.8), max(1.0, 1 + (self.zoom - 1) * 1.3) + 1e-6, 0.02) \
+            step = float(np.clip(abs(self.zoom - 1) / 8, 0.005, 0.02))
+            zs = np.arange(min(1.0, 1 + 2 * (self.zoom - 1)), max(1.0, 1 + 2 * (self.zoom - 1)) + 1e-6, step) \
                 if self.zoom != 1.0 else np.array([1.0])
-            fr = np.linspace(0.0, 1.3, 14)
+            fr = np.linspace(0.0, 2.0, 21)  # fractions of the asked shift / rotation: too little to too much
             shifts = [(f * self.shift[0] * w, f * self.shift[1] * h) for f in fr] if self.shift != (0.0, 0.0) else [(0.0, 0.0)]
             rots = [f * self.rotate for f in fr] if self.rotate else [0.0]
             for z in zs:
@@ -185,25 +197,23 @@ class Geometry(Op):
         if not errors:
             return {"checks": [Check("transformed non-mat pixels", 0.0, 1.0, True, "change")]}
         best = min(errors, key=lambda k: errors[k][0])
-        err_best, zo_best, zmat = errors[best]
+        err_best, zo_best, zmat, ref_best = errors[best]
         identity = [v[0] for k, v in errors.items() if k[0] == 1.0 and k[1] == 0.0 and k[2] == 0.0 and k[3] == 0.0]
         err_none = min(identity) if identity else mae(orig, cand)
         z_best, tx, ty, r, ci = best
         checks: list[Check] = []
-        if self.legacy:
-            checks.append(Check(f"estimated zoom (match MAE {err_best:.1f} vs {err_none:.1f} unzoomed)", z_best,
-                                lim.min_zoom, True, "change"))
-        else:
-            if self.zoom > 1.0:
-                checks.append(Check(f"estimated zoom in (match MAE {err_best:.1f} vs {err_none:.1f} unmoved)",
-                                    z_best, lim.min_zoom, True, "change"))
-            elif self.zoom < 1.0:
-                checks.append(Check(f"estimated zoom out (match MAE {err_best:.1f} vs {err_none:.1f} unmoved)",
-                                    z_best, 1.0 / lim.min_zoom, False, "change"))
-            if self.shift != (0.0, 0.0):
-                checks.append(Check("estimated shift (px)", float(np.hypot(tx, ty)), 1.5, True, "change"))
-            if self.rotate:
-                checks.append(Check("estimated rotation (deg)", abs(r), 1.5, True, "change"))
+        match = f"match MAE {err_best:.1f} vs {err_none:.1f} {'unzoomed' if self.legacy else 'unmoved'}"
+        if self.zoom != 1.0:
+            lo, hi = band(self.zoom, tol, 0.01)
+            what = "estimated zoom" if self.legacy else f"estimated zoom {'in' if self.zoom > 1 else 'out'}"
+            checks += amount_checks(f"{what} ({match})", z_best, fmt(self.zoom), lo, hi)
+        if self.shift != (0.0, 0.0):
+            asked = float(np.hypot(self.shift[0] * w, self.shift[1] * h))
+            lo, hi = band(asked, tol, 1.5, neutral=0.0)
+            checks += amount_checks(f"estimated shift in px ({match})", float(np.hypot(tx, ty)), f"{asked:.1f} px", lo, hi)
+        if self.rotate:
+            lo, hi = band(abs(self.rotate), tol, 1.5, neutral=0.0)
+            checks += amount_checks(f"estimated rotation in deg ({match})", abs(r), f"{abs(self.rotate):g} deg", lo, hi)
         checks.append(Check("zoomed match MAE" if self.legacy else "transformed match MAE", err_best,
                             1.5 * lim.max_keep_mae, False, "keep"))
         center = centers[ci]
@@ -226,7 +236,7 @@ class Geometry(Op):
                 keep = ~ndimage.binary_dilation(zmat, iterations=1)[y0:y1, x0:x1]
                 if keep.any():
                     checks.append(Check("keypoint-patch (moved by the zoom, off-mat pixels) MAE",
-                                        mae(zo_best[y0:y1, x0:x1][keep], cand[y0:y1, x0:x1][keep]),
+                                        mae(ref_best[y0:y1, x0:x1][keep], cand[y0:y1, x0:x1][keep]),
                                         2 * lim.max_keep_mae, False, "keep"))
             else:
                 checks.append(Check("keypoint still in view", 0.0, 1.0, True, "keep"))
@@ -259,6 +269,26 @@ class Geometry(Op):
         if self.rotate:
             bits.append(f"rotate the view by {fmt(self.rotate)} degrees")
         return ", ".join(bits) + "."
+
+
+def band_fit(src: np.ndarray, dst: np.ndarray, mask: np.ndarray, bands: int = 16) -> np.ndarray:
+    """(H, W, 3) uint8: ``src`` mapped onto ``dst``'s colours by a gain and offset per channel in each
+    of ``bands`` horizontal bands (least squares over ``mask``): what a light change (a coloured
+    lower half, a dimmer scene, an exposure) makes of ``src``, so that what is left is geometry."""
+    h = src.shape[0]
+    s, d = src.astype(np.float32), dst.astype(np.float32)
+    out = s.copy()
+    edges = np.linspace(0, h, bands + 1).astype(int)
+    for b0, b1 in zip(edges[:-1], edges[1:]):
+        m = mask[b0:b1]
+        if m.sum() < 8:
+            continue
+        x, y = s[b0:b1][m], d[b0:b1][m]  # (N, 3)
+        mx, my = x.mean(0), y.mean(0)
+        var = ((x - mx) ** 2).mean(0)
+        gain = np.where(var > 1.0, ((x - mx) * (y - my)).mean(0) / np.maximum(var, 1e-6), 1.0)
+        out[b0:b1] = (s[b0:b1] - mx) * gain + my
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
 WarpFn = Callable[[np.ndarray], np.ndarray]

@@ -31,7 +31,10 @@ def judge_candidate(program: Program, original: np.ndarray, candidate: np.ndarra
     geometric = [op for op in program.ops if op.geometric]
     if geometric:
         op = geometric[0]
-        est = op.estimate(original, candidate, mat, keypoint, limits, table)
+        # a light or exposure change in the same program is explained before the geometry is judged
+        photometric = any(o.name == "relight" or (o.name == "camera" and o.global_for(camera))
+                          for o in program.ops if o is not op)
+        est = op.estimate(original, candidate, mat, keypoint, limits, table, photometric=photometric)
         out += _tag(est["checks"], index[id(op)])
         if "original" in est:
             jc.original, jc.keypoint, jc.aligned = est["original"], est["keypoint"], True

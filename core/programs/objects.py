@@ -222,53 +222,54 @@ class AddObject(Op):
         return out
 
     # -- the critic's checks ------------------------------------------------------------------
+    def min_area(self, lim) -> float:
+        """The smallest blob (fraction of the image) that counts as one of this op's objects."""
+        small = not self.person and self.resolved_size() == "small"
+        return lim.min_new_object / (10.0 if small else 1.0)
+
     def checks(self, jc: JudgeContext) -> list[Check]:
         lim = jc.limits
         o, c = jc.original, jc.candidate
         others = jc.others(self)
-        ref = photometric_fit(o, c) if any(op.name in ("relight", "camera") for op in others) else o
-        diff = np.abs(ref.astype(np.int16) - c.astype(np.int16)).max(-1)
-        changed = diff > lim.diff_threshold
-        for op in others:
-            if op.name == "resurface":
-                region = op.region(jc)
-                if region is not None:
-                    changed &= ~ndimage.binary_dilation(region, iterations=1)
-        changed = ndimage.binary_opening(changed, iterations=1)
-        labels, count = ndimage.label(changed)
-        small = not self.person and self.resolved_size() == "small"
-        min_area = lim.min_new_object / (10.0 if small else 1.0)
+        blobs = new_blobs(jc)
+        changed, labels, sizes = blobs["changed"], blobs["labels"], blobs["sizes"]
+        mine = blobs["claims"][id(self)]  # this op's own blobs (label - 1), largest first
+        min_area = self.min_area(lim)
         name = self.target_object or (self.shape if self.shape != "sprite" else self.category)
         if self.person:
             name = "person"
-        if count:
-            sizes = np.bincount(labels.ravel())[1:]
-            order = np.argsort(-sizes)
-            area = float(sizes.max()) / changed.size
-            big = [int(i) + 1 for i in order if sizes[i] / changed.size >= min_area]
-            obj = np.isin(labels, big[: self.count]) if big else labels == int(order[0]) + 1
-        else:
-            area, big, obj = 0.0, [], np.zeros(changed.shape, bool)
+        n = float(changed.size)
         if self.count == 1:
-            checks = [Check(f"new {name} area (fraction of image)", area, min_area, True, "change")]
+            area = float(sizes[mine[0]]) / n if mine else blobs["largest_left"][id(self)]
+            checks = [Check(f"new {name} area (fraction of image; its own blob)" if mine else
+                            f"new {name} area (fraction of image; no blob of its size, the largest left)",
+                            area, min_area, True, "change")]
         else:
             # overlapping copies merge into one blob: at least half the count apart, and the area of all
-            total = float(sum(sizes[i - 1] for i in big)) / changed.size if big else 0.0
+            big = [i for i in mine if sizes[i] / n >= min_area]
+            total = float(sum(sizes[i] for i in big)) / n
             checks = [Check(f"new {name} blobs (of >= {min_area:.3g} of the image; asked {self.count})",
                             float(len(big)), float(-(-self.count // 2)), True, "change"),
                       Check(f"new {name} area (fraction of image; asked {self.count} x {min_area:.3g})", total,
                             self.count * min_area, True, "change")]
-        around = np.zeros_like(obj)
-        if obj.any():
-            for lab in (big[: self.count] if big else [int(np.argmax(np.bincount(labels.ravel())[1:])) + 1]):
-                ys, xs = np.nonzero(labels == lab)
-                around[max(0, ys.min() - 2): ys.max() + 3, max(0, xs.min() - 2): xs.max() + 3] = True
+        if mine and blobs["clean"]:
+            # too much: more new objects of this size than asked, where nothing else changes the image
+            floor = max(min_area, 0.5 * min(float(sizes[i]) for i in mine) / n)
+            extra = sum(1 for i in blobs["free"] if sizes[i] / n >= floor)
+            checks.append(Check(f"new {name} blobs beyond the {self.count} asked (of >= {floor:.3g} of the image)",
+                                float(extra), 0.0, False, "change"))
+        around = np.zeros(changed.shape, bool)
+        for i in mine:
+            ys, xs = np.nonzero(labels == i + 1)
+            around[max(0, ys.min() - 2): ys.max() + 3, max(0, xs.min() - 2): xs.max() + 3] = True
+        if around.any():
             prior = jc.cache.get("added_mask")
             jc.cache["added_mask"] = around if prior is None else (prior | around)
             if not jc.aligned and not any(op.global_for(jc.camera) or op.name in ("relight", "resurface") for op in others):
-                rest = ~around
+                rest = ~(around | blobs["all_claimed"])
                 checks.append(Check("MAE outside the new object" if self.count == 1 else "MAE outside the new objects",
                                     mae(o[rest], c[rest]), lim.max_keep_mae, False, "keep"))
+        diff = blobs["diff"]
         if jc.keypoint is not None:
             x0, y0, x1, y1 = keypoint_box(o.shape, jc.keypoint)
             patch = changed[y0:y1, x0:x1]  # opened: a 1-pixel halo of a nearby edit is not a cover
@@ -320,6 +321,55 @@ class AddPerson(AddObject):
         if self.shape != "sprite":
             raise ProgramError(f"{self.where('shape')}: a person is drawn from its sprite")
         super().validate()
+
+
+ADDERS = ("add_object", "add_person")
+
+
+def new_blobs(jc: JudgeContext) -> dict[str, Any]:
+    """The new objects of one candidate, shared out among the program's add ops (cached per candidate).
+
+    Changed pixels: those the original (under a light or exposure change in the program: its per-band
+    colour fit, :func:`photometric_fit`) does not explain, outside every resurfaced region, opened by
+    one pixel; their connected regions are the blobs. People take the largest blobs first, then large
+    objects, then small ones (program order within each), each op up to ``count`` of those left of
+    at least its minimum area (a person never takes a mug's blob)."""
+    if "object_blobs" in jc.cache:
+        return jc.cache["object_blobs"]
+    lim = jc.limits
+    o, c = jc.original, jc.candidate
+    ops = list(jc.program.ops)
+    rest = [op for op in ops if op.name not in ADDERS]
+    photometric = any(op.name in ("relight", "camera") for op in rest)
+    ref = photometric_fit(o, c) if photometric else o
+    diff = np.abs(ref.astype(np.int16) - c.astype(np.int16)).max(-1)
+    changed = diff > lim.diff_threshold
+    for op in rest:
+        if op.name == "resurface":
+            region = op.region(jc)
+            if region is not None:
+                changed &= ~ndimage.binary_dilation(region, iterations=1)
+    changed = ndimage.binary_opening(changed, iterations=1)
+    labels, count = ndimage.label(changed)
+    sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
+    free = [int(i) for i in np.argsort(-sizes, kind="stable")]
+    adders = [op for op in ops if op.name in ADDERS]
+    rank = {id(op): (0 if op.person else 1 if op.resolved_size() == "large" else 2, k) for k, op in enumerate(adders)}
+    claims: dict[int, list[int]] = {}
+    n = float(changed.size)
+    largest: dict[int, float] = {}  # an op with no blob of its size: the largest one left, for its label
+    for op in sorted(adders, key=lambda a: rank[id(a)]):
+        mine = [i for i in free if sizes[i] / n >= op.min_area(lim)][: op.count]
+        claims[id(op)] = mine
+        largest[id(op)] = float(sizes[free[0]]) / n if free and not mine else 0.0
+        free = [i for i in free if i not in mine]
+    claimed = np.isin(labels, [i + 1 for m in claims.values() for i in m])
+    out = {"changed": changed, "diff": diff, "labels": labels, "sizes": sizes, "claims": claims, "free": free,
+           "largest_left": largest,
+           "all_claimed": ndimage.binary_dilation(claimed, iterations=2),
+           "clean": not rest}  # nothing but new objects changes the image: an extra blob is an extra object
+    jc.cache["object_blobs"] = out
+    return out
 
 
 def photometric_fit(o: np.ndarray, c: np.ndarray, bands: int = 16) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..editors.colors import chroma, luminance, parse_color
 from ..editors.mat import keypoint_box
-from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, color_or_none, fmt, number
+from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, choice, color_or_none, fmt, number
 
 REGIONS = ("auto", "whole", "lower", "upper", "left", "right")
 
@@ -195,22 +195,13 @@ class Relight(Op):
                 shift = float(delta @ direction / norm)
             else:  # white / grey light: brighter, not tinted
                 shift = float((luminance(lc).mean() - luminance(lo).mean()) / 255.0)
-            if self.legacy:
-                channel = int(np.argmax(color))
-                boost = float(lc[:, channel].astype(np.float32).mean() / max(1.0, lo[:, channel].astype(np.float32).mean()))
-                name = f"light shift toward {label} ({'red green blue'.split()[channel]} channel x{boost:.2f})"
-            else:
-                name = f"light shift toward {label} (chromaticity)"
+            # the label says what was asked and what the check measures (not another channel's number)
+            name = f"light shift toward {label} (chromaticity; asked a {label} light, measured {shift:+.3f})"
             limit = lim.min_light_shift if self.color is not None else 0.5 * lim.min_light_shift
             checks.append(Check(name, shift, limit, True, "change"))
         if self.intensity is not None:
-            ratio = float(luminance(lc).mean() / max(1.0, luminance(lo).mean()))
-            if self.intensity < 1:
-                limit = 1.0 - 0.5 * (1.0 - self.intensity)  # at least half the asked dimming
-                checks.append(Check(f"brightness ratio (asked x{fmt(self.intensity)})", ratio, limit, False, "change"))
-            else:
-                limit = 1.0 + 0.25 * (self.intensity - 1.0)  # a brighter light's tone curve compresses highlights
-                checks.append(Check(f"brightness ratio (asked x{fmt(self.intensity)})", ratio, limit, True, "change"))
+            checks += self.intensity_checks(float(luminance(lc).mean() / max(1.0, luminance(lo).mean())), jc,
+                                            luminance(lo) / 255.0)
         checks.append(Check("lit-region structure", corr(luminance(lo), luminance(lc)), lim.min_structure, True, "keep"))
         kept = kept_rows(o.shape, region)
         others_global = any(op.global_for(jc.camera) for op in jc.others(self))
@@ -224,6 +215,31 @@ class Relight(Op):
                 limit = lim.min_contrast * min(1.0, self.intensity or 1.0)
                 checks.append(Check("keypoint-patch contrast ratio", float(pc.std() / po.std()), limit, True, "keep"))
         return checks
+
+    def intensity_checks(self, ratio: float, jc: JudgeContext, lum: np.ndarray | None = None) -> list[Check]:
+        """The measured brightness ratio against the asked intensity, two-sided: dimmer within
+        ``amount_tolerance`` of the asked log change (at least 0.1 either side: x0.5 passes for
+        0.35-0.71, x0.9 for 0.81-0.99); brighter within the tolerance of the change the asked gain
+        makes of this image through the editor's tone curve (``lum`` the original's lit luminance in
+        [0, 1]: x1.5 of a mid-grey scene is a ratio of ~1.2, so 1.1-1.3 passes). With a colour, or another op that
+        changes every pixel's brightness (exposure, haze), the luminance ratio is not the intensity's
+        alone: only its direction is checked (at least half-way / a quarter of the way)."""
+        i, tol = self.intensity, jc.limits.amount_tolerance
+        what = "brightness ratio of the lit region"
+        mixed = self.color is not None or any(op.name == "camera" and (op.exposure != 1.0 or op.haze)
+                                              for op in jc.others(self))
+        if i < 1:
+            if mixed:
+                return [Check(f"{what}: asked x{fmt(i)}, measured x{ratio:.2f} (at most)", ratio,
+                              1.0 - 0.5 * (1.0 - i), False, "change")]
+            d = max(tol * abs(np.log(i)), 0.1)
+            return amount_checks(what, ratio, f"x{fmt(i)}", float(i * np.exp(-d)), float(min(i * np.exp(d), 0.995)))
+        lo = 1.0 + 0.25 * (i - 1.0)
+        if mixed or lum is None or not lum.size:
+            return [Check(f"{what}: asked x{fmt(i)}, measured x{ratio:.2f} (at least)", ratio, lo, True, "change")]
+        expected = float((lum * i / (1.0 + (i - 1.0) * lum)).mean() / max(float(lum.mean()), 1e-3))
+        lo, hi = band(expected, tol, 0.02)
+        return amount_checks(what, ratio, f"x{fmt(i)} (x{expected:.2f} through the tone curve)", lo, hi)
 
     def describe(self) -> str:
         parts = []

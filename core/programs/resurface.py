@@ -26,6 +26,22 @@ from .relight import mae, u8
 SURFACES = ("mat", "table", "floor")
 PATTERNS = ("solid", "checker", "stripes", "noise", "image")
 TABLE_TOLERANCE = 38.0  # RGB distance to the ring's median colour that still counts as the table
+# The robot's own gripper in a wrist image: it is mounted below the wrist camera, so it fills the same
+# pixels in every wrist view, and its grey is the floor's (108 vs 113-118 in the cell's renders). The
+# box (x0, y0, x1, y1, fractions of the image) holds its fingers and base as the cell's wrist camera
+# sees them (measured on the sample's 96 px wrist renders: columns 0.27-0.75, rows 0.5 down).
+WRIST_ROBOT_BOX = (0.25, 0.47, 0.78, 1.0)
+
+
+def robot_mask(shape: tuple[int, ...], camera: str) -> np.ndarray:
+    """(H, W) bool: the pixels the robot itself covers in ``camera``'s image (the wrist camera's
+    gripper, ``WRIST_ROBOT_BOX``); none elsewhere."""
+    h, w = shape[:2]
+    out = np.zeros((h, w), bool)
+    if camera == "wrist":
+        x0, y0, x1, y1 = WRIST_ROBOT_BOX
+        out[int(y0 * h):int(np.ceil(y1 * h)), int(x0 * w):int(np.ceil(x1 * w))] = True
+    return out
 
 
 def recolor_mat(img: np.ndarray, mat: Mat, color: tuple[int, int, int], strength: float,
@@ -143,13 +159,14 @@ class Resurface(Op):
     def legacy(self) -> bool:
         return self.surface == "mat" and self.pattern == "solid"
 
-    def mask(self, ctx_image: np.ndarray, mat: Mat) -> np.ndarray:
+    def mask(self, ctx_image: np.ndarray, mat: Mat, camera: str = "overhead") -> np.ndarray:
         if self.surface == "mat":
             return mat.surface
         table = find_table(ctx_image, mat)
         if self.surface == "table":
             return table
-        return find_floor(ctx_image, table | mat.extent)
+        # the floor, never the robot's gripper (a wrist view's grey gripper is the floor's grey)
+        return find_floor(ctx_image, table | mat.extent | robot_mask(ctx_image.shape, camera))
 
     def apply(self, ctx: EditContext, rng: np.random.Generator) -> dict[str, Any]:
         mat = ctx.mat()
@@ -158,7 +175,7 @@ class Resurface(Op):
             ctx.image, params = recolor_mat(ctx.image, mat, parse_color(self.color), strength, rng)
             return params
         base = ctx.scene.image if not ctx.warps else ctx.image  # find the table in unedited pixels
-        surf = self.mask(base, mat) & ~ctx.taken()
+        surf = self.mask(base, mat, ctx.camera) & ~ctx.taken()
         if surf.sum() < 4:
             raise EditError(f"no visible {self.surface} to resurface in the {ctx.camera} image")
         img = ctx.image
@@ -192,7 +209,7 @@ class Resurface(Op):
         if self.surface == "mat":
             return jc.cache.get("aligned_mat_region", jc.mat.surface)
         try:
-            return self.mask(jc.original, jc.mat)
+            return self.mask(jc.original, jc.mat, jc.camera)
         except EditError:
             return None
 
