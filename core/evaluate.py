@@ -2,7 +2,14 @@
 
 The paper (section 5.1, appendix D) judges a predictor by the Spearman rank correlation between
 predicted and true success rates over the factors, and by the mean absolute difference of the
-two. ``ablation_grid`` repeats the whole prediction over k x |S_nom| and ``format_ablation`` prints
+two. ``evaluate`` also reports what users of this field compare: Pearson's r, Kendall's tau-b and
+SIMPLER's MMRV (mean maximum rank violation, Li et al. 2024: for each factor, the largest true-success
+gap to a factor the prediction orders the other way, averaged; 0 = every pair ordered right, lower
+is better), each with a 95% bootstrap interval over factors (``BOOTSTRAP`` resamples of the factors
+with replacement, seeded; percentile interval), and the truth's **noise floor**: the mean absolute
+error a perfect predictor would still have against truths of that many trials (the expected
+``|Bin(n, p) / n - p|`` at each factor's measured rate p, exact), and the Spearman rho it would
+reach (median over seeded binomial redraws of the truth). ``ablation_grid`` repeats the whole prediction over k x |S_nom| and ``format_ablation`` prints
 it as appendix D's tables (rows |S_nom|, columns k).
 
 Schemas: predictions as written by ``roboart predict`` (``{"factors": {NAME: {"predicted_success",
@@ -70,6 +77,99 @@ def spearman(x, y) -> float:
     return float(np.clip(spearmanr(x, y).statistic, -1.0, 1.0))
 
 
+def pearson(x, y) -> float:
+    """Pearson's r (NaN when either side is constant)."""
+    x = np.asarray(x, dtype=np.float64).ravel()
+    y = np.asarray(y, dtype=np.float64).ravel()
+    if np.ptp(x) == 0.0 or np.ptp(y) == 0.0:
+        return math.nan
+    return float(np.clip(np.corrcoef(x, y)[0, 1], -1.0, 1.0))
+
+
+def kendall_tau(x, y) -> float:
+    """Kendall's tau-b (ties on either side corrected, as ``scipy.stats.kendalltau``); NaN when constant."""
+    return float(_kendall_rows(np.asarray(x, np.float64)[None], np.asarray(y, np.float64)[None])[0])
+
+
+def mmrv(pred, true) -> float:
+    """SIMPLER's mean maximum rank violation (module docstring): mean over factors i of
+    max_j |true_i - true_j| * [pred orders (i, j) opposite to the truth]."""
+    return float(_mmrv_rows(np.asarray(pred, np.float64)[None], np.asarray(true, np.float64)[None])[0])
+
+
+def _kendall_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(B,) tau-b of each row pair of (B, n) arrays."""
+    dx = np.sign(x[:, :, None] - x[:, None, :])
+    dy = np.sign(y[:, :, None] - y[:, None, :])
+    iu = np.triu_indices(x.shape[1], 1)
+    dx, dy = dx[:, iu[0], iu[1]], dy[:, iu[0], iu[1]]
+    num = (dx * dy).sum(1)
+    den = np.sqrt((dx != 0).sum(1).astype(np.float64) * (dy != 0).sum(1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+
+
+def _mmrv_rows(p: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(B,) MMRV of each row pair of (B, n) arrays (predicted, true)."""
+    gap = np.abs(t[:, :, None] - t[:, None, :])
+    wrong = (p[:, :, None] < p[:, None, :]) != (t[:, :, None] < t[:, None, :])
+    return (gap * wrong).max(2).mean(1)
+
+
+def _spearman_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    from scipy.stats import rankdata
+    rx, ry = rankdata(x, axis=1), rankdata(y, axis=1)
+    rx, ry = rx - rx.mean(1, keepdims=True), ry - ry.mean(1, keepdims=True)
+    den = np.sqrt((rx * rx).sum(1) * (ry * ry).sum(1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, (rx * ry).sum(1) / np.where(den > 0, den, 1.0), np.nan)
+
+
+def _pearson_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    x, y = x - x.mean(1, keepdims=True), y - y.mean(1, keepdims=True)
+    den = np.sqrt((x * x).sum(1) * (y * y).sum(1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 1e-12, (x * y).sum(1) / np.where(den > 1e-12, den, 1.0), np.nan)
+
+
+BOOTSTRAP = 2000  # resamples of the factors for the intervals
+METRICS = {"spearman": _spearman_rows, "pearson": _pearson_rows, "kendall_tau": _kendall_rows, "mmrv": _mmrv_rows,
+           "mean_abs_error": lambda p, t: np.abs(p - t).mean(1)}
+
+
+def bootstrap_intervals(pred, true, n_boot: int = BOOTSTRAP, seed: int = 0, level: float = 0.95) -> dict:
+    """{metric: [lo, hi]}: percentile intervals over resamples of the factors (with replacement,
+    seeded); a metric undefined in a resample (constant side) is left out of that one; None when
+    fewer than 20 resamples define it."""
+    p, t = np.asarray(pred, np.float64), np.asarray(true, np.float64)
+    idx = np.random.default_rng(seed).integers(0, len(p), size=(n_boot, len(p)))
+    out = {}
+    for name, fn in METRICS.items():
+        v = fn(p[idx], t[idx])
+        v = v[np.isfinite(v)]
+        a = (1 - level) / 2
+        out[name] = None if v.size < 20 else [float(np.quantile(v, a)), float(np.quantile(v, 1 - a))]
+    return out
+
+
+def noise_floor(true, trials, n_draws: int = 2000, seed: int = 0) -> dict:
+    """What a perfect predictor (predicting each factor's true rate) would score against truths of
+    ``trials`` trials each: the expected mean absolute error (exact binomial expectation at the
+    measured rates) and the median Spearman rho over seeded redraws of the truth."""
+    from scipy.stats import binom
+    t = np.asarray(true, np.float64)
+    n = np.asarray(trials, np.int64)
+    errs = []
+    for p, k in zip(t, n):
+        x = np.arange(k + 1)
+        errs.append(float((binom.pmf(x, k, p) * np.abs(x / k - p)).sum()))
+    draws = np.random.default_rng(seed).binomial(n[None, :], t[None, :], size=(n_draws, len(t))) / n[None, :]
+    rho = _spearman_rows(np.broadcast_to(t, draws.shape), draws)
+    rho = rho[np.isfinite(rho)]
+    return {"mean_abs_error": float(np.mean(errs)), "spearman": float(np.median(rho)) if rho.size else None,
+            "trials": sorted({int(v) for v in n})}
+
+
 def mean_abs_error(pred, true) -> float:
     """Mean of |pred - true|."""
     p = np.asarray(pred, dtype=np.float64).ravel()
@@ -113,10 +213,13 @@ def _factor_table(doc, what: str, key: str) -> dict:
     return out
 
 
-def evaluate(predictions: dict, truth: dict) -> dict:
-    """Spearman rho and mean absolute error over the factors present in both documents.
+def evaluate(predictions: dict, truth: dict, intervals: bool = True) -> dict:
+    """Spearman rho and mean absolute error over the factors present in both documents, and
+    Pearson r, Kendall tau-b and MMRV; with ``intervals``, their bootstrap intervals over factors
+    (``"intervals": {metric: [lo, hi]}``) and the truth's noise floor (``"noise_floor"``, from the
+    truth's ``trials``; None when a factor lacks them).
 
-    Returns ``{"spearman", "mean_abs_error", "n_factors", "per_factor": {NAME: {
+    Returns ``{"spearman", "mean_abs_error", "pearson", "kendall_tau", "mmrv", "n_factors", "per_factor": {NAME: {
     "predicted_success", "true_success", "trials", "abs_error", "predicted_rank", "true_rank"}},
     "missing"}``. Ranks are 1-based, 1 = most adverse (lowest success), ties averaged.
     ``spearman`` is None when either side is constant. ``missing`` lists factors present in only
@@ -149,13 +252,25 @@ def evaluate(predictions: dict, truth: dict) -> dict:
             "predicted_rank": float(p_rank[i]),
             "true_rank": float(t_rank[i]),
         }
-    return {
-        "spearman": None if math.isnan(rho) else rho,
+    def defined(v: float) -> float | None:
+        return None if math.isnan(v) else v
+
+    out = {
+        "spearman": defined(rho),
         "mean_abs_error": mean_abs_error(p, t),
+        "pearson": defined(pearson(p, t)),
+        "kendall_tau": defined(kendall_tau(p, t)),
+        "mmrv": mmrv(p, t),
         "n_factors": len(common),
         "per_factor": per_factor,
         "missing": missing,
     }
+    if intervals:
+        out["intervals"] = bootstrap_intervals(p, t)
+        trials = [truth["factors"][n].get("trials") for n in common]
+        ok = all(isinstance(k, int) and not isinstance(k, bool) and k > 0 for k in trials)
+        out["noise_floor"] = noise_floor(t, trials) if ok else None
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -215,7 +330,7 @@ def ablation_grid(nominal, val, factor_embeddings: dict, truth: dict, ks, n_noms
                 warnings.simplefilter("ignore")  # tau = +inf is reported in the row
                 tau = detector.conformalize_scores(v, r_nom).tau_
             preds = detector.predict_scores(f).to_json()
-            result = evaluate(preds, truth)
+            result = evaluate(preds, truth, intervals=False)
             rows.append({"k": k, "n_nom": n_nom, "spearman": result["spearman"],
                          "mean_abs_error": result["mean_abs_error"],
                          "tau": None if math.isinf(tau) else tau})

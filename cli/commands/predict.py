@@ -240,10 +240,32 @@ def cmd_evaluate(args) -> int:
     if not args.quiet:
         rho = "undefined" if result["spearman"] is None else f"{result['spearman']:.3f}"
         print(f"Spearman rho {rho}, mean abs error {result['mean_abs_error']:.3f} over {result['n_factors']} factors")
+        print(_more_metrics(result))
         if result["missing"]:
             print(f"not compared (missing on one side): {', '.join(result['missing'])}")
         print(f"wrote {args.out}")
     return 0
+
+
+def _more_metrics(result: dict) -> str:
+    """Pearson, Kendall tau and MMRV with their bootstrap intervals, and the truth's noise floor."""
+    iv = result.get("intervals") or {}
+
+    def one(key: str, label: str) -> str:
+        v = result.get(key)
+        text = f"{label} {'undefined' if v is None else format(v, '.3f')}"
+        if iv.get(key):
+            text += f" [{iv[key][0]:.3f}, {iv[key][1]:.3f}]"
+        return text
+
+    parts = [one("spearman", "rho"), one("pearson", "Pearson r"), one("kendall_tau", "Kendall tau"),
+             one("mmrv", "MMRV"), one("mean_abs_error", "error")]
+    line = "; ".join(parts) + " (95% bootstrap over factors)"
+    floor = result.get("noise_floor")
+    if floor:
+        line += (f"; noise floor of the truth ({', '.join(map(str, floor['trials']))} trials): error "
+                 f"{floor['mean_abs_error']:.3f}, rho {floor['spearman']:.2f}")
+    return line
 
 
 def cmd_ablate(args) -> int:

@@ -187,3 +187,14 @@ def test_subprocess_entry_point(files):
     bad = subprocess.run([sys.executable, "-m", "roboart.cli", *args],
                          capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "r_nom" in bad.stderr
+
+
+def test_evaluate_prints_the_other_metrics_with_intervals_and_the_noise_floor():
+    from roboart.cli.commands.predict import _more_metrics
+    from roboart.core.evaluate import evaluate
+    r = evaluate({"factors": {n: {"predicted_success": p} for n, p in zip("abcd", (0.1, 0.5, 0.4, 0.9))}},
+                 {"factors": {n: {"success_rate": t, "trials": 50} for n, t in zip("abcd", (0.2, 0.4, 0.6, 0.8))}})
+    line = _more_metrics(r)
+    for label in ("rho ", "Pearson r ", "Kendall tau ", "MMRV ", "error ", "noise floor of the truth (50 trials)"):
+        assert label in line
+    assert f"Kendall tau {r['kendall_tau']:.3f} [" in line

@@ -158,3 +158,37 @@ def test_agreement_names_what_is_undefined():
     assert a["spearman"] == pytest.approx(1.0) and a["mean_abs_error"] == pytest.approx(0.1) and a["n_predicted"] == 3
     assert agreement([0.0, 0.0, 0.0], [0.1, 0.5, 0.2])["spearman"] is None  # constant predictions
     assert agreement([0.3], [0.2]) == {"spearman": None, "mean_abs_error": None, "n_predicted": 1}
+
+
+def test_pearson_kendall_and_mmrv_match_their_definitions():
+    import scipy.stats as st
+
+    from roboart.core.evaluate import kendall_tau, mmrv, pearson
+    rng = np.random.default_rng(3)
+    p, t = rng.random(12), rng.random(12)
+    p[3] = p[4]  # a tie: tau-b corrects for it as scipy does
+    assert kendall_tau(p, t) == pytest.approx(st.kendalltau(p, t).statistic)
+    assert pearson(p, t) == pytest.approx(st.pearsonr(p, t).statistic)
+    assert mmrv(t, t) == 0.0 and mmrv(t + 0.1, t) == 0.0  # every pair ordered right
+    # one swapped pair (0.2 vs 0.6): factor 0's and factor 1's worst violation is 0.4, the others' 0
+    assert mmrv([0.6, 0.2, 0.9], [0.2, 0.6, 0.9]) == pytest.approx((0.4 + 0.4 + 0.0) / 3)
+
+
+def test_evaluate_reports_intervals_and_the_truths_noise_floor():
+    from roboart.core.evaluate import evaluate
+    rng = np.random.default_rng(0)
+    true = rng.random(12)
+    pred = np.clip(true + rng.normal(0, 0.1, 12), 0, 1)
+    r = evaluate({"factors": {f"f{i}": {"predicted_success": float(v)} for i, v in enumerate(pred)}},
+                 {"factors": {f"f{i}": {"success_rate": float(v), "trials": 50} for i, v in enumerate(true)}})
+    for key in ("spearman", "pearson", "kendall_tau", "mmrv", "mean_abs_error"):
+        lo, hi = r["intervals"][key]
+        assert lo <= r[key] <= hi, key
+    floor = r["noise_floor"]
+    # a perfect predictor against 50-trial truths: E|Bin(50, p)/50 - p| ~ sqrt(2 p (1-p) / (50 pi))
+    approx = np.mean(np.sqrt(2 * true * (1 - true) / (50 * np.pi)))
+    assert floor["mean_abs_error"] == pytest.approx(approx, rel=0.15) and floor["trials"] == [50]
+    assert 0.8 < floor["spearman"] <= 1.0
+    no_trials = evaluate({"factors": {"a": {"predicted_success": 0.1}, "b": {"predicted_success": 0.9}}},
+                         {"factors": {"a": {"success_rate": 0.2}, "b": {"success_rate": 0.8}}})
+    assert no_trials["noise_floor"] is None
