@@ -253,7 +253,7 @@ class AddObject(Op):
                       Check(f"new {name} area (fraction of image; asked {self.count} x {min_area:.3g})", total,
                             self.count * min_area, True, "change")]
         if mine and blobs["clean"]:
-            # too much: more new objects of this size than asked, where nothing else changes the image
+            # too much: more new objects of this size than asked (where no light or geometry blurs the count)
             floor = max(min_area, 0.5 * min(float(sizes[i]) for i in mine) / n)
             extra = sum(1 for i in blobs["free"] if sizes[i] / n >= floor)
             checks.append(Check(f"new {name} blobs beyond the {self.count} asked (of >= {floor:.3g} of the image)",
@@ -330,7 +330,8 @@ def new_blobs(jc: JudgeContext) -> dict[str, Any]:
     """The new objects of one candidate, shared out among the program's add ops (cached per candidate).
 
     Changed pixels: those the original (under a light or exposure change in the program: its per-band
-    colour fit, :func:`photometric_fit`) does not explain, outside every resurfaced region, opened by
+    colour fit, :func:`photometric_fit`) does not explain, nor a recolour (a resurfaced pixel in the
+    new colour, ``Resurface.explained``: a mug added on a recoloured mat stays a change), opened by
     one pixel; their connected regions are the blobs. People take the largest blobs first, then large
     objects, then small ones (program order within each), each op up to ``count`` of those left of
     at least its minimum area (a person never takes a mug's blob)."""
@@ -345,10 +346,10 @@ def new_blobs(jc: JudgeContext) -> dict[str, Any]:
     diff = np.abs(ref.astype(np.int16) - c.astype(np.int16)).max(-1)
     changed = diff > lim.diff_threshold
     for op in rest:
-        if op.name == "resurface":
+        if op.name == "resurface":  # the recoloured pixels are the recolour's; an object on the surface is not
             region = op.region(jc)
             if region is not None:
-                changed &= ~ndimage.binary_dilation(region, iterations=1)
+                changed &= ~ndimage.binary_dilation(op.explained(jc, region), iterations=1)
     changed = ndimage.binary_opening(changed, iterations=1)
     labels, count = ndimage.label(changed)
     sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
@@ -367,7 +368,8 @@ def new_blobs(jc: JudgeContext) -> dict[str, Any]:
     out = {"changed": changed, "diff": diff, "labels": labels, "sizes": sizes, "claims": claims, "free": free,
            "largest_left": largest,
            "all_claimed": ndimage.binary_dilation(claimed, iterations=2),
-           "clean": not rest}  # nothing but new objects changes the image: an extra blob is an extra object
+           # no light, exposure or geometry changes the image's other pixels: an extra blob is an extra object
+           "clean": not photometric and not any(op.geometric for op in rest)}
     jc.cache["object_blobs"] = out
     return out
 

@@ -213,6 +213,21 @@ class Resurface(Op):
         except EditError:
             return None
 
+    def explained(self, jc: JudgeContext, region: np.ndarray) -> np.ndarray:
+        """(H, W) bool: the pixels of ``region`` whose candidate colour is this op's new colour (one of
+        a pattern's two), after the surface's shading: what the recolour explains. An object added on
+        the surface is not (its own colour), so the other ops still see it."""
+        if self.pattern == "image":
+            return region
+        o, c = jc.original, jc.candidate
+        val = o.max(-1).astype(np.float32) / 255.0
+        shade = np.clip(val / max(float(np.median(val[region])), 1e-3), 0.3, 1.6)[..., None]
+        cols = [self.color] if self.pattern == "solid" else list(self.colors)
+        px = c.astype(np.float32)
+        dist = np.min([np.linalg.norm(px - np.asarray(parse_color(col), np.float32) * shade, axis=-1)
+                       for col in cols], axis=0) / 255.0
+        return region & (dist < 0.25)
+
     def checks(self, jc: JudgeContext) -> list[Check]:
         lim = jc.limits
         region = self.region(jc)
