@@ -26,10 +26,8 @@ noise 12 levels, haze 0.45, a smudge over 15% of the lens.
 """
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
-from typing import Any
 
 from ..editors.colors import parse_color
 from ..editors.sprites import manifest
@@ -41,7 +39,7 @@ from .grammar import GrammarError, Phrase, parse
 from .objects import AddObject, AddPerson
 from .relight import Relight
 from .resurface import Resurface
-from .units import TABLE_ZOOM, CM_PER_UNIT, UnitError, camera_shift, percent_intensity, table_zoom, zoom_table_cm
+from .units import CM_PER_UNIT, TABLE_ZOOM, UnitError, camera_shift, percent_intensity, table_zoom, zoom_table_cm
 
 
 class PromptError(FactorError):
@@ -52,7 +50,6 @@ DEFAULT_ZOOM_IN, DEFAULT_ZOOM_OUT = 1.15, 0.87
 DEFAULT_MOVE_CM = 5.0
 DEFAULT_ROTATE = 8.0
 SIDE = {"left": "right", "right": "left"}  # the robot's side -> the overhead image's side (units.py)
-CONTENT = {"UNKNOWN"}
 
 
 def _known() -> str:
