@@ -68,6 +68,24 @@ class Check:
         return f"{self.name} {self.value:.3f} {op} {self.limit:g}{mark}"
 
 
+def amount_checks(what: str, measured: float, asked: str, lo: float, hi: float, role: str = "change") -> list[Check]:
+    """A two-sided check of an asked amount: the measured value within [``lo``, ``hi``] (two rows,
+    so that every consumer of ``Check`` reads them as before). The label says what was asked and
+    what was measured: ``brightness ratio: asked x0.5, measured x0.31 (at least)``."""
+    label = f"{what}: asked {asked}, measured {measured:.3g}"
+    return [Check(f"{label} (at least)", measured, lo, True, role),
+            Check(f"{label} (at most)", measured, hi, False, role)]
+
+
+def band(asked: float, tolerance: float, floor: float, neutral: float = 1.0) -> tuple[float, float]:
+    """[lo, hi] around ``asked``: the asked change from ``neutral`` scaled by 1 -/+ ``tolerance``,
+    and at least ``floor`` either side (the measurement's resolution)."""
+    change = asked - neutral
+    lo, hi = neutral + change * (1 - tolerance), neutral + change * (1 + tolerance)
+    lo, hi = min(lo, hi), max(lo, hi)
+    return min(lo, asked - floor), max(hi, asked + floor)
+
+
 # -- contexts -------------------------------------------------------------------------------------
 class EditContext:
     """What an op sees while a candidate is made: the image so far, the camera, the keypoint (moved
@@ -204,7 +222,9 @@ class Program:
     ops: tuple[Op, ...]
 
     def describe(self) -> str:
-        return " + ".join(op.describe() for op in self.ops) or "no change"
+        """One line: each op's ``describe()``, and the cameras of an op limited to some
+        (``camera(blur 1.5, wrist camera)``)."""
+        return " + ".join(_with_cameras(op) for op in self.ops) or "no change"
 
     def to_json(self) -> list[dict[str, Any]]:
         return [op.to_json() for op in self.ops]
@@ -252,6 +272,14 @@ class Program:
 
 
 # -- helpers shared by the ops --------------------------------------------------------------------
+def _with_cameras(op: Op) -> str:
+    text = op.describe()
+    if not op.cameras or not text.endswith(")"):
+        return text
+    cams = " and ".join(op.cameras) + (" camera" if len(op.cameras) == 1 else " cameras")
+    return text[:-1] + ("" if text.endswith("()") else ", ") + cams + ")"
+
+
 def warp_mat(mat, warp):
     """The mat with its masks moved by ``warp`` ((H, W) bool -> (H, W) bool)."""
     from ..editors.mat import Mat
