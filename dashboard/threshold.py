@@ -108,7 +108,8 @@ class ThresholdState:
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")  # constant inputs make rho nan: shown as "n/a"
-                        self.metrics = evaluate(pred, {"factors": {f: truth["factors"][f] for f in common}})
+                        self.metrics = evaluate(pred, {"factors": {f: truth["factors"][f] for f in common}},
+                                                intervals=False)  # the slider redraws: no bootstrap per move
                 except RoboartError as exc:  # a malformed truth file: predictions still shown
                     self.warning = f"truth file not usable: {exc}"
         self.history.append((time.time(), self.r_nom, self.tau))
