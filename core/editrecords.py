@@ -114,9 +114,10 @@ class EditRecords(BlobStore, RunDatabase):
 
     # --- overrides --------------------------------------------------------------------------
     def set_override(self, obs_id: str, factor: str, camera: str, accepted: bool, best: int | None,
-                     reason: str = "", reviewer: str | None = None) -> int:
+                     reason: str = "", reviewer: str | None = None, action: str | None = None) -> int:
         """Record a human decision (appended: history is kept, the latest wins) and who made it
-        (``reviewer``; None: not said). Returns its id."""
+        (``reviewer``; None: not said), with an entry in the review history (``action``: accept |
+        reject | choose | import; default from ``accepted``) naming the decision it replaced. Returns its id."""
         edit_key = self.latest_edit_key(obs_id, factor, camera)
         if accepted:
             cands = [] if edit_key is None else (self.find_edit(edit_key, touch=False) or [])
@@ -125,16 +126,77 @@ class EditRecords(BlobStore, RunDatabase):
                                     f"{len(cands)} candidates, got {best!r}")
         else:
             best = None
+        best = None if best is None else int(best)
         with self.transaction() as con:
+            previous = self._in_effect(obs_id, factor, camera, edit_key)
             cur = con.execute("INSERT INTO overrides (obs_id, factor, camera, accepted, best, reason, edit_key, "
                               "created_at, reviewer) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                              (obs_id, factor, camera, int(bool(accepted)), None if best is None else int(best),
+                              (obs_id, factor, camera, int(bool(accepted)), best,
                                str(reason), edit_key, now(), None if reviewer is None else str(reviewer)))
-            return int(cur.lastrowid)
+            oid = int(cur.lastrowid)
+            self._log_history(con, obs_id, factor, camera, action or ("accept" if accepted else "reject"),
+                              {"accepted": bool(accepted), "best": best, "source": "human"}, previous,
+                              reviewer, oid, edit_key)
+            return oid
+
+    def undo_override(self, obs_id: str, factor: str, camera: str, reviewer: str | None = None) -> dict[str, Any] | None:
+        """Undo the latest human decision of a cell still in effect: it is marked undone (kept in the
+        store), the one before it (or the critic's) holds again, and the undo is a history entry.
+        Returns the decision now in effect (as ``history`` writes it), or None: nothing to undo."""
+        edit_key = self.latest_edit_key(obs_id, factor, camera)
+        with self.transaction() as con:
+            rows = con.execute("SELECT id FROM overrides WHERE obs_id = ? AND factor = ? AND camera = ? AND "
+                               "undone_at IS NULL ORDER BY id DESC LIMIT 1", (obs_id, factor, camera)).fetchall()
+            if not rows:
+                return None
+            previous = self._in_effect(obs_id, factor, camera, edit_key)
+            con.execute("UPDATE overrides SET undone_at = ? WHERE id = ?", (now(), rows[0]["id"]))
+            after = self._in_effect(obs_id, factor, camera, edit_key) or {"accepted": None, "best": None,
+                                                                          "source": "none"}
+            self._log_history(con, obs_id, factor, camera, "undo", after, previous, reviewer, int(rows[0]["id"]),
+                              edit_key)
+            return after
+
+    def _in_effect(self, obs_id: str, factor: str, camera: str, edit_key: str | None) -> dict[str, Any] | None:
+        """The decision in effect on a cell, as a history value: accepted, best, source (and reviewer)."""
+        r = self.override_record(obs_id, factor, camera, edit_key)
+        if r is not None:
+            return {"accepted": bool(r["accepted"]), "best": r["best"], "source": "human",
+                    "reviewer": r.get("reviewer"), "at": r.get("created_at")}
+        d = self.critic_decision(obs_id, factor, camera)
+        return None if d is None else {"accepted": bool(d.accepted), "best": d.best, "source": d.source}
+
+    def _log_history(self, con: sqlite3.Connection, obs_id: str, factor: str, camera: str, action: str,
+                     value: Mapping[str, Any], previous: Mapping[str, Any] | None, reviewer: str | None,
+                     override_id: int | None, edit_key: str | None) -> None:
+        acc = value.get("accepted")
+        con.execute("INSERT INTO decision_history (obs_id, factor, camera, action, accepted, best, source, previous, "
+                    "reviewer, created_at, override_id, edit_key) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (obs_id, factor, camera, action, None if acc is None else int(bool(acc)), value.get("best"),
+                     str(value.get("source") or "none"), None if previous is None else canonical_json(previous),
+                     None if reviewer is None else str(reviewer), now(), override_id, edit_key))
+
+    def history(self, obs_id: str | None = None, factor: str | None = None,
+                camera: str | None = None) -> list[dict[str, Any]]:
+        """The review history (oldest first), filtered: every accept / reject / choose / undo / import
+        with who, when, the decision it left in effect (accepted, best, source) and the one it replaced
+        (``previous``: a dict, or None where nothing was decided or it was not recorded)."""
+        where, args = [], []
+        for col, val in (("obs_id", obs_id), ("factor", factor), ("camera", camera)):
+            if val is not None:
+                where.append(f"{col} = ?")
+                args.append(val)
+        rows = [dict(r) for r in self._query("SELECT * FROM decision_history" +
+                                             (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id", args)]
+        for r in rows:
+            r["accepted"] = None if r["accepted"] is None else bool(r["accepted"])
+            r["previous"] = None if r["previous"] is None else json.loads(r["previous"])
+        return rows
 
     def overrides(self, obs_id: str | None = None, factor: str | None = None, camera: str | None = None,
                   latest_only: bool = False) -> list[dict[str, Any]]:
-        """Override history (oldest first), filtered; ``latest_only`` keeps the winner per cell."""
+        """Override rows (oldest first, undone ones with ``undone_at``), filtered; ``latest_only`` keeps
+        the winner per cell (an undone one never wins)."""
         where, args = [], []
         for col, val in (("obs_id", obs_id), ("factor", factor), ("camera", camera)):
             if val is not None:
@@ -147,6 +209,8 @@ class EditRecords(BlobStore, RunDatabase):
         if latest_only:
             latest: dict[tuple[str, str, str], dict[str, Any]] = {}
             for r in rows:
+                if r.get("undone_at") is not None:
+                    continue
                 latest[(r["obs_id"], r["factor"], r["camera"])] = r
             rows = list(latest.values())
         return rows
@@ -164,7 +228,7 @@ class EditRecords(BlobStore, RunDatabase):
         if edit_key is None:
             edit_key = self.latest_edit_key(obs_id, factor, camera)
         rows = self._query("SELECT * FROM overrides WHERE obs_id = ? AND factor = ? AND camera = ? "
-                           "ORDER BY id DESC LIMIT 1", (obs_id, factor, camera))
+                           "AND undone_at IS NULL ORDER BY id DESC LIMIT 1", (obs_id, factor, camera))
         if not rows:
             return None
         r = dict(rows[0])
@@ -191,7 +255,7 @@ class EditRecords(BlobStore, RunDatabase):
             c = by_key.get(r["edit_key"])
             if c is not None:
                 c["critic"] = self._decision(r)
-        for r in self._query("SELECT * FROM overrides ORDER BY id"):
+        for r in self._query("SELECT * FROM overrides WHERE undone_at IS NULL ORDER BY id"):
             c = cells.get((r["obs_id"], r["factor"], r["camera"]))
             if c is None:
                 continue
@@ -205,3 +269,24 @@ class EditRecords(BlobStore, RunDatabase):
         """The human override if any (source "human"), else the critic's decision."""
         key = self.latest_edit_key(obs_id, factor, camera)
         return self.override_for(obs_id, factor, camera, key) or self.critic_decision(obs_id, factor, camera)
+
+    # --- edit failures ----------------------------------------------------------------------
+    def record_edit_failure(self, key: str, obs_id: str, factor: str, camera: str, reason: str) -> None:
+        """An edit that failed (the cell stays unedited and is retried next run), with its one-line reason."""
+        with self.transaction() as con:
+            con.execute("INSERT INTO edit_failures (obs_id, factor, camera, cache_key, reason, created_at) "
+                        "VALUES (?, ?, ?, ?, ?, ?)", (obs_id, factor, camera, key, str(reason), now()))
+
+    def edit_failures(self, factor: str | None = None) -> dict[tuple[str, str, str], str]:
+        """(obs_id, factor, camera) -> the latest failure's reason, for cells that have no edit now
+        (a later successful edit of the cell supersedes its failures)."""
+        sql = ("SELECT f.obs_id, f.factor, f.camera, f.reason FROM edit_failures f WHERE NOT EXISTS "
+               "(SELECT 1 FROM edits e WHERE e.obs_id = f.obs_id AND e.factor = f.factor AND e.camera = f.camera)")
+        args: list[Any] = []
+        if factor is not None:
+            sql += " AND f.factor = ?"
+            args.append(factor)
+        out: dict[tuple[str, str, str], str] = {}
+        for r in self._query(sql + " ORDER BY f.id", args):
+            out[(r["obs_id"], r["factor"], r["camera"])] = r["reason"]
+        return out

@@ -78,6 +78,9 @@ def render_report(store: RunStore, stats: Mapping[str, int] | None = None,
     counts = store.counts()
     lines += [f"Records: {counts['edits']} edits ({counts['candidates']} candidates), {counts['decisions']} critic "
               f"decisions, {counts['overrides']} human overrides, {counts['embeddings']} embedding sets.", ""]
+    from .fates import edit_fates, fates_markdown
+
+    lines += fates_markdown(edit_fates(store))
     if stats:
         shown = {k: v for k, v in sorted(stats.items()) if v}
         if shown:

@@ -31,7 +31,7 @@ from .errors import RoboartError
 FORMAT = "roboart-decisions"
 VERSION = 1
 FIELDS = ("obs_id", "factor", "camera", "accepted", "best", "reason", "reviewer", "created_at", "content_key",
-          "edit_key", "n_candidates")
+          "edit_key", "n_candidates", "history")
 
 
 class DecisionsFileError(RoboartError):
@@ -60,8 +60,27 @@ def export_decisions(store: Any) -> list[dict[str, Any]]:
                     "best": None if row["best"] is None else int(row["best"]), "reason": row["reason"] or "",
                     "reviewer": row.get("reviewer") or "", "created_at": row["created_at"],
                     "content_key": content_key(cell["blobs"]), "edit_key": cell["edit_key"],
-                    "n_candidates": len(cell["blobs"])})
+                    "n_candidates": len(cell["blobs"]),
+                    "history": [_entry(h) for h in store.history(obs_id, factor, camera)]})
     return out
+
+
+def _entry(h: dict[str, Any]) -> dict[str, Any]:
+    """One review history entry as exported."""
+    return {k: h.get(k) for k in ("created_at", "reviewer", "action", "accepted", "best", "source", "previous")}
+
+
+def _value_words(v: dict[str, Any] | None) -> str:
+    if not v or v.get("accepted") is None:
+        return "no decision"
+    what = f"keep {v.get('best')}" if v["accepted"] else "reject"
+    return f"{v.get('source') or 'human'} {what}"
+
+
+def history_text(history: Sequence[dict[str, Any]] | None) -> str:
+    """A cell's history on one line (the CSV's ``history`` column): 'when who action: value (was: value)'."""
+    return " | ".join(f"{h.get('created_at') or ''} {h.get('reviewer') or '?'} {h.get('action')}: "
+                      f"{_value_words(h)} (was: {_value_words(h.get('previous'))})" for h in history or ())
 
 
 def decisions_json(records: Sequence[dict[str, Any]], run: str = "") -> str:
@@ -74,7 +93,7 @@ def decisions_csv(records: Sequence[dict[str, Any]]) -> str:
     w.writeheader()
     for r in records:
         w.writerow({**{k: r.get(k, "") for k in FIELDS}, "accepted": "true" if r["accepted"] else "false",
-                    "best": "" if r.get("best") is None else int(r["best"])})
+                    "best": "" if r.get("best") is None else int(r["best"]), "history": history_text(r.get("history"))})
     return buf.getvalue()
 
 
@@ -177,6 +196,6 @@ def import_decisions(store: Any, records: Sequence[dict[str, Any]], source: str 
             continue
         reason = r["reason"] or ("accepted" if r["accepted"] else "rejected") + " by a human reviewer"
         store.set_override(r["obs_id"], r["factor"], r["camera"], r["accepted"], r["best"],
-                           f"{reason} (imported from {source})", reviewer=r["reviewer"] or None)
+                           f"{reason} (imported from {source})", reviewer=r["reviewer"] or None, action="import")
         report.applied += 1
     return report

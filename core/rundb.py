@@ -26,13 +26,26 @@ from typing import Any, Iterator, Mapping, Sequence
 from .errors import RoboartError
 from .secrets import redact
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+_HISTORY_TABLE = """CREATE TABLE IF NOT EXISTS decision_history (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, obs_id TEXT NOT NULL, factor TEXT NOT NULL, camera TEXT NOT NULL,
+    action TEXT NOT NULL, accepted INTEGER, best INTEGER, source TEXT NOT NULL, previous TEXT,
+    reviewer TEXT, created_at TEXT NOT NULL, override_id INTEGER, edit_key TEXT)"""
 # version v -> the statements that take a store from v to v + 1
 MIGRATIONS: dict[int, tuple[str, ...]] = {
     # 1 -> 2: a critic's structured checks (Decision.checks, JSON; NULL for text-only critics and for
     # decisions recorded before), and who made a human override (NULL for overrides recorded before)
     1: ("ALTER TABLE decisions ADD COLUMN checks TEXT",
         "ALTER TABLE overrides ADD COLUMN reviewer TEXT"),
+    # 2 -> 3: the review history (every decision and undo, with the value it replaced; the overrides
+    # recorded before become its first entries, "previous" not recorded), an undone override's time
+    # (undone_at), and the edits that failed (edit_failures, created by the schema)
+    2: ("ALTER TABLE overrides ADD COLUMN undone_at TEXT",
+        _HISTORY_TABLE,
+        "INSERT INTO decision_history (obs_id, factor, camera, action, accepted, best, source, previous, reviewer, "
+        "created_at, override_id, edit_key) SELECT obs_id, factor, camera, "
+        "CASE WHEN accepted THEN 'accept' ELSE 'reject' END, accepted, best, 'human', NULL, reviewer, created_at, id, "
+        "edit_key FROM overrides ORDER BY id"),
 }
 BUSY_TIMEOUT_MS = 30_000  # the dashboard and the CLI wait for each other's short transactions
 
@@ -97,8 +110,18 @@ CREATE INDEX IF NOT EXISTS decisions_by_edit ON decisions (edit_key, last_used);
 CREATE TABLE IF NOT EXISTS overrides (
     id INTEGER PRIMARY KEY AUTOINCREMENT, obs_id TEXT NOT NULL, factor TEXT NOT NULL,
     camera TEXT NOT NULL, accepted INTEGER NOT NULL, best INTEGER, reason TEXT NOT NULL,
-    edit_key TEXT, created_at TEXT NOT NULL, reviewer TEXT);
+    edit_key TEXT, created_at TEXT NOT NULL, reviewer TEXT, undone_at TEXT);
 CREATE INDEX IF NOT EXISTS overrides_by_cell ON overrides (obs_id, factor, camera, id);
+-- every review action (accept / reject / choose / undo / import), oldest first, with the decision it
+-- replaced ("previous", JSON): the store's own history of who decided what, never rewritten
+""" + _HISTORY_TABLE + """;
+CREATE INDEX IF NOT EXISTS decision_history_by_cell ON decision_history (obs_id, factor, camera, id);
+-- edits that failed (an object with no room, a refused prompt): the cell stays unedited and is
+-- retried next run; its reason is what the dashboard, report.md and the CLI summary count
+CREATE TABLE IF NOT EXISTS edit_failures (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, obs_id TEXT NOT NULL, factor TEXT NOT NULL, camera TEXT NOT NULL,
+    cache_key TEXT NOT NULL, reason TEXT NOT NULL, created_at TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS edit_failures_by_cell ON edit_failures (factor, obs_id, camera, id);
 CREATE TABLE IF NOT EXISTS embeddings (
     cache_key TEXT PRIMARY KEY, policy TEXT NOT NULL, policy_config TEXT NOT NULL,
     set_name TEXT NOT NULL, file TEXT NOT NULL, ids TEXT NOT NULL, fingerprints TEXT NOT NULL,

@@ -62,6 +62,18 @@ def _fmt(value, spec: str = ".3f") -> str:
     return "undefined" if value is None else format(value, spec)
 
 
+def _fates(store, factors=None) -> None:
+    """Every edit's fate per factor and camera: kept, rejected by the critic, edit failed (why, grouped)."""
+    from roboart.core.fates import edit_fates
+
+    fates = edit_fates(store)
+    for factor in sorted(fates):
+        if factors and factor not in factors:
+            continue
+        for cam in sorted(fates[factor]):
+            print(f"edits {factor}/{cam}: {fates[factor][cam].line()}")
+
+
 def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit_error: str | None = None) -> None:
     for name, pred in results.items():
         ranking = pred.get("ranking") or []
@@ -101,6 +113,7 @@ def cmd_run(args) -> int:
         results = pipe.run(factors=args.factor or None)
         if decisions is not None:
             results = _import_decisions(pipe, store, decisions, args.import_decisions, args.factor or None, results)
+        _fates(store, args.factor or None)
         _summary(results, store.root, pipe.audit_path, pipe.audit_error)
         failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
         if failures:

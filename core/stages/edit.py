@@ -132,6 +132,7 @@ class EditStage:
                 self.stats["edit_failures"] += 1
                 msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
                 log.warning("edit failed for %s/%s/%s (retried next run): %s", oid, factor.name, cam, msg)
+                self.store.record_edit_failure(key, oid, factor.name, cam, msg)  # counted on the page and in report.md
                 done.step()
                 # a cached edit of this configuration is a success too: the editor works, the
                 # failures are this factor's (an object with no room), not a misconfigured backend

@@ -59,6 +59,9 @@ def test_a_schema_1_store_migrates_and_its_decisions_still_read(tmp_path):
     con = sqlite3.connect(run / "run.sqlite")  # what a store written by schema 1 looks like
     con.execute("ALTER TABLE decisions DROP COLUMN checks")
     con.execute("ALTER TABLE overrides DROP COLUMN reviewer")
+    con.execute("ALTER TABLE overrides DROP COLUMN undone_at")  # and of schema 2
+    con.execute("DROP TABLE decision_history")
+    con.execute("DROP TABLE edit_failures")
     con.execute("UPDATE counters SET value = 1 WHERE name = 'schema_version'")
     con.commit()
     con.close()
@@ -69,8 +72,12 @@ def test_a_schema_1_store_migrates_and_its_decisions_still_read(tmp_path):
     assert store.effective_decision("o1", "light_red", "overhead").source == "human"
     store.set_override("o1", "light_red", "overhead", True, 0, reviewer="bob")  # writes work after it
     assert store.override_record("o1", "light_red", "overhead")["reviewer"] == "bob"
+    # the override made before is the history's first entry (what it replaced was not recorded then)
+    old, new = store.history("o1", "light_red", "overhead")
+    assert (old["action"], old["accepted"], old["previous"]) == ("reject", False, None)
+    assert (new["action"], new["reviewer"], new["previous"]["accepted"]) == ("accept", "bob", False)
     version = store._con().execute("SELECT value FROM counters WHERE name = 'schema_version'").fetchone()[0]
-    assert version == 2
+    assert version == 3
     store.close()
 
 
