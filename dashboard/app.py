@@ -4,7 +4,10 @@ Following viser's own examples: handles are named ``gui_*`` and grouped in folde
 callbacks only call model methods (which set state and mark panels dirty); one render thread
 applies dirty panels inside ``server.atomic()`` and does the slow, debounced work (persisting
 threshold changes, re-writing the audit recording). GUI state lives on the server and is shared:
-several tabs see the same state, and a tab that reconnects gets the current state.
+several tabs see the same threshold, factors and map, and a tab that reconnects gets the current
+state; but each tab reviews on its own (viser's per-client handles): its Queue panel and workbench
+are built for that client on a review session of its own (queue position, filters, reviewer name,
+keyboard shortcuts), and the decisions, stored in the run, show in every tab.
 
 Binds 127.0.0.1 by default (viser's own default is 0.0.0.0): exposing the machine is an opt-in.
 Only the dashboard's own page may drive it (origin.py: other Origins are refused, ``allow_origins``
@@ -40,6 +43,18 @@ AUDIT_SETTLE_S = 2.0  # the audit recording is re-written once changes rest this
 # Figures (matplotlib) hold the GIL for a while: they wait this long after start-up and after a
 # browser connects, so that the page (viser's client bundle and the numbers) is served first.
 QUIET_AFTER_CONNECT_S = 2.5
+
+
+def short_path(path: Any, most: int = 40) -> str:
+    """A run directory for the header: the home directory as ~, a long one as …/its last two parts."""
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        text = "~/" + str(p.relative_to(Path.home()))
+    except ValueError:
+        text = str(p)
+    return text if len(text) <= most else "…/" + "/".join(p.parts[-2:])
 
 
 class DashboardApp:
@@ -78,7 +93,10 @@ class DashboardApp:
         self._thread: threading.Thread | None = None
         self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
         self._connected = False  # a browser has connected since the start
+        self.client_panels: dict[int, dict[str, Any]] = {}  # client id -> its review and workbench panels
+        self._clients_lock = threading.Lock()
         self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
         self._loading = None
         if model is None:
             self._loading = self.server.gui.add_markdown("**roboart** · loading the run…")
@@ -94,9 +112,38 @@ class DashboardApp:
         self._build()
         return self
 
-    def _on_connect(self, _client: Any) -> None:
+    def _on_connect(self, client: Any) -> None:
         self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
         self._connected = True
+        if self.model is not None and getattr(self, "panels", None):
+            self._build_client(client)
+
+    def _build_client(self, client: Any) -> None:
+        """This browser tab's own Queue panel and workbench, on a review session of its own."""
+        m = self.model
+        with self._clients_lock:
+            if client.client_id in self.client_panels:
+                return
+            session = m.new_session(f"tab-{client.client_id}")
+            panels: dict[str, Any] = {}
+            for key, cls, where in (("review", ReviewPanel, self._review_tab), ("workbench", WorkbenchPanel,
+                                                                                 self._workbench_tab)):
+                panel = cls(self.server, m)
+                panel.gui, panel.session, panel.client = client.gui, session, client
+                with where:
+                    panel.build()
+                panels[key] = panel
+            self.client_panels[client.client_id] = panels
+        with client.atomic():
+            for panel in panels.values():
+                self._guard(panel.render)
+        self._slow.add("workbench")
+
+    def _on_disconnect(self, client: Any) -> None:
+        with self._clients_lock:
+            panels = self.client_panels.pop(client.client_id, None)
+        if panels is not None and self.model is not None:
+            self.model.drop_session(panels["review"].session.key)
 
     @property
     def url(self) -> str:
@@ -114,9 +161,14 @@ class DashboardApp:
         import viser
 
         for spec in PANELS:
-            with tabs.add_tab(spec.title, getattr(viser.Icon, spec.icon) if spec.icon else None):
+            with tabs.add_tab(spec.title, getattr(viser.Icon, spec.icon) if spec.icon else None) as tab:
                 panel = PANEL_CLASSES[spec.key](self.server, m)
-                panel.build()
+                if spec.key == "review":  # the default session's, hidden: each tab gets its own (_build_client)
+                    self._review_tab = tab
+                    with gui.add_folder(None, visible=False):
+                        panel.build()
+                else:
+                    panel.build()
                 self.panels[spec.key] = panel
         with tabs.add_tab(SearchPanel.title):  # the rounds of a `roboart search` (RUN/search.json)
             panel = SearchPanel(self.server, m)
@@ -124,9 +176,11 @@ class DashboardApp:
             self.panels[panel.key] = panel
         # the observation under review fills the page: a panel docked on the left of the 3-D canvas
         self.workbench = gui.add_panel()
-        with self.workbench.add_tab(WORKBENCH_TITLE):
+        with self.workbench.add_tab(WORKBENCH_TITLE) as tab:
+            self._workbench_tab = tab
             panel = WorkbenchPanel(self.server, m)
-            panel.build()
+            with gui.add_folder(None, visible=False):  # the default session's; each tab gets its own
+                panel.build()
             self.panels[panel.key] = panel
         self.workbench.dock_left()
         self.workbench.set_width(WORKBENCH_WIDTH)
@@ -142,6 +196,8 @@ class DashboardApp:
 
         self._slow: set[str] = set()
         self.render(set(self.panels) | {"status"})  # the numbers are there before anyone connects
+        for client in list(self.server.get_clients().values()):  # tabs that connected while the run loaded
+            self._build_client(client)
 
     def render(self, names: set[str]) -> None:
         """Fast part of each dirty panel (text, tables, images of the run) in one atomic update."""
@@ -149,12 +205,18 @@ class DashboardApp:
             if "status" in names or "factors" in names:
                 self._render_header()
                 self._render_view()
-            for key, panel in self.panels.items():
+            for key, panel in self._all_panels():
                 if key in names:
                     self._guard(panel.render)
                     if hasattr(panel, "render_slow"):
                         self._slow.add(key)
         self.renders += 1
+
+    def _all_panels(self) -> list[tuple[str, Any]]:
+        """The shared panels, then each browser tab's own (Queue and workbench)."""
+        with self._clients_lock:
+            own = [(k, p) for panels in self.client_panels.values() for k, p in panels.items()]
+        return list(self.panels.items()) + own
 
     def render_slow(self) -> None:
         """Figures of the panels rendered since; each waits while new changes keep arriving."""
@@ -163,7 +225,9 @@ class DashboardApp:
                 return  # newer state first: the slider is still moving
             self._slow.discard(key)
             with self.server.atomic():
-                self._guard(self.panels[key].render_slow)
+                for k, panel in self._all_panels():
+                    if k == key:
+                        self._guard(panel.render_slow)
 
     def _guard(self, fn) -> None:
         try:
@@ -181,7 +245,7 @@ class DashboardApp:
         names = m.factor_names()
         scored = " · ".join(f"{plain(p)}: {len(d.factors)} of {len(names)} factors scored"
                             for p, d in list(m.policies.items()))
-        self.gui_header.content = (f"**roboart** · run {plain(m.store.root)} · policy **{plain(m.current_policy or '–')}**"
+        self.gui_header.content = (f"**roboart** · run {plain(short_path(m.store.root))} · policy **{plain(m.current_policy or '–')}**"
                                    f" · {m.audit_status()}{plain(job)}  \n{scored or 'no policy scored yet'}"
                                    f"{audit}{msg}")
 

@@ -2,9 +2,10 @@
 
 ``DashboardModel`` reads the run's configuration through ``RunConfig`` and each policy's arrays
 from the run store (``runload.py``), keeps one :class:`~roboart.dashboard.threshold.ThresholdState`
-per policy, the shared selection, the review queue (ordered by impact, ``queue.py``; the reviewer's
-name; the decisions' export), which view fills the page (review or map), the embedding maps and
-the background job runner, and marks panels dirty when something changed. The viser app (``app.py``) only reads it
+per policy, the shared selection, the review sessions (``reviewing.py``: one queue, reviewer name
+and undo list per browser tab; the decisions' export), which view fills the page (review or map),
+the embedding maps, the background job runner and the audit recording's upkeep (``auditing.py``),
+and marks panels dirty when something changed. The viser app (``app.py``) only reads it
 and calls its public methods, so everything a user can do in the browser is a method call here,
 which the tests call directly.
 
@@ -14,9 +15,6 @@ overrides and threshold changes, so that the audit stays complete.
 """
 from __future__ import annotations
 
-import getpass
-import math
-import os
 import sys
 import threading
 import time
@@ -28,9 +26,10 @@ import numpy as np
 from ..layouts.audit import blueprint_for
 from .embedding_map import EmbeddingMap, neighbours
 from .jobs import DirtyFlags, JobRunner
+from .auditing import AuditMixin
 from .policydata import NOMINAL, PolicyData
-from .queue import Signals, critic_margin
-from .review import ReviewItem, ReviewState, Selection
+from .review import Selection
+from .reviewing import ReviewMixin, default_reviewer  # noqa: F401  (default_reviewer: imported from here before)
 from .runload import load_policy, read_config
 from .threshold import ThresholdState
 
@@ -42,15 +41,7 @@ PANELS = ("factors", "review", "neighbours", "embedding_map", "threshold", "poli
 VIEWS = ("review", "map")
 
 
-def default_reviewer() -> str:
-    """Whom overrides are recorded for until the page says otherwise: $ROBOART_REVIEWER, else the login."""
-    try:
-        return os.environ.get("ROBOART_REVIEWER") or getpass.getuser()
-    except Exception:  # no login name (some containers)
-        return "reviewer"
-
-
-class DashboardModel:
+class DashboardModel(ReviewMixin, AuditMixin):
     """Everything the dashboard shows, for one run store; thread-safe through one lock."""
 
     def __init__(self, store: Any, message: str = "", job_fn: Callable[..., Any] | None = None,
@@ -70,21 +61,12 @@ class DashboardModel:
         self.job_fn = job_fn  # (model, factor, on_progress) -> None; default: the core pipeline
         self.sample_config: Any = None  # the bundled sample's RunConfig, when this is the sample run
         self.published: dict[str, Any] = {}  # policy -> the published experiment's summary (sample run only)
-        self.audit_enabled = audit
         self.config: Any = None  # the run's RunConfig (re-read on reload); None: see config_error
         self.config_error: str | None = None  # why the run has no usable configuration
         self.view = "review"
-        self.reviewer = default_reviewer()
-        self.export_message = ""  # what the last "Export decisions" wrote (or why it could not)
-        self.review = ReviewState(store, [], self._is_flagged, self._queue_signals, order="impact")
+        self._init_review()  # the default review session (model.review, model.reviewer); one per browser tab
+        self._init_audit(audit)
         self._pending_threshold: dict[str, float] = {}  # policy -> time of the last slider move
-        self._audit_due: float | None = None
-        self._audit_force = False  # the "Write audit recording now" button
-        self._audit_thread: threading.Thread | None = None
-        self.audit_writes = 0
-        self.audit_error: str | None = None  # why the last write of audit.rrd failed (shown on the page)
-        self.audit_written_at: float | None = None  # wall-clock time of the last successful write
-        self.audit_requested = False  # the button asked for a write: its outcome is reported in `message`
         # set once a browser has the page and its figures are drawn (the app sets it): background
         # fills that import torch and embed wait for it, so that they do not slow the first paint
         self.page_served = threading.Event()
@@ -151,22 +133,6 @@ class DashboardModel:
             if self.selection.obs_id is None and it is not None:  # something to show from the start
                 self.selection.select(factor=it.factor, obs_id=it.obs_id, camera=it.camera)
         self.dirty.mark(*PANELS)
-
-    def _rebuild_review(self) -> None:
-        cams = self.cameras
-        obs = self.store.observation_ids("edit")
-        # only cells that were edited (a run edits n_per_factor of the edit set per factor)
-        edited = self.store.review_cells()
-        items = [ReviewItem(o, f, c) for f in self.factor_names() for o in obs for c in cams if (o, f, c) in edited]
-        pos = self.review.current
-        filters, factor, order = self.review.filters, self.review.factor, self.review.order
-        # the queue keeps its order through a reload (an override's re-score): no reshuffle mid-review
-        self.review = ReviewState(self.store, items, self._is_flagged, self._queue_signals, order=order,
-                                  rank=self.review.rank)
-        self.review.filters, self.review.factor, self.review.reviewer = filters, factor, self.reviewer
-        self.review.refresh()
-        if pos is not None:
-            self.review.go_to(pos.obs_id, pos.factor, pos.camera)
 
     # -- threshold ----------------------------------------------------------------------------
     @property
@@ -254,12 +220,6 @@ class DashboardModel:
                 self.review.go_to(obs_id, factor, self.selection.camera)
         self.dirty.mark("review", "neighbours", "embedding_map", "workbench")
 
-    def select_current_review(self) -> None:
-        it = self.review.current
-        if it is not None:
-            self.selection.select(factor=it.factor, obs_id=it.obs_id, camera=it.camera)
-        self.dirty.mark("review", "neighbours", "embedding_map", "workbench")
-
     def embedding_map(self, policy: str | None = None) -> EmbeddingMap | None:
         policy = policy or self.current_policy
         if policy not in self.policies or not len(self.policies[policy].nominal_ids):
@@ -315,108 +275,6 @@ class DashboardModel:
             return "the critic discarded it"
         return "it is not embedded yet"
 
-    # -- review and overrides -----------------------------------------------------------------
-    def override(self, action: str, index: int | None = None, advance: bool = False) -> None:
-        """accept | reject | choose (with ``index``): a human override, persisted in the run store
-        (with ``reviewer``). ``advance``: then move on to the next item of the queue (the page's
-        one-click buttons).
-
-        With a pipeline attached (``job_fn``), the factor is then re-assembled, re-embedded where
-        needed and re-scored in the background, so that the override shows in the predictions.
-        """
-        item = self.review.current
-        with self.lock:
-            self.review.reviewer = self.reviewer
-            nxt = self.review.next_after(item) if advance else None
-            if action == "accept":
-                self.review.accept(index)
-            elif action == "reject":
-                self.review.reject()
-            elif action == "choose":
-                self.review.choose(int(index or 0))
-            else:
-                raise ValueError(f"unknown review action {action!r}")
-            if nxt is not None and nxt in self.review.visible:
-                self.review.go_to(nxt.obs_id, nxt.factor, nxt.camera)
-        if advance:
-            self.select_current_review()
-        self.schedule_audit()
-        self.dirty.mark("review", "status", "workbench")
-        if self.job_fn is not None and item is not None:
-            self.apply_overrides(item.factor)
-
-    def set_reviewer(self, name: str) -> None:
-        self.reviewer = name.strip() or default_reviewer()
-        self.dirty.mark("review")
-
-    def set_view(self, view: str) -> None:
-        """What fills the page: "review" (the selected observation) or "map" (the embedding map)."""
-        if view not in VIEWS:
-            raise ValueError(f"unknown view {view!r}; expected one of {', '.join(VIEWS)}")
-        self.view = view
-        self.dirty.mark("status", "embedding_map", "workbench")
-
-    def export_decisions(self) -> tuple[Any, Any, int]:
-        """Every human decision of the run into RUN/decisions.json and RUN/decisions.csv (for
-        ``roboart run CONFIG --import-decisions``); the outcome is kept in ``export_message``."""
-        from roboart.core.review_decisions import write_decisions
-
-        try:
-            j, c, n = write_decisions(self.store)
-        except Exception as exc:
-            self.export_message = f"Decisions could not be exported: {exc}"
-            self.dirty.mark("review")
-            raise
-        self.export_message = (f"Exported {n} human decision(s) at {time.strftime('%H:%M:%S')}: {j} and {c} "
-                               f"(roboart run CONFIG --out RUN --import-decisions {j.name})")
-        self.dirty.mark("review")
-        return j, c, n
-
-    # -- the queue's order --------------------------------------------------------------------
-    def _queue_signals(self, items: list[ReviewItem], cells: dict) -> dict[ReviewItem, Signals]:
-        """Each item's impact signals (dashboard/queue.py) from every policy's scores, τ and intervals."""
-        per_policy = []
-        widths: dict[str, float] = {}
-        for th in list(self.thresholds.values()):
-            if th.predictions is None or not math.isfinite(th.tau):
-                continue
-            sigma = float(np.std(th.data.val_scores)) if len(th.data.val_scores) > 1 else 0.0
-            scores = {f: dict(zip(fd.obs_ids, fd.scores.tolist())) for f, fd in th.data.factors.items()}
-            per_policy.append((th.tau, sigma or 1.0, scores))
-            for f, fp in th.predictions.factors.items():
-                if fp.ci_low is not None and fp.ci_high is not None:
-                    widths[f] = max(widths.get(f, 0.0), fp.ci_high - fp.ci_low)
-        out = {}
-        for it in items:
-            cell = cells.get((it.obs_id, it.factor, it.camera)) or {}
-            crit, ov = cell.get("critic"), cell.get("override")
-            kept = bool(ov["accepted"]) if ov is not None else bool(crit is not None and crit.accepted)
-            dist, flags = None, set()
-            for tau, sigma, scores in per_policy:
-                s = scores.get(it.factor, {}).get(it.obs_id)
-                if s is None:
-                    continue
-                flags.add(s > tau)
-                d = abs(s - tau) / sigma
-                dist = d if dist is None else min(dist, d)
-            margin = None if crit is None else critic_margin(crit.checks, crit.best if crit.accepted else None)
-            out[it] = Signals(tau_distance=dist if kept else None, critic_margin=margin,
-                              policies_disagree=len(flags) > 1, interval_width=widths.get(it.factor),
-                              reviewed=ov is not None)
-        return out
-
-    def apply_overrides(self, factor_name: str) -> Any:
-        """Re-run one factor through the (cached) pipeline so that human overrides count."""
-        factor = self.store.factor(factor_name)
-        if factor is None or self.job_fn is None:
-            return None
-        fn = self.job_fn
-
-        def work(on_progress: Callable[..., None]) -> None:
-            fn(self, factor, on_progress)
-
-        return self.jobs.submit(f"{factor_name} (overrides)", work, on_done=lambda _s: self.reload())
-
     # -- images -------------------------------------------------------------------------------
     def original(self, obs_id: str, camera: str, set_name: str = "edit") -> np.ndarray | None:
         try:
@@ -448,81 +306,6 @@ class DashboardModel:
 
         self.dirty.mark("factors")
         return self.jobs.submit(factor.name, work, on_done=done)
-
-    # -- audit --------------------------------------------------------------------------------
-    def schedule_audit(self) -> None:
-        if self.audit_enabled:
-            self._audit_due = time.time()
-
-    def request_audit(self) -> None:
-        """The "Write audit recording now" button: a write at the next render tick, reported back."""
-        self.audit_requested = True
-        self._audit_force = True
-        self._audit_due = time.time()
-        self.dirty.mark("status")
-
-    def audit_status(self) -> str:
-        """The header's audit line (Markdown, the error text escaped by the caller)."""
-        if not self.audit_enabled:
-            return "audit off"
-        if self.audit_error is not None:
-            return "**audit recording NOT written**"
-        if self.audit_written_at is None:
-            path = self.store.root / "audit.rrd"
-            if path.is_file():  # written by a pipeline run (roboart run, or the sample's fill)
-                return f"audit on disk (written {time.strftime('%H:%M:%S', time.localtime(path.stat().st_mtime))})"
-            return "audit not written yet"
-        return f"audit written {self.audit_writes}× (last {time.strftime('%H:%M:%S', time.localtime(self.audit_written_at))})"
-
-    def note_audit(self, error: str | None) -> None:
-        """A pipeline run wrote the audit (``error`` None) or could not (the one-line reason): on the page."""
-        self.audit_error = error
-        if error is None:
-            self.audit_written_at = time.time()
-        self.dirty.mark("status")
-
-    def flush_audit(self, settle_s: float = 2.0, force: bool = False, wait: bool = True) -> bool:
-        """Re-write audit.rrd once changes rested ``settle_s`` (at once after the button).
-
-        ``wait=False`` writes in a background thread (a large run takes seconds); returns whether
-        a write was started.
-        """
-        due, force = self._audit_due, force or self._audit_force
-        if due is None or (not force and time.time() - due < settle_s) or self.jobs.busy:
-            return False
-        if self._audit_thread is not None and self._audit_thread.is_alive():
-            return False
-        self._audit_due, self._audit_force = None, False
-        self.dirty.mark("status")
-
-        requested, self.audit_requested = self.audit_requested, False
-
-        def write() -> None:
-            from roboart.core.audit import audit_failure, write_run_recording
-
-            path = self.store.root / "audit.rrd"
-            try:
-                write_run_recording(self.store, path, blueprint=blueprint_for(self.store))
-            except Exception as exc:
-                error = audit_failure(exc)
-                if error != self.audit_error:  # once per distinct failure, not after every factor
-                    print(f"roboart dashboard: audit recording not written: {error}", file=sys.stderr, flush=True)
-                self.audit_error = error
-                if requested:
-                    self.message = f"Audit recording could not be written: {error}"
-            else:
-                self.audit_writes += 1
-                self.audit_error, self.audit_written_at = None, time.time()
-                if requested:
-                    self.message = f"Audit recording written: {path} ({time.strftime('%H:%M:%S')})"
-            self.dirty.mark("status")
-
-        if wait:
-            write()
-        else:
-            self._audit_thread = threading.Thread(target=write, name="roboart-audit", daemon=True)
-            self._audit_thread.start()
-        return True
 
     # -- the render loop's debounced work, and stopping ----------------------------------------
     def tick(self, threshold_settle_s: float, audit_settle_s: float) -> None:

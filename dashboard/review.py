@@ -107,13 +107,13 @@ class ReviewState:
             if status not in STATUSES:
                 raise ValueError(f"unknown status {status!r}; expected one of {', '.join(STATUSES)}")
             f.status = status
-        self.refresh()
+        self.refresh(top=True)  # a new queue opens at its top (not at the old position, clamped)
 
     def set_order(self, order: str) -> None:
         if order not in ORDERS:
             raise ValueError(f"unknown order {order!r}; expected one of {', '.join(ORDERS)}")
         self.order = order
-        self.refresh(rerank=True)
+        self.refresh(rerank=True, top=True)
 
     def rerank(self) -> None:
         """Order the queue by impact anew (after threshold changes or many decisions)."""
@@ -153,18 +153,27 @@ class ReviewState:
             return False
         return True
 
-    def refresh(self, rerank: bool = False) -> None:
+    def refresh(self, rerank: bool = False, top: bool = False) -> None:
         """Re-apply the filters (after an override or a threshold change), keeping the current item
-        and the impact order it was given (``rerank``: order every item anew)."""
-        current = self.current if self._ordered else None  # a new queue starts at its top
+        and the impact order it was given (``rerank``: order every item anew; ``top``: start at the
+        queue's first item). Items that arrive later (a factor filled in the background) are ordered
+        among themselves and queued after the others, so the item under review keeps its place."""
+        current = self.current if self._ordered and not top else None  # a new queue starts at its top
+        if current is None:
+            self.position = 0
         self._ordered = True
         cells = getattr(self.store, "review_cells", None)
         self.cells = cells() if callable(cells) else {}
         items = self.all_items
         if self.order == "impact" and self.signals is not None:
-            if rerank or self._rank is None or any(it not in self._rank for it in items):
+            new = [] if self._rank is None else [it for it in items if it not in self._rank]
+            if rerank or self._rank is None:
                 ranked = order_by_impact(items, self.signals(items, self.cells))
                 self._rank = {it: (i, value, why) for i, (it, value, why) in enumerate(ranked)}
+            elif new:
+                start = len(self._rank)
+                ranked = order_by_impact(new, self.signals(new, self.cells))
+                self._rank.update({it: (start + i, value, why) for i, (it, value, why) in enumerate(ranked)})
             rank = self._rank
             items = sorted(items, key=lambda it: rank[it][0])
             self.ranked = [(it, rank[it][1], rank[it][2]) for it in items if self._shown(it)]
@@ -229,21 +238,24 @@ class ReviewState:
         return False
 
     # -- overrides (persisted in the run store, marked human) -------------------------------
-    def accept(self, best: int | None = None, reason: str = "accepted by a human reviewer") -> None:
+    def accept(self, best: int | None = None, reason: str = "accepted by a human reviewer",
+               action: str = "accept") -> None:
         it = self._need_current()
         if best is None:
             dec = self.decision(it)
             best = dec.best if dec is not None and dec.best is not None else 0
-        self.store.set_override(it.obs_id, it.factor, it.camera, True, int(best), reason, reviewer=self.reviewer)
+        self.store.set_override(it.obs_id, it.factor, it.camera, True, int(best), reason, reviewer=self.reviewer,
+                                action=action)
         self.refresh()
 
     def reject(self, reason: str = "rejected by a human reviewer") -> None:
         it = self._need_current()
-        self.store.set_override(it.obs_id, it.factor, it.camera, False, None, reason, reviewer=self.reviewer)
+        self.store.set_override(it.obs_id, it.factor, it.camera, False, None, reason, reviewer=self.reviewer,
+                                action="reject")
         self.refresh()
 
     def choose(self, index: int, reason: str | None = None) -> None:
-        self.accept(index, reason or f"candidate {index} chosen by a human reviewer")
+        self.accept(index, reason or f"candidate {index} chosen by a human reviewer", action="choose")
 
     def _need_current(self) -> ReviewItem:
         it = self.current

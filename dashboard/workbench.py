@@ -34,7 +34,9 @@ NEIGHBOUR_PX = 56  # nominal neighbours
 KEPT, HUMAN, FAIL = "#28aa3c", "#e67800", "#c8283c"
 
 CSS = f"""<style>
-.rbw {{ font-size: 13px; line-height: 1.35; color: #222; padding-right: 10px; }}
+.rbw {{ font-size: 13px; line-height: 1.35; color: #222; padding-right: 10px;
+  max-height: calc(100vh - 240px); overflow-y: auto; }}  /* Decide / Keep stay in view while reading */
+.rbw-fates {{ font-size: 12px; color: #444; margin-bottom: 4px; }}
 .rbw-img {{ image-rendering: pixelated; display: block; width: 100%; height: auto; background: #eee; }}
 .rbw-head {{ font-size: 14px; margin: 2px 0 4px; }}
 .rbw-sub {{ color: #555; margin-bottom: 8px; }}
@@ -138,14 +140,19 @@ def _when(ts: str | None) -> str:
 
 
 # --- the view as data ---------------------------------------------------------------------------
-def review_view(model: Any, cache: PngCache, neighbours: dict[str, Any] | None = None) -> dict[str, Any] | None:
-    """What the workbench shows for the queue's current item (None: nothing to review);
-    ``neighbours`` from :func:`neighbour_view` (None: still to be computed)."""
-    rv = model.review
+def review_view(model: Any, cache: PngCache, neighbours: dict[str, Any] | None = None,
+                session: Any = None) -> dict[str, Any] | None:
+    """What the workbench shows for the queue's current item of ``session`` (default: the model's
+    own; None: nothing to review); ``neighbours`` from :func:`neighbour_view` (None: still to be computed)."""
+    rv = (session or model.session).review
     it = rv.current
     if it is None:
         return None
     store = model.store
+    from roboart.core.fates import edit_fates
+
+    fates = edit_fates(store, rv.cells or None).get(it.factor, {})
+    failures = store.edit_failures(it.factor)
     reviewed, total = rv.progress()
     value, why = rv.impact_of(it)
     cams = []
@@ -165,6 +172,9 @@ def review_view(model: Any, cache: PngCache, neighbours: dict[str, Any] | None =
             "critic": critic,
             "human": human,
             "focus": cam == it.camera,
+            "history": store.history(it.obs_id, it.factor, cam),
+            "failure": failures.get((it.obs_id, it.factor, cam)),
+            "fates": fates.get(cam),
         })
     scores = []
     for name, th in model.thresholds.items():
@@ -245,10 +255,36 @@ def _checks_table(i: int, checks: list[dict[str, Any]], chosen: bool) -> str:
             f'<th></th></tr>{rows}</table>')
 
 
+def _value(v: dict[str, Any] | None) -> str:
+    if not v or v.get("accepted") is None:
+        return "no decision"
+    what = f"keep candidate {html_text(v.get('best'))}" if v["accepted"] else "reject every candidate"
+    return f"{html_text(v.get('source') or 'human')}: {what}"
+
+
+def _history(rows: list[dict[str, Any]]) -> str:
+    """Every decision on this camera's edit, oldest first: when, who, what, and what it replaced."""
+    body = "".join(f'<tr><td class="num">{html_text(_when(h.get("created_at")))}</td>'
+                   f'<td>{html_text(h.get("reviewer") or "–")}</td><td>{html_text(h.get("action"))}</td>'
+                   f'<td>{_value(h)}</td><td>{_value(h.get("previous"))}</td></tr>' for h in rows)
+    return (f'<table class="rbw-t rbw-hist"><caption>History ({len(rows)} decision{"s" if len(rows) != 1 else ""})'
+            f'</caption><tr><th>when</th><th>who</th><th>action</th><th>now</th><th>replaced</th></tr>{body}</table>')
+
+
+def _fates_line(c: dict[str, Any]) -> str:
+    """This factor's edits of this camera by fate: kept, rejected by the critic, edit failed (why)."""
+    f = c.get("fates")
+    if f is None:
+        return ""
+    return (f'<div class="rbw-fates">{html_text(c["camera"])} edits of this factor: {html_text(f.line())}</div>')
+
+
 def _verdict(c: dict[str, Any]) -> str:
     crit, human = c["critic"], c["human"]
-    parts = [f'<div class="rbw-h">{html_text(c["camera"])}: verdict</div>',
-             f'<div class="rbw-dec">Critic: {_decision_words(crit)}.']
+    parts = [f'<div class="rbw-h">{html_text(c["camera"])}: verdict</div>', _fates_line(c)]
+    if c.get("failure") is not None:
+        parts.append(f'<div class="rbw-dec rbw-fail">Edit failed: {html_text(c["failure"])} (retried next run)</div>')
+    parts.append(f'<div class="rbw-dec">Critic: {_decision_words(crit)}.')
     if human is not None:
         what = (f"chose candidate {html_text(human['best'])}" if human["accepted"] else "rejected every candidate")
         who = html_text(human.get("reviewer") or "a reviewer (name not recorded)")
@@ -257,6 +293,8 @@ def _verdict(c: dict[str, Any]) -> str:
     else:
         parts.append("<br>Human: not reviewed yet.")
     parts.append("</div>")
+    if c.get("history"):
+        parts.append(_history(c["history"]))
     if crit is not None and crit.checks:
         chosen = crit.best if crit.accepted else None
         parts += [_checks_table(i, rows, i == chosen) for i, rows in enumerate(crit.checks)]
@@ -298,8 +336,12 @@ def render_html(view: dict[str, Any] | None, empty: str = "Nothing to review.") 
                 body = _img(c["candidates"][c["kept"]])
                 cap = f"{html_text(c['camera'])} · kept edit: candidate {c['kept']} ({who})"
             else:
-                body = _img(None, "no edit kept (rejected)" if c["decided"] else "not decided yet")
-                cap = f"{html_text(c['camera'])} · no edit kept"
+                if c.get("failure") is not None:
+                    body = _img(None, f"edit failed: {c['failure']}")
+                    cap = f"{html_text(c['camera'])} · edit failed"
+                else:
+                    body = _img(None, "no edit kept (rejected)" if c["decided"] else "not decided yet")
+                    cap = f"{html_text(c['camera'])} · no edit kept"
             grid.append(f'<figure class="rbw-fig{focus}">{body}<figcaption>{cap}</figcaption></figure>')
     side = ['<div class="rbw-h">Score against τ</div>'] + [_score_bar(s) for s in view["scores"]]
     nb = view["neighbours"]

@@ -15,11 +15,16 @@ ORDER_LABELS = {"impact": "by impact (can change a prediction most)", "run": "as
 
 class ReviewPanel(Panel):
     key = "review"
+    session = None  # the browser tab's ReviewSession (the app sets it); None: the model's default one
+
+    @property
+    def s(self):
+        return self.session if self.session is not None else self.model.session
 
     def build(self) -> None:
         g = self.gui
         self.gui_order = g.add_dropdown("Order", tuple(ORDER_LABELS[o] for o in ORDERS),
-                                        initial_value=ORDER_LABELS[self.model.review.order])
+                                        initial_value=ORDER_LABELS[self.s.review.order])
         with g.add_folder("Filters"):
             self.gui_factor = g.add_dropdown("Factor", ("all",), initial_value="all")
             self.gui_camera = g.add_dropdown("Camera", ("all",) + tuple(self.model.cameras), initial_value="all")
@@ -31,7 +36,8 @@ class ReviewPanel(Panel):
         self.gui_nav = g.add_button_group("Navigate", ("◀ Previous", "Next ▶", "Re-rank"))
         self.gui_decision = g.add_markdown("")
         self.gui_upcoming = g.add_markdown("")
-        self.gui_reviewer = g.add_text("Reviewer", self.model.reviewer, hint="recorded with every decision you make")
+        self.gui_reviewer = g.add_text("Reviewer", self.s.reviewer, hint="recorded with every decision you make "
+                                                                           "(each browser tab has its own)")
         self.gui_export = g.add_button("Export decisions (JSON + CSV)",
                                        hint="every human decision of this run, into the run directory")
         self.gui_export_info = g.add_markdown("")
@@ -39,31 +45,27 @@ class ReviewPanel(Panel):
         def filt(event) -> None:
             if event.client is None:
                 return
-            with self.model.lock:
-                factor, camera = self.gui_factor.value, self.gui_camera.value
-                order = next(o for o, label in ORDER_LABELS.items() if label == self.gui_order.value)
-                if order != self.model.review.order:
-                    self.model.review.set_order(order)
-                self.model.review.set_filters(factor=None if factor == "all" else factor,
-                                              camera=None if camera == "all" else camera,
-                                              status=self.gui_status.value)
-            self.model.select_current_review()
+            factor, camera = self.gui_factor.value, self.gui_camera.value
+            order = next(o for o, label in ORDER_LABELS.items() if label == self.gui_order.value)
+            rv = self.s.review
+            if (order, factor, camera, self.gui_status.value) == (rv.order, rv.factor or "all", rv.filters.camera or "all",
+                                                                  rv.filters.status):
+                return  # the page echoing what render() set: the queue stays where it is
+            self.model.set_queue(self.s, order=order, factor=None if factor == "all" else factor,
+                                 camera=None if camera == "all" else camera, status=self.gui_status.value)
 
         for h in (self.gui_order, self.gui_factor, self.gui_camera, self.gui_status):
             h.on_update(filt)
 
         @self.gui_nav.on_click
         def _(event) -> None:
-            v = event.target.value
-            with self.model.lock:  # Re-rank: order by impact anew (the queue keeps its order while worked on)
-                rv = self.model.review
-                (rv.prev if v.startswith("◀") else rv.rerank if v == "Re-rank" else rv.next)()
-            self.model.select_current_review()
+            v = event.target.value  # Re-rank: order by impact anew (the queue keeps its order while worked on)
+            self.model.move("prev" if v.startswith("◀") else "rerank" if v == "Re-rank" else "next", self.s)
 
         @self.gui_reviewer.on_update
         def _(event) -> None:
             if event.client is not None:
-                self.model.set_reviewer(self.gui_reviewer.value)
+                self.model.set_reviewer(self.gui_reviewer.value, self.s)
 
         @self.gui_export.on_click
         def _(_event) -> None:
@@ -74,7 +76,7 @@ class ReviewPanel(Panel):
 
     def render(self) -> None:
         m = self.model
-        rv = m.review
+        rv = self.s.review
         options = ("all",) + tuple(m.factor_names())
         if tuple(self.gui_factor.options) != options:
             self.gui_factor.options = options
@@ -83,8 +85,8 @@ class ReviewPanel(Panel):
                      (self.gui_status, f.status), (self.gui_order, ORDER_LABELS[rv.order])):
             if h.value != v and v in h.options:
                 h.value = v
-        if self.gui_reviewer.value != m.reviewer:
-            self.gui_reviewer.value = m.reviewer
+        if self.gui_reviewer.value != self.s.reviewer:
+            self.gui_reviewer.value = self.s.reviewer
         self.gui_export_info.content = plain(m.export_message) if m.export_message else ""
         reviewed, total = rv.progress()
         self.gui_progress_bar.value = 100.0 * reviewed / total if total else 0.0

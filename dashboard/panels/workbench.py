@@ -1,60 +1,146 @@
 """Workbench panel: the observation under review fills the page (a docked panel beside the control
 panel; the embedding map is the other view). One-click decisions on the framed camera's edit, each
-followed by the next item of the queue; the view itself is ``dashboard/workbench.py``."""
+followed by the next item of the queue; the view itself is ``dashboard/workbench.py``.
+
+Each browser tab has its own (the app builds one per client, on that tab's review session):
+its queue position, its reviewer, its keyboard shortcuts (``a`` accept, ``r`` reject, ``1``–``4``
+keep candidate N of the framed camera, ``s`` skip, ``←`` / ``→`` move, ``Ctrl+Z`` undo). A decision
+on an item that already has a human decision asks first ("Replace?"); at the end of the queue the
+page says so and the decision buttons are disabled.
+"""
 from __future__ import annotations
 
+from ..reviewing import action_words, decision_words
 from ..text import plain
 from ..workbench import PngCache, neighbour_view, render_html, review_view
 from .base import Panel
 
 MAX_CANDIDATES = 8
+HOTKEY_CANDIDATES = 4  # 1..4 keep candidate 0..3 of the framed camera
 EMPTY_QUEUE = "Nothing to review in this queue (change the filters in the Queue tab)."
 EMPTY_RUN = "No edited observations in this run yet: they appear here as the run fills in."
+# keyboard review, as annotation tools do: (label, hotkey, modifier, what it does)
+SHORTCUTS = (("Accept the framed edit", "A", None, ("accept",)), ("Reject the framed edit", "R", None, ("reject",)),
+             ("Skip to the next item", "S", None, ("move", "next")), ("Next item", "arrowright", None, ("move", "next")),
+             ("Previous item", "arrowleft", None, ("move", "prev")), ("Undo my last decision", "Z", "cmd/ctrl", ("undo",)),
+             ) + tuple((f"Keep candidate {i}", str(i + 1), None, ("choose", i)) for i in range(HOTKEY_CANDIDATES))
+
+
+def audit_command(run_dir, item) -> str:
+    """The command that opens this observation's audit (Rerun's web viewer, served from this machine)."""
+    return f"roboart audit {run_dir} --observation {item.obs_id} --factor {item.factor} --web"
 
 
 class WorkbenchPanel(Panel):
     key = "workbench"
+    session = None  # the browser tab's ReviewSession (the app sets it); None: the model's default one
+    client = None  # the tab's viser ClientHandle: its keyboard shortcuts (None: no shortcuts)
+
+    @property
+    def s(self):
+        return self.session if self.session is not None else self.model.session
 
     def build(self) -> None:
         g = self.gui
         self._cache = PngCache()
         self._nb: dict = {}  # (policy, its arrays, observation, factor) -> neighbour_view()
-        self.gui_actions = g.add_button_group("Decide", ("Accept", "Reject", "Skip ▶"),
-                                              hint="on the framed camera's edit; then the next item of the queue")
-        self.gui_choose = g.add_button_group("Keep", tuple(f"candidate {i}" for i in range(4)),
-                                             hint="keep this candidate instead; then the next item of the queue")
+        keys = "Keys: a accept, r reject, 1-4 keep candidate, s skip, ←/→ move, Ctrl+Z undo"
+        # two buttons, not a button group: viser's button groups cannot be disabled
+        self.gui_accept = g.add_button("Accept", disabled=True, color="green",
+                                       hint=f"keep the framed camera's edit; then the next item. {keys}")
+        self.gui_reject = g.add_button("Reject", disabled=True, color="red",
+                                       hint=f"discard the framed camera's edit; then the next item. {keys}")
+        self.gui_move = g.add_button_group("Move", ("◀ Back", "Skip ▶", "Undo"),
+                                           hint="previous / next item of the queue; undo this tab's last decision")
+        self.gui_choose = g.add_button_group("Keep", tuple(f"candidate {i}" for i in range(4)), visible=False,
+                                             hint="keep this candidate of the framed camera instead; then the next item")
+        self.gui_confirm_note = g.add_markdown("", visible=False)
+        self.gui_confirm = g.add_button_group("Replace?", ("Replace it", "Keep the earlier one"), visible=False)
         self.gui_note = g.add_markdown("")
         self.gui_view = g.add_html(render_html(None, EMPTY_RUN))
+        self.gui_audit = g.add_markdown("")
 
-        @self.gui_actions.on_click
+        self.gui_accept.on_click(lambda _e: self._do(("accept",)))
+        self.gui_reject.on_click(lambda _e: self._do(("reject",)))
+
+        @self.gui_move.on_click
         def _(event) -> None:
             v = event.target.value
-            if v.startswith("Skip"):
-                with self.model.lock:
-                    self.model.review.next()
-                self.model.select_current_review()
-            else:
-                self._act("accept" if v == "Accept" else "reject")
+            self._do(("undo",) if v == "Undo" else ("move", "prev" if v.startswith("◀") else "next"))
 
         @self.gui_choose.on_click
         def _(event) -> None:
             n = event.target.value.rsplit(" ", 1)[-1]
             if n.isdigit():
-                self._act("choose", int(n))
+                self._do(("choose", int(n)))
+
+        @self.gui_confirm.on_click
+        def _(event) -> None:
+            self._do(("confirm",) if event.target.value.startswith("Replace") else ("cancel",))
+
+        if self.client is not None:
+            for label, key, modifier, what in SHORTCUTS:
+                cmd = g.add_command(label, hotkey=key, modifier=modifier)
+                cmd.on_trigger(lambda _e, w=what: self._do(w))
 
     def _act(self, action: str, index: int | None = None) -> None:
+        """accept | reject | choose (with ``index``), as the buttons do."""
+        self._do((action,) if index is None else (action, index))
+
+    def _do(self, what: tuple) -> None:
+        """One action of the page or a shortcut (the model records it; the note says what happened)."""
+        m, s = self.model, self.s
         try:
-            self.model.override(action, index, advance=True)
+            if what[0] == "move":
+                m.move(what[1], s)
+            elif what[0] == "undo":
+                m.undo(s)
+            elif what[0] == "confirm":
+                m.confirm_pending(s)
+            elif what[0] == "cancel":
+                m.cancel_pending(s)
+            else:
+                index = what[1] if len(what) > 1 else None
+                if what[0] == "choose" and (s.review.current is None or index >= len(
+                        m.store.candidates(s.review.current.obs_id, s.review.current.factor, s.review.current.camera))):
+                    raise LookupError(f"this edit has no candidate {index}")
+                m.override(what[0], index, advance=True, session=s)
         except Exception as exc:  # e.g. nothing to review, or an index the candidates don't have
-            self.gui_note.content = f"⚠ {plain(exc)}"
+            s.note = f"⚠ {exc}"
+            m.dirty.mark("workbench")
         else:
-            self.gui_note.content = ""
+            m.dirty.mark("workbench")
 
     def _options(self, it) -> None:
         n = min(len(self.model.store.candidates(it.obs_id, it.factor, it.camera)), MAX_CANDIDATES)
         opts = tuple(f"candidate {i}" for i in range(n)) or ("–",)
         if tuple(self.gui_choose.options) != opts:
             self.gui_choose.options = opts
+        label = f"Keep ({it.camera})"  # which camera's candidate a click keeps
+        if self.gui_choose.label != label:
+            self.gui_choose.label = label
+
+    def _controls(self, it, view) -> None:
+        """Buttons enabled only where a decision can be made; the "Replace?" question when one waits."""
+        s = self.s
+        p = s.pending
+        can_decide = it is not None and not s.at_end and p is None
+        self.gui_accept.disabled = self.gui_reject.disabled = not can_decide
+        self.gui_choose.visible = can_decide  # (button groups cannot be disabled: hidden instead)
+        if p is not None:
+            ex = p.existing
+            self.gui_confirm_note.content = (
+                f"**{plain(p.item.obs_id)} · {plain(p.item.factor)} · {plain(p.item.camera)} already has a human "
+                f"decision**: {plain(ex.get('reviewer') or 'someone')} chose to "
+                f"{plain(decision_words(ex.get('accepted'), ex.get('best')))} ({plain(ex.get('created_at') or '')[:19]}). "
+                f"Replace it with **{plain(action_words(p.action, p.index))}**?")
+        self.gui_confirm_note.visible = self.gui_confirm.visible = p is not None
+        note = s.note
+        if s.at_end:
+            reviewed, total = s.review.progress()
+            note = (f"**End of this queue**: reviewed {reviewed} of {total}. Nothing more to decide here: "
+                    f"go back (◀ Back, ←) to change a decision, Undo, or change the filters in the Queue tab.")
+        self.gui_note.content = note if s.at_end else plain(note)
 
     def render(self) -> None:
         self._render(compute=False)
@@ -66,7 +152,7 @@ class WorkbenchPanel(Panel):
     def _render(self, compute: bool) -> None:
         m = self.model
         with m.lock:
-            it = m.review.current
+            it = self.s.review.current
             nb = None
             if it is not None:
                 # the neighbours of this item under this policy's current arrays (a reload makes new ones)
@@ -76,9 +162,14 @@ class WorkbenchPanel(Panel):
                     nb = self._nb[key] = neighbour_view(m, self._cache, it.factor, it.obs_id)
                     while len(self._nb) > 64:
                         self._nb.pop(next(iter(self._nb)))
-            view = review_view(m, self._cache, nb)
+            view = review_view(m, self._cache, nb, session=self.s)
         if view is None:
-            self.gui_view.content = render_html(None, EMPTY_QUEUE if m.review.all_items else EMPTY_RUN)
+            self._controls(None, None)
+            self.gui_view.content = render_html(None, EMPTY_QUEUE if self.s.review.all_items else EMPTY_RUN)
+            self.gui_audit.content = ""
             return
+        self._controls(it, view)
         self._options(view["item"])
         self.gui_view.content = render_html(view)
+        self.gui_audit.content = (f"Open this observation in the audit (Rerun, served from this machine):  \n"
+                                  f"`{plain(audit_command(m.store.root, view['item']), one_line=True)}`")
