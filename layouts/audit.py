@@ -16,6 +16,11 @@ The entity tree they lay out is the one ``roboart.core.audit`` writes::
     /overview/<factor>/score/<policy>              Scalars     "observation"
     /thresholds/<policy>/tau, /r_nom               Scalars     "time" (threshold history)
 
+One observation's recording (``core.audit.write_observation_recording``) has, on ``stage`` only:
+``/observations/<obs>/<camera>`` (0), ``/edits/<factor>/<obs>/<camera>/candidates/<i>`` (1),
+``.../<camera>/checks`` and ``.../chosen`` (2), ``/edits/<factor>/<obs>/neighbours/<policy>/<rank>``
+and ``.../list`` (3), ``.../score/<policy>``, ``.../tau/<policy>``, ``.../verdict/<policy>`` (4).
+
 Timelines: ``stage`` (sequence 0..5: original -> candidates -> decision -> embedding -> score ->
 flag; select one observation's subtree to follow it), ``observation`` (sequence: the
 observation's index in the edited set; scrub it to walk a factor's edits) and ``time``
@@ -28,31 +33,63 @@ from typing import Any, Sequence
 STAGES = ("original", "candidates", "decision", "embedding", "score", "flag")
 
 
-def observation_blueprint(factor: str, obs_id: str, cameras: Sequence[str] = ("overhead", "wrist"),
-                          policies: Sequence[str] = ()) -> Any:
-    """One observation's timeline: per camera the original, candidates and choice; decision, score."""
+def _observation_views(factor: str, obs_id: str, cameras: Sequence[str], policies: Sequence[str],
+                       n_candidates: int, k: int) -> Any:
+    """One factor's stages for one observation: per camera original → candidates → checks and the
+    kept one; beside them per policy the nearest S_nom observations and the score against τ."""
     import rerun.blueprint as rrb
 
     base = f"/edits/{factor}/{obs_id}"
     camera_rows = [
         rrb.Horizontal(
             rrb.Spatial2DView(origin=f"/observations/{obs_id}/{cam}", name=f"{cam}: original"),
-            rrb.Spatial2DView(origin=f"{base}/{cam}/candidates", name=f"{cam}: candidates"),
-            rrb.Spatial2DView(origin=f"{base}/{cam}/chosen", name=f"{cam}: chosen"),
-            rrb.TextDocumentView(origin=f"{base}/{cam}/decision", name=f"{cam}: decision"),
-            column_shares=[1, 2, 1, 1],
+            rrb.Grid(*[rrb.Spatial2DView(origin=f"{base}/{cam}/candidates/{i}", name=f"{cam}: candidate {i}")
+                       for i in range(n_candidates)], grid_columns=max(1, min(n_candidates, 4)), name=f"{cam}: candidates"),
+            rrb.TextDocumentView(origin=f"{base}/{cam}/checks", name=f"{cam}: critic's checks"),
+            rrb.Spatial2DView(origin=f"{base}/{cam}/chosen", name=f"{cam}: kept"),
+            column_shares=[1, 3, 2, 1],
         )
         for cam in cameras
     ]
-    side = [rrb.TimeSeriesView(origin=f"{base}/score", name="score vs tau",
-                               contents=[f"{base}/score/**"] + [f"/thresholds/{p}/tau" for p in policies]),
-            rrb.TextLogView(origin=base, name="flags and overrides"),
-            rrb.BarChartView(origin=f"{base}/embedding", name="embedding (first dims)")]
+    side = []
+    for p in policies:
+        side.append(rrb.Vertical(
+            rrb.Horizontal(*[rrb.Spatial2DView(origin=f"{base}/neighbours/{p}/{r}", name=f"{p}: neighbour {r}")
+                             for r in range(1, k + 1)]),
+            rrb.TextDocumentView(origin=f"{base}/neighbours/{p}/list", name=f"{p}: nearest S_nom"),
+            rrb.TextDocumentView(origin=f"{base}/verdict/{p}", name=f"{p}: score against tau"),
+            row_shares=[2, 2, 1], name=p))
+    side.append(rrb.TimeSeriesView(origin=base, name="score and tau", contents=[f"{base}/score/**", f"{base}/tau/**"]))
+    return rrb.Horizontal(rrb.Vertical(*camera_rows), rrb.Vertical(*side), column_shares=[3, 2], name=factor)
+
+
+def observation_blueprint(factor: str | Sequence[str], obs_id: str, cameras: Sequence[str] = ("overhead", "wrist"),
+                          policies: Sequence[str] = (), n_candidates: int = 4, k: int = 3) -> Any:
+    """One observation followed on the ``stage`` timeline (``roboart audit RUN --observation ID``):
+    original → candidates → critic checks → embedding neighbours → score against τ, one tab per
+    factor (``factor``: one name or several)."""
+    import rerun.blueprint as rrb
+
+    factors = [factor] if isinstance(factor, str) else list(factor)
+    views = [_observation_views(f, obs_id, cameras, policies, n_candidates, k) for f in factors]
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(*camera_rows), rrb.Vertical(*side), column_shares=[3, 1]),
+        views[0] if len(views) == 1 else rrb.Tabs(*views, name=f"observation {obs_id}"),
         rrb.TimePanel(timeline="stage", state=rrb.PanelState.Expanded),
         collapse_panels=False,
     )
+
+
+def observation_blueprint_for(store: Any, obs_id: str, factors: Sequence[str] | None = None) -> Any:
+    """The observation layout for a run store: the factors that edited it (or ``factors``), its cameras,
+    the run's policies, as many candidate views as the edits have and the run's k."""
+    names = list(factors) if factors else [f.name for f in store.factors()]
+    names = [f for f in names if any(store.candidates(obs_id, f, c) for c in (store.factor(f).prompts if
+                                                                                store.factor(f) else ()))] or names
+    cameras = list((store.config or {}).get("cameras") or []) or list(store.factor(names[0]).prompts)
+    n = max([len(store.candidates(obs_id, f, c)) for f in names for c in cameras] or [1])
+    ks = [int((store.thresholds(p) or [{}])[-1].get("k") or 0) for p in store.policies()]
+    return observation_blueprint(names, obs_id, cameras, store.policies(), n_candidates=max(n, 1),
+                                 k=max(ks or [3]) or 3)
 
 
 def run_blueprint(factors: Sequence[str] = (), cameras: Sequence[str] = ("overhead", "wrist"),

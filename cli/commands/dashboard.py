@@ -1,4 +1,4 @@
-"""``roboart dashboard [RUN_DIR]`` and ``roboart audit RUN [--web]``.
+"""``roboart dashboard [RUN_DIR]`` and ``roboart audit RUN [--observation ID [--factor F]] [--web]``.
 
 ``roboart dashboard`` with no RUN_DIR opens the bundled sample: the run directory is
 ``~/.cache/roboart/sample-run-<key>``, one per checkout and example config (override with
@@ -43,7 +43,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     a = sub.add_parser("audit", parents=[COMMON], help="open a run's audit recording in the Rerun viewer",
                        description="Open RUN/audit.rrd (written if missing) in the Rerun viewer with the default layout.")
     a.add_argument("run_dir", metavar="RUN", help="a run directory")
-    a.add_argument("--web", action="store_true", help="serve Rerun's web viewer instead of the native viewer")
+    a.add_argument("--observation", default=None, metavar="ID",
+                   help="follow one edited observation: original -> candidates -> critic checks -> nearest S_nom -> "
+                        "score against tau, on the `stage` timeline (RUN/audit-obs/ID.rrd, small)")
+    a.add_argument("--factor", action="append", default=None, metavar="F",
+                   help="with --observation: only this factor (repeatable; default: every factor that edited it)")
+    a.add_argument("--web", action="store_true",
+                   help="serve Rerun's web viewer from this machine instead of the native viewer (prints the URL "
+                        "to open; never starts a browser here)")
     a.add_argument("--host", default="127.0.0.1",
                    help="address the viewer's servers bind (web page and gRPC; default 127.0.0.1)")
     a.add_argument("--port", type=int, default=9090, help="web viewer port (default 9090)")
@@ -275,9 +282,43 @@ def audit_viewer_command(path: Path, web: bool, host: str, port: int, grpc_port:
     that connect to it, the web one to stream the file to the page); Rerun binds it to 0.0.0.0
     unless told, so it always gets ``--bind`` (127.0.0.1 by default)."""
     cmd = [sys.executable, "-m", "rerun", str(path), "--bind", host, "--port", str(grpc_port)]
-    if web:
-        cmd += ["--web-viewer", "--web-viewer-port", str(port)]
+    if web:  # --serve-web hosts the page and streams the file; --web-viewer would also open a browser here
+        cmd += ["--serve-web", "--web-viewer-port", str(port)]
     return cmd
+
+
+def audit_url(host: str, port: int, grpc_port: int) -> str:
+    """The web viewer's address, with the recording's gRPC stream to load."""
+    from urllib.parse import quote
+
+    return f"http://{host}:{port}?url={quote(f'rerun+http://{host}:{grpc_port}/proxy', safe='')}"
+
+
+def _observation_recording(store, args) -> Path:
+    """RUN/audit-obs/<ID>.rrd: one observation's stages (written afresh: it takes a second)."""
+    from roboart.core.audit import audit_failure, write_observation_recording
+    from roboart.layouts.audit import observation_blueprint_for
+
+    obs = args.observation
+    if store.observation("edit", obs) is None:
+        known = store.observation_ids("edit")
+        raise RoboartError(f"{obs!r} is not an edited observation of {store.root} (it has {len(known)}, e.g. "
+                           f"{', '.join(known[:3]) or 'none'})")
+    names = [f.name for f in store.factors()]
+    for f in args.factor or ():
+        if f not in names:
+            raise RoboartError(f"{f!r} is not a factor of {store.root} (it has: {', '.join(names) or 'none'})")
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in obs)
+    path = store.root / "audit-obs" / f"{safe}.rrd"
+    try:
+        path, counts = write_observation_recording(store, path, obs, args.factor,
+                                                   blueprint=observation_blueprint_for(store, obs, args.factor))
+    except Exception as exc:
+        raise RoboartError(f"cannot write the audit recording {path}: {audit_failure(exc)}") from None
+    if not args.quiet:
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB: " +
+              ", ".join(f"{n} {stage}" for stage, n in counts.items()) + ")")
+    return path
 
 
 def run_audit(args: argparse.Namespace) -> int:
@@ -285,10 +326,14 @@ def run_audit(args: argparse.Namespace) -> int:
 
     store = _open_run_dir(args.run_dir)
     path = store.root / "audit.rrd"
+    if args.factor and not args.observation:
+        raise RoboartError("--factor needs --observation ID (the run's recording has every factor)")
     if not args.web and not _has_display():
         raise RoboartError("no display here (DISPLAY / WAYLAND_DISPLAY are unset), so the native Rerun viewer "
                            f"cannot open; serve it to a browser instead: roboart audit {args.run_dir} --web")
-    if args.rewrite or not path.is_file():
+    if args.observation:
+        path = _observation_recording(store, args)
+    elif args.rewrite or not path.is_file():
         try:
             write_run_recording(store, path, blueprint=blueprint_for(store))
         except Exception as exc:
@@ -296,11 +341,9 @@ def run_audit(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"wrote {path}")
     cmd = audit_viewer_command(path, args.web, args.host, args.port, args.grpc_port)
-    if args.web and not args.quiet:
-        from urllib.parse import quote
-
-        grpc = quote(f"rerun+http://{args.host}:{args.grpc_port}/proxy", safe="")
-        print(f"serving the Rerun web viewer: open http://{args.host}:{args.port}?url={grpc} (Ctrl+C to stop)")
+    if args.web:  # the URL, also under --quiet: nothing opens a browser on this machine
+        print(f"serving the Rerun web viewer: open {audit_url(args.host, args.port, args.grpc_port)} "
+              f"(Ctrl+C to stop)", flush=True)
     _sigterm_as_interrupt()
     try:
         proc = subprocess.Popen(cmd, start_new_session=True)  # its own group: `python -m rerun` forks the viewer

@@ -65,13 +65,14 @@ def test_audit_writes_recording_then_opens_viewer(synthetic_run, monkeypatch):
     assert path.is_file() and path.stat().st_size > 0
     [c] = calls
     assert c[:3] == [sys.executable, "-m", "rerun"] and c[3] == str(path)
-    assert c[c.index("--bind") + 1] == "127.0.0.1" and "--web-viewer" in c
+    # --serve-web hosts the page and prints nothing to open; --web-viewer would start a browser here
+    assert c[c.index("--bind") + 1] == "127.0.0.1" and "--serve-web" in c and "--web-viewer" not in c
 
     # the native viewer also hosts a gRPC server: it binds 127.0.0.1 too (Rerun's default is 0.0.0.0)
     monkeypatch.setenv("DISPLAY", ":0")
     assert main(["audit", str(synthetic_run.root), "--quiet"]) == 0
     native = calls[-1]
-    assert "--web-viewer" not in native and native[native.index("--bind") + 1] == "127.0.0.1"
+    assert "--serve-web" not in native and native[native.index("--bind") + 1] == "127.0.0.1"
     assert native[native.index("--port") + 1] == "9876"
 
 

@@ -129,3 +129,88 @@ def test_rerun_cli_verifies_and_reads_the_recording(recorded):
     stats = subprocess.run([sys.executable, "-m", "rerun", "rrd", "stats", str(path)],
                            capture_output=True, text=True, timeout=120)
     assert stats.returncode == 0 and stats.stdout.strip(), stats.stderr[-2000:]
+
+
+# --- one observation, followed stage by stage (`roboart audit RUN --observation ID`) -------------
+def _by_entity(path):
+    """entity -> [(stage, {column: first value})] of a recording, through Rerun's own reader."""
+    out = {}
+    for c in rr.chunk.RrdReader(path).stream():
+        if c.is_static:
+            continue
+        b = c.to_record_batch()
+        names = [n for n in b.schema.names if ":" in n]
+        stages = b.column("stage").to_pylist() if "stage" in b.schema.names else [None] * b.num_rows
+        for i, st in enumerate(stages):
+            row = {}
+            for n in names:
+                v = b.column(n)[i].as_py()
+                row[n] = v[0] if isinstance(v, list) and v and n.endswith((":text", ":scalars", ":media_type")) else v
+            out.setdefault(c.entity_path, []).append((st, row))
+    return out
+
+
+@pytest.fixture(scope="module")
+def observed(tmp_path_factory):
+    from roboart.core.audit import write_observation_recording
+    from roboart.core.critics.base import Decision
+    from roboart.layouts.audit import observation_blueprint_for
+
+    store = make_synthetic_run(tmp_path_factory.mktemp("obs-audit") / "run", n_nom=20, n_val=20, n_edit=4)
+    obs = store.observation_ids("edit")[0]
+    key = store.latest_edit_key(obs, "laptop", "overhead")
+    checks = [[{"name": "laptop area", "value": 0.01 * (i + 1), "limit": 0.02, "op": ">=", "passed": i >= 1}]
+              for i in range(4)]
+    store.save_decision("checked", key, obs, "laptop", "overhead", Decision(True, 2, "measured", "critic", checks),
+                        {"name": "checking"})
+    path, counts = write_observation_recording(store, store.root / "audit-obs" / f"{obs}.rrd", obs, ["laptop"],
+                                               blueprint=observation_blueprint_for(store, obs, ["laptop"]))
+    yield store, obs, path, counts
+    store.close()
+
+
+def test_one_observation_is_followed_on_the_stage_timeline(observed):
+    store, obs, path, counts = observed
+    ents = _by_entity(path)
+    base = f"/edits/laptop/{obs}"
+    # 0 the originals, PNG as stored
+    for cam in ("overhead", "wrist"):
+        [(stage, row)] = ents[f"/observations/{obs}/{cam}"]
+        assert stage == 0 and row["EncodedImage:media_type"] == "image/png"
+    # 1 every candidate, a JPEG thumbnail of its own
+    for cam in ("overhead", "wrist"):
+        for i in range(4):
+            [(stage, row)] = ents[f"{base}/{cam}/candidates/{i}"]
+            assert stage == 1 and row["EncodedImage:media_type"] == "image/jpeg"
+    # 2 the critic's checks, per candidate: what was measured against which limit
+    [(stage, row)] = ents[f"{base}/overhead/checks"]
+    text = row["TextDocument:text"]
+    assert stage == 2 and "keeps candidate 2" in text and "| laptop area | 0.03 | >= 0.02 | pass |" in text
+    assert "| laptop area | 0.01 | >= 0.02 | FAIL |" in text
+    assert ents[f"{base}/overhead/chosen"][0][0] == 2
+    # 3 the nearest S_nom observations under each policy, with their distances
+    for policy in ("hybrid", "diffusion"):
+        [(stage, row)] = ents[f"{base}/neighbours/{policy}/list"]
+        lines = row["TextDocument:text"].splitlines()
+        assert stage == 3 and len(lines) == 3 and all("nominal_" in ln and "distance" in ln for ln in lines)
+        assert {f"{base}/neighbours/{policy}/{r}" for r in (1, 2, 3)} <= set(ents)
+    # 4 the score against tau: the stored score and the latest threshold
+    for policy in ("hybrid", "diffusion"):
+        ids, scores = store.scores(policy, "laptop")
+        score = float(dict(zip(ids, scores))[obs])
+        [(stage, row)] = ents[f"{base}/score/{policy}"]
+        assert stage == 4 and row["Scalars:scalars"] == pytest.approx(score)
+        tau = store.thresholds(policy)[-1]["tau"]
+        assert ents[f"{base}/tau/{policy}"][0][1]["Scalars:scalars"] == pytest.approx(tau)
+        verdict = ents[f"{base}/verdict/{policy}"][0][1]["TextDocument:text"]
+        assert ("ANOMALOUS" in verdict) == (score > tau)
+    # nothing of another observation or factor, and every entity's data is on screen at the last stage
+    assert not [e for e in ents if e.startswith("/edits/") and not e.startswith(base)]
+    assert all(st is not None and st <= 4 for rows in ents.values() for st, _r in rows)
+    assert counts == {"original": 2, "candidates": 8, "checks": 2, "neighbours": 6, "score": 2}
+
+
+def test_the_observation_layout_is_the_recordings_default(observed):
+    _store, _obs, path, _counts = observed
+    reader = rr.chunk.RrdReader(path)
+    assert reader.blueprints(), "no default blueprint stored with the recording"
