@@ -31,19 +31,36 @@ def nearest_on_ray(points: np.ndarray, origin: Sequence[float], direction: Seque
     return i if perp[i] <= max_distance else None
 
 
-# One colour per factor (tab20-like), nominal grey, anomaly flags red/green.
+# One colour per factor (tab20-like), nominal grey, anomaly flags red/green. A factor whose name
+# says a colour (light_red, mat_blue, mat_green) is drawn in that colour; the others take the
+# palette's colours in order.
 PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
                     [140, 86, 75], [227, 119, 194], [188, 189, 34], [23, 190, 207], [174, 199, 232],
                     [255, 187, 120], [152, 223, 138], [255, 152, 150], [197, 176, 213]], dtype=np.uint8)
+NAMED_COLORS = {"red": (214, 39, 40), "blue": (31, 119, 180), "green": (44, 160, 44), "purple": (148, 103, 189),
+                "violet": (148, 103, 189), "orange": (255, 127, 14), "yellow": (230, 190, 20),
+                "brown": (140, 86, 75), "pink": (227, 119, 194), "grey": (110, 110, 110), "gray": (110, 110, 110),
+                "black": (30, 30, 30), "white": (200, 200, 200), "cyan": (23, 190, 207), "teal": (23, 150, 150)}
 NOMINAL_COLOR = np.array([150, 150, 150], dtype=np.uint8)
 FLAG_COLOR = np.array([230, 30, 30], dtype=np.uint8)
 OK_COLOR = np.array([40, 170, 60], dtype=np.uint8)
 
 
+def named_color(name: str) -> np.ndarray | None:
+    """The colour a factor's name says (its last colour word: "light_red", "mat_dark_blue"), or None."""
+    words = [w for w in name.lower().replace("-", "_").split("_") if w in NAMED_COLORS]
+    return np.array(NAMED_COLORS[words[-1]], dtype=np.uint8) if words else None
+
+
 def factor_color(factors: Sequence[str], name: str) -> np.ndarray:
     if name == NOMINAL:
         return NOMINAL_COLOR
-    return PALETTE[list(factors).index(name) % len(PALETTE)]
+    named = named_color(name)
+    if named is not None:
+        return named
+    others = [f for f in factors if named_color(f) is None]
+    i = others.index(name) if name in others else len(others)
+    return PALETTE[i % len(PALETTE)]
 
 
 def _principal_axes(nom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -128,6 +128,7 @@ class DashboardModel(ReviewMixin, AuditMixin):
             if self.current_policy not in self.policies:
                 self.current_policy = next(iter(self.policies), None)
             self.selection.policy = self.current_policy
+            self._fates = None  # every edit's fate: counted again on the next read
             self._rebuild_review()
             it = self.review.current
             if self.selection.obs_id is None and it is not None:  # something to show from the start

@@ -204,6 +204,7 @@ class ReviewMixin:
                     s.review.go_to(nxt.obs_id, nxt.factor, nxt.camera)
                 else:
                     s.at_end = True
+        self._fates = None
         if advance:
             self.select_current_review(s)
         self.schedule_audit()
@@ -249,12 +250,23 @@ class ReviewMixin:
                 s.note = "Nothing to undo (this tab has made no decision that is still in effect)."
                 self.dirty.mark("review", "workbench")
                 return None
+        self._fates = None
         self.select_current_review(s)
         self.schedule_audit()
         self.dirty.mark("review", "status", "workbench", "factors", "threshold")
         if self.job_fn is not None:
             self.apply_overrides(item.factor)
         return item
+
+    def edit_fates(self) -> dict:
+        """Every edit's fate per factor and camera (``core/fates.py``), cached until the store changes
+        here (a reload, a decision, an undo)."""
+        cached = getattr(self, "_fates", None)
+        if cached is None:
+            from roboart.core.fates import edit_fates
+
+            cached = self._fates = edit_fates(self.store)
+        return cached
 
     def set_reviewer(self, name: str, session: ReviewSession | None = None) -> None:
         s = self._session(session)

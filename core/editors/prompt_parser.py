@@ -27,6 +27,24 @@ def _slug(*parts: object) -> str:
     return re.sub(r"[^a-z0-9]+", "_", "_".join(str(p) for p in parts if p).lower()).strip("_") or "typed"
 
 
+# a typed factor's default name: per op a short word and its arguments ("zoom_out_0_87", "mug_grey_person_left")
+_OP_WORD = {"relight": "light", "resurface": "mat", "geometry": "", "add_object": "", "add_person": "person"}
+NAME_CHARS = 24  # short enough for the dashboard's tables
+
+
+def short_name(program: Program) -> str:
+    """A short readable default name for a typed program: at most NAME_CHARS, cut at a word."""
+    parts = []
+    for op in program.ops:
+        text = op.describe()
+        args = text[text.find("(") + 1:text.rfind(")")] if "(" in text else ""
+        parts.append(_slug(_OP_WORD.get(op.name, op.name), args) if args else _slug(op.name))
+    name = "_".join(p for p in parts if p)
+    if len(name) > NAME_CHARS:
+        name = name[:NAME_CHARS + 1].rsplit("_", 1)[0] if "_" in name[:NAME_CHARS + 1] else name[:NAME_CHARS]
+    return name.strip("_") or "typed"
+
+
 def legacy_params(program: Program) -> tuple[str, dict[str, Any], str] | None:
     """(category, params, default name) when a paper category expresses the program, else None."""
     ops = program.ops
@@ -60,7 +78,7 @@ def program_factor(program: Program, text: str, cameras: Sequence[str], name: st
         category, params, default = legacy
         raw = {"name": name or default, "category": category, "params": params}
     else:
-        default = _slug(*[op.describe() for op in program.ops])[:48].strip("_")
+        default = short_name(program)
         raw = {"name": name or default, "ops": program.to_json()}
     raw.update(prompts={cam: clean for cam in cameras}, instruction=clean[:200])
     return make_factor(raw, list(cameras))

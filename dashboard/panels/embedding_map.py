@@ -14,6 +14,9 @@ CLICK_HINT = "Click a point in the 3-D view to select its observation."
 NO_EMBEDDINGS = "_No embeddings in this run yet._"
 
 
+AXIS_LENGTH = 0.6  # the points lie in a unit-ish box
+
+
 class EmbeddingMapPanel(Panel):
     key = "embedding_map"
 
@@ -84,6 +87,12 @@ class EmbeddingMapPanel(Panel):
             if name not in fresh:
                 h.remove()
         self._clouds = fresh
+        if getattr(self, "_axes", None) is None:  # the map's axes: S_nom's first three principal components
+            self._axes = [scene.add_frame("/map/axes", axes_length=AXIS_LENGTH, axes_radius=0.004)]
+            for i, name in enumerate(("PC1", "PC2", "PC3")):
+                pos = [0.0, 0.0, 0.0]
+                pos[i] = AXIS_LENGTH * 1.1
+                self._axes.append(scene.add_label(f"/map/axis-{name}", name, position=tuple(pos)))
         sel = m.selection
         pos = None
         if sel.obs_id is not None:
@@ -108,7 +117,8 @@ class EmbeddingMapPanel(Panel):
         self.gui_legend.content = "<div style='font-size:0.8em'>" + " ".join(
             f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> "
             f"{html_text(n)}</span>"
-            for n, c in items) + "<br>large points: anomalous (score &gt; τ)</div>"
+            for n, c in items) + ("<br>large points: anomalous (score &gt; τ). Axes: the first three principal "
+                                  "components of S_nom's embeddings (PC1 red, PC2 green, PC3 blue)</div>")
 
 
 def _selected(factor: str, obs_id: str) -> str:

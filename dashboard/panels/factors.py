@@ -117,10 +117,12 @@ class FactorsPanel(Panel):
             fp = th.predictions.factors.get(f.name) if th is not None and th.predictions is not None else None
             state = "not run yet" if fp is None else (
                 f"predicted success **{fmt(fp.predicted_success, 2)}** for {plain(th.data.name)} "
-                f"({fp.n_kept} kept, {fp.n_discarded} discarded)")
+                f"({fp.n_kept} kept, {fp.n_discarded} not kept)")
+            fates = m.edit_fates().get(f.name) or {}
+            edits = "".join(f"  \n{plain(cam)} edits: {plain(fates[cam].line())}" for cam in sorted(fates))
             self.gui_info.content = (f"**{plain(f.name)}** · {plain(f.category)} · "
                                      f"params {plain(f.params or '{}')}  \n"
-                                     f"critic instruction: _{plain(f.instruction)}_  \n{state}")
+                                     f"critic instruction: _{plain(f.instruction)}_  \n{state}{edits}")
             if getattr(self, "_shown", None) != f.name:  # load the prompts when the selection changes
                 for cam, h in self.gui_prompts.items():
                     h.value = f.prompts.get(cam, "")

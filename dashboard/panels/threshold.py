@@ -11,6 +11,11 @@ from ..text import plain
 from .base import Panel, blank, fmt, pct
 
 
+ALPHA_NOTE = ("_α: the factor's anomaly rate, the share of its scored observations whose score is above τ; "
+              "predicted success = 1 − α. kept / not kept: observations whose edits the decisions keep, and "
+              "those they do not (the table below says why, per camera)._")
+
+
 class ThresholdPanel(Panel):
     key = "threshold"
 
@@ -22,6 +27,8 @@ class ThresholdPanel(Panel):
         self.gui_threshold = g.add_dropdown("Threshold", THRESHOLDS, initial_value="conformal")
         self.gui_metrics = g.add_markdown("")
         self.gui_table = g.add_markdown("")
+        self.gui_alpha = g.add_markdown(ALPHA_NOTE)
+        self.gui_fates = g.add_markdown("")
         with g.add_folder("Score histograms"):
             self.gui_hist = g.add_image(blank(), label="scores per factor; red line = tau", format="png")
         self.gui_fig6_folder = g.add_folder("Predicted vs true (figure 6)")
@@ -73,7 +80,7 @@ class ThresholdPanel(Panel):
             f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom_used)}, "
             f"score = {plain(d.score_name)}, threshold = {plain(th.threshold)}; "
             f"S_val flagged: {pct(th.detector.val_anomaly_rate_)}{warn}")
-        lines = ["| # | factor | α | predicted success | 95% interval | kept / discarded | true |",
+        lines = ["| # | factor | α | predicted success | 95% interval | kept / not kept | true |",
                  "|---|---|---|---|---|---|---|"]
         for r in th.rows():
             true = ("–" if r["true_success"] is None else
@@ -82,6 +89,7 @@ class ThresholdPanel(Panel):
                          f"**{fmt(r['predicted_success'], 2)}** | [{fmt(r['ci_low'], 2)}, {fmt(r['ci_high'], 2)}] | "
                          f"{plain(r['n_kept'])} / {plain(r['n_discarded'])} | {true} |")
         self.gui_table.content = "\n".join(lines) if th.rows() else "_No factor scored yet._"
+        self.gui_fates.content = fates_table(self.model.edit_fates())
         met = th.metrics
         if met:
             self.gui_metrics.content = (f"Against the truth file: **Spearman ρ = {fmt(met.get('spearman'), 2)}**, "
@@ -107,6 +115,23 @@ class ThresholdPanel(Panel):
         if fig6 is not None:
             self.gui_fig6.image = fig6
 
+
+
+def fates_table(fates: dict) -> str:
+    """Every edit's fate per factor and camera: kept, rejected by the critic, edit failed (why, grouped)."""
+    if not fates:
+        return ""
+    lines = ["**Every edit's fate** (per camera; an observation is kept when all its cameras' edits are):", "",
+             "| factor | camera | kept | critic ✗ | human ✗ | failed | why edits failed |", "|---|---|---|---|---|---|---|"]
+    for factor in sorted(fates):
+        for cam in sorted(fates[factor]):
+            f = fates[factor][cam]
+            failed = f["edit_failed"] + f["critic_failed"]
+            why = f.reason_text() + ("; " if f.reasons and f["critic_failed"] else "") + (
+                f"critic failed ×{f['critic_failed']}" if f["critic_failed"] else "")
+            lines.append(f"| {plain(factor, one_line=True)} | {plain(cam, one_line=True)} | {f['kept']} | "
+                         f"{f['rejected_critic']} | {f['rejected_human']} | {failed} | {plain(why, one_line=True) or '–'} |")
+    return "\n".join(lines)
 
 
 def published_comparison(th, met: dict, pub: dict) -> str:
