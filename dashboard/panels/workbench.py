@@ -171,5 +171,5 @@ class WorkbenchPanel(Panel):
         self._controls(it, view)
         self._options(view["item"])
         self.gui_view.content = render_html(view)
-        self.gui_audit.content = (f"Open this observation in the audit (Rerun, served from this machine):  \n"
-                                  f"`{plain(audit_command(m.store.root, view['item']), one_line=True)}`")
+        self.gui_audit.content = (f"**Open in audit** (Rerun, served from this machine; prints the URL to open):  \n"
+                                  f"{plain(audit_command(m.store.root, view['item']), one_line=True)}")
