@@ -1,5 +1,6 @@
 """`roboart run` / `roboart rescore` end to end on a tiny config, and the run config's validation."""
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -30,6 +31,9 @@ def test_roboart_run_end_to_end(tmp_path, sets, capsys, monkeypatch):
     for f in pred["factors"].values():
         assert set(f) >= {"n", "anomaly_rate", "predicted_success", "ci_low", "ci_high"}
     assert "# roboart run report" in (out / "report.md").read_text()
+    # every edit's fate per factor and camera, in the summary and in report.md
+    assert re.search(r"^edits mat_blue/overhead: \d+ kept, \d+ rejected by the critic, 0 edit failed", printed, re.M)
+    assert "### Every edit's fate" in (out / "report.md").read_text()
     assert RunStore.open(out).config["scoring"]["k"] == 3
     # the audit recording is written, and the summary's last line says where (strict: a missing
     # audit.rrd fails here, which is how a rerun-sdk API change was caught)

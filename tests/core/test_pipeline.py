@@ -171,9 +171,18 @@ def test_editor_failures_are_counted_not_fatal(tmp_path, sets):
     res = pipe.run()["toy"]["factors"]["mat_blue"]
     failed = pipe.stats["edit_failures"]
     assert failed >= 1 and res["n_kept"] == 12 - failed and res["n_discarded"] == failed
+    # recorded in the store with their reason (not only on the terminal), counted as "edit failed"
+    from roboart.core.fates import edit_fates
+
+    failures = pipe.store.edit_failures("mat_blue")
+    assert len(failures) == failed and {c for _o, _f, c in failures} == {"wrist"}
+    assert set(failures.values()) == {"ConnectionError: the editing API hung up"}
+    wrist = edit_fates(pipe.store)["mat_blue"]["wrist"]
+    assert wrist["edit_failed"] == failed and wrist.reasons == {"ConnectionError: the editing API hung up": failed}
     again, editor, *_ = _pipe(tmp_path, sets)
     assert again.run()["toy"]["factors"]["mat_blue"]["n_kept"] == 12
     assert len(editor.calls) == failed  # only the failed edits are retried
+    assert again.store.edit_failures("mat_blue") == {}  # retried with success: no longer failed
 
 
 class _BadEditor(FakeEditor):

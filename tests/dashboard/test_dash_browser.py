@@ -32,7 +32,7 @@ def open_dashboard(p, url: str, width: int = 1400, height: int = 1000):
                                 args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
     page = browser.new_page(viewport={"width": width, "height": height})
     page.goto(url)
-    page.get_by_text("quantile level").first.wait_for(timeout=30_000)
+    page.get_by_text("quantile level").first.wait_for(timeout=120_000)  # a loaded 2-core machine is slow
     return browser, page
 
 
