@@ -49,6 +49,9 @@ Public read API (used by the dashboard; everything returns plain Python / numpy 
     store.effective_decision(obs_id, factor, camera) -> Decision | None            # override wins ("human")
     store.set_override(obs_id, factor, camera, accepted, best, reason) -> int      # appends history
     store.overrides(obs_id=None, factor=None, camera=None, latest_only=False) -> list[dict]
+    store.undo_override(obs_id, factor, camera, reviewer=None) -> dict | None     # the one before holds again
+    store.history(obs_id=None, factor=None, camera=None) -> list[dict]  # who, when, action, value, previous
+    store.edit_failures(factor=None) -> {(obs_id, factor, camera): reason}         # cells whose edit failed
     store.embeddings(policy, key) -> (ids, (N, D) array)  # key: "nominal" | "val" | factor name | cache key
     store.embedding_sets(policy) -> list[str]
     store.embedding_records(policy) -> list[dict]    # cache_key, set_name, ids, fingerprints, dim, file, ...

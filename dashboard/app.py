@@ -38,6 +38,7 @@ from .panels.workbench import WorkbenchPanel
 PANEL_CLASSES = {c.key: c for c in (ThresholdPanel, FactorsPanel, ReviewPanel, NeighboursPanel,
                                     EmbeddingMapPanel, PoliciesPanel)}
 
+PER_TAB = ("review", "workbench")  # each browser tab has its own of these (its own review session)
 THRESHOLD_SETTLE_S = 0.5  # a threshold is recorded once the slider rests this long
 AUDIT_SETTLE_S = 2.0  # the audit recording is re-written once changes rest this long
 # Figures (matplotlib) hold the GIL for a while: they wait this long after start-up and after a
@@ -213,10 +214,12 @@ class DashboardApp:
         self.renders += 1
 
     def _all_panels(self) -> list[tuple[str, Any]]:
-        """The shared panels, then each browser tab's own (Queue and workbench)."""
+        """The shared panels, then each browser tab's own (Queue and workbench); the hidden shared
+        Queue and workbench (the default session's) only while no tab has its own: nobody sees them."""
         with self._clients_lock:
             own = [(k, p) for panels in self.client_panels.values() for k, p in panels.items()]
-        return list(self.panels.items()) + own
+        shared = [(k, p) for k, p in self.panels.items() if not own or k not in PER_TAB]
+        return shared + own
 
     def render_slow(self) -> None:
         """Figures of the panels rendered since; each waits while new changes keep arriving."""

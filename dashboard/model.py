@@ -214,11 +214,15 @@ class DashboardModel(ReviewMixin, AuditMixin):
         self.dirty.mark("policies", "threshold")
 
     # -- selection ----------------------------------------------------------------------------
-    def select(self, factor: str, obs_id: str, camera: str | None = None) -> None:
+    def select(self, factor: str, obs_id: str, camera: str | None = None, session: Any = None) -> None:
+        """Select an observation; an edited one goes under review in ``session``'s queue (a browser
+        tab's, e.g. where the map was clicked) and the default one."""
         with self.lock:
             self.selection.select(factor=factor, obs_id=obs_id, camera=camera or self.selection.camera or self.cameras[0])
             if factor != NOMINAL:
-                self.review.go_to(obs_id, factor, self.selection.camera)
+                for s in {id(x): x for x in (self.session, session) if x is not None}.values():
+                    s.review.go_to(obs_id, factor, self.selection.camera)
+                    s.at_end, s.pending = False, None
         self.dirty.mark("review", "neighbours", "embedding_map", "workbench")
 
     def embedding_map(self, policy: str | None = None) -> EmbeddingMap | None:
@@ -230,12 +234,13 @@ class DashboardModel(ReviewMixin, AuditMixin):
                 self.maps[policy] = EmbeddingMap(self.policies[policy]).fit()
             return self.maps[policy]
 
-    def pick(self, origin, direction, max_distance: float = 0.08) -> tuple[str, str] | None:
-        """A click in the 3-D map: select the observation whose point the ray hits."""
+    def pick(self, origin, direction, max_distance: float = 0.08, session: Any = None) -> tuple[str, str] | None:
+        """A click in the 3-D map: select the observation whose point the ray hits (under review in
+        ``session``, the clicking tab's, and the default one)."""
         emap = self.embedding_map()
         hit = None if emap is None else emap.pick(origin, direction, max_distance)
         if hit is not None:
-            self.select(*hit)
+            self.select(*hit, session=session)
         return hit
 
     def neighbours(self, k: int | None = None, factor: str | None = None,

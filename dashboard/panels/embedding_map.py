@@ -36,7 +36,10 @@ class EmbeddingMapPanel(Panel):
 
         @self.server.scene.on_click()
         def _(event) -> None:
-            hit = self.model.pick(event.ray_origin, event.ray_direction, max_distance=max(0.04, self.gui_size.value))
+            client = getattr(event, "client", None)  # the clicking tab's review session goes to the point
+            session = None if client is None else self.model.sessions.get(f"tab-{client.client_id}")
+            hit = self.model.pick(event.ray_origin, event.ray_direction, max_distance=max(0.04, self.gui_size.value),
+                                  session=session)
             if hit is None:
                 return
             self.gui_info.content = _selected(hit[0], hit[1])

@@ -85,7 +85,7 @@ class ThresholdPanel(Panel):
         for r in th.rows():
             true = ("–" if r["true_success"] is None else
                     f"{r['true_success']:.2f} (n={plain(r['trials'], one_line=True)})")
-            lines.append(f"| {r['rank'] or '–'} | {plain(r['factor'], one_line=True)} | {pct(r['anomaly_rate'])} | "
+            lines.append(f"| {r['rank'] or '–'} | {plain(r['factor'], limit=24, one_line=True)} | {pct(r['anomaly_rate'])} | "
                          f"**{fmt(r['predicted_success'], 2)}** | [{fmt(r['ci_low'], 2)}, {fmt(r['ci_high'], 2)}] | "
                          f"{plain(r['n_kept'])} / {plain(r['n_discarded'])} | {true} |")
         self.gui_table.content = "\n".join(lines) if th.rows() else "_No factor scored yet._"

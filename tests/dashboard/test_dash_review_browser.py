@@ -59,7 +59,10 @@ def _dismiss_webgl_notice(page) -> None:
     """Headless Chromium renders WebGL in software, and viser says so in a toast: close it."""
     close = page.locator(".mantine-Notification-closeButton")
     if close.count():
-        close.first.click()
+        try:
+            close.first.click(timeout=10_000)
+        except Exception:  # gone by itself meanwhile (a loaded machine): nothing to close
+            pass
 
 
 def test_a_review_session(tmp_path, screenshots_dir):
@@ -100,7 +103,9 @@ def test_a_review_session(tmp_path, screenshots_dir):
 
             # the queue, and the observation under review: both cameras, the original above the kept edit
             page.get_by_role("tab", name="Queue").click()
-            page.get_by_text(f"Reviewed 0 of {n_items} in this queue").first.wait_for(timeout=15_000)
+            assert _wait(lambda: len(model.sessions) == 2, timeout=60)
+            tab = next(s for k, s in model.sessions.items() if k != "local")  # this page's review session
+            page.get_by_text(f"Reviewed 0 of {n_items} in this queue").first.wait_for(timeout=60_000)
             for cam in ("overhead", "wrist"):
                 page.get_by_text(f"{cam} · original").first.wait_for(timeout=15_000)
                 page.get_by_text(re.compile(f"{cam} · kept edit: candidate \\d \\(critic\\)")).first.wait_for()
@@ -108,7 +113,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
             box = page.locator("xpath=//*[normalize-space(text())='Reviewer']/following::input[1]").first
             box.fill("tester")
             box.press("Enter")
-            assert _wait(lambda: model.reviewer == "tester")
+            assert _wait(lambda: tab.reviewer == "tester")
             shot(page, "observation")
 
             # the structured verdict: a table per candidate (overhead), the critic's text (wrist)
@@ -122,7 +127,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
             shot(page, "verdict")
 
             # override 1: reject the first item's edit (one click: stored, then the next item)
-            first = model.review.current
+            first = tab.review.current
             factor = first.factor
             page.get_by_role("tab", name="Threshold").click()
             kept0 = model.threshold.predictions.factors[factor].n_kept
@@ -131,23 +136,23 @@ def test_a_review_session(tmp_path, screenshots_dir):
             assert _wait(lambda: store.override_record(first.obs_id, first.factor, first.camera) is not None)
             row = store.override_record(first.obs_id, first.factor, first.camera)
             assert not row["accepted"] and row["reviewer"] == "tester"
-            assert _wait(lambda: model.review.current != first)
+            assert _wait(lambda: tab.review.current != first)
             # the prediction changes on the page once the factor is re-scored in the background
             assert _wait(lambda: f"{kept0 - 1} / 1" in _row(page, factor), timeout=60), _row(page, factor)
             assert model.threshold.predictions.factors[factor].n_kept == kept0 - 1
 
             # override 2: keep another candidate of the next item
-            second = model.review.current
+            second = tab.review.current
             page.get_by_role("button", name="candidate 2", exact=True).click()
             assert _wait(lambda: store.override_record(second.obs_id, second.factor, second.camera) is not None)
             row = store.override_record(second.obs_id, second.factor, second.camera)
             assert row["accepted"] and row["best"] == 2 and row["reviewer"] == "tester"
-            assert _wait(lambda: model.jobs.wait(0.1) and model.review.current not in (first, second), timeout=60)
+            assert _wait(lambda: model.jobs.wait(0.1) and tab.review.current not in (first, second), timeout=60)
 
             # back to it: the human decision, who and when, beside the critic's
             page.get_by_role("tab", name="Queue").click()
             page.get_by_role("button", name="◀ Previous", exact=True).click()
-            assert _wait(lambda: model.review.current == second)
+            assert _wait(lambda: tab.review.current == second)
             page.get_by_text("Human: chose candidate 2").first.wait_for(timeout=15_000)
             assert "tester" in page.get_by_text("Human: chose candidate 2").first.locator("xpath=..").inner_text()
             page.get_by_text(f"Reviewed 2 of {n_items} in this queue").first.wait_for(timeout=15_000)
@@ -165,9 +170,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
             shot(page, "export")
 
             # the queue's texts follow its state: only the reviewed items
-            with model.lock:
-                model.review.set_filters(status="reviewed")
-            model.dirty.mark("review", "workbench")
+            model.set_queue(tab, status="reviewed")
             page.get_by_text(f"Reviewed 2 of 2 in this queue ({n_items} in the run)").first.wait_for(timeout=15_000)
             page.get_by_text("2 of 2 in this queue (by impact", exact=False).first.wait_for(timeout=15_000)
 
