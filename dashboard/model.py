@@ -225,6 +225,13 @@ class DashboardModel(ReviewMixin, AuditMixin):
                     s.at_end, s.pending = False, None
         self.dirty.mark("review", "neighbours", "embedding_map", "workbench")
 
+    def set_view(self, view: str) -> None:
+        """What fills the page: "review" (the selected observation) or "map" (the embedding map)."""
+        if view not in VIEWS:
+            raise ValueError(f"unknown view {view!r}; expected one of {', '.join(VIEWS)}")
+        self.view = view
+        self.dirty.mark("status", "embedding_map", "workbench")
+
     def embedding_map(self, policy: str | None = None) -> EmbeddingMap | None:
         policy = policy or self.current_policy
         if policy not in self.policies or not len(self.policies[policy].nominal_ids):

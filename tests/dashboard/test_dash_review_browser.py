@@ -172,7 +172,8 @@ def test_a_review_session(tmp_path, screenshots_dir):
             # the queue's texts follow its state: only the reviewed items
             model.set_queue(tab, status="reviewed")
             page.get_by_text(f"Reviewed 2 of 2 in this queue ({n_items} in the run)").first.wait_for(timeout=15_000)
-            page.get_by_text("2 of 2 in this queue (by impact", exact=False).first.wait_for(timeout=15_000)
+            # a filtered queue opens at its top (it used to keep the old position, clamped: "2 of 2")
+            page.get_by_text("1 of 2 in this queue (by impact", exact=False).first.wait_for(timeout=15_000)
 
             # a stale text found on the way: the Factors tab's prediction follows the threshold
             page.get_by_role("tab", name="Factors").click()

@@ -120,3 +120,12 @@ def test_every_edits_fate_is_counted_with_its_reason(model):
     assert "| mug | overhead |" in report and "no place for a #x# sprite at the left ×3" in report
     model.reload()
     assert "edit failed (no place for a #x# sprite at the left ×3)" in model.edit_fates()["mug"]["overhead"].line()
+
+
+def test_the_view_is_the_review_or_the_map(model):
+    model.set_view("map")
+    assert model.view == "map"
+    with pytest.raises(ValueError, match="unknown view"):
+        model.set_view("table")
+    model.set_view("review")
+    assert model.view == "review"
