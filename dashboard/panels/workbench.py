@@ -4,7 +4,7 @@ followed by the next item of the queue; the view itself is ``dashboard/workbench
 
 Each browser tab has its own (the app builds one per client, on that tab's review session):
 its queue position, its reviewer, its keyboard shortcuts (``a`` accept, ``r`` reject, ``1``–``4``
-keep candidate N of the framed camera, ``s`` skip, ``←`` / ``→`` move, ``Ctrl+Z`` undo). A decision
+keep candidate 0–3 of the framed camera, ``s`` skip, ``←`` / ``→`` move, ``Ctrl+Z`` undo). A decision
 on an item that already has a human decision asks first ("Replace?"); at the end of the queue the
 page says so and the decision buttons are disabled.
 """
@@ -44,7 +44,7 @@ class WorkbenchPanel(Panel):
         g = self.gui
         self._cache = PngCache()
         self._nb: dict = {}  # (policy, its arrays, observation, factor) -> neighbour_view()
-        keys = "Keys: a accept, r reject, 1-4 keep candidate, s skip, ←/→ move, Ctrl+Z undo"
+        keys = "Keys: a accept, r reject, 1-4 keep candidate 0-3, s skip, ←/→ move, Ctrl+Z undo"
         # two buttons, not a button group: viser's button groups cannot be disabled
         self.gui_accept = g.add_button("Accept", disabled=True, color="green",
                                        hint=f"keep the framed camera's edit; then the next item. {keys}")
