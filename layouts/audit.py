@@ -16,7 +16,7 @@ The entity tree they lay out is the one ``roboart.core.audit`` writes::
     /overview/<factor>/score/<policy>              Scalars     "observation"
     /thresholds/<policy>/tau, /r_nom               Scalars     "time" (threshold history)
 
-One observation's recording (``core.audit.write_observation_recording``) has, on ``stage`` only:
+One observation's recording (``core.observation_audit.write_observation_recording``) has, on ``stage`` only:
 ``/observations/<obs>/<camera>`` (0), ``/edits/<factor>/<obs>/<camera>/candidates/<i>`` (1),
 ``.../<camera>/checks`` and ``.../chosen`` (2), ``/edits/<factor>/<obs>/neighbours/<policy>/<rank>``
 and ``.../list`` (3), ``.../score/<policy>``, ``.../tau/<policy>``, ``.../verdict/<policy>`` (4).

@@ -296,7 +296,8 @@ def audit_url(host: str, port: int, grpc_port: int) -> str:
 
 def _observation_recording(store, args) -> Path:
     """RUN/audit-obs/<ID>.rrd: one observation's stages (written afresh: it takes a second)."""
-    from roboart.core.audit import audit_failure, write_observation_recording
+    from roboart.core.audit import audit_failure
+    from roboart.core.observation_audit import write_observation_recording
     from roboart.layouts.audit import observation_blueprint_for
 
     obs = args.observation

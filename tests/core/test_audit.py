@@ -152,7 +152,7 @@ def _by_entity(path):
 
 @pytest.fixture(scope="module")
 def observed(tmp_path_factory):
-    from roboart.core.audit import write_observation_recording
+    from roboart.core.observation_audit import write_observation_recording
     from roboart.core.critics.base import Decision
     from roboart.layouts.audit import observation_blueprint_for
 
