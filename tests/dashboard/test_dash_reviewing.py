@@ -129,3 +129,26 @@ def test_the_view_is_the_review_or_the_map(model):
         model.set_view("table")
     model.set_view("review")
     assert model.view == "review"
+
+
+def test_decision_buttons_are_disabled_where_nothing_can_be_decided(model):
+    from dash_app import app_factory, render
+
+    with app_factory() as make:
+        app = make(model)
+        wb = app.panels["workbench"]
+        assert not wb.gui_accept.disabled and wb.gui_choose.visible and wb.gui_choose.label == \
+            f"Keep ({model.review.current.camera})"
+        model.set_queue(status="reviewed")  # an empty first screen: nobody reviewed anything yet
+        render(app)
+        assert wb.gui_accept.disabled and wb.gui_reject.disabled and not wb.gui_choose.visible
+        model.set_queue(status="all")
+        model.override("reject")
+        assert model.override("accept") == "confirm"  # a decision waits for "replace?": no other one meanwhile
+        render(app)
+        assert wb.gui_accept.disabled and wb.gui_confirm.visible and "already has a human decision" in \
+            wb.gui_confirm_note.content
+        model.cancel_pending()
+        render(app)
+        assert not wb.gui_accept.disabled and not wb.gui_confirm.visible
+        assert "roboart audit" in wb.gui_audit.content and "\\-\\-observation" in wb.gui_audit.content  # Markdown-escaped
