@@ -1,7 +1,9 @@
 """The ``roboart`` command line: a thin dispatcher over one module per command group.
 
-The CLI is a front end, like the dashboard: it may import ``core``, ``sim``, ``dashboard`` and
-``layouts``; ``core`` (the method) imports none of them.
+The CLI is a front end: it imports ``core``, and starts the dashboard (``dashboard``, ``layouts``);
+the sim cell's commands (``sim``, ``experiment``, ``embed``, ``train``) come in by entry point from
+``roboart.sim.commands``, so the CLI imports no ``sim`` and no front end imports the CLI
+(``[tool.importlinter]`` in pyproject.toml; tests/packaging/test_layers.py).
 
 Each module in ``COMMANDS`` exposes ``register(subparsers)``, which adds its sub-command(s) and sets
 ``func`` (called with the parsed args, returning an exit code). Modules keep heavy imports inside
@@ -24,13 +26,11 @@ COMMANDS = [
     "roboart.cli.commands.run",           # run (the whole pipeline into a run store)
     "roboart.cli.commands.search",        # search (red teaming that searches: rounds of proposals)
     "roboart.cli.commands.edit",          # edit (try a factor on one image)
-    "roboart.cli.commands.embed",         # embed, train (sample policies)
     "roboart.cli.commands.dashboard",     # dashboard, audit
-    "roboart.cli.commands.experiment",    # experiment (paper section 5 in the sim cell)
     "roboart.cli.commands.observations",  # observations import-lerobot (LeRobot v3.0 datasets)
-    "roboart.sim.cli",                    # sim collect | rollout | factors | render
 ]
-COMMAND_GROUP = "roboart.commands"  # installed packages add command modules (with register()) here
+# installed packages add command modules (with register()) here; so does roboart.sim (its commands)
+COMMAND_GROUP = "roboart.commands"
 
 
 def build_parser() -> argparse.ArgumentParser:

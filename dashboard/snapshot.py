@@ -147,7 +147,7 @@ def seed(store: Any, config: Any, path: Path) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from roboart.cli.commands.dashboard import example_config_path, sample_data_dir
+    from roboart.dashboard.sample import example_config_path, sample_data_dir
     from roboart.core.config import RunConfig
     from roboart.core.runstore import RunStore
 

@@ -6,6 +6,10 @@
 # Environment: ROBOART_VENV  the venv (default .venv; made with `python3 -m venv` if missing)
 #              ROBOART_LOCK  constraints file (default requirements/lock.txt; "none": newest in range)
 #              ROBOART_FRESH=1  delete the venv first
+#              ROBOART_EDITABLE_MODE  setuptools' editable mode (default strict: a link tree of the files
+#                 under build/__editable__.*/roboart/, which mypy, pyright, jedi and import-linter follow
+#                 like an installed package; "lenient" uses an import hook no static tool runs). In strict
+#                 mode a NEW or renamed module needs this script again; edits to existing files need nothing.
 # Used by the README's command 1, by scripts/test.sh (README command 2 and CI) and scripts/refresh_lock.sh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,8 +28,9 @@ PY="$VENV/bin/python"
 
 # torch first and pinned: an unpinned torch pulls a multi-GB CUDA build.
 "$PY" -m pip install -q "torch==2.13.0"
+MODE=(--config-settings "editable_mode=${ROBOART_EDITABLE_MODE:-strict}")
 if [ "$LOCK" = none ]; then
-  "$PY" -m pip install -q -e ".[$EXTRAS]"
+  "$PY" -m pip install -q "${MODE[@]}" -e ".[$EXTRAS]"
 else
-  "$PY" -m pip install -q -c "$LOCK" -e ".[$EXTRAS]"
+  "$PY" -m pip install -q -c "$LOCK" "${MODE[@]}" -e ".[$EXTRAS]"
 fi

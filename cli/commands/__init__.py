@@ -1,21 +1,8 @@
 """CLI command groups; each module exposes ``register(subparsers)``.
 
-Sub-commands take ``parents=[COMMON]`` so that ``--quiet`` works after the command name.
+Sub-commands take ``parents=[COMMON]`` so that ``--quiet`` works after the command name
+(``COMMON`` and ``int_at_least`` live in ``roboart.core.commandline``: the sim cell's commands use them too).
 """
-import argparse
+from roboart.core.commandline import COMMON, int_at_least
 
-COMMON = argparse.ArgumentParser(add_help=False)
-COMMON.add_argument("--quiet", "-q", action="store_true", help="no progress bars or chatter")
-
-
-def int_at_least(minimum: int, name: str):
-    """argparse type: an integer >= ``minimum`` (errors name the option)."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {v}")
-        return v
-    return parse
+__all__ = ["COMMON", "int_at_least"]

@@ -1,7 +1,7 @@
 """``roboart dashboard [RUN_DIR]`` and ``roboart audit RUN [--web]``.
 
 ``roboart dashboard`` with no RUN_DIR opens the bundled sample: the run directory is
-``~/.cache/roboart/sample-run-<key>``, one per checkout and example config (override with
+``~/.cache/roboart/sample-run-<key>``, one per install and example config (override with
 ``ROBOART_SAMPLE_RUN``), configured by
 ``core/data/example_run.toml`` over ``sample_data/``. The page is served at once and the factors
 fill in as a background pipeline run finishes them (cached: a second start recomputes nothing).
@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from roboart.core.errors import RoboartError
+from roboart.dashboard.sample import example_config_path, sample_data_dir, sample_run_dir
 from roboart.layouts.audit import blueprint_for
 
 from . import COMMON
@@ -38,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also let pages at ORIGIN (e.g. https://dash.example.org) drive the dashboard; only its "
                         "own address may by default (see dashboard/origin.py). Repeatable; for serving on "
                         "purpose with --host behind another name or a proxy")
+    p.add_argument("--check", action="store_true",
+                   help="open the run (default: the bundled sample) as the page would, print what it holds and "
+                        "exit without serving; exit status 1 when the sample is not there")
     p.set_defaults(func=run_dashboard)
 
     a = sub.add_parser("audit", parents=[COMMON], help="open a run's audit recording in the Rerun viewer",
@@ -52,35 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.set_defaults(func=run_audit)
 
 
-# --- the bundled sample ---------------------------------------------------------------------
-def repo_root() -> Path:
-    import roboart.core
-
-    return Path(roboart.core.__file__).resolve().parent.parent
-
-
-def sample_data_dir() -> Path:
-    return Path(os.environ.get("ROBOART_SAMPLE_DATA") or repo_root() / "sample_data")
-
-
-def sample_run_dir() -> Path:
-    """``~/.cache/roboart/sample-run-<key>``: one run per checkout and example configuration, so that
-    two checkouts never write into each other's run and a changed example config starts a fresh run
-    (instead of being refused by the run directory's same-configuration check)."""
-    if os.environ.get("ROBOART_SAMPLE_RUN"):
-        return Path(os.environ["ROBOART_SAMPLE_RUN"])
-    import hashlib
-
-    config = example_config_path()
-    text = config.read_bytes() if config.is_file() else b""
-    key = hashlib.sha256(str(sample_data_dir().resolve()).encode() + b"\0" + text).hexdigest()[:12]
-    return Path.home() / ".cache" / "roboart" / f"sample-run-{key}"
-
-
-def example_config_path() -> Path:
-    return Path(os.environ.get("ROBOART_SAMPLE_CONFIG") or repo_root() / "core" / "data" / "example_run.toml")
-
-
+# --- the bundled sample (where it lives: roboart.dashboard.sample) ---------------------------
 def load_sample_config():
     """(RunConfig, None) for the bundled sample, or (None, a message saying what is missing)."""
     cfg_path = example_config_path()
@@ -208,7 +184,29 @@ def _open_run_dir(path: str):
     return RunStore.open(p)
 
 
+def check_dashboard(args: argparse.Namespace) -> int:
+    """``roboart dashboard --check``: the page's loading path (the sample's config, snapshot and run
+    store, or RUN_DIR's store), printed, with nothing served or computed."""
+    from roboart.dashboard.model import DashboardModel
+
+    if args.run_dir is None:
+        model = open_sample(quiet=True, fill=False)
+        print(f"sample data: {sample_data_dir()}\nsample config: {example_config_path()}\n"
+              f"sample run: {model.store.root}")
+    else:
+        model = DashboardModel(_open_run_dir(args.run_dir))
+        print(f"run: {model.store.root}")
+    for name, d in model.policies.items():
+        r_nom = "unknown" if d.r_nom is None else f"{d.r_nom:g}"
+        print(f"policy {name}: {len(d.factors)} factor(s) scored, k={d.k}, R_nom={r_nom} ({d.r_nom_source})")
+    if model.message:
+        print(model.message)
+    return 1 if args.run_dir is None and getattr(model, "sample_config", None) is None else 0
+
+
 def run_dashboard(args: argparse.Namespace) -> int:
+    if getattr(args, "check", False):
+        return check_dashboard(args)
     from roboart.dashboard.app import serve
     from roboart.dashboard.model import DashboardModel
     from roboart.dashboard.origin import check_origins

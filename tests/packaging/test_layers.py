@@ -23,10 +23,33 @@ def _imports(path: Path):
                 yield node.module or ""
 
 
+def _violations(folder: str, forbidden: tuple[str, ...]) -> list[str]:
+    return [f"{p.relative_to(ROOT)}: {name}" for p in sorted((ROOT / folder).rglob("*.py"))
+            for name in _imports(p) if name in forbidden or name.startswith(tuple(f + "." for f in forbidden))]
+
+
 def test_core_imports_no_front_end():
-    bad = [f"{p.relative_to(ROOT)}: {name}" for p in sorted((ROOT / "core").rglob("*.py"))
-           for name in _imports(p) if name.startswith(FRONT_ENDS)]
-    assert not bad, bad
+    assert not _violations("core", FRONT_ENDS)
+
+
+# the same rules as pyproject's [tool.importlinter] contracts (tests/packaging/test_static_tools.py runs
+# import-linter itself), read here from the source alone: no install needed, so it runs everywhere
+@pytest.mark.parametrize("folder, forbidden", [
+    ("layouts", ("roboart.cli", "roboart.dashboard", "roboart.sim")),  # pure blueprints: core only
+    ("dashboard", ("roboart.cli", "roboart.sim")),
+    ("sim", ("roboart.cli", "roboart.dashboard")),
+    ("cli", ("roboart.sim",)),  # sim's commands come in by the roboart.commands entry point
+])
+def test_front_ends_import_no_cli_and_no_sideways_front_end(folder, forbidden):
+    assert not _violations(folder, forbidden)
+
+
+def test_the_sim_commands_come_in_by_entry_point():
+    from roboart.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert {"sim", "experiment", "embed", "train"} <= set(sub.choices)
+    assert sub.choices["sim"].prog == "roboart sim"
 
 
 class _EntryPoint:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import COMMON
+from roboart.core.commandline import COMMON
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -18,7 +18,7 @@ import shlex
 import sys
 from typing import Any
 
-from . import COMMON
+from roboart.core.commandline import COMMON
 from roboart.core.errors import RoboartError
 
 

@@ -9,8 +9,8 @@ import json
 import sys
 from pathlib import Path
 
-from roboart.cli.commands import COMMON
-from roboart.cli.commands import int_at_least as _int_at_least
+from roboart.core.commandline import COMMON
+from roboart.core.commandline import int_at_least as _int_at_least
 
 
 def _require_sim() -> None:
@@ -20,14 +20,14 @@ def _require_sim() -> None:
 
 
 def _config(args):
-    from .config import CellConfig
+    from roboart.sim.config import CellConfig
 
     return CellConfig(resolution=args.resolution, shadows=getattr(args, "shadows", False))
 
 
 def cmd_collect(args) -> int:
     _require_sim()
-    from .collect import collect
+    from roboart.sim.collect import collect
 
     if args.format == "lerobot":
         from roboart.core.registry import require_package
@@ -51,7 +51,7 @@ def cmd_collect(args) -> int:
 
 def cmd_rollout(args) -> int:
     _require_sim()
-    from .rollout import rollout
+    from roboart.sim.rollout import rollout
 
     executor = None
     if args.ray is not None:  # the episodes as Ray tasks: started here (no address) or on a cluster
@@ -73,8 +73,8 @@ def cmd_rollout(args) -> int:
 
 
 def cmd_observations(args) -> int:
-    from .collect import observations_at
-    from .config import SimError
+    from roboart.sim.collect import observations_at
+    from roboart.sim.config import SimError
 
     try:
         steps = [int(t) for t in args.timesteps.split(",") if t.strip()]
@@ -88,7 +88,7 @@ def cmd_observations(args) -> int:
 
 
 def cmd_factors(args) -> int:
-    from .factors import load_realisations
+    from roboart.sim.factors import load_realisations
 
     lib = load_realisations(args.factors_file)
     for name, real in lib.factors.items():
@@ -108,7 +108,7 @@ def cmd_render(args) -> int:
     _require_sim()
     from roboart.core.observations import save_png
 
-    from .scene import Cell
+    from roboart.sim.scene import Cell
 
     with Cell(_config(args), args.factors_file) as cell:
         obs = cell.reset(args.factor, args.seed)
@@ -124,8 +124,8 @@ def cmd_render(args) -> int:
 def cmd_realise(args) -> int:
     from roboart.core.search import read_search
 
-    from .config import SimError
-    from .program_realise import ProgramRealiseError, realise_program, write_realisations
+    from roboart.sim.config import SimError
+    from roboart.sim.program_realise import ProgramRealiseError, realise_program, write_realisations
 
     if (args.search is None) == (args.library is None):
         raise SimError("give one of --search RUN_DIR and --library FILE")
