@@ -82,17 +82,22 @@ class Detector:
         self.index = index
         self.index_params = index_params
 
-    # -- parameters (scikit-learn's get_params / set_params) -----------------------------------
-    def get_params(self) -> dict[str, Any]:
-        return {"score": self.score, "k": self.k, "n_nom": self.n_nom, "threshold": self.threshold,
-                "seed": self.seed, "ci_level": self.ci_level, "index": self.index, "index_params": self.index_params}
+    # -- parameters (scikit-learn's get_params / set_params: sklearn.base.clone works) ----------
+    _PARAMS = ("score", "k", "n_nom", "threshold", "seed", "ci_level", "index", "index_params")
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The ``__init__`` parameters by name, as scikit-learn's estimators give them (``deep`` is
+        accepted for that contract; no parameter is itself an estimator, so it changes nothing)."""
+        return {name: getattr(self, name) for name in self._PARAMS}
 
     def set_params(self, **params: Any) -> "Detector":
         """Change parameters; a changed score, k, n_nom, seed or index needs a new ``fit``, a changed
-        threshold a new ``conformalize`` (fitted attributes are kept until then)."""
-        unknown = sorted(set(params) - set(self.get_params()))
+        threshold a new ``conformalize`` (fitted attributes are kept until then). An unknown name is
+        a ValueError, as in scikit-learn."""
+        unknown = sorted(set(params) - set(self._PARAMS))
         if unknown:
-            raise TypeError(f"Detector has no parameter(s) {', '.join(unknown)}")
+            raise ValueError(f"Detector has no parameter(s) {', '.join(unknown)}; "
+                             f"valid: {', '.join(self._PARAMS)}")
         for name, value in params.items():
             setattr(self, name, value)
         return self

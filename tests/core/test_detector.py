@@ -122,7 +122,7 @@ def test_bad_parameters_are_refused_where_they_are_used():
             Detector(threshold="mapie").conformalize_scores([], 0.7)
     with pytest.raises(ConformalError, match="strictly between 0 and 1"):
         Detector().conformalize_scores([0.1, 0.2], 1.0)
-    with pytest.raises(TypeError, match="no parameter"):
+    with pytest.raises(ValueError, match="no parameter"):  # scikit-learn's error for an unknown name
         Detector().set_params(alpha=0.1)
 
 
@@ -133,3 +133,28 @@ def test_params_in_init_like_scikit_learn():
     assert repr(det).startswith("Detector(score='knn-euclidean', k=7")
     assert not [a for a in vars(det) if a.endswith("_")]  # nothing fitted by __init__
 
+
+
+@pytest.mark.parametrize("check", ["check_get_params_invariance", "check_set_params",
+                                   "check_parameters_default_constructible", "check_no_attributes_set_in_init",
+                                   "check_estimator_repr"])
+def test_scikit_learn_estimator_checks_that_apply(check):
+    """The checks of sklearn.utils.estimator_checks about parameters (the rest assume fit(X, y) -> predict(X))."""
+    from sklearn.utils import estimator_checks
+
+    getattr(estimator_checks, check)("Detector", Detector(k=7, n_nom=4, index="exact"))
+
+
+def test_clone_copies_parameters_and_nothing_fitted():
+    from sklearn.base import clone
+
+    nominal, val, factors = _data(5)
+    det = Detector(k=3, threshold="empirical", index_params={"nprobe": 4}).fit(nominal).conformalize(val, 0.7)
+    twin = clone(det)
+    assert twin is not det and twin.get_params() == det.get_params() == det.get_params(deep=False)
+    assert twin.index_params == {"nprobe": 4} and twin.index_params is not det.index_params  # deep-copied
+    assert not [a for a in vars(twin) if a.endswith("_")]
+    twin.fit(nominal).conformalize(val, 0.7)
+    assert twin.tau_ == det.tau_
+    assert twin.predict(factors).factors == det.predict(factors).factors
+    assert clone(det).set_params(k=1).fit(nominal).score_samples(val).tolist() != det.score_samples(val).tolist()
