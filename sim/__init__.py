@@ -5,7 +5,8 @@ Public API (pybullet is imported only when a ``Cell`` is created)::
     from roboart.sim import Cell, CellConfig, load_realisations, run_episode, rollout, load_controller
 """
 from .config import CellConfig, SimError
-from .factors import RealisationError, RealisationLibrary, load_realisations
+from .factors import load_realisations
+from .realisation import RealisationError, RealisationLibrary
 from .demonstrator import ScriptedController
 from .rollout import EpisodeResult, load_controller, rollout, run_episode, wilson_interval
 from .collect import collect, load_episode

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .factors import Part, Surface
+from .realisation import Part, Surface
 
 TOP_CELL = 3  # the top face's cell (row and column) in the 4 x 4 grid of a GEOM_BOX texture
 TEXELS_PER_PERIOD = 16

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .factors import NO_CAMERA_EFFECTS, CameraEffects
+from .realisation import NO_CAMERA_EFFECTS, CameraEffects
 
 CAMERAS = ("overhead", "wrist")
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import SimError
-from .factors import DistractorSpec, ObjectSpec, Realisation, RealisationLibrary
+from .realisation import DistractorSpec, ObjectSpec, Realisation, RealisationLibrary
 
 MAT_THICKNESS = 0.002
 ROBOT_CLEARANCE = 0.3  # bodies beside the table stand at least this far from the robot base axis

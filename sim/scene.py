@@ -31,7 +31,8 @@ from roboart.core.registry import require_package
 from . import cameras
 from .bodies import make_body, textured_box
 from .config import X_RANGE, Y_RANGE, Z_MAX, CellConfig, SimError
-from .factors import NOMINAL, Realisation, RealisationLibrary, load_realisations
+from .factors import load_realisations
+from .realisation import NOMINAL, Realisation, RealisationLibrary
 from .placement import MAT_THICKNESS, PlacedObject, place_distractors, sample_layout
 
 EE_LINK, GRIPPER_LINK = 6, 7
