@@ -35,7 +35,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from .config import ConfigError, RunConfig
+from .config import RunConfig
 from .critics.base import CRITICS, Critic
 from .editors.base import EDITORS, Editor
 from .embedders.base import EMBEDDERS, PolicyEmbedder
@@ -165,23 +165,21 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         return self.run([factor], on_progress)
 
     def rescore(self, policy: str, r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
-                source: str = "rescore") -> dict[str, Any]:
-        """New threshold / k / |S_nom| from the stored embeddings only (no editing, no embedding)."""
-        known = policy in {p.name for p in self.config.policies}  # else: the store check below says why
-        k_cfg, n_nom_cfg = (self.config.detector_settings(policy) if known else
-                            (self.config.scoring.k, self.config.scoring.n_nom))
-        k = k_cfg if k is None else int(k)
-        if k < 1:
-            raise ConfigError(f"config field 'scoring.k' must be >= 1, got {k}")
-        if n_nom is not None and int(n_nom) < 1:
-            raise ConfigError(f"config field 'scoring.n_nom' must be >= 1, got {n_nom}")
-        if r_nom is not None and not 0 < float(r_nom) < 1:
-            raise ConfigError(f"config field 'scoring.r_nom' must be a number in (0, 1), got {r_nom!r}")
+                source: str = "rescore", flags: Mapping[str, str] | None = None) -> dict[str, Any]:
+        """New threshold / k / |S_nom| from the stored embeddings only (no editing, no embedding).
+
+        The values given override the run's settings (``self.settings``) for this scoring; ``flags``
+        names where each came from (``{"k": "rescore --k"}``; default ``source``): its errors and
+        the stored settings say so."""
         sets = {}
         for name in self.store.embedding_sets(policy):
             rec = self.store.embedding_record(policy, name)
             sets[name] = (rec["cache_key"], rec["ids"])
-        if "nominal" not in sets or "val" not in sets:
+        where = {name: (flags or {}).get(name, source) for name in ("r_nom", "k", "n_nom")}
+        base = self.settings[policy] if policy in self.settings else None
+        if base is not None:
+            base = base.override(where, r_nom=r_nom, k=k, n_nom=n_nom)
+        if "nominal" not in sets or "val" not in sets or base is None:
             raise PipelineError(f"{self.store.root}: no stored nominal/val embeddings for policy {policy!r}; "
                                 f"run `roboart run` first")
         assemblies = self._stored_assemblies(policy)
@@ -192,8 +190,7 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
             elif f.name in assemblies:  # every edit discarded: still reported, as empty
                 factor_sets[f.name] = ("", [])
         pred = self._score_and_predict(policy, sets["nominal"], sets["val"], factor_sets, assemblies,
-                                       r_nom=r_nom, k=k, n_nom=n_nom if n_nom is not None else n_nom_cfg,
-                                       source=source)
+                                       settings=base, source=source)
         self._write_predictions({policy: pred})
         return pred
 

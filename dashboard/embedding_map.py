@@ -8,7 +8,8 @@
 """
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+import json
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -131,18 +132,40 @@ class EmbeddingMap:
         return None if j is None else self.labels[int(idx[j])]
 
 
+def run_detector(data: PolicyData) -> Any:
+    """The run's scorer fitted on this policy's S_nom: the ``Detector`` of the run's settings (score,
+    k, |S_nom| subsample, seed and kNN search, ``index`` included), fitted once per policy."""
+    from roboart.core.settings import PolicySettings
+
+    st = data.settings or PolicySettings(data.name, data.score_name, data.k, data.n_nom, data.r_nom, data.threshold,
+                                         data.seed)
+    cache = data.__dict__.setdefault("_detectors", {})
+    key = json.dumps(st.to_json(), sort_keys=True, default=str)
+    if key not in cache:  # fitting reads all of S_nom once (row norms, an index): keep it per policy
+        cache[key] = st.detector().fit(data.nominal_embeddings)
+    return cache[key]
+
+
+def score_of(data: PolicyData, query: np.ndarray) -> float:
+    """The anomaly score of one embedding by the run's fitted scorer (as the pipeline scores)."""
+    return float(run_detector(data).score_samples(np.asarray(query, np.float32).reshape(1, -1))[0])
+
+
 def neighbours(data: PolicyData, query: np.ndarray, k: int | None = None) -> tuple[np.ndarray, list[str]]:
-    """The k nearest S_nom observations of one embedding: (distances (k,), nominal ids)."""
+    """The k nearest S_nom observations of one embedding by the run's fitted kNN scorer (its search,
+    exact or approximate): (distances (k,), nominal ids). A score without neighbours (Mahalanobis,
+    a plugin's) lists them by cosine distance, exactly."""
     from roboart.core.scoring import KNNScorer
 
     n_used = min(data.n_nom or len(data.nominal_ids), len(data.nominal_ids))
     k = min(k or data.k, n_used)
-    metric = "euclidean" if data.score_name == "knn-euclidean" else "cosine"
-    cache = data.__dict__.setdefault("_scorers", {})
-    key = (metric, data.n_nom, data.seed)
-    if key not in cache:  # fitting reads all of S_nom once (row norms): keep it per policy
-        cache[key] = KNNScorer(k=1, metric=metric, n_nom=data.n_nom, seed=data.seed).fit(data.nominal_embeddings)
-    scorer = cache[key]
+    scorer = run_detector(data).scorer_
+    if not hasattr(scorer, "kneighbors"):
+        cache = data.__dict__.setdefault("_detectors", {})
+        if "cosine lookup" not in cache:
+            cache["cosine lookup"] = KNNScorer(k=1, n_nom=data.n_nom, seed=data.seed, index="exact").fit(
+                data.nominal_embeddings)
+        scorer = cache["cosine lookup"]
     dist, idx = scorer.kneighbors(np.asarray(query, np.float32).reshape(1, -1), k)
     dist, idx = np.asarray(dist).reshape(-1), np.asarray(idx).reshape(-1)
     return dist, [data.nominal_ids[int(i)] for i in idx]

@@ -26,12 +26,12 @@ from typing import Any, Callable
 import numpy as np
 
 from ..layouts.audit import blueprint_for
-from .embedding_map import EmbeddingMap, neighbours
+from .embedding_map import EmbeddingMap, neighbours, score_of
 from .jobs import DirtyFlags, JobRunner
 from .policydata import NOMINAL, PolicyData
 from .queue import Signals, critic_margin
 from .review import ReviewItem, ReviewState, Selection
-from .runload import load_policy, read_config
+from .runload import load_policy, read_config, read_settings
 from .threshold import ThresholdState
 
 __all__ = ["DashboardModel", "PANELS", "VIEWS", "load_policy"]
@@ -134,9 +134,10 @@ class DashboardModel:
         with self.lock:
             old = {p: (t.r_nom, t.threshold, t.r_nom_source) for p, t in self.thresholds.items()}
             self.config, self.config_error = read_config(self.store)
+            self.settings = read_settings(self.store, self.config)  # the run's, as it was scored (core/settings.py)
             policies, thresholds = {}, {}
             for p in self.store.policies():
-                data = load_policy(self.store, p, self.config, self.config_error)
+                data = load_policy(self.store, p, self.config, self.config_error, self.settings)
                 if data is None:
                     continue
                 policies[p] = data
@@ -289,13 +290,15 @@ class DashboardModel:
         if emb is None:
             return {"factor": factor, "obs_id": obs_id, "missing": True}
         k = k or data.k
+        if k is None:  # the run has no settings (no usable configuration): k is not known
+            return {"factor": factor, "obs_id": obs_id, "missing": True}
         dist, ids = neighbours(data, emb, k + (1 if factor == NOMINAL else 0))
         if factor == NOMINAL:  # a nominal point is its own nearest neighbour: leave it out
             keep = [i for i, o in enumerate(ids) if o != obs_id][:k]
             dist, ids = dist[keep], [ids[i] for i in keep]
         score = data.score(factor, obs_id)
-        if score is None:
-            score = float(np.mean(dist[: data.k]))
+        if score is None:  # not stored: the run's fitted scorer gives it
+            score = score_of(data, emb)
         return {"factor": factor, "obs_id": obs_id, "ids": ids, "distances": dist.tolist(),
                 "score": score, "tau": th.tau if th else float("inf"),
                 "flagged": bool(th is not None and score > th.tau), "missing": False}

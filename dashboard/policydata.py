@@ -43,7 +43,7 @@ class PolicyData:
     nominal_embeddings: np.ndarray  # (N, D) S_nom
     val_scores: np.ndarray  # (n_val,) scores of S_val against S_nom
     factors: dict[str, FactorData] = field(default_factory=dict)
-    k: int = 5
+    k: int | None = None  # neighbours averaged (the run's settings); None: the run does not say
     # measured nominal success rate (paper: ~65%); None = unknown: nothing is predicted until the
     # user chooses one. r_nom_source says where it came from, or why it is unknown.
     r_nom: float | None = None
@@ -55,6 +55,9 @@ class PolicyData:
     threshold: str = "conformal"  # threshold rule: eq. 4, or "empirical" (config field scoring.threshold)
     r_nom_source: str = ""
     n_nominal_set: int | None = None  # |S_nom| when its embeddings are not loaded (None: len(nominal_ids))
+    # the run's PolicySettings (core/settings.py) the scores were made with; the fields above are its
+    # values. None: arrays put together by hand (or a run without settings): the fields alone count
+    settings: Any = None
 
     def __post_init__(self) -> None:
         self.val_scores = np.asarray(self.val_scores, dtype=np.float64).reshape(-1)

@@ -2,10 +2,11 @@
 
 - :func:`read_config` — the stored configuration through :class:`~roboart.core.config.RunConfig`
   (never the raw dict), or why it is not usable.
-- :func:`resolve_r_nom` — R_nom and where it came from: the threshold last recorded in the run
-  (by the pipeline, a rescore or the dashboard's slider), else the pipeline's own resolution
-  (:meth:`Pipeline.resolve_r_nom <roboart.core.pipeline.Pipeline.resolve_r_nom>`: policy entry >
-  scoring.r_nom > truth file), else unknown, with the reason; never an invented default.
+- :func:`read_settings` — the run's stored :class:`~roboart.core.settings.Settings` (k, |S_nom|,
+  R_nom, index, threshold per policy, each with where it came from), which the pipeline resolved
+  once; nothing here resolves or defaults them.
+- :func:`resolve_r_nom` — R_nom and where it came from: the value last set with the dashboard's
+  slider, else the run's settings, else unknown, with the reason; never an invented default.
 - :func:`load_policy` — one policy's :class:`~roboart.dashboard.policydata.PolicyData`.
 """
 from __future__ import annotations
@@ -36,50 +37,55 @@ def read_config(store: Any) -> tuple[Any, str | None]:
     return dataclasses.replace(cfg, truth=truth), None
 
 
-def _pipeline(store: Any, config: Any) -> Any:
-    from roboart.core.pipeline import Pipeline
+def read_settings(store: Any, config: Any) -> Any:
+    """The run's :class:`~roboart.core.settings.Settings` (k, |S_nom|, R_nom, index, threshold per
+    policy, with where each came from): the ones the pipeline stored when it scored
+    (``RUN/settings.json``), else those :meth:`Settings.of_run` derives for an older run; None
+    without either. The dashboard resolves nothing itself."""
+    from roboart.core.settings import Settings
 
-    return Pipeline(config, store, quiet=True, audit=False)
+    try:
+        return Settings.of_run(store, config)
+    except RoboartError:
+        return None
 
 
-def resolve_r_nom(store: Any, policy: str, config: Any, config_error: str | None = None) -> tuple[float | None, str]:
-    """(R_nom, where it came from), or (None, why it is unknown)."""
+def resolve_r_nom(store: Any, policy: str, config: Any, config_error: str | None = None,
+                  settings: Any = None) -> tuple[float | None, str]:
+    """(R_nom, where it came from), or (None, why it is unknown): the value the user last set with
+    the dashboard's slider (recorded as a threshold of source "dashboard"), else the run's settings."""
     rows = store.thresholds(policy)
     last = rows[-1] if rows else None
-    if last is not None and last.get("r_nom") is not None and 0 < float(last["r_nom"]) < 1:
+    if last is not None and last.get("source") == "dashboard" and last.get("r_nom") is not None \
+            and 0 < float(last["r_nom"]) < 1:
         r_nom = float(last["r_nom"])
         pred = store.latest_predictions(policy) or {}
         if pred.get("r_nom") == r_nom and pred.get("r_nom_source"):
             return r_nom, str(pred["r_nom_source"])
-        return r_nom, f"the threshold recorded by {last.get('source') or 'the run'}"
-    if config is None:
+        return r_nom, "the threshold recorded by dashboard"
+    settings = read_settings(store, config) if settings is None else settings
+    if settings is None or policy not in settings:
         return None, config_error or "the run has no usable configuration"
-    try:
-        return _pipeline(store, config).resolve_r_nom(policy)
-    except RoboartError as exc:
-        return None, str(exc)
+    st = settings[policy]
+    if st.r_nom is None:
+        return None, st.r_nom_error or "no R_nom"
+    return st.r_nom, st.source("r_nom")
 
 
 def load_truth(store: Any, policy: str, config: Any) -> dict[str, Any] | None:
     """The policy's truth.json as the configuration names it (``truth.<policy>``), if readable."""
+    from roboart.core.settings import read_truth
+
     if config is None or policy not in config.truth:
         return None
     try:
-        return _pipeline(store, config).truth(policy)
+        return read_truth(config.truth[policy])
     except RoboartError:  # missing or malformed: the predictions are still shown, without metrics
         return None
 
 
-def _detector_settings(config: Any, policy: str) -> tuple[int | None, int | None]:
-    """(k, n_nom) the config gives this policy (policies[].k / n_nom, else [scoring]); Nones without one."""
-    if config is None:
-        return None, None
-    if policy not in {p.name for p in config.policies}:  # a run opened with another config
-        return config.scoring.k, config.scoring.n_nom
-    return config.detector_settings(policy)
-
-
-def load_policy(store: Any, policy: str, config: Any = None, config_error: str | None = None) -> PolicyData | None:
+def load_policy(store: Any, policy: str, config: Any = None, config_error: str | None = None,
+                settings: Any = None) -> PolicyData | None:
     """One policy's arrays from the run store; None when neither its nominal embeddings nor its S_val
     scores are there yet. Scores without embeddings (the sample's snapshot, before the fill embeds
     S_nom) give predictions without a map or neighbours."""
@@ -91,14 +97,15 @@ def load_policy(store: Any, policy: str, config: Any = None, config_error: str |
             return None
         nom_ids, nom_emb = [], np.zeros((0, 0), np.float32)
     val_ids, val_scores = (val if val is not None else ([], np.zeros(0)))
-    scoring = None if config is None else config.scoring
-    th = store.thresholds(policy)
-    last = th[-1] if th else {}
     pred = store.latest_predictions(policy) or {}
-    k_cfg, n_nom_cfg = _detector_settings(config, policy)
-    k = int(last.get("k") or k_cfg or pred.get("k") or 5)
-    n_nom = last.get("n_nom") if last else n_nom_cfg
-    r_nom, r_source = resolve_r_nom(store, policy, config, config_error)
+    settings = read_settings(store, config) if settings is None else settings
+    st = settings.policies.get(policy) if settings is not None else None
+    rows = store.thresholds(policy)
+    if st is not None and rows and rows[-1].get("source") == "dashboard":  # the user's last choice of rule
+        # (a store written before the key was "threshold" said "method")
+        rule = rows[-1].get("threshold") or rows[-1].get("method")
+        st = st.override({"threshold": "the threshold recorded by dashboard"}, threshold=rule)
+    r_nom, r_source = resolve_r_nom(store, policy, config, config_error, settings)
     n_edit = len(store.observation_ids("edit"))
     if config is not None and n_edit:  # a run edits n_per_factor of the edit set per factor
         n_edit = min(n_edit, int(config.edit.n_per_factor))
@@ -124,11 +131,11 @@ def load_policy(store: Any, policy: str, config: Any = None, config_error: str |
             n_disc = max(n_edit - len(ids), 0)
         factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
     n_set = len(nom_ids) or pred.get("n_nominal_set")
-    return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, r_nom_source=r_source,
+    if st is None:  # no configuration and no stored settings: the scores alone, unlabelled
+        return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=None, r_nom=r_nom,
+                          r_nom_source=r_source, n_nominal_set=None if n_set is None else int(n_set),
+                          val_ids=list(val_ids))
+    return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=st.k, r_nom=r_nom, r_nom_source=r_source,
                       n_nominal_set=None if n_set is None else int(n_set),
                       truth=load_truth(store, policy, config), val_ids=list(val_ids),
-                      n_nom=None if n_nom is None else int(n_nom), seed=scoring.seed if scoring else 0,
-                      score_name=str(last.get("score") or (scoring.score if scoring else None) or "knn-cosine"),
-                      # a store written before the key was "threshold" said "method"
-                      threshold=str(last.get("threshold") or last.get("method")
-                                    or (scoring.threshold if scoring else None) or "conformal"))
+                      n_nom=st.n_nom, seed=st.seed, score_name=st.score, threshold=st.threshold, settings=st)

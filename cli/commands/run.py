@@ -62,11 +62,16 @@ def _fmt(value, spec: str = ".3f") -> str:
     return "undefined" if value is None else format(value, spec)
 
 
-def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit_error: str | None = None) -> None:
+def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit_error: str | None = None,
+             settings=None) -> None:
+    """``settings``: the run's stored Settings (core/settings.py): k and R_nom with where they came from."""
     for name, pred in results.items():
         ranking = pred.get("ranking") or []
         tau = "inf" if pred.get("tau_infinite") else _fmt(pred.get("tau"), ".4f")
-        print(f"{name}: tau = {tau}, R_nom = {pred.get('r_nom')}; most adverse: "
+        st = settings.policies.get(name) if settings is not None else None
+        used = (f"R_nom = {st.r_nom} ({st.source('r_nom')}), k = {st.k} ({st.source('k')})" if st is not None
+                else f"R_nom = {pred.get('r_nom')}")
+        print(f"{name}: tau = {tau}, {used}; most adverse: "
               f"{', '.join(ranking[:3]) or '(no factor kept an edit)'}")
         ev = pred.get("evaluation") or {}
         if "spearman" in ev or "mean_abs_error" in ev:
@@ -84,6 +89,7 @@ def cmd_run(args) -> int:
     from roboart.core.config import RunConfig
     from roboart.core.pipeline import Pipeline, check_run
     from roboart.core.runstore import RunStore
+    from roboart.core.settings import Settings
 
     _logging(args.quiet)
     config = RunConfig.load(args.config)
@@ -101,7 +107,7 @@ def cmd_run(args) -> int:
         results = pipe.run(factors=args.factor or None)
         if decisions is not None:
             results = _import_decisions(pipe, store, decisions, args.import_decisions, args.factor or None, results)
-        _summary(results, store.root, pipe.audit_path, pipe.audit_error)
+        _summary(results, store.root, pipe.audit_path, pipe.audit_error, Settings.load(store))
         failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
         if failures:
             print(f"note: {pipe.stats.get('critic_failures', 0)} critic failure(s) and "
@@ -129,6 +135,7 @@ def cmd_rescore(args) -> int:
     from roboart.core.errors import RoboartError
     from roboart.core.pipeline import Pipeline
     from roboart.core.runstore import RunStore
+    from roboart.core.settings import Settings
 
     _logging(args.quiet)
     run_dir = Path(args.run_dir)
@@ -141,13 +148,14 @@ def cmd_rescore(args) -> int:
         config = RunConfig.from_json(store.config)
         pipe = Pipeline(config, store, quiet=args.quiet, audit_layout=blueprint_for)
         names = args.policy or [p.name for p in config.policies]
-        results = {n: pipe.rescore(n, r_nom=args.r_nom, k=args.k, n_nom=args.n_nom, source="cli rescore")
+        flags = {"r_nom": "rescore --r-nom", "k": "rescore --k", "n_nom": "rescore --n-nom"}  # named in errors
+        results = {n: pipe.rescore(n, r_nom=args.r_nom, k=args.k, n_nom=args.n_nom, source="cli rescore", flags=flags)
                    for n in names}
         from roboart.core.report import render_report
 
         store.write_file("report.md", render_report(store))
         pipe.write_audit()  # the threshold history changed: keep the audit complete
-        _summary(results, store.root, pipe.audit_path, pipe.audit_error)
+        _summary(results, store.root, pipe.audit_path, pipe.audit_error, Settings.load(store))
     finally:
         store.close()
     return 0

@@ -11,6 +11,7 @@ from ..editors.base import EDITORS
 from ..embedders.base import EMBEDDERS
 from ..factors import Factor, FactorLibrary
 from ..registry import BackendError, BackendParamError, Registry
+from ..settings import Settings
 from .calls import check_concurrency
 
 
@@ -59,10 +60,11 @@ def _check_sets(config: RunConfig) -> None:
         open_observations(path)  # a LeRobot dataset is imported (once, cached) here
     sc, path = config.scoring, obs.nominal
     n = len(open_observations(path))
-    for i, pc in enumerate(config.policies):
-        k, n_nom = config.detector_settings(pc.name)
-        n_field = f"policies[{i}].n_nom" if pc.n_nom is not None else "scoring.n_nom"
-        k_field = f"policies[{i}].k" if pc.k is not None else "scoring.k"
+    settings = Settings.resolve(config, truth=lambda name: None)  # k and n_nom only: no truth file read
+    for pc in config.policies:
+        st = settings[pc.name]
+        k, n_nom = st.k, st.n_nom
+        n_field, k_field = (st.source(f).split(" ", 1)[-1] for f in ("n_nom", "k"))  # "config policies[1].k"
         if n_nom is not None and n_nom > n:
             raise ConfigError(f"config field '{n_field}' ({n_nom}) is larger than |S_nom| = {n} "
                               f"observations in {path}")

@@ -11,17 +11,15 @@ else the policy's truth file; with a truth file the predictions are also evaluat
 """
 from __future__ import annotations
 
-import json
 import logging
 import warnings
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from ..cachekeys import cache_key
 from ..errors import RoboartError
-from ..evaluate import truth_nominal_success
+from ..settings import PolicySettings, Settings, read_truth
 from . import PipelineError, ProgressCallback
 from .assemble import FactorAssembly
 
@@ -31,67 +29,51 @@ log = logging.getLogger("roboart.pipeline")
 class ScoreStage:
     """Pipeline methods: R_nom, the truth file, and scoring + predicting one policy."""
 
+    @property
+    def settings(self) -> Settings:
+        """k, |S_nom|, R_nom, index and threshold per policy (core/settings.py), resolved once from the
+        config and the truth files; every scoring of this pipeline reads them from here."""
+        if getattr(self, "_settings", None) is None:
+            self._settings = Settings.resolve(self.config, truth=self.truth)
+        return self._settings
+
     def resolve_r_nom(self, policy: str) -> tuple[float, str]:
-        """R_nom for a policy and where it came from: policy entry > scoring.r_nom > truth file."""
-        pc = self.config.policy(policy)
-        if pc.r_nom is not None:
-            return pc.r_nom, "config policies.r_nom"
-        if self.config.scoring.r_nom is not None:
-            return self.config.scoring.r_nom, "config scoring.r_nom"
-        truth = self.truth(policy)
-        if truth is not None:
-            r = truth_nominal_success(truth)
-            if r is not None:
-                return r, f"truth file {self.config.truth[policy]}"
-            raise PipelineError(f"{self.config.truth[policy]}: field 'nominal.success_rate' must be a "
-                                f"number in (0, 1) to serve as R_nom")
-        raise PipelineError(f"config field 'scoring.r_nom' is required for policy {policy!r}")
+        """R_nom for a policy and where it came from (policy entry > scoring.r_nom > truth file)."""
+        st = self.settings[policy]
+        if st.r_nom is None:
+            raise PipelineError(st.r_nom_error or f"config field 'scoring.r_nom' is required for policy {policy!r}")
+        return st.r_nom, st.source("r_nom")
 
     def truth(self, policy: str) -> dict[str, Any] | None:
         path = self.config.truth.get(policy)
-        if path is None:
-            return None
-        try:
-            data = json.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise PipelineError(f"{path}: truth file not found") from None
-        except json.JSONDecodeError as exc:
-            raise PipelineError(f"{path}: invalid JSON ({exc})") from None
-        if not isinstance(data, dict) or not isinstance(data.get("factors"), dict):
-            raise PipelineError(f"{path}: field 'factors' must map factor names to {{success_rate, trials}}")
-        return data
+        return None if path is None else read_truth(path)
 
     def _score_and_predict(self, policy: str, nom: tuple[str, list[str]], val: tuple[str, list[str]],
                            factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
-                           r_nom: float | None = None, k: int | None = None, n_nom: int | None = None,
-                           source: str = "pipeline", on_progress: ProgressCallback | None = None) -> dict[str, Any]:
+                           settings: PolicySettings | None = None, source: str = "pipeline",
+                           on_progress: ProgressCallback | None = None) -> dict[str, Any]:
+        """``settings``: what to score with (a rescore's overrides); default: this run's (``self.settings``)."""
         from ..ann import resolve_index
-        from ..detector import Detector
         from ..scoring import KNN_SCORES
 
-        sc = self.config.scoring
-        k_cfg, n_nom_cfg = self.config.detector_settings(policy)  # policies[].k / n_nom, else scoring's
-        k = k_cfg if k is None else k
-        n_nom = n_nom_cfg if n_nom is None else n_nom
-        if r_nom is None:
-            r_nom, r_src = self.resolve_r_nom(policy)
-        else:
-            r_src = source
+        st = self.settings[policy] if settings is None else settings
+        k, n_nom = st.k, st.n_nom
+        if st.r_nom is None:
+            raise PipelineError(st.r_nom_error or f"config field 'scoring.r_nom' is required for policy {policy!r}")
+        r_nom, r_src = st.r_nom, st.source("r_nom")
         nom_key, _ = nom
-        index, index_params = self.config.index_settings(policy)
         n_used = len(nom[1]) if n_nom is None else min(int(n_nom), len(nom[1]))
-        index, index_params = (resolve_index(index, n_used, index_params) if sc.score in KNN_SCORES
+        index, index_params = (resolve_index(st.index, n_used, dict(st.index_params)) if st.score in KNN_SCORES
                                else ("exact", {}))
         # exact scores keep their old cache keys; an approximate search's key names it and its knobs
         searched = {} if index == "exact" else {"index": index, "index_params": index_params}
-        detector = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed, index=index,
-                            index_params=index_params)
+        detector = st.detector(index, index_params)
         fitted = False  # S_nom is read only when a score is not in the store yet
 
         def scores_of(set_name: str, emb_key: str) -> np.ndarray:
             nonlocal fitted
-            key = cache_key(stage="score", nominal=nom_key, query=emb_key, score=sc.score, k=k, n_nom=n_nom,
-                            seed=sc.seed, **searched)
+            key = cache_key(stage="score", nominal=nom_key, query=emb_key, score=st.score, k=k, n_nom=n_nom,
+                            seed=st.seed, **searched)
             hit = self.store.find_scores(key)
             if hit is not None:
                 self.stats["score_cache_hits"] += 1
@@ -103,7 +85,7 @@ class ScoreStage:
             ids, X = self.store.embeddings(policy, emb_key)
             s = detector.score_samples(X)  # (n,)
             self.stats["score_calls"] += 1
-            self.store.save_scores(key, policy, set_name, emb_key, nom_key, sc.score, k, n_nom, sc.seed, ids, s)
+            self.store.save_scores(key, policy, set_name, emb_key, nom_key, st.score, k, n_nom, st.seed, ids, s)
             return s
 
         val_scores = scores_of("val", val[0])
@@ -121,15 +103,15 @@ class ScoreStage:
         for w in caught:
             log.warning("policy %s: %s", policy, w.message)
         tau = detector.tau_
-        self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, threshold=sc.threshold,
+        self.store.add_threshold(policy, r_nom, k, n_nom, st.score, tau, threshold=st.threshold,
                                  n_val=len(val_scores), source=source)
         pred = detector.predict_scores(factor_scores, discarded)
         n_set = len(nom[1])
         rec = self.store.embedding_record(policy, nom_key)
         extra = {"policy": policy, "r_nom": r_nom, "r_nom_source": r_src, "k": k, "n_val": int(len(val_scores)),
-                 "score": sc.score, "threshold": sc.threshold, "rank": detector.rank_,
+                 "score": st.score, "threshold": st.threshold, "rank": detector.rank_,
                  "n_nom": n_set if n_nom is None else min(int(n_nom), n_set),  # |S_nom| used, as `roboart predict`
-                 "n_nominal_set": n_set, "seed": sc.seed, "dim": None if rec is None else rec["dim"],
+                 "n_nominal_set": n_set, "seed": st.seed, "dim": None if rec is None else rec["dim"],
                  "val_anomaly_rate": detector.val_anomaly_rate_, "index": index}
         out = pred.to_json(extra)
         for name, v in out["factors"].items():
@@ -149,6 +131,8 @@ class ScoreStage:
                 log.log(level, "policy %s: evaluation skipped: %s", policy, exc)
                 out["evaluation"] = {"error": str(exc)}
         self.store.save_predictions(policy, out)
+        stored = Settings.load(self.store) or Settings({})
+        stored.with_policy(st).save(self.store)  # what this policy was scored with, for its readers
         if on_progress:
             on_progress("predict", 1, 1)
         return out
