@@ -85,14 +85,25 @@ def load_sample_config():
     if missing:
         return None, f"The sample configuration cannot be used: {first_error}"
     config.truth = {k: v for k, v in config.truth.items() if Path(v).is_file()}
-    defaulted = []
-    for pc in config.policies:
-        if pc.r_nom is None and config.scoring.r_nom is None and pc.name not in config.truth:
-            pc.r_nom = 0.65  # the paper's nominal success rate (section 5): until the truth file exists
-            defaulted.append(pc.name)
-    note = (f"No truth file yet for {', '.join(defaulted)}: R_nom starts at 0.65 (the paper's); move the slider."
-            if defaulted else "")
+    defaulted = [pc.name for pc in config.policies
+                 if pc.r_nom is None and config.scoring.r_nom is None and pc.name not in config.truth]
+    note = (f"No truth file yet for {', '.join(defaulted)}: R_nom starts at {PAPER_R_NOM} (the paper's); "
+            f"move the slider." if defaulted else "")
     return config, note or None
+
+
+PAPER_R_NOM = 0.65  # the paper's nominal success rate (section 5): the sample's R_nom until its truth file exists
+
+
+def sample_settings(pipe) -> None:
+    """The sample's settings: the config's, and the paper's R_nom for a policy whose truth file is
+    not measured yet (named as its source, so the page and the stored settings say so)."""
+    settings = pipe.settings
+    for name, st in settings.policies.items():
+        if st.r_nom is None:
+            settings = settings.with_policy(st.override(
+                {"r_nom": "the paper's R_nom (section 5): the sample has no truth file yet"}, r_nom=PAPER_R_NOM))
+    pipe.settings = settings
 
 
 def load_published(data: Path) -> dict:
@@ -137,6 +148,7 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
     from roboart.core.pipeline import Pipeline
 
     pipe = Pipeline(config, model.store, quiet=quiet, audit_layout=blueprint_for)
+    sample_settings(pipe)
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
     names = config.factors.names or pipe.library.names
     scored = [n for n in names if model.policies and all(n in d.factors for d in model.policies.values())]

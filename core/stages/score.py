@@ -37,6 +37,11 @@ class ScoreStage:
             self._settings = Settings.resolve(self.config, truth=self.truth)
         return self._settings
 
+    @settings.setter
+    def settings(self, settings: Settings) -> None:
+        """A front end's own values (e.g. the sample's R_nom before its truth files exist), with their sources."""
+        self._settings = settings
+
     def resolve_r_nom(self, policy: str) -> tuple[float, str]:
         """R_nom for a policy and where it came from (policy entry > scoring.r_nom > truth file)."""
         st = self.settings[policy]

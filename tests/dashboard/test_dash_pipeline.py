@@ -116,8 +116,11 @@ def test_sample_without_truth_files_yet_runs_with_the_papers_r_nom(tmp_path, mon
     monkeypatch.setenv("ROBOART_SAMPLE_DATA", str(data))
     monkeypatch.setenv("ROBOART_SAMPLE_CONFIG", str(config))
     cfg, note = cmd.load_sample_config()
-    assert cfg is not None and cfg.policy("toy").r_nom == 0.65 and cfg.truth == {}
+    assert cfg is not None and cfg.policy("toy").r_nom is None and cfg.truth == {}  # the config invents nothing
     assert "No truth file yet" in note
+    pipe = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
+    cmd.sample_settings(pipe)  # the paper's R_nom, as a setting that names its source
+    assert pipe.resolve_r_nom("toy") == (0.65, "the paper's R_nom (section 5): the sample has no truth file yet")
 
 
 def test_an_empty_sample_run_starts_from_the_bundled_snapshot(tmp_path, monkeypatch):
