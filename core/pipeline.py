@@ -145,7 +145,8 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         Returns {policy: predictions JSON} and writes predictions.json, report.md and audit.rrd.
         """
         injected = [n for n, b in (("editor", self._editor), ("critic", self._critic)) if b is not None]
-        check_run(self.config, factors, library=self.library, injected=injected + list(self._embedders))
+        check_run(self.config, factors, library=self.library, injected=injected + list(self._embedders),
+                  settings=self.settings)
         with self._lock, self.store.lock(f"roboart run ({self.config.source or 'a pipeline'})"):
             self._check_same_work()
             self.observation_set("edit")  # refuses an edit set that would orphan the stored edits

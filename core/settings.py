@@ -235,7 +235,7 @@ class Settings:
         threshold the run last recorded per policy; None without either."""
         stored = cls.load(store)
         if stored is not None:
-            if config is None:
+            if config is None or all(pc.name in stored for pc in config.policies):
                 return stored
             # a policy of the config not scored yet still has its settings
             resolved = cls.resolve(config, truth)

@@ -117,6 +117,7 @@ def seed(store: Any, config: Any, path: Path) -> str | None:
         return None
     from roboart.core.factors import FactorLibrary
     from roboart.core.pipeline import Pipeline
+    from roboart.core.settings import Settings
 
     library = FactorLibrary.load(config.factors.library)
     pipe = Pipeline(config, store, quiet=True, audit=False)
@@ -124,6 +125,7 @@ def seed(store: Any, config: Any, path: Path) -> str | None:
     for name in data["factors"]:
         store.save_factor(library[name])
     key = f"{SOURCE}:{data['fingerprint'][:16]}"
+    settings = Settings({})
     for p, d in data["policies"].items():
         t = d["threshold"]
         store.save_scores(f"{key}:{p}:val", p, "val", key, key, t["score"], t["k"], t["n_nom"], config.scoring.seed,
@@ -135,11 +137,15 @@ def seed(store: Any, config: Any, path: Path) -> str | None:
         store.add_threshold(p, t["r_nom"], t["k"], t["n_nom"], t["score"], t["tau"], threshold=t["threshold"],
                             n_val=t["n_val"], source=SOURCE)
         pred = dict(d["predictions"])
-        try:  # where R_nom comes from, in this checkout's words (the truth file's path here)
-            pred["r_nom_source"] = pipe.resolve_r_nom(p)[1]
-        except Exception:
-            pass
+        if p in pipe.settings:  # the settings the snapshot was scored with, in this checkout's words
+            base = pipe.settings[p]
+            differ = {n: t[n] for n in ("k", "n_nom", "r_nom") if t[n] != getattr(base, n)}
+            st = base.override({n: "the bundled snapshot" for n in differ}, **differ)
+            settings = settings.with_policy(st)
+            if st.r_nom is not None:  # where R_nom comes from (the truth file's path here)
+                pred["r_nom_source"] = st.source("r_nom")
         store.save_predictions(p, pred)
+    settings.save(store)
     made = data.get("made") or {}
     return (f"The predictions are the bundled snapshot's (made {made.get('date', '?')}) until the background "
             f"fill recomputes each factor; its edits and verdicts (review), the map and the neighbours appear as "

@@ -16,11 +16,13 @@ from .calls import check_concurrency
 
 
 def check_run(config: RunConfig, factors: Sequence[str | Factor] | None = None, *,
-              library: FactorLibrary | None = None, injected: Sequence[str] = ()) -> None:
+              library: FactorLibrary | None = None, injected: Sequence[str] = (),
+              settings: Settings | None = None) -> None:
     """What can be checked before any work (``roboart run`` calls it before it creates the run
     directory): backend names and parameter names, a ``concurrency`` the backend can use, factor
     names, and ``k`` / ``n_nom`` against |S_nom|. Errors name the config field. ``injected``:
-    "editor", "critic" or policy names whose backend object was passed in (not built from the config)."""
+    "editor", "critic" or policy names whose backend object was passed in (not built from the config).
+    ``settings``: the run's resolved settings (a pipeline's); default: resolved here, without truth files."""
     backends = [("editor", "name", EDITORS, config.editor.name, config.editor.params),
                 ("critic", "name", CRITICS, config.critic.name, config.critic.params)]
     backends += [(f"policies[{i}]", "embedder", EMBEDDERS, p.embedder, p.params)
@@ -40,7 +42,7 @@ def check_run(config: RunConfig, factors: Sequence[str | Factor] | None = None, 
     for f in factors or []:
         if not isinstance(f, Factor):
             library[f]  # unknown factor -> one line naming the library's factors
-    _check_sets(config)
+    _check_sets(config, settings)
 
 
 def _check_backend(registry: Registry, name: str, params: Mapping[str, Any], where: str, key: str) -> None:
@@ -52,7 +54,7 @@ def _check_backend(registry: Registry, name: str, params: Mapping[str, Any], whe
         raise ConfigError(f"config field '{where}.{key}': {exc}") from None
 
 
-def _check_sets(config: RunConfig) -> None:
+def _check_sets(config: RunConfig, settings: Settings | None = None) -> None:
     """Read the three sets' indexes (no image: a path leading outside a set is refused here) and
     compare ``k`` and ``n_nom`` with |S_nom|."""
     obs = config.observations
@@ -60,7 +62,8 @@ def _check_sets(config: RunConfig) -> None:
         open_observations(path)  # a LeRobot dataset is imported (once, cached) here
     sc, path = config.scoring, obs.nominal
     n = len(open_observations(path))
-    settings = Settings.resolve(config, truth=lambda name: None)  # k and n_nom only: no truth file read
+    if settings is None:  # k and n_nom only: no truth file read
+        settings = Settings.resolve(config, truth=lambda name: None)
     for pc in config.policies:
         st = settings[pc.name]
         k, n_nom = st.k, st.n_nom
