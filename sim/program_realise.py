@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -51,10 +50,12 @@ from roboart.core.editors.colors import parse_color
 from roboart.core.editors.sprites import manifest, sprite_for
 from roboart.core.programs import Program, ProgramError
 from roboart.core.programs.relight import kelvin_gains
+from roboart.core.tomlfile import read_toml
 
 from .cameras import OVERHEAD_FOV, WRIST_FOV
 from .config import SimError
-from .factors import CAMERA_NAMES, RealisationLibrary, SceneSpec, library_from_dict, load_realisations
+from .factors import (CAMERA_NAMES, RealisationLibrary, SceneSpec, default_realisations_path, library_from_dict,
+                      load_realisations)
 
 NOMINAL_LIGHT = {"ambient": 0.6, "diffuse": 0.4, "specular": 0.05}
 PAPER_SIDE_LIGHT = {"direction": [0.6, -0.4, 1.0], "ambient": 0.3, "diffuse": 0.9, "specular": 0.05}
@@ -357,17 +358,38 @@ def realisation_toml(programs: Mapping[str, Program | list], zoom_mapping: str =
     return "".join(parts)
 
 
+def as_written(v: Any) -> Any:
+    """A realisation value as the file holds it (``toml_value``'s checks and 6-decimal floats), so
+    that a library built in memory equals the one its written file loads."""
+    if isinstance(v, bool) or isinstance(v, (int, str)):
+        return v
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ProgramRealiseError(f"a realisation value must be finite, got {v!r}")
+        return round(v, 6)
+    if isinstance(v, (list, tuple)):
+        return [as_written(x) for x in v]
+    if isinstance(v, Mapping):
+        return {k: as_written(x) for k, x in v.items()}
+    raise ProgramRealiseError(f"cannot write {type(v).__name__} {v!r} to a realisation file")
+
+
 def realisation_library(programs: Mapping[str, Program | list], zoom_mapping: str = "measured",
                         base: str | Path | None = None, source: str = "<programs>") -> RealisationLibrary:
-    """The realisation file of ``programs``, loaded (validated) without writing it."""
-    return library_from_dict(tomllib.loads(realisation_toml(programs, zoom_mapping, base)), source)
+    """``base``'s scene and objects with one factor per program, built from the programs directly
+    (no file written or read back) and validated as a realisation file is."""
+    p = default_realisations_path() if base is None else Path(base)
+    tables = read_toml(p, "realisation file", ProgramRealiseError, str(p))
+    scene = library_from_dict({k: v for k, v in tables.items() if k != "factor"}, source).scene
+    factors = [as_written(realise_program(prog, name, scene, zoom_mapping)) for name, prog in programs.items()]
+    return library_from_dict({"scene": tables.get("scene"), "object": tables.get("object"), "factor": factors}, source)
 
 
 def write_realisations(path: str | Path, programs: Mapping[str, Program | list], zoom_mapping: str = "measured",
                        base: str | Path | None = None, header: str = "") -> RealisationLibrary:
     """Write the realisation file of ``programs`` to ``path`` and return it loaded (validated)."""
+    lib = realisation_library(programs, zoom_mapping, base, str(path))  # validated before anything is written
     text = realisation_toml(programs, zoom_mapping, base, header)
-    lib = library_from_dict(tomllib.loads(text), str(path))
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(p.name + ".tmp")

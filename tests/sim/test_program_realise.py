@@ -133,3 +133,20 @@ def test_roboart_sim_realise_writes_a_file_rollout_reads(tmp_path, capsys):
     assert main(["sim", "realise", "--library", NEW_LIBRARY, "--factor", "nope", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("roboart: error: unknown factor(s) nope") and "\n" not in err
+
+
+def test_the_library_built_from_programs_equals_its_written_file(tmp_path):
+    """realisation_library builds the cell's realisations from the programs directly (no TOML text
+    read back); the file write_realisations writes loads to the very same realisations."""
+    progs = {"warm": [{"op": "relight", "temperature": 2700, "intensity": 1.3}],
+             "stripes": [{"op": "resurface", "surface": "table", "pattern": "stripes", "colors": ["blue", "white"],
+                          "scale": 0.1}],
+             "cups": [{"op": "add_object", "target_object": "cup", "count": 3, "placement": "on_mat"}],
+             "lower": [{"op": "geometry", "zoom": 0.87}]}
+    built = realisation_library(progs)
+    written = write_realisations(tmp_path / "factors.toml", progs)
+    loaded = load_realisations(tmp_path / "factors.toml")
+    assert built.names == written.names == loaded.names == ["nominal", *progs]
+    for name in progs:
+        assert built[name] == loaded[name] == written[name], name
+    assert built.scene == loaded.scene and built.objects == loaded.objects
