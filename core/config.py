@@ -413,18 +413,6 @@ class RunConfig:
             return d
         return cls.from_dict(strip(data), base_dir=None, check_paths=check_paths)
 
-    def detector_settings(self, name: str) -> tuple[int, int | None]:
-        """(k, n_nom) for a policy: its own ``policies[].k`` / ``n_nom``, else ``scoring.k`` / ``n_nom``."""
-        pc = self.policy(name)
-        return (self.scoring.k if pc.k is None else pc.k,
-                self.scoring.n_nom if pc.n_nom is None else pc.n_nom)
-
-    def index_settings(self, name: str) -> tuple[str, dict[str, int]]:
-        """(index, index_params) for a policy: its own ``policies[].index`` / ``index_params``, else [scoring]'s."""
-        pc = self.policy(name)
-        return (self.scoring.index if pc.index is None else pc.index,
-                dict(self.scoring.index_params if pc.index_params is None else pc.index_params))
-
     def policy(self, name: str) -> PolicyConfig:
         for p in self.policies:
             if p.name == name:

@@ -389,9 +389,15 @@ TWO_POLICIES = ('[[policies]]\nname = "toy"\nembedder = "fake-embedder"\nparams 
 
 def test_per_policy_k_and_n_nom_override_scoring(tmp_path, sets):
     config = RunConfig.load(write_config(tmp_path, sets["clean"], policies=TWO_POLICIES))
-    assert config.detector_settings("toy") == (3, None) and config.detector_settings("near") == (1, 6)
+    from roboart.core.settings import Settings
+
+    def kn(config, policy):
+        st = Settings.resolve(config)[policy]
+        return st.k, st.n_nom
+
+    assert kn(config, "toy") == (3, None) and kn(config, "near") == (1, 6)
     again = RunConfig.from_json(config.to_json())
-    assert again.detector_settings("near") == (1, 6)
+    assert kn(again, "near") == (1, 6)
     pipe = Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder(batch_size=5), "near": FakeEmbedder(batch_size=5)})
     res = pipe.run()

@@ -186,11 +186,17 @@ def test_config_errors_name_the_field(scoring, policy, message):
 
 
 def test_config_index_per_policy_overrides_scoring_and_round_trips():
+    from roboart.core.settings import Settings
+
+    def index(config):
+        st = Settings.resolve(config, truth=lambda name: None)["p"]
+        return st.index, dict(st.index_params)
+
     cfg = _config({"index": "ivf-flat", "index_params": {"nprobe": 8}}, {"index": "hnsw", "index_params": {"m": 16}})
-    assert cfg.index_settings("p") == ("hnsw", {"m": 16})
+    assert index(cfg) == ("hnsw", {"m": 16})
     again = RunConfig.from_json(cfg.to_json())
-    assert again.index_settings("p") == ("hnsw", {"m": 16}) and again.scoring.index_params == {"nprobe": 8}
-    assert _config().index_settings("p") == ("auto", {})
+    assert index(again) == ("hnsw", {"m": 16}) and again.scoring.index_params == {"nprobe": 8}
+    assert index(_config()) == ("auto", {})
 
 
 def test_pipeline_scores_val_and_factors_with_the_configured_index(tmp_path):

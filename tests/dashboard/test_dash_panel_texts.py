@@ -94,13 +94,16 @@ def test_the_sample_runs_the_published_experiments_detector_per_policy():
     assert set(published) == {"hybrid", "diffusion"}
     config = RunConfig.load(REPO / "core" / "data" / "example_run.toml", check_paths=False)
     n_set = len(open_observations(config.observations.nominal))
+    from roboart.core.settings import Settings
+
+    settings = Settings.resolve(config, truth=lambda name: None)
     for policy, pub in published.items():
-        k, n_nom = config.detector_settings(policy)
+        k, n_nom = settings[policy].k, settings[policy].n_nom
         det = pub["detector"]
         assert (k, min(n_nom or n_set, n_set)) == (det["k"], det["n_nom"]), policy
         assert config.scoring.score == det["score"] and config.scoring.threshold == det["threshold"]
-    assert config.detector_settings("diffusion") == (10, 500)
-    assert config.detector_settings("hybrid")[0] == 5
+    assert (settings["diffusion"].k, settings["diffusion"].n_nom) == (10, 500)
+    assert settings["hybrid"].k == 5
 
 
 def test_the_threshold_panel_says_why_it_differs_from_the_published_numbers(synthetic_run, app_on):
