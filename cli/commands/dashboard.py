@@ -1,7 +1,7 @@
 """``roboart dashboard [RUN_DIR]`` and ``roboart audit RUN [--observation ID [--factor F]] [--web]``.
 
 ``roboart dashboard`` with no RUN_DIR opens the bundled sample: the run directory is
-``~/.cache/roboart/sample-run-<key>``, one per checkout and example config (override with
+``~/.cache/roboart/sample-run-<key>``, one per install and example config (override with
 ``ROBOART_SAMPLE_RUN``), configured by
 ``core/data/example_run.toml`` over ``sample_data/``. The page is served at once and the factors
 fill in as a background pipeline run finishes them (cached: a second start recomputes nothing).
@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from roboart.core.errors import RoboartError
+from roboart.dashboard.sample import example_config_path, sample_data_dir, sample_run_dir
 from roboart.layouts.audit import blueprint_for
 
 from . import COMMON
@@ -38,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also let pages at ORIGIN (e.g. https://dash.example.org) drive the dashboard; only its "
                         "own address may by default (see dashboard/origin.py). Repeatable; for serving on "
                         "purpose with --host behind another name or a proxy")
+    p.add_argument("--check", action="store_true",
+                   help="open the run (default: the bundled sample) as the page would, print what it holds and "
+                        "exit without serving; exit status 1 when the sample is not there")
     p.set_defaults(func=run_dashboard)
 
     a = sub.add_parser("audit", parents=[COMMON], help="open a run's audit recording in the Rerun viewer",
@@ -59,35 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.set_defaults(func=run_audit)
 
 
-# --- the bundled sample ---------------------------------------------------------------------
-def repo_root() -> Path:
-    import roboart.core
-
-    return Path(roboart.core.__file__).resolve().parent.parent
-
-
-def sample_data_dir() -> Path:
-    return Path(os.environ.get("ROBOART_SAMPLE_DATA") or repo_root() / "sample_data")
-
-
-def sample_run_dir() -> Path:
-    """``~/.cache/roboart/sample-run-<key>``: one run per checkout and example configuration, so that
-    two checkouts never write into each other's run and a changed example config starts a fresh run
-    (instead of being refused by the run directory's same-configuration check)."""
-    if os.environ.get("ROBOART_SAMPLE_RUN"):
-        return Path(os.environ["ROBOART_SAMPLE_RUN"])
-    import hashlib
-
-    config = example_config_path()
-    text = config.read_bytes() if config.is_file() else b""
-    key = hashlib.sha256(str(sample_data_dir().resolve()).encode() + b"\0" + text).hexdigest()[:12]
-    return Path.home() / ".cache" / "roboart" / f"sample-run-{key}"
-
-
-def example_config_path() -> Path:
-    return Path(os.environ.get("ROBOART_SAMPLE_CONFIG") or repo_root() / "core" / "data" / "example_run.toml")
-
-
+# --- the bundled sample (where it lives: roboart.dashboard.sample) ---------------------------
 def load_sample_config():
     """(RunConfig, None) for the bundled sample, or (None, a message saying what is missing)."""
     cfg_path = example_config_path()
@@ -116,14 +92,25 @@ def load_sample_config():
     if missing:
         return None, f"The sample configuration cannot be used: {first_error}"
     config.truth = {k: v for k, v in config.truth.items() if Path(v).is_file()}
-    defaulted = []
-    for pc in config.policies:
-        if pc.r_nom is None and config.scoring.r_nom is None and pc.name not in config.truth:
-            pc.r_nom = 0.65  # the paper's nominal success rate (section 5): until the truth file exists
-            defaulted.append(pc.name)
-    note = (f"No truth file yet for {', '.join(defaulted)}: R_nom starts at 0.65 (the paper's); move the slider."
-            if defaulted else "")
+    defaulted = [pc.name for pc in config.policies
+                 if pc.r_nom is None and config.scoring.r_nom is None and pc.name not in config.truth]
+    note = (f"No truth file yet for {', '.join(defaulted)}: R_nom starts at {PAPER_R_NOM} (the paper's); "
+            f"move the slider." if defaulted else "")
     return config, note or None
+
+
+PAPER_R_NOM = 0.65  # the paper's nominal success rate (section 5): the sample's R_nom until its truth file exists
+
+
+def sample_settings(pipe) -> None:
+    """The sample's settings: the config's, and the paper's R_nom for a policy whose truth file is
+    not measured yet (named as its source, so the page and the stored settings say so)."""
+    settings = pipe.settings
+    for name, st in settings.policies.items():
+        if st.r_nom is None:
+            settings = settings.with_policy(st.override(
+                {"r_nom": "the paper's R_nom (section 5): the sample has no truth file yet"}, r_nom=PAPER_R_NOM))
+    pipe.settings = settings
 
 
 def load_published(data: Path) -> dict:
@@ -168,6 +155,7 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
     from roboart.core.pipeline import Pipeline
 
     pipe = Pipeline(config, model.store, quiet=quiet, audit_layout=blueprint_for)
+    sample_settings(pipe)
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
     names = config.factors.names or pipe.library.names
     scored = [n for n in names if model.policies and all(n in d.factors for d in model.policies.values())]
@@ -215,7 +203,29 @@ def _open_run_dir(path: str):
     return RunStore.open(p)
 
 
+def check_dashboard(args: argparse.Namespace) -> int:
+    """``roboart dashboard --check``: the page's loading path (the sample's config, snapshot and run
+    store, or RUN_DIR's store), printed, with nothing served or computed."""
+    from roboart.dashboard.model import DashboardModel
+
+    if args.run_dir is None:
+        model = open_sample(quiet=True, fill=False)
+        print(f"sample data: {sample_data_dir()}\nsample config: {example_config_path()}\n"
+              f"sample run: {model.store.root}")
+    else:
+        model = DashboardModel(_open_run_dir(args.run_dir))
+        print(f"run: {model.store.root}")
+    for name, d in model.policies.items():
+        r_nom = "unknown" if d.r_nom is None else f"{d.r_nom:g}"
+        print(f"policy {name}: {len(d.factors)} factor(s) scored, k={d.k}, R_nom={r_nom} ({d.r_nom_source})")
+    if model.message:
+        print(model.message)
+    return 1 if args.run_dir is None and getattr(model, "sample_config", None) is None else 0
+
+
 def run_dashboard(args: argparse.Namespace) -> int:
+    if getattr(args, "check", False):
+        return check_dashboard(args)
     from roboart.dashboard.app import serve
     from roboart.dashboard.model import DashboardModel
     from roboart.dashboard.origin import check_origins
