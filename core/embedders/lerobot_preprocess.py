@@ -4,27 +4,44 @@ A LeRobot policy (lerobot 0.4 and later) is fed a batch dict by the ``policy_pre
 saved beside its weights: ``observation.images.<camera>`` (B, 3, H, W) float32 in [0, 1],
 ``observation.state`` (B, D) float32 and ``task`` (B strings), normalised by the pipeline's
 ``normalizer_processor`` step with the statistics of the training dataset. ``LeRobotPreprocess``
-builds that batch without the ``lerobot`` package::
+builds that batch, and runs the checkpoint's own saved pipeline on it::
 
     params = { factory = "lerobot.policies.act.modeling_act:ACTPolicy.from_pretrained",
                factory_args = ["CKPT"], method = "predict_action_chunk", layer = "model.encoder", batch_dim = 1,
                preprocess = "roboart.core.embedders.lerobot_preprocess:LeRobotPreprocess",
                preprocess_kwargs = { checkpoint = "CKPT" } }
 
+(``preprocess = "lerobot"`` is torch-hook's short name for it; its ``checkpoint`` then defaults to
+``factory_args[0]``.)
+
+- ``pipeline``: which code runs the checkpoint's ``policy_preprocessor.json``. ``"auto"`` (default):
+  LeRobot's own ``PolicyProcessorPipeline.from_pretrained`` where ``import lerobot`` works (every step
+  it saved: rename, batching, device, dtype, normaliser, a VLA's newline/tokenizer/packing steps),
+  else roboart's built-in one below. ``"lerobot"`` requires lerobot; ``"builtin"`` never uses it.
+  LeRobot's pipeline gets the unnormalised batch described here (what a robot hands it) and its
+  ``device_processor`` runs on ``device`` (default ``"cpu"``; torch-hook moves the result to its own
+  device). A tokenizer step loads its tokenizer as LeRobot does (a local folder, or a hub id in the
+  Hugging Face cache: set ``HF_HUB_OFFLINE=1`` where there is no network).
+
 - ``cameras``: roboart camera name -> LeRobot key; by default every camera ``<name>`` of an
-  observation becomes ``observation.images.<name>`` (the LeRobot dataset reader's default, inverted).
+  observation becomes the policy's image feature that the LeRobot dataset reader names ``<name>``
+  (``observation.images.top`` -> ``top``, ``observation.image`` -> ``observation_image``: the reader's
+  default, inverted against the checkpoint's ``input_features``), else ``observation.images.<name>``.
   A table (``{ overhead = "observation.images.top" }``) uses only the cameras it names.
 - ``observation.state``: the observation's proprio (float32); ``task``: its instruction text ("" if none).
+- every other feature the LeRobot dataset reader keeps in an observation's ``metadata["features"]``
+  (``observation.environment_state``, velocities, efforts, ...: feature key -> numbers) as (B, D)
+  float32 under its key.
 - ``checkpoint`` (optional): the ``pretrained_model`` folder, or a hub id already in the local
   Hugging Face cache (``revision`` picks a branch, tag or commit; nothing is downloaded). Its
   ``config.json`` ``input_features`` say which keys the policy reads: only those are built, and one
   no observation field gives, or an image or state of another shape, is an error naming the
-  observation and the key. Its ``policy_preprocessor.json`` steps are applied in order:
+  observation and the key. The built-in pipeline applies its ``policy_preprocessor.json`` steps in order:
   ``rename_observations_processor`` (``rename_map``) and ``normalizer_processor`` (``features``,
   ``norm_map``, ``eps``, ``normalize_observation_keys`` and the statistics in its ``state_file``: flat
   ``<feature>.<stat>`` tensors in safetensors); ``to_batch_processor`` and ``device_processor`` have
   nothing to do here (the batch is built batched; torch-hook moves it to its device). Any other step
-  (a tokenizer, ...) is an error naming it: such a policy needs a preprocess of its own. Without
+  (a tokenizer, ...) is an error naming it: such a policy needs lerobot installed. Without
   ``policy_preprocessor.json`` (lerobot before 0.4 normalised inside the model) nothing is normalised.
 
 Normalisation modes, as lerobot 0.4 defines them: ``MEAN_STD`` (x - mean) / (std + eps); ``MIN_MAX``
@@ -34,9 +51,10 @@ outputs and left alone. Visual statistics of shape (C,) broadcast as (C, 1, 1).
 
 Calling it returns ``(batch,)``, so torch-hook calls ``method(batch)``. ``config()`` (which enters the
 embedder's cache key) holds the checkpoint, its cached revision, the cameras and a hash of the
-preprocessor steps and statistics. This file was written from LeRobot's documented checkpoint layout
-and tested against a LeRobot-API mimic (tests/core/lerobot_mimic.py); the test against lerobot
-itself runs only where ``import lerobot`` works (pytest marker ``lerobot``).
+preprocessor steps and statistics (and, when LeRobot's pipeline runs, lerobot's version). The
+built-in pipeline is tested against a LeRobot-API mimic (tests/core/lerobot_mimic.py) and, with
+LeRobot's own, against lerobot 0.7 itself (pytest marker ``lerobot``; scripts/test_lerobot.sh runs
+them in a Python 3.12 venv).
 """
 from __future__ import annotations
 
@@ -54,6 +72,7 @@ from ..registry import BackendError, require_package
 CAMERA_PREFIX = "observation.images."
 STATE_KEY = "observation.state"
 TASK_KEY = "task"
+FEATURES_META = "features"  # Observation.metadata key: the dataset's other observation.* features
 PREPROCESSOR = "policy_preprocessor.json"
 POLICY_CONFIG = "config.json"
 NOTHING_TO_DO = ("to_batch_processor", "device_processor")  # batching and device placement happen elsewhere
@@ -61,6 +80,20 @@ APPLIED = ("rename_observations_processor", "normalizer_processor")
 MODES = ("IDENTITY", "MEAN_STD", "MIN_MAX", "QUANTILES", "QUANTILE10")
 RANGE_STATS = {"MIN_MAX": ("min", "max"), "QUANTILES": ("q01", "q99"), "QUANTILE10": ("q10", "q90")}
 WHO = "LeRobot preprocess"
+PIPELINES = ("auto", "lerobot", "builtin")
+
+
+def lerobot_importable() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("lerobot") is not None
+
+
+def default_camera_name(key: str) -> str:
+    """The camera name the LeRobot dataset reader (core/datasets) gives feature ``key``."""
+    from ..datasets.lerobot_options import default_camera_name as name
+
+    return name(key)
 
 
 def _json(path: Path) -> Any:
@@ -124,7 +157,14 @@ class LeRobotPreprocess:
     """``list[Observation] -> (batch,)`` for a LeRobot policy; see the module docstring."""
 
     def __init__(self, checkpoint: str | Path | None = None, cameras: Mapping[str, str] | None = None,
-                 revision: str | None = None) -> None:
+                 revision: str | None = None, pipeline: str = "auto", device: str = "cpu") -> None:
+        if pipeline not in PIPELINES:
+            raise BackendError(f"{WHO}: field 'pipeline' must be one of {', '.join(PIPELINES)}, got {pipeline!r}")
+        if pipeline == "lerobot" and not lerobot_importable():
+            raise BackendError(f"{WHO}: pipeline = \"lerobot\" needs the lerobot package (lerobot 0.7: Python >= "
+                               "3.12, pip install 'lerobot>=0.7,<0.8'); pipeline = \"builtin\" runs without it")
+        self.pipeline, self.device = pipeline, str(device)
+        self._lerobot: Any = None  # LeRobot's own PolicyProcessorPipeline, when it runs
         if cameras is not None and (not isinstance(cameras, Mapping)
                                     or not all(isinstance(k, str) and isinstance(v, str) and v
                                                for k, v in cameras.items())):
@@ -166,6 +206,17 @@ class LeRobotPreprocess:
         if not isinstance(steps, list):
             raise BackendError(f"{WHO}: {pre_path}: field 'steps' must be a list")
         h.update(json.dumps(steps, sort_keys=True).encode())
+        if self.pipeline == "lerobot" or (self.pipeline == "auto" and lerobot_importable()):
+            for step in steps:  # the statistics enter the digest as in the built-in path
+                if isinstance(step, Mapping) and step.get("state_file"):
+                    path = root / str(step["state_file"])
+                    if not path.is_file():
+                        raise BackendError(f"{WHO}: {pre_path}: its state_file {path} is missing")
+                    h.update(path.read_bytes())
+            self._lerobot = self._load_lerobot(root, steps)
+            self.steps = self._rename_steps(steps, pre_path)
+            self._digest = h.hexdigest()[:16]
+            return
         for i, step in enumerate(steps):
             name = str(step.get("registry_name") or step.get("class") or "") if isinstance(step, Mapping) else ""
             where = f"{pre_path} step {i} ({name or '?'})"
@@ -183,9 +234,39 @@ class LeRobotPreprocess:
                 self.steps.append(("normalize", _Normalizer(config, stats, where)))
             else:
                 raise BackendError(f"{WHO}: {where}: roboart's LeRobot preprocess applies only "
-                                   f"{', '.join(APPLIED + NOTHING_TO_DO)}; write a preprocess of your own for this "
-                                   "policy (e.g. one that runs lerobot's own processor pipeline)")
+                                   f"{', '.join(APPLIED + NOTHING_TO_DO)} without lerobot; install lerobot "
+                                   "(0.7: Python >= 3.12) to run the checkpoint's whole pipeline with LeRobot's own "
+                                   "code, or write a preprocess of your own for this policy")
         self._digest = h.hexdigest()[:16]
+
+    @staticmethod
+    def _rename_steps(steps: list[Any], where: Path) -> list[tuple[str, Any]]:
+        """The rename maps alone: the input_features check looks at the keys after them."""
+        out = []
+        for step in steps:
+            if isinstance(step, Mapping) and step.get("registry_name") == "rename_observations_processor":
+                rename = (step.get("config") or {}).get("rename_map") or {}
+                if not isinstance(rename, Mapping):
+                    raise BackendError(f"{WHO}: {where}: field 'rename_map' must be a table")
+                out.append(("rename", {str(k): str(v) for k, v in rename.items()}))
+        return out
+
+    def _load_lerobot(self, root: Path, steps: list[Any]) -> Any:
+        """LeRobot's own PolicyProcessorPipeline from the saved file, its device step on ``device``."""
+        from lerobot.processor import PolicyProcessorPipeline
+
+        overrides = {}
+        for step in steps:
+            name = step.get("registry_name") if isinstance(step, Mapping) else None
+            if name == "device_processor":
+                overrides[name] = {"device": self.device}
+        try:
+            return PolicyProcessorPipeline.from_pretrained(str(root), config_filename=PREPROCESSOR,
+                                                           local_files_only=True, overrides=overrides or None)
+        except Exception as exc:  # lerobot's own loader: a missing tokenizer, an unknown step, ...
+            msg = " ".join(str(exc).split())[:400] or type(exc).__name__
+            raise BackendError(f"{WHO}: {root / PREPROCESSOR}: lerobot could not load it ({type(exc).__name__}: "
+                               f"{msg})") from None
 
     @staticmethod
     def _read_stats(root: Path, state_file: Any, where: str, h: Any) -> dict[str, dict[str, Any]]:
@@ -214,7 +295,14 @@ class LeRobotPreprocess:
     # --- the batch -------------------------------------------------------------------------
     def _camera_keys(self, obs: Observation) -> dict[str, str]:
         if self.cameras is None:
-            return {name: CAMERA_PREFIX + name for name in obs.images}
+            visual = [k for k, (kind, _) in (self.input_features or {}).items() if kind == "VISUAL"]
+            renamed = {dst: src for kind, arg in self.steps if kind == "rename" for src, dst in arg.items()}
+            by_name = {}
+            for key in visual:  # the dataset key a policy's image feature came from, and its reader's camera name
+                for source in (key, renamed.get(key)):
+                    if source:
+                        by_name.setdefault(default_camera_name(source), source)
+            return {name: by_name.get(name, CAMERA_PREFIX + name) for name in obs.images}
         missing = [c for c in self.cameras if c not in obs.images]
         if missing:
             raise BackendError(f"{WHO}: observation {obs.id}: no camera {missing[0]!r} (field 'cameras'); it has "
@@ -242,6 +330,17 @@ class LeRobotPreprocess:
                     raise BackendError(f"{WHO}: observation {o.id} has no proprio (observation.state) and others do")
                 states.append(np.asarray(o.proprio, dtype=np.float32).reshape(-1))
         batch: dict[str, Any] = {}
+        extra = obs[0].metadata.get(FEATURES_META) or {}
+        for key in extra:
+            rows = []
+            for o in obs:
+                value = (o.metadata.get(FEATURES_META) or {}).get(key)
+                if value is None:
+                    raise BackendError(f"{WHO}: observation {o.id} has no {key!r} and {obs[0].id} has")
+                rows.append(np.asarray(value, dtype=np.float32).reshape(-1))
+            if len({r.shape for r in rows}) > 1:
+                raise BackendError(f"{WHO}: observations {obs[0].id}..: {key!r} of different lengths in one batch")
+            batch[key] = torch.from_numpy(np.stack(rows))  # (B, D)
         for key, images in columns.items():
             x = torch.from_numpy(np.ascontiguousarray(np.stack(images)))  # (B, H, W, 3) uint8
             batch[key] = x.permute(0, 3, 1, 2).float().div_(255.0)  # (B, 3, H, W) in [0, 1]
@@ -249,6 +348,17 @@ class LeRobotPreprocess:
             if len({s.shape for s in states}) > 1:
                 raise BackendError(f"{WHO}: observations {obs[0].id}..: proprio of different lengths in one batch")
             batch[STATE_KEY] = torch.from_numpy(np.stack(states))  # (B, D)
+        task = [(o.instruction.text or "") if o.instruction is not None else "" for o in obs]
+        if self._lerobot is not None:
+            keep = set(self._select({self._renamed(k): v for k, v in batch.items()}, obs))  # checked
+            raw = {k: v for k, v in batch.items() if self.input_features is None or self._renamed(k) in keep}
+            raw[TASK_KEY] = task
+            try:
+                return (self._lerobot(raw),)
+            except Exception as exc:  # a step of the user's pipeline failed on this batch
+                msg = " ".join(str(exc).split())[:400] or type(exc).__name__
+                raise BackendError(f"{WHO}: observation {obs[0].id}: lerobot's preprocessor of {self.checkpoint} "
+                                   f"failed ({type(exc).__name__}: {msg})") from None
         for kind, arg in self.steps:
             if kind == "rename":
                 batch = {arg.get(k, k): v for k, v in batch.items()}
@@ -256,8 +366,14 @@ class LeRobotPreprocess:
         for kind, arg in self.steps:
             if kind == "normalize":
                 batch = arg(batch)
-        batch[TASK_KEY] = [(o.instruction.text or "") if o.instruction is not None else "" for o in obs]
+        batch[TASK_KEY] = task
         return (batch,)
+
+    def _renamed(self, key: str) -> str:
+        for kind, arg in self.steps:
+            if kind == "rename":
+                key = arg.get(key, key)
+        return key
 
     def _select(self, batch: dict[str, Any], obs: list[Observation]) -> dict[str, Any]:
         """Only the keys config.json's input_features name, each checked against its shape."""
@@ -280,5 +396,10 @@ class LeRobotPreprocess:
         return out
 
     def config(self) -> dict[str, Any]:
-        return {"checkpoint": self.checkpoint, "revision": self.revision, "cameras": self.cameras,
-                "steps": self._digest}
+        cfg = {"checkpoint": self.checkpoint, "revision": self.revision, "cameras": self.cameras,
+               "steps": self._digest}
+        if self._lerobot is not None:  # only then: the built-in path's cache keys stay as they were
+            import lerobot
+
+            cfg["pipeline"] = f"lerobot {getattr(lerobot, '__version__', '?')} on {self.device}"
+        return cfg

@@ -51,7 +51,9 @@ Behaviour:
   ``preprocess_kwargs``, ``preprocess`` names a factory called as ``preprocess(**preprocess_kwargs)``
   that returns that callable (``lerobot_preprocess.LeRobotPreprocess``, the sample policies'
   ``roboart.sim.policies.inputs:CheckpointPreprocess``); if the callable has a ``config()`` method,
-  its dict enters ``config()`` (e.g. the normalisation statistics' hash).
+  its dict enters ``config()`` (e.g. the normalisation statistics' hash). ``preprocess = "lerobot"``
+  is short for ``LeRobotPreprocess`` with ``checkpoint`` defaulting to ``factory_args[0]`` (the
+  checkpoint's own saved processor pipeline, run by LeRobot where lerobot is installed).
 - ``method`` names another method to call instead of ``forward``, dotted for an attribute's method
   (``"predict_action_chunk"``, ``"diffusion.generate_actions"``); the hook fires wherever the
   submodule runs. ``reset`` names a method called before every batch, for policies that keep state
@@ -90,6 +92,8 @@ from ..registry import BackendError, load_object, require_package
 from .base import PolicyEmbedder
 
 REDUCTIONS = ("flatten", "mean", "cls", "none")
+# short names for preprocesses that ship with roboart; "lerobot" takes its checkpoint from factory_args[0]
+PREPROCESS_ALIASES = {"lerobot": "roboart.core.embedders.lerobot_preprocess:LeRobotPreprocess"}
 CAPTURES = ("output", "input")
 
 
@@ -192,6 +196,11 @@ class TorchHookEmbedder(PolicyEmbedder):
                                f"got {preprocess_kwargs!r}")
         self.preprocess_kwargs = None if preprocess_kwargs is None else dict(preprocess_kwargs)
         self._preprocess_spec = preprocess if isinstance(preprocess, str) else None
+        if isinstance(preprocess, str) and preprocess in PREPROCESS_ALIASES:
+            self.preprocess_kwargs = dict(self.preprocess_kwargs or {})
+            if preprocess == "lerobot" and "checkpoint" not in self.preprocess_kwargs and self.factory_args:
+                self.preprocess_kwargs["checkpoint"] = self.factory_args[0]  # the checkpoint the factory loads
+            preprocess = PREPROCESS_ALIASES[preprocess]
         self.preprocess = _resolve(preprocess, "preprocess")
         if self.preprocess_kwargs is not None:
             if not callable(self.preprocess):

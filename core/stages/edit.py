@@ -16,6 +16,12 @@ output is counted as an edit failure, the observation is discarded for that fact
 retried next run; only a ``BackendError`` (missing extra, weights, key) or an editor that fails
 ``MAX_FAILURES_WITHOUT_SUCCESS`` times before any success (a fresh edit or a cached one of the same
 configuration) stops the run (finished work is kept).
+
+Cameras the factor library does not name (a LeRobot dataset's ``observation.image``, say) are
+edited with a fallback prompt, announced once per run in one line: a factor given by its edit
+program (``ops``) prompts every camera from the program, which is camera-agnostic; any other factor
+uses the prompt of the library's first camera (the default library's ``overhead``, a view of the
+whole scene). Cameras the library names keep their own prompts.
 """
 from __future__ import annotations
 
@@ -23,6 +29,7 @@ import contextlib
 import hashlib
 import json
 import logging
+from dataclasses import replace
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -53,11 +60,43 @@ def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
     return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
 
 
+def with_camera_prompts(factor: Factor, cameras: Sequence[str]) -> tuple[Factor, list[str]]:
+    """``factor`` with a prompt for every camera in ``cameras`` (the fallback of the module
+    docstring), and the cameras that needed one."""
+    missing = [c for c in cameras if c not in factor.prompts]
+    if not missing or not factor.prompts:
+        return factor, missing
+    ops = factor.params.get("ops")
+    if ops is not None:
+        from ..programs import Program
+
+        program = Program.from_json(ops)
+        fill = {c: program.prompt(c) for c in missing}
+    else:
+        first = next(iter(factor.prompts.values()))  # the library's first camera (prompts follow its order)
+        fill = {c: first for c in missing}
+    return replace(factor, prompts={**factor.prompts, **fill}), missing
+
+
 class EditStage:
     """Pipeline methods: edit and critique cache keys, one factor's edits and decisions."""
 
+    def for_cameras(self, factor: Factor) -> Factor:
+        """The factor with a prompt for every camera of the edit set (a one-line notice, once per run,
+        for cameras the library does not name)."""
+        cameras = self.observation_set("edit").data.cameras
+        full, missing = with_camera_prompts(factor, cameras)
+        noticed = self.__dict__.setdefault("_camera_notice", set())
+        if missing and tuple(missing) not in noticed:
+            noticed.add(tuple(missing))
+            log.warning("camera(s) %s: the factor library has no prompt for them; each factor's program prompt, or "
+                        "else its %r prompt, is used (name them in the library's 'cameras' and 'prompts' to choose)",
+                        ", ".join(missing), next(iter(factor.prompts), "?"))
+        return full
+
     def edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
         s = self.observation_set("edit")
+        factor = self.for_cameras(factor)
         obs_id = s.data.ids[obs_index]
         seed = derive_seed(self.config.edit.seed, obs_id, factor.name, camera)
         key = cache_key(stage="edit", original=s.image_hashes[obs_index][camera], prompt=factor.prompt(camera),
@@ -82,10 +121,7 @@ class EditStage:
 
     def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None) -> None:
         s = self.observation_set("edit")
-        missing = set(s.data.cameras) - set(factor.prompts)
-        if missing:
-            raise PipelineError(f"factor {factor.name!r}: field 'prompts' has no prompt for camera(s) "
-                                f"{sorted(missing)} of the observations in {s.data.root}")
+        factor = self.for_cameras(factor)
         self.store.save_factor(factor)
         cells = [(i, cam) for i in self.edit_indices() for cam in s.data.cameras]
         obs_cache: dict[int, Observation] = {}

@@ -9,7 +9,7 @@ What it mimics (and nothing more):
 - ``predict_action_chunk(batch)`` -> (B, chunk_size, action_dim), ``select_action(batch)`` running
   the network only when its action queue is empty, ``reset()``; the batch as LeRobot's
   preprocessor hands it over: ``observation.images.<camera>`` (B, 3, H, W) in [0, 1] and
-  ``observation.state`` (B, D), already normalised (0.4 normalises outside the model);
+  ``observation.state`` (B, D) and, if its config names it, ``observation.environment_state``, already normalised (0.4 normalises outside the model);
 - ACT's module names and layouts: ``model.backbone`` (a conv net per image), ``model.encoder``
   (a sequence-first transformer encoder: (S, B, C)), ``model.action_head``;
 - ``write_preprocessor(path, ...)``: ``policy_preprocessor.json`` with LeRobot's steps
@@ -46,9 +46,12 @@ class _MimicACT(nn.Module):
         d = int(cfg["dim_model"])
         self.image_keys = [k for k, v in cfg["input_features"].items() if v["type"] == "VISUAL"]
         state = cfg["input_features"].get("observation.state")
+        env = cfg["input_features"].get("observation.environment_state")  # ACT's second state token
         self.backbone = _Backbone(d)
         self.state_proj = nn.Linear(int(state["shape"][0]), d) if state else None
-        self.pos = nn.Parameter(torch.randn(4 * len(self.image_keys) + (1 if state else 0), 1, d) * 0.1)
+        self.env_state_proj = nn.Linear(int(env["shape"][0]), d) if env else None
+        n_tokens = 4 * len(self.image_keys) + (1 if state else 0) + (1 if env else 0)
+        self.pos = nn.Parameter(torch.randn(n_tokens, 1, d) * 0.1)
         layer = nn.TransformerEncoderLayer(d, 2, 2 * d, dropout=0.0)  # sequence-first, as ACT's encoder
         self.encoder = nn.TransformerEncoder(layer, 1, enable_nested_tensor=False)
         self.queries = nn.Parameter(torch.randn(int(cfg["chunk_size"]), d) * 0.1)
@@ -61,6 +64,8 @@ class _MimicACT(nn.Module):
             tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (4, B, d)
         if self.state_proj is not None:
             tokens.append(self.state_proj(batch["observation.state"])[None])  # (1, B, d)
+        if self.env_state_proj is not None:
+            tokens.append(self.env_state_proj(batch["observation.environment_state"])[None])  # (1, B, d)
         enc = self.encoder(torch.cat(tokens) + self.pos)  # (S, B, d)
         latent = enc.mean(0)[:, None, :] + self.queries[None]  # (B, chunk, d): what the head sees
         return self.action_head(latent), None

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# The tests against LeRobot itself (pytest marker `lerobot`), in a second venv with Python 3.12:
+# lerobot 0.7 needs Python >= 3.12, the main venv may be 3.11. Called by scripts/test.sh (README
+# command 2, CI); runs alone too. Arguments go to pytest.
+#
+#   bash scripts/test_lerobot.sh [PYTEST ARGS]
+#
+# Environment: ROBOART_LEROBOT_VENV  the venv (default .venv-lerobot)
+#              ROBOART_LEROBOT_LOCK  constraints (default requirements/lock-lerobot-py312.txt)
+#              ROBOART_PYTHON312     the interpreter (default: python3.12 on PATH, else pyenv's)
+#              ROBOART_FRESH=1       a new venv (as scripts/install.sh)
+#              ROBOART_LEROBOT=0     skip (prints so)
+# Where no Python 3.12 is found it prints why and exits 0: the main suite does not depend on it.
+# The lock is made by scripts/refresh_lerobot_lock.sh.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV=${ROBOART_LEROBOT_VENV:-.venv-lerobot}
+LOCK=${ROBOART_LEROBOT_LOCK:-requirements/lock-lerobot-py312.txt}
+
+skip() { echo "lerobot tests skipped: $*" >&2; exit 0; }
+[ "${ROBOART_LEROBOT:-1}" = 0 ] && skip "ROBOART_LEROBOT=0"
+
+# python3.12: on PATH (a pyenv shim that is not active for this directory fails to run: try it),
+# else a pyenv install of any 3.12.x.
+find_python312() {
+  local c
+  for c in "${ROBOART_PYTHON312:-}" python3.12 "${PYENV_ROOT:-$HOME/.pyenv}"/versions/3.12*/bin/python3.12; do
+    [ -n "$c" ] || continue
+    if "$c" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))' >/dev/null 2>&1; then
+      command -v "$c" 2>/dev/null || echo "$c"
+      return 0
+    fi
+  done
+  return 1
+}
+PY312=$(find_python312) || skip "no Python 3.12 found (python3.12 on PATH, pyenv's, or ROBOART_PYTHON312); lerobot 0.7 needs it"
+
+if [ "${ROBOART_FRESH:-0}" = 1 ]; then rm -rf "$VENV"; fi
+if [ ! -x "$VENV/bin/python" ]; then
+  "$PY312" -m venv "$VENV"
+fi
+PY="$VENV/bin/python"
+# torch first and pinned, as scripts/install.sh (here PyPI's build: lerobot's torchvision needs it)
+"$PY" -m pip install -q "torch==2.13.0"
+"$PY" -m pip install -q -c "$LOCK" -e ".[lerobot]" "lerobot[diffusion,smolvla]>=0.7,<0.8" "pytest>=8.0.2,<10"
+
+echo "lerobot tests with $("$PY" -V) in $VENV: $("$PY" -m pip freeze 2>/dev/null \
+  | grep -iE '^(torch|lerobot|transformers|diffusers)==' | tr '\n' ' ')"
+# offline, as a run is: nothing is fetched from a model hub
+HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 exec "$PY" -m pytest -m lerobot "$@" tests/core/test_lerobot_*.py

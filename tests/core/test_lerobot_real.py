@@ -1,0 +1,142 @@
+"""The LeRobot recipe against lerobot itself (0.7): checkpoints made as ``lerobot-train`` makes them
+(``make_policy`` on the dataset's metadata, ``make_pre_post_processors`` on its statistics, saved by
+lerobot's own ``save_pretrained_model`` into ``checkpoints/last/pretrained_model``), embedded by
+``torch-hook`` and checked against LeRobot's own preprocessor + policy + a forward hook.
+
+Tiny configs, random weights, offline, CPU. Every test is marked ``lerobot`` and runs where ``import
+lerobot`` works: scripts/test_lerobot.sh makes that venv (Python 3.12, lerobot 0.7.x) and runs them."""
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import hf_cache
+from roboart.core.embedders import EMBEDDERS
+from roboart.core.embedders.lerobot_preprocess import LeRobotPreprocess
+from roboart.core.observations import Instruction, Observation
+
+HAVE_LEROBOT = importlib.util.find_spec("lerobot") is not None
+pytestmark = [pytest.mark.lerobot,
+              pytest.mark.skipif(not HAVE_LEROBOT, reason="needs lerobot 0.7 (Python >= 3.12): "
+                                                          "bash scripts/test_lerobot.sh runs these")]
+FIXTURE = Path(__file__).resolve().parents[1] / "data" / "lerobot_v3_kuka_pick_sim"
+TOL = 1e-4
+
+
+def _observations(n=4, size=96, seed=0, cameras=("overhead", "wrist")):
+    rng = np.random.default_rng(seed)
+    return [Observation(f"o{i}", 0, {c: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for c in cameras},
+                        proprio=rng.normal(size=5).astype(np.float32),
+                        instruction=Instruction(text=f"pick up the plum {i}")) for i in range(n)]
+
+
+def _train_like(out: Path, policy_type: str, **config):
+    """A checkpoint as lerobot-train saves one: the fixture dataset's metadata and statistics, a tiny
+    policy with random weights, lerobot's own save_pretrained_model. Returns (folder, preprocessor)."""
+    from lerobot.common.train_utils import save_pretrained_model
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_policy_config, make_pre_post_processors
+
+    meta = LeRobotDatasetMetadata("local/kuka_pick_sim", root=FIXTURE)
+    cfg = make_policy_config(policy_type, device="cpu", push_to_hub=False, **config)
+    torch.manual_seed(0)
+    policy = make_policy(cfg, ds_meta=meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    train = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/kuka_pick_sim", root=str(FIXTURE)), policy=cfg,
+                                output_dir=out)
+    folder = out / "checkpoints" / "last" / "pretrained_model"
+    save_pretrained_model(folder, train, policy, pre, post)
+    assert (folder / "policy_preprocessor.json").is_file() and (folder / "model.safetensors").is_file()
+    return folder, pre
+
+
+def _hooked(policy, layer: str, call, capture="output", arg=None):
+    """What ``layer`` gives (its output, or its forward's argument ``arg``) while ``call`` runs."""
+    import inspect
+
+    mod = dict(policy.named_modules())[layer]
+    seen = []
+    if capture == "output":
+        handle = mod.register_forward_hook(lambda m, i, o: seen.append(o))
+    else:
+        sig = inspect.signature(mod.forward)
+        handle = mod.register_forward_pre_hook(
+            lambda m, a, k: seen.append(sig.bind_partial(*a, **k).arguments[arg]), with_kwargs=True)
+    try:
+        with torch.inference_mode():
+            call()
+    finally:
+        handle.remove()
+    return seen[0]
+
+
+def _embedder(ckpt, factory, **params):
+    return EMBEDDERS.create("torch-hook", factory=factory, factory_args=[str(ckpt)], **params)
+
+
+ACT = "lerobot.policies.act.modeling_act:ACTPolicy.from_pretrained"
+ACT_CONFIG = dict(dim_model=32, n_heads=2, dim_feedforward=64, n_encoder_layers=1, n_decoder_layers=1, chunk_size=4,
+                  n_action_steps=4, use_vae=False, pretrained_backbone_weights=None)
+
+
+def test_act_as_lerobot_train_saves_it_matches_lerobots_preprocessor_policy_and_hook(tmp_path):
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    ckpt, pre = _train_like(tmp_path, "act", **ACT_CONFIG)
+    obs = _observations(5)
+    raw = LeRobotPreprocess(pipeline="builtin")(obs)[0]  # unnormalised, as a robot hands it to lerobot
+    policy = ACTPolicy.from_pretrained(str(ckpt)).eval()
+    want = _hooked(policy, "model.encoder", lambda: policy.predict_action_chunk(pre(dict(raw)))).mean(0).numpy()
+    params = dict(method="predict_action_chunk", layer="model.encoder", batch_dim=1, reduce="mean", batch_size=3)
+    for pipeline in ("lerobot", "builtin"):  # LeRobot's own saved pipeline, and roboart's without lerobot
+        emb = _embedder(ckpt, ACT, preprocess="lerobot", preprocess_kwargs={"pipeline": pipeline}, **params)
+        X = emb.embed(obs)
+        assert X.shape == (5, 32)
+        assert np.abs(X - want).max() <= TOL, pipeline
+        assert emb.config()["preprocess_config"]["checkpoint"] == str(ckpt)
+    assert emb.config()["preprocess_config"].get("pipeline") is None  # the built-in path's key is as before
+    lerobot_cfg = _embedder(ckpt, ACT, preprocess="lerobot", **params).config()["preprocess_config"]
+    assert lerobot_cfg["pipeline"].startswith("lerobot 0.7")
+
+
+def test_diffusion_policy_as_lerobot_train_saves_it(tmp_path):
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+    ckpt, pre = _train_like(tmp_path, "diffusion", n_obs_steps=2, horizon=8, n_action_steps=4, down_dims=(16, 32),
+                            diffusion_step_embed_dim=16, kernel_size=3, n_groups=4, spatial_softmax_num_keypoints=8,
+                            pretrained_backbone_weights=None, use_group_norm=True, crop_shape=(84, 84),
+                            num_inference_steps=2)
+    obs = _observations(4)
+    raw = LeRobotPreprocess(pipeline="builtin")(obs)[0]
+    policy = DiffusionPolicy.from_pretrained(str(ckpt)).eval()
+    policy.reset()
+    want = _hooked(policy, "diffusion.unet", lambda: policy.select_action(pre(dict(raw))), "input", "global_cond")
+    for pipeline in ("lerobot", "builtin"):
+        X = _embedder(ckpt, "lerobot.policies.diffusion.modeling_diffusion:DiffusionPolicy.from_pretrained",
+                      preprocess="lerobot", preprocess_kwargs={"pipeline": pipeline}, method="select_action",
+                      reset="reset", layer="diffusion.unet", capture="input:global_cond", reduce="none").embed(obs)
+        assert X.shape == tuple(want.shape) and np.abs(X - want.numpy()).max() <= TOL, pipeline
+
+
+def test_a_policy_named_by_hub_id_from_a_local_hf_cache(tmp_path, monkeypatch):
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    ckpt, pre = _train_like(tmp_path / "train", "act", **ACT_CONFIG)
+    cache, commit = tmp_path / "hub", "0123456789abcdef0123456789abcdef01234567"
+    hf_cache.put(cache, "me/act-kuka", ckpt, commit)
+    monkeypatch.setenv("HF_HUB_CACHE", str(cache))  # roboart's lookup reads it per call
+    obs = _observations(3)
+    emb = EMBEDDERS.create("torch-hook", factory=ACT, factory_args=["me/act-kuka"],
+                           factory_kwargs={"cache_dir": str(cache), "local_files_only": True}, preprocess="lerobot",
+                           method="predict_action_chunk", layer="model.encoder", batch_dim=1, reduce="mean")
+    X = emb.embed(obs)
+    assert emb.config()["preprocess_config"]["revision"] == commit
+    policy = ACTPolicy.from_pretrained(str(ckpt)).eval()
+    raw = LeRobotPreprocess(pipeline="builtin")(obs)[0]
+    want = _hooked(policy, "model.encoder", lambda: policy.predict_action_chunk(pre(dict(raw)))).mean(0).numpy()
+    assert np.abs(X - want).max() <= TOL
