@@ -17,7 +17,10 @@ A v3.0 dataset is a folder::
 
 An observation is one frame: its camera images (video decoded by PyAV to RGB as LeRobot's ``pyav``
 backend does; image features from the parquet), ``observation.state`` as proprio (its dtype kept),
-the task string as the instruction text, and LeRobot's indices as metadata. ``LeRobotOptions``
+the task string as the instruction text, LeRobot's indices as metadata and every other
+``observation.*`` feature that is not a camera (``observation.environment_state``, velocities,
+efforts, ...) in ``metadata["features"]`` (feature key -> its numbers: what the LeRobot preprocess
+hands the policy under that key). ``LeRobotOptions``
 choose the cameras (feature key -> camera name; default every image and video feature,
 ``observation.images.<name>`` -> ``<name>``), the timesteps of each episode and the episodes.
 
@@ -57,6 +60,8 @@ from .lerobot_meta import (CAMERA_PREFIX, EXTRA, STATE_KEY, LeRobotDataset, LeRo
 from .lerobot_options import (Episodes, LeRobotOptions, Timesteps, check_camera_name, default_camera_name,
                               parse_cameras)
 
+OBSERVATION_PREFIX = "observation."
+FEATURES_META = "features"  # an observation's metadata: its other observation.* features, key -> numbers
 MARKER = ".roboart-import.json"  # in every import's output: only a folder holding it is ever replaced
 
 __all__ = ["CAMERA_PREFIX", "EXTRA", "STATE_KEY", "Episodes", "LeRobotDataset", "LeRobotError", "LeRobotOptions",
@@ -89,6 +94,11 @@ class LeRobotReader:
         self.episodes = self.options.episodes.select(list(ds.episodes), ds.splits, str(ds.root / "meta" / "episodes"),
                                                      str(ds.info_path))
         self.has_state = STATE_KEY in ds.features
+        # every other observation.* feature that is not a camera (environment_state, velocities, efforts, ...)
+        self.extra_features = [k for k, f in ds.features.items() if k.startswith(OBSERVATION_PREFIX)
+                               and k != STATE_KEY and f.get("dtype") not in ("image", "video")]
+        for key in self.extra_features:
+            check_feature_key(key, f"{ds.info_path}: field 'features'")
         self.skipped = 0
         self._check_episodes()
 
@@ -130,6 +140,7 @@ class LeRobotReader:
             cols = ["episode_index", "frame_index"]
             cols += [c for c in ("timestamp", "index", "task_index") if c in feats]
             cols += [STATE_KEY] if self.has_state else []
+            cols += self.extra_features
             cols += [k for k, _ in self.cameras if feats[k]["dtype"] == "image"]
             cache[path] = read_parquet(path, cols, "the frame table")
         return cache[path]
@@ -160,6 +171,12 @@ class LeRobotReader:
         task_idx = ([as_index(v, f"{path}: column 'task_index' (episode {ep})")
                      for v in sub.column("task_index").to_pylist()] if "task_index" in names else [None] * len(rows))
         state = column_matrix(sub, STATE_KEY, path) if self.has_state else None
+        extra = {}
+        for key in self.extra_features:
+            m = column_matrix(sub, key, path)
+            if m.dtype.kind == "f" and not np.isfinite(m).all():
+                raise LeRobotError(f"{path}: column {key!r} holds a value that is not a finite number (episode {ep})")
+            extra[key] = m
         images: dict[str, list[np.ndarray]] = {}
         for key, name in self.cameras:
             if ds.features[key]["dtype"] == "image":
@@ -184,6 +201,8 @@ class LeRobotReader:
             task = task if task is not None else (tasks_of_ep[0] if tasks_of_ep else None)
             meta = {"source": "lerobot", "episode_index": ep, "frame_index": f, "index": index[j],
                     "task_index": task_idx[j], "timestamp": float(stamps[j])}
+            if extra:  # read by the LeRobot preprocess (core/embedders/lerobot_preprocess.py)
+                meta[FEATURES_META] = {k: m[j].tolist() for k, m in extra.items()}
             yield Observation(f"episode_{ep:06d}", f, {name: images[name][j] for _, name in self.cameras},
                               None if state is None else state[j],
                               None if task is None else Instruction(text=str(task)), meta)
@@ -237,7 +256,7 @@ def import_lerobot(root: str | os.PathLike, out: str | os.PathLike, options: LeR
     ObservationSet(out)
     return {"observations": n, "episodes": len(reader.episodes), "skipped_past_end": reader.skipped,
             "cameras": {name: key for key, name in reader.cameras}, "timesteps": reader.options.timesteps.spec,
-            "proprio": reader.has_state}
+            "proprio": reader.has_state, "features": list(reader.extra_features)}
 
 
 def is_import(folder: Path) -> bool:

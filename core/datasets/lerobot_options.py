@@ -150,9 +150,14 @@ def select_ranges(spec: str, available: Sequence[int], where: str) -> list[int]:
 
 
 def default_camera_name(key: str) -> str:
-    """``observation.images.<name>`` -> ``<name>``; any other key -> its dots as underscores
-    (``<name>``'s own dots too: a camera name is a file name, letters, digits, '_' and '-')."""
-    return (key[len(CAMERA_PREFIX):] if key.startswith(CAMERA_PREFIX) else key).replace(".", "_")
+    """``observation.images.<name>`` -> ``<name>``; ``observation.<name>`` (LeRobot's single-camera
+    ``observation.image``) -> ``<name>``; any other key as it is; then dots as underscores (``<name>``'s
+    own dots too: a camera name is a file name, letters, digits, '_' and '-')."""
+    for prefix in (CAMERA_PREFIX, "observation."):
+        if key.startswith(prefix) and len(key) > len(prefix):
+            key = key[len(prefix):]
+            break
+    return key.replace(".", "_")
 
 
 def check_camera_name(name: Any, where: str) -> str:

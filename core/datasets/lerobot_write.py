@@ -7,6 +7,10 @@
     writer.add_episode({"overhead": frames}, state, action, task="pick up the plum")  # (T, H, W, 3), (T, P), (T, A)
     writer.close()  # the episode table, tasks, stats and, last, meta/info.json
 
+``camera_keys`` names a camera's feature otherwise (``{"image": "observation.image"}``), and
+``features`` adds float32 vector features (``{"observation.environment_state": ["x", "y"]}``), given
+per episode as ``add_episode(..., features={key: (T, D)})``.
+
 The layout is LeRobot 0.4's own (``lerobot.py`` describes it; the test fixture was written by
 LeRobot): camera ``<name>`` is the feature ``observation.images.<name>``, the state
 ``observation.state``, the action ``action``. ``codec`` "av1" (libsvtav1 with LeRobot's defaults:
@@ -120,7 +124,9 @@ class LeRobotWriter:
     def __init__(self, root: str | os.PathLike, fps: float, cameras: Mapping[str, tuple[int, int]],
                  state_names: Sequence[str] | None = None, action_names: Sequence[str] | None = None,
                  robot_type: str | None = None, codec: str = "av1", chunks_size: int = 1000,
-                 data_files_size_in_mb: float = 100, video_files_size_in_mb: float = 200) -> None:
+                 data_files_size_in_mb: float = 100, video_files_size_in_mb: float = 200,
+                 camera_keys: Mapping[str, str] | None = None,
+                 features: Mapping[str, Sequence[str]] | None = None) -> None:
         self.pa = require_package("pyarrow", EXTRA, "pyarrow")
         self.pq = require_package("pyarrow.parquet", EXTRA, "pyarrow")
         if codec not in CODECS:
@@ -137,6 +143,16 @@ class LeRobotWriter:
                 raise LeRobotError(f"camera {name!r} is {h}x{w}: h264 (yuv420p) needs an even width and height")
         self.fps = int(fps) if float(fps).is_integer() else float(fps)
         self.cameras = {str(k): (int(h), int(w)) for k, (h, w) in cameras.items()}
+        self.camera_keys = {name: str((camera_keys or {}).get(name, CAMERA_PREFIX + name)) for name in self.cameras}
+        unknown = set(camera_keys or {}) - set(self.cameras)
+        if unknown:
+            raise LeRobotError(f"camera_keys names camera(s) {sorted(unknown)} not in cameras {sorted(self.cameras)}")
+        self.extra = {str(k): list(v) for k, v in (features or {}).items()}
+        taken = set(self.camera_keys.values()) | {STATE_KEY, "action", "timestamp", *INDEX_KEYS}
+        clash = sorted(taken & set(self.extra)) + sorted({k for k in self.camera_keys.values()
+                                                          if list(self.camera_keys.values()).count(k) > 1})
+        if clash:
+            raise LeRobotError(f"feature key(s) {clash} given twice (camera_keys, features, state, action, indices)")
         self.state_names = None if state_names is None else list(state_names)
         self.action_names = None if action_names is None else list(action_names)
         self.robot_type, self.codec, self.chunks_size = robot_type, codec, int(chunks_size)
@@ -152,7 +168,7 @@ class LeRobotWriter:
 
     # --- features --------------------------------------------------------------------------------
     def key(self, camera: str) -> str:
-        return CAMERA_PREFIX + camera
+        return self.camera_keys[camera]
 
     def features(self) -> dict[str, dict[str, Any]]:
         """info.json's features, in the order of the data file's columns."""
@@ -165,7 +181,7 @@ class LeRobotWriter:
                              "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": self.fps,
                              "video.channels": 3, "has_audio": False}
             feats[self.key(name)] = f
-        for key, names in ((STATE_KEY, self.state_names), ("action", self.action_names)):
+        for key, names in ((STATE_KEY, self.state_names), *self.extra.items(), ("action", self.action_names)):
             if names is not None:
                 feats[key] = {"dtype": "float32", "shape": [len(names)], "names": list(names)}
         feats["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
@@ -182,7 +198,7 @@ class LeRobotWriter:
                 hf[key] = {"_type": "Image"}
             elif f["dtype"] == "video":
                 continue  # videos live in the MP4 files
-            elif key in (STATE_KEY, "action"):
+            elif key in (STATE_KEY, "action", *self.extra):
                 fields.append(pa.field(key, pa.list_(pa.float32(), f["shape"][0])))
                 hf[key] = {"feature": {"dtype": "float32", "_type": "Value"}, "length": f["shape"][0], "_type": "List"}
             else:
@@ -192,7 +208,8 @@ class LeRobotWriter:
 
     # --- episodes --------------------------------------------------------------------------------
     def add_episode(self, images: Mapping[str, np.ndarray], state: np.ndarray | None = None,
-                    action: np.ndarray | None = None, task: str = "") -> int:
+                    action: np.ndarray | None = None, task: str = "",
+                    features: Mapping[str, np.ndarray] | None = None) -> int:
         """Append one episode (T frames); returns its episode_index."""
         from ..png import encode_png
 
@@ -200,7 +217,11 @@ class LeRobotWriter:
         if set(images) != set(self.cameras):
             raise LeRobotError(f"episode {ep}: cameras {sorted(images)}, the dataset's are {sorted(self.cameras)}")
         lengths = {len(v) for v in images.values()}
-        vectors = {STATE_KEY: (state, self.state_names), "action": (action, self.action_names)}
+        features = dict(features or {})
+        if set(features) != set(self.extra):
+            raise LeRobotError(f"episode {ep}: features {sorted(features)}, the dataset's are {sorted(self.extra)}")
+        vectors = {STATE_KEY: (state, self.state_names), "action": (action, self.action_names),
+                   **{k: (features[k], names) for k, names in self.extra.items()}}
         for key, (arr, names) in vectors.items():
             if (arr is None) != (names is None):
                 raise LeRobotError(f"episode {ep}: {key!r} is {'missing' if arr is None else 'not a feature of this dataset'}")

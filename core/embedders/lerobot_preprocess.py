@@ -25,7 +25,7 @@ builds that batch, and runs the checkpoint's own saved pipeline on it::
 
 - ``cameras``: roboart camera name -> LeRobot key; by default every camera ``<name>`` of an
   observation becomes the policy's image feature that the LeRobot dataset reader names ``<name>``
-  (``observation.images.top`` -> ``top``, ``observation.image`` -> ``observation_image``: the reader's
+  (``observation.images.top`` -> ``top``, ``observation.image`` -> ``image``: the reader's
   default, inverted against the checkpoint's ``input_features``), else ``observation.images.<name>``.
   A table (``{ overhead = "observation.images.top" }``) uses only the cameras it names.
 - ``observation.state``: the observation's proprio (float32); ``task``: its instruction text ("" if none).

@@ -74,7 +74,7 @@ def test_cameras_are_chosen_and_renamed():
     opts = LeRobotOptions.parse(cameras={"observation.images.overhead": "top", "observation.images.wrist": "hand"})
     assert [o.cameras for o in LeRobotReader(FIXTURE, opts)][0] == ["top", "hand"]
     assert parse_cameras(["observation.images.top", "observation.image"]) == \
-        (("observation.images.top", "top"), ("observation.image", "observation_image"))
+        (("observation.images.top", "top"), ("observation.image", "image"))
     with pytest.raises(LeRobotError, match="names a camera or a key twice"):
         parse_cameras("a=x,b=x")
     with pytest.raises(LeRobotError, match="camera names use letters"):
