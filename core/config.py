@@ -18,7 +18,8 @@ from typing import Any, Mapping
 
 from .conformal import THRESHOLDS  # the names of scoring.threshold, beside the code they name
 from .datasets.lerobot import Episodes, LeRobotError, LeRobotOptions, Timesteps, parse_cameras
-from .datasets.sources import LeRobotSource
+from .datasets.sources import LeRobotSource, resolve_repo_id
+from .editors.weights import looks_like_hub_id
 from .errors import RoboartError
 from .ann import check_index  # scoring.index / index_params, checked beside the code they name
 from .scoring import KNN_SCORES, score_names  # the names of scoring.score
@@ -146,7 +147,23 @@ def _observation_source(r: _Reader, key: str, required: bool = False,
     if not isinstance(r.data.get(key), Mapping):
         return r.path(key, required=required, check=check)
     t = _Reader(r.get(key), r.name(key), r.base)
-    path = t.path("lerobot", required=True, check=check)
+    named, repo_id = t.data.get("lerobot"), None
+    revision = t.get("revision")
+    if revision is not None and (not isinstance(revision, str) or not revision):
+        raise ConfigError(f"config field '{t.name('revision')}' must be a branch, tag or commit of the repo id")
+    if isinstance(named, str) and looks_like_hub_id(named) and (revision is not None
+                                                                or not Path(_resolve(named, r.base)).is_dir()):
+        t.get("lerobot")  # a repo id: found offline where LeRobot keeps datasets (core/datasets/sources.py)
+        try:
+            path, repo_id = resolve_repo_id(named, revision), named
+        except LeRobotError as exc:
+            if check:
+                raise ConfigError(f"config field '{t.name('lerobot')}': {exc}") from None
+            path, repo_id = Path(named), named
+    else:
+        if revision is not None:
+            raise ConfigError(f"config field '{t.name('revision')}' is for a dataset named by its repo id")
+        path = t.path("lerobot", required=True, check=check)
     try:
         options = LeRobotOptions(parse_cameras(t.get("cameras"), f"config field '{t.name('cameras')}'"),
                                  Timesteps.parse(t.get("timesteps", "0"), f"config field '{t.name('timesteps')}'"),
@@ -154,7 +171,7 @@ def _observation_source(r: _Reader, key: str, required: bool = False,
     except LeRobotError as exc:
         raise ConfigError(str(exc)) from None
     t.done()
-    return LeRobotSource(path, options)
+    return LeRobotSource(path, options, repo_id, revision)
 
 
 @dataclass

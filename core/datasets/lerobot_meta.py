@@ -1,5 +1,7 @@
 """The metadata and tables of a LeRobot v3.0 dataset (the layout: ``lerobot.py``): meta/info.json,
-the episode table and the tasks (``LeRobotDataset``), and parquet files read as pyarrow tables and
+the episode table and the tasks (``LeRobotDataset``; a v2.1 dataset too: its meta/episodes.jsonl
+and meta/tasks.jsonl, one data file and one video per camera per episode, named by
+``episode_chunk`` and ``episode_index``), and parquet files read as pyarrow tables and
 number columns (``read_parquet``, ``column_matrix``). Also the error every reader module raises.
 
 A dataset is untrusted input. Every file it names (``data_path``, ``video_path``, an image cell's
@@ -36,6 +38,9 @@ CAMERA_PREFIX = "observation.images."
 STATE_KEY = "observation.state"
 IMAGE_DTYPES = ("video", "image")
 FIELDS = {"chunk_index": int, "file_index": int, "video_key": str}  # what data_path / video_path may name
+# a v2.1 dataset names its files by episode (one data file and one video per camera per episode)
+FIELDS_V2 = {"episode_chunk": int, "episode_index": int, "video_key": str}
+MAX_JSONL_BYTES = 256 * 2**20  # meta/episodes.jsonl of a v2.1 dataset: ~100 bytes an episode
 MAX_FORMAT_WIDTH = 20  # a zero-padded index field wider than this is no LeRobot layout (they use 03d)
 MAX_INDEX = 10**9  # an episode, chunk, file, frame or task index, or an episode length, above this is refused
 MAX_INFO_BYTES = 16 * 2**20  # meta/info.json is a few kB; a larger one is refused before it is parsed
@@ -217,6 +222,20 @@ def column_matrix(table, key: str, path: Path) -> np.ndarray:
 
 
 # --- metadata -----------------------------------------------------------------------------------
+_NOTICED: set[str] = set()
+
+
+def _notice_v2(root: Path, version: str) -> None:
+    """One line, once per dataset and process: a v2.1 dataset is read as it is."""
+    import logging
+
+    if str(root) not in _NOTICED:
+        _NOTICED.add(str(root))
+        logging.getLogger("roboart.datasets").warning(
+            "%s: a LeRobot %s dataset, read in its own layout (LeRobot 0.7 reads only v3.0: convert it with "
+            "python -m lerobot.scripts.convert_dataset_v21_to_v30 --repo-id=...)", root, version)
+
+
 class LeRobotDataset:
     """The metadata of one v3.0 dataset: info.json, the episode table and the tasks.
 
@@ -243,9 +262,10 @@ class LeRobotDataset:
         if not isinstance(info, dict):
             raise LeRobotError(f"{self.info_path}: must hold a JSON object")
         version = info.get("codebase_version")
-        if not isinstance(version, str) or not version.startswith("v3."):
+        if not isinstance(version, str) or not version.startswith(("v3.", "v2.0", "v2.1")):
             raise LeRobotError(f"{self.info_path}: field 'codebase_version' is {_short(version)}; this reader reads "
-                               f"LeRobot v3.0 datasets (LeRobot converts older ones to v3.0)")
+                               f"LeRobot v3.0 and v2.1 datasets (LeRobot converts older ones)")
+        self.version = 2 if version.startswith("v2.") else 3
         self.info = info
         self.fps = self._field("fps", (int, float))
         if not 0 < self.fps <= MAX_FPS:
@@ -254,13 +274,20 @@ class LeRobotDataset:
         self.fps = float(self.fps)
         self.features: dict[str, dict[str, Any]] = self._field("features", dict)
         self.data_path: str = self._field("data_path", str)
-        self.data_template = PathTemplate(self.data_path, {k: FIELDS[k] for k in ("chunk_index", "file_index")},
+        fields = FIELDS if self.version == 3 else FIELDS_V2
+        self.chunks_size = 1000
+        if self.version == 2:  # one file per episode, in chunks of chunks_size episodes
+            self.chunks_size = self._field("chunks_size", int)
+            if not 1 <= self.chunks_size <= MAX_INDEX:
+                raise LeRobotError(f"{self.info_path}: field 'chunks_size' must be an integer in 1..{MAX_INDEX}")
+            _notice_v2(self.root, version)
+        self.data_template = PathTemplate(self.data_path, {k: v for k, v in fields.items() if k != "video_key"},
                                           f"{self.info_path}: field 'data_path'")
         self.video_path: str | None = info.get("video_path")
         if self.video_path is not None and not isinstance(self.video_path, str):
             raise LeRobotError(f"{self.info_path}: field 'video_path' must be a path template or null")
         self.video_template = None if self.video_path is None else PathTemplate(
-            self.video_path, FIELDS, f"{self.info_path}: field 'video_path'")
+            self.video_path, fields, f"{self.info_path}: field 'video_path'")
         self.splits: dict[str, Any] = info.get("splits") or {}
         if not isinstance(self.splits, dict):
             raise LeRobotError(f"{self.info_path}: field 'splits' must map split names to episode ranges")
@@ -300,8 +327,39 @@ class LeRobotDataset:
         """The features that are camera images (dtype video or image), in info.json's order."""
         return [k for k, f in self.features.items() if isinstance(f, dict) and f.get("dtype") in IMAGE_DTYPES]
 
+    def _jsonl(self, name: str, keys: Sequence[str]) -> list[dict[str, Any]]:
+        """The rows of a v2.1 ``meta/<name>`` (one JSON object a line), each with ``keys``."""
+        path = self.confined(self.root / "meta" / name, f"meta/{name}")
+        rows = []
+        text = open_regular(path, f"meta/{name}", MAX_JSONL_BYTES).decode("utf-8", errors="replace")
+        for n, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except (json.JSONDecodeError, RecursionError) as exc:
+                raise LeRobotError(f"{path}: line {n} is not JSON ({one_line(exc)})") from None
+            if not isinstance(row, dict) or any(k not in row for k in keys):
+                raise LeRobotError(f"{path}: line {n} must be an object with {', '.join(keys)}")
+            row["_file"] = path
+            rows.append(row)
+        return rows
+
+    def _read_episodes_v2(self) -> dict[int, dict[str, Any]]:
+        """v2.1's meta/episodes.jsonl, as rows shaped like v3.0's episode table (a video starts at 0)."""
+        rows: dict[int, dict[str, Any]] = {}
+        for row in self._jsonl("episodes.jsonl", ("episode_index", "length")):
+            ep = as_index(row["episode_index"], f"{row['_file']}: field 'episode_index'")
+            for key in self.image_keys():
+                if self.features[key].get("dtype") == "video":
+                    row[f"videos/{key}/from_timestamp"] = 0.0  # one video file per episode
+            rows[ep] = row
+        return dict(sorted(rows.items()))
+
     def _read_episodes(self) -> dict[int, dict[str, Any]]:
         """episode_index -> its row (stats columns left out), with ``_file`` = the parquet it came from."""
+        if self.version == 2:
+            return self._read_episodes_v2()
         pq = require_package("pyarrow.parquet", EXTRA, "pyarrow")
         folder = self.root / "meta" / "episodes"
         files = sorted(folder.glob("chunk-*/file-*.parquet")) if folder.is_dir() else []
@@ -325,6 +383,11 @@ class LeRobotDataset:
         return dict(sorted(rows.items()))
 
     def _read_tasks(self) -> dict[int, str]:
+        if self.version == 2:
+            if not (self.root / "meta" / "tasks.jsonl").exists():
+                return {}
+            return {as_index(r["task_index"], f"{r['_file']}: field 'task_index'"): str(r["task"])
+                    for r in self._jsonl("tasks.jsonl", ("task_index", "task"))}
         path = self.root / "meta" / "tasks.parquet"
         if not path.exists() and not path.is_symlink():
             return {}
@@ -353,6 +416,9 @@ class LeRobotDataset:
                        f"{self.episodes[episode]['_file']}: column {key!r} of episode {episode}")
 
     def data_file(self, episode: int) -> Path:
+        if self.version == 2:
+            rel = self.data_template.fill(episode_chunk=episode // self.chunks_size, episode_index=episode)
+            return self.file(rel, "the frame table", f"{self.info_path}: field 'data_path' for episode {episode}")
         rel = self.data_template.fill(chunk_index=self.episode_index(episode, "data/chunk_index"),
                                       file_index=self.episode_index(episode, "data/file_index"))
         return self.file(rel, "the frame table", f"{self.info_path}: field 'data_path' for episode {episode}")
@@ -360,6 +426,11 @@ class LeRobotDataset:
     def video_file(self, episode: int, key: str) -> Path:
         if self.video_template is None:
             raise LeRobotError(f"{self.info_path}: field 'video_path' is missing, but feature {key!r} is a video")
+        if self.version == 2:
+            rel = self.video_template.fill(video_key=check_feature_key(key, str(self.info_path)),
+                                           episode_chunk=episode // self.chunks_size, episode_index=episode)
+            return self.file(rel, f"the video of feature {key!r}",
+                             f"{self.info_path}: field 'video_path' for episode {episode}")
         rel = self.video_template.fill(video_key=check_feature_key(key, str(self.info_path)),
                                        chunk_index=self.episode_index(episode, f"videos/{key}/chunk_index"),
                                        file_index=self.episode_index(episode, f"videos/{key}/file_index"))

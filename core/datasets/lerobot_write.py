@@ -21,8 +21,9 @@ from_timestamp .. to_timestamp in it); "png" stores them as image features in th
 measures it). A data file is closed after the episode that brings it to ``data_files_size_in_mb``, a
 video file after the episode whose packets bring it to ``video_files_size_in_mb`` (the encoder holds
 a few frames back, so a file may run over by them); a chunk holds ``chunks_size`` files. Per-episode statistics (the episode table) and their aggregate
-(meta/stats.json) are what LeRobot's normalisation reads: min, max, mean, std, count, q01 .. q99;
-images per channel in [0, 1].
+(meta/stats.json) are what LeRobot's normalisation reads: min, max, mean, std, count, q01 .. q99
+for every feature (cameras per channel in [0, 1]; state, action, timestamp and the indices), computed
+and aggregated as LeRobot 0.7 does (``feature_stats``, ``aggregate_stats``).
 """
 from __future__ import annotations
 
@@ -53,35 +54,74 @@ def _next_file(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
     return (chunk, file + 1) if file + 1 < chunks_size else (chunk + 1, 0)
 
 
+QUANTILE_BINS = 5000  # LeRobot 0.7's histogram resolution for quantiles
+
+
+def histogram_quantile(column: np.ndarray, q: float, bins: int = QUANTILE_BINS) -> float:
+    """One quantile of one column as LeRobot 0.7 estimates it: a histogram of ``bins`` equal bins
+    from min - 1e-10 to max + 1e-10, the bin where the cumulative count first reaches q * N, and a
+    linear interpolation inside it (the first bin gives its lower edge, an empty bin its edge)."""
+    lo, hi = float(column.min()), float(column.max())
+    edges = np.linspace(lo - 1e-10, hi + 1e-10, bins + 1)
+    cum = np.cumsum(np.histogram(column, bins=edges)[0])
+    target = q * len(column)
+    i = int(np.searchsorted(cum, target))
+    if i == 0:
+        return float(edges[0])
+    if i >= len(cum):
+        return float(edges[-1])
+    before, inside = cum[i - 1], cum[i] - cum[i - 1]
+    if inside == 0:
+        return float(edges[i])
+    return float(edges[i] + (target - before) / inside * (edges[i + 1] - edges[i]))
+
+
+def image_sample(n: int) -> np.ndarray:
+    """The frames of an n-frame episode whose pixels enter its image statistics, as LeRobot 0.7
+    picks them: every frame up to 100, else max(100, n ** 0.75) evenly spaced (capped at 10,000)."""
+    k = n if n < 100 else max(100, min(int(n ** 0.75), 10_000))
+    return np.round(np.linspace(0, n - 1, k)).astype(int)
+
+
 def feature_stats(values: np.ndarray, image: bool = False) -> dict[str, np.ndarray]:
-    """min, max, mean, std, count and quantiles over the first axis (frames); an image's
-    (T, H, W, 3) uint8 per channel in [0, 1], shaped (3, 1, 1) as LeRobot keeps them."""
+    """min, max, mean, std, count and quantiles over the first axis (frames), as LeRobot 0.7 computes
+    an episode's: quantiles by ``histogram_quantile`` (a single frame: the mean); an image's
+    (T, H, W, 3) uint8 per channel over the frames ``image_sample`` picks (count: every frame), in
+    [0, 1], shaped (3, 1, 1). The std is computed in float64 (LeRobot 0.4.4's writer squared the
+    uint8 pixels and got image stds wrong; LeRobot 0.7 and this writer do not)."""
+    count = len(values)
     if image:
-        x = values.reshape(-1, 3).astype(np.float64) / 255.0
+        sub = values[image_sample(count)] if count else values
+        x = sub.reshape(-1, 3).astype(np.float64)
     else:
-        x = values.reshape(len(values), -1)
-    st = {"min": x.min(axis=0), "max": x.max(axis=0), "mean": x.astype(np.float64).mean(axis=0),
-          "std": x.astype(np.float64).std(axis=0), "count": np.array([len(values)])}
+        x = values.reshape(len(values), -1).astype(np.float64)
+    st = {"min": x.min(axis=0), "max": x.max(axis=0), "mean": x.mean(axis=0), "std": x.std(axis=0),
+          "count": np.array([count])}
     for q in QUANTILES:
-        st[f"q{round(q * 100):02d}"] = np.quantile(x.astype(np.float64), q, axis=0)
+        st[f"q{round(q * 100):02d}"] = (np.array([histogram_quantile(x[:, j], q) for j in range(x.shape[1])])
+                                        if len(x) >= 2 else st["mean"].copy())
     if image:
-        st = {k: (v if k == "count" else v.reshape(3, 1, 1)) for k, v in st.items()}
+        st = {k: (v if k == "count" else (v / 255.0).reshape(3, 1, 1)) for k, v in st.items()}
+    elif values.dtype.kind == "f":
+        st = {k: (v if k == "count" else v.astype(np.float64)) for k, v in st.items()}
     return st
 
 
 def aggregate_stats(per_episode: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """The dataset's statistics from its episodes': exact min, max, mean, std and count; the
-    quantiles averaged with count weights (as LeRobot aggregates them)."""
+    """The dataset's statistics from its episodes', as LeRobot 0.7 aggregates them: exact min, max,
+    count-weighted mean and std; each quantile the envelope of the episodes' (the smallest for q01 ..
+    q50, the largest for q90, q99: bounds, not a global quantile, which summaries cannot give)."""
     n = np.array([float(s["count"][0]) for s in per_episode])
     w = (n / n.sum()).reshape(-1, *([1] * np.ndim(per_episode[0]["mean"])))
     means = np.stack([s["mean"] for s in per_episode])
     mean = (w * means).sum(axis=0)
-    var = (w * (np.stack([s["std"] for s in per_episode]) ** 2 + means ** 2)).sum(axis=0) - mean ** 2
+    var = (w * (np.stack([s["std"] for s in per_episode]) ** 2 + (means - mean) ** 2)).sum(axis=0)
     out = {"min": np.min([s["min"] for s in per_episode], axis=0), "max": np.max([s["max"] for s in per_episode], axis=0),
            "mean": mean, "std": np.sqrt(np.maximum(var, 0.0)), "count": np.array([int(n.sum())])}
     for k in per_episode[0]:
-        if k.startswith("q"):
-            out[k] = (w * np.stack([s[k] for s in per_episode])).sum(axis=0)
+        if k.startswith("q") and k[1:].isdigit():
+            stack = np.stack([s[k] for s in per_episode])
+            out[k] = stack.min(axis=0) if int(k[1:]) <= 50 else stack.max(axis=0)
     return out
 
 

@@ -134,7 +134,8 @@ class SetsStage:
         shared = [oid for oid, fp in zip(val.data.ids, val.fingerprints) if fp in in_nom]
         if shared:
             more = f" and {len(shared) - 3} more" if len(shared) > 3 else ""
-            raise PipelineError(f"S_val ({val.data.root}) and S_nom ({nom.data.root}) share {len(shared)} of "
+            where = {n: str(getattr(self.config.observations, n)) for n in ("nominal", "val")}  # the dataset, not its cache
+            raise PipelineError(f"S_val ({where['val']}) and S_nom ({where['nominal']}) share {len(shared)} of "
                                 f"{len(val.fingerprints)} observation(s) (val ids {', '.join(shared[:3])}{more}): "
                                 f"those score near 0 against S_nom and pull tau down; use disjoint sets")
 

@@ -47,7 +47,7 @@ def test_the_fixture_matches_lerobots_own_frames(all_frames):
 
 def test_import_writes_the_chosen_frames_as_an_observation_set(tmp_path, all_frames):
     res = import_lerobot(FIXTURE, tmp_path / "obs", LeRobotOptions.parse(timesteps="0,-1", episodes="2:5"))
-    assert res == {"observations": 6, "episodes": 3, "skipped_past_end": 0, "timesteps": "0,-1", "proprio": True,
+    assert res == {"observations": 6, "episodes": 3, "skipped_past_end": 0, "timesteps": "0,-1", "proprio": True, "features": [],
                    "cameras": {"overhead": "observation.images.overhead", "wrist": "observation.images.wrist"}}
     s = ObservationSet(tmp_path / "obs")
     assert s.manifest["proprio_dtype"] == "float32" and s.camera_shapes == {"overhead": (96, 96), "wrist": (96, 96)}
@@ -164,9 +164,81 @@ def _edit_info(root, **changes):
 
 
 def test_not_v3(copy, capsys):
-    _edit_info(copy, codebase_version="v2.1")
-    assert _error(capsys, copy) == (f"{copy}/meta/info.json: field 'codebase_version' is 'v2.1'; this reader reads "
-                                    f"LeRobot v3.0 datasets (LeRobot converts older ones to v3.0)")
+    _edit_info(copy, codebase_version="v1.6")
+    assert _error(capsys, copy) == (f"{copy}/meta/info.json: field 'codebase_version' is 'v1.6'; this reader reads "
+                                    f"LeRobot v3.0 and v2.1 datasets (LeRobot converts older ones)")
+
+
+def _v21(tmp_path, episodes=3, codec="av1"):
+    """A LeRobot v2.1 dataset: one data file and one video per camera per episode, meta/*.jsonl.
+    Each episode is written alone by the v3.0 writer (its files then hold that episode only, its
+    video from time 0) and moved into v2.1's places."""
+    from roboart.core.datasets.lerobot_write import LeRobotWriter
+
+    rng = np.random.default_rng(1)
+    root = tmp_path / "v21"
+    (root / "meta").mkdir(parents=True)
+    eps, frames_of = [], {}
+    for ep in range(episodes):
+        T = 4 + ep
+        yy, xx = np.mgrid[0:32, 0:32]
+        frames = np.stack([np.stack([(xx * 8 + 60 * ep) % 256, (yy * 8 + 30 * t) % 256, np.full_like(xx, 70 * ep)], -1)
+                           for t in range(T)]).astype(np.uint8)  # smooth: what a video codec keeps
+        frames_of[ep] = frames
+        w = LeRobotWriter(tmp_path / f"one{ep}", fps=10, cameras={"top": (32, 32)}, state_names=["a", "b"],
+                          action_names=["a", "b"], codec=codec)
+        w.add_episode({"top": frames}, rng.normal(size=(T, 2)), rng.normal(size=(T, 2)), task=f"task {ep % 2}")
+        one = w.close()
+        info = json.loads((one / "meta" / "info.json").read_text())
+        table = pq.read_table(one / "data" / "chunk-000" / "file-000.parquet")
+        table = table.set_column(table.column_names.index("episode_index"), "episode_index",
+                                 pa.array([ep] * T, pa.int64()))
+        table = table.set_column(table.column_names.index("task_index"), "task_index", pa.array([ep % 2] * T, pa.int64()))
+        (root / "data" / "chunk-000").mkdir(parents=True, exist_ok=True)
+        pq.write_table(table, root / "data" / "chunk-000" / f"episode_{ep:06d}.parquet")
+        if codec != "png":
+            video = root / "videos" / "chunk-000" / "observation.images.top" / f"episode_{ep:06d}.mp4"
+            video.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(one / "videos" / "observation.images.top" / "chunk-000" / "file-000.mp4", video)
+        eps.append({"episode_index": ep, "tasks": [f"task {ep % 2}"], "length": T})
+    info.update(codebase_version="v2.1", total_episodes=episodes, chunks_size=1000,
+                data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+                video_path=None if codec == "png" else
+                "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+                splits={"train": f"0:{episodes}"})
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    (root / "meta" / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in eps))
+    (root / "meta" / "tasks.jsonl").write_text("".join(json.dumps({"task_index": i, "task": f"task {i}"}) + "\n"
+                                                       for i in range(2)))
+    return root, frames_of
+
+
+pa = pytest.importorskip("pyarrow")
+pq = pytest.importorskip("pyarrow.parquet")
+
+
+@pytest.mark.parametrize("codec", ["png", "av1"])
+def test_a_v21_dataset_is_read_in_its_own_layout_with_a_notice(tmp_path, codec, caplog):
+    root, frames_of = _v21(tmp_path, codec=codec)
+    with caplog.at_level("WARNING", logger="roboart.datasets"):
+        obs = list(LeRobotReader(root, LeRobotOptions.parse(timesteps="all")))
+    notices = [r.getMessage() for r in caplog.records if "v2.1 dataset" in r.getMessage()]
+    assert len(notices) == 1 and "convert_dataset_v21_to_v30" in notices[0]
+    assert [(o.metadata["episode_index"], o.timestep) for o in obs] == [(e, t) for e in range(3) for t in range(4 + e)]
+    assert [o.instruction.text for o in obs if o.timestep == 0] == ["task 0", "task 1", "task 0"]
+    for o in obs:
+        want = frames_of[o.metadata["episode_index"]][o.timestep]
+        diffs = [np.abs(o.images["top"].astype(int) - f).mean() for f in frames_of[o.metadata["episode_index"]]]
+        diff = np.abs(o.images["top"].astype(int) - want).mean()
+        # AV1 is lossy (32x32 frames with sharp edges: ~10 levels off), but the frame is the right one
+        assert diff == 0 if codec == "png" else (diff < 12 and diff == min(diffs))
+    # each video frame is its own episode's (a frame of another episode would differ as much as noise)
+    if codec != "png":
+        other = np.abs(obs[0].images["top"].astype(int) - frames_of[1][0]).mean()
+        assert other > np.abs(obs[0].images["top"].astype(int) - frames_of[0][0]).mean() + 20
+    (root / "meta" / "episodes.jsonl").write_text("{not json\n")
+    with pytest.raises(LeRobotError, match=r"episodes.jsonl: line 1 is not JSON"):
+        LeRobotReader(root)
 
 
 def test_not_a_dataset(tmp_path, capsys):

@@ -140,3 +140,41 @@ def test_a_policy_named_by_hub_id_from_a_local_hf_cache(tmp_path, monkeypatch):
     raw = LeRobotPreprocess(pipeline="builtin")(obs)[0]
     want = _hooked(policy, "model.encoder", lambda: policy.predict_action_chunk(pre(dict(raw)))).mean(0).numpy()
     assert np.abs(X - want).max() <= TOL
+
+
+def test_the_writers_statistics_are_lerobot_0_7s(tmp_path):
+    """feature_stats / aggregate_stats (core/datasets/lerobot_write.py) against LeRobot 0.7's own
+    compute_episode_stats / aggregate_stats on the same episodes: states, indices and images."""
+    from lerobot.datasets.compute_stats import aggregate_stats as lr_aggregate
+    from lerobot.datasets.compute_stats import compute_episode_stats
+    from PIL import Image
+
+    from roboart.core.datasets.lerobot_write import aggregate_stats, feature_stats
+
+    rng = np.random.default_rng(3)
+    features = {"observation.state": {"dtype": "float32", "shape": [3]}, "index": {"dtype": "int64", "shape": [1]},
+                "observation.images.top": {"dtype": "image", "shape": [24, 32, 3]}}
+    mine, theirs = [], []
+    for ep, T in enumerate((7, 130, 1)):  # 130 frames: LeRobot samples 100 of them for the image statistics
+        state = rng.normal(size=(T, 3)).astype(np.float32) * [1, 10, 0.1]
+        index = np.arange(T, dtype=np.int64) + 1000 * ep
+        frames = rng.integers(0, 256, (T, 24, 32, 3), dtype=np.uint8)
+        paths = []
+        for t, f in enumerate(frames):
+            paths.append(str(tmp_path / f"e{ep}_{t}.png"))
+            Image.fromarray(f).save(paths[-1])
+        theirs.append(compute_episode_stats({"observation.state": state, "index": index,
+                                             "observation.images.top": paths}, features))
+        mine.append({"observation.state": feature_stats(state), "index": feature_stats(index),
+                     "observation.images.top": feature_stats(frames, image=True)})
+    for per_ep_mine, per_ep_theirs in zip(mine + [aggregate_stats_all(mine, aggregate_stats)],
+                                          theirs + [lr_aggregate(theirs)]):
+        for key, st in per_ep_theirs.items():
+            assert set(per_ep_mine[key]) == set(st), key
+            for name, v in st.items():
+                np.testing.assert_allclose(np.asarray(per_ep_mine[key][name], np.float64).reshape(np.shape(v)),
+                                           np.asarray(v, np.float64), rtol=1e-6, atol=1e-9, err_msg=f"{key} {name}")
+
+
+def aggregate_stats_all(per_episode, aggregate):
+    return {k: aggregate([e[k] for e in per_episode]) for k in per_episode[0]}

@@ -131,4 +131,74 @@ def test_run_errors_from_the_dataset_are_one_line(tmp_path, capsys):
     # S_val inside S_nom is refused as for folders
     cfg = _config(tmp_path, val='{ lerobot = "%s", timesteps = "0", episodes = "0:4" }' % FIXTURE)
     assert main(["run", str(cfg), "--out", str(tmp_path / "run2"), "-q"]) == 2
-    assert "share 4 of 4 observation(s)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "share 4 of 4 observation(s)" in err and "lerobot-" not in err  # the datasets, not their cache folders
+    assert f"S_val ({FIXTURE} (LeRobot, timesteps 0, episodes 0:4))" in err and "episode_000000-t0000" in err
+
+
+def _hub_snapshot(cache, repo_id, commit="89abcdef" * 5):
+    """The fixture as huggingface_hub lays a downloaded dataset out: datasets--ORG--NAME/snapshots/<commit>."""
+    repo = cache / ("datasets--" + repo_id.replace("/", "--"))
+    shutil.copytree(FIXTURE, repo / "snapshots" / commit)
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(commit)
+    return repo / "snapshots" / commit
+
+
+def test_a_dataset_named_by_repo_id_is_found_where_lerobot_keeps_it(tmp_path, monkeypatch):
+    home = tmp_path / "hf" / "lerobot"
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    monkeypatch.delenv("HF_LEROBOT_HOME", raising=False)
+    monkeypatch.delenv("HF_HUB_CACHE", raising=False)
+    nominal = '{ lerobot = "me/kuka_pick", episodes = "0:2" }'
+    with pytest.raises(ConfigError, match=r"dataset 'me/kuka_pick': no folder of that name beside the config, and not "
+                                          r"in LeRobot's or the Hugging Face cache .*hf download me/kuka_pick "
+                                          r"--repo-type dataset"):
+        RunConfig.load(_config(tmp_path, nominal=nominal))
+    # the hub cache (huggingface_hub's layout under $HF_HOME/hub)
+    snap = _hub_snapshot(tmp_path / "hf" / "hub", "me/kuka_pick")
+    c = RunConfig.load(_config(tmp_path, nominal=nominal))
+    assert c.observations.nominal.path == snap and c.observations.nominal.repo_id == "me/kuka_pick"
+    assert c.observations.nominal.to_json()["lerobot"] == "me/kuka_pick"
+    assert RunConfig.from_json(c.to_json()).observations.nominal == c.observations.nominal
+    # LeRobot 0.7's own download cache wins over the hub's, and its local root over both
+    snap2 = _hub_snapshot(home / "hub", "me/kuka_pick", commit="12345678" * 5)
+    assert RunConfig.load(_config(tmp_path, nominal=nominal)).observations.nominal.path == snap2
+    shutil.copytree(FIXTURE, home / "me" / "kuka_pick")
+    assert RunConfig.load(_config(tmp_path, nominal=nominal)).observations.nominal.path == home / "me" / "kuka_pick"
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "elsewhere"))  # $HF_LEROBOT_HOME moves LeRobot's root
+    assert RunConfig.load(_config(tmp_path, nominal=nominal)).observations.nominal.path == snap
+    # a revision picks the snapshot its ref names; a folder of that name beside the config wins
+    (tmp_path / "hf" / "hub" / "datasets--me--kuka_pick" / "refs" / "v3.0").write_text("89abcdef" * 5)
+    pinned = RunConfig.load(_config(tmp_path, nominal='{ lerobot = "me/kuka_pick", revision = "v3.0" }'))
+    assert pinned.observations.nominal.path == snap and pinned.observations.nominal.revision == "v3.0"
+    shutil.copytree(FIXTURE, tmp_path / "me" / "kuka_pick")
+    assert RunConfig.load(_config(tmp_path, nominal=nominal)).observations.nominal.repo_id is None
+    obs = open_observations(c.observations.nominal)
+    assert len(obs) == 2 and obs.cameras == ["overhead", "wrist"]
+
+
+def test_old_imports_are_evicted_least_recently_used_first(tmp_path, cache, monkeypatch):
+    import os
+    import time
+
+    from roboart.core.datasets.sources import evict
+
+    sources = [LeRobotSource(FIXTURE, lerobot.LeRobotOptions.parse(episodes=str(i))) for i in range(3)]
+    folders = []
+    for s in sources:
+        open_observations(s)
+        folders.append(max(cache.glob("lerobot-*"), key=lambda p: (p / "manifest.json").stat().st_mtime))
+    assert len(set(folders)) == 3
+    old = time.time() - 3600
+    for i, f in enumerate(folders):  # used an hour ago, in order 0, 1, 2
+        os.utime(f / "manifest.json", (old + i, old + i))
+    size = sum(p.stat().st_size for p in folders[0].rglob("*") if p.is_file())
+    removed = evict(cache, keep=folders[0], limit_gb=1.5 * size / 1024 ** 3)  # room for one and a half
+    assert removed == [folders[1], folders[2]] and folders[0].exists()  # the kept one though it is the oldest
+    # the default cap keeps everything small; opening an import marks it used
+    open_observations(sources[0])
+    assert time.time() - (folders[0] / "manifest.json").stat().st_mtime < 60
+    monkeypatch.setenv("ROBOART_DATASET_CACHE_GB", "0")
+    open_observations(sources[1])  # re-imported; the cap of 0 removes every other import not used in the last minute
+    assert folders[0].exists()  # used seconds ago: kept
