@@ -120,10 +120,10 @@ def test_run_errors_from_the_dataset_are_one_line(tmp_path, capsys):
     copy = tmp_path / "ds"
     shutil.copytree(FIXTURE, copy)
     info = json.loads((copy / "meta" / "info.json").read_text())
-    (copy / "meta" / "info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
+    (copy / "meta" / "info.json").write_text(json.dumps({**info, "codebase_version": "v1.6"}))
     assert main(["run", str(_config(tmp_path, nominal=NOMINAL % copy)), "--out", str(tmp_path / "run"), "-q"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and f"{copy}/meta/info.json: field 'codebase_version' is 'v2.1'" in err
+    assert err.count("\n") == 1 and f"{copy}/meta/info.json: field 'codebase_version' is 'v1.6'" in err
     assert not (tmp_path / "run").exists()  # refused before the run directory is made
     cfg = _config(tmp_path, val='{ lerobot = "%s", cameras = ["observation.images.top"] }' % FIXTURE)
     assert main(["run", str(cfg), "--out", str(tmp_path / "run"), "-q"]) == 2
