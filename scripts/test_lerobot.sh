@@ -4,6 +4,7 @@
 # command 2, CI); runs alone too. Arguments go to pytest.
 #
 #   bash scripts/test_lerobot.sh [PYTEST ARGS]
+#   bash scripts/test_lerobot.sh --refresh-lock    re-resolve in a fresh venv, test, rewrite the lock if they pass
 #
 # Environment: ROBOART_LEROBOT_VENV  the venv (default .venv-lerobot)
 #              ROBOART_LEROBOT_LOCK  constraints (default requirements/lock-lerobot-py312.txt)
@@ -11,12 +12,19 @@
 #              ROBOART_FRESH=1       a new venv (as scripts/install.sh)
 #              ROBOART_LEROBOT=0     skip (prints so)
 # Where no Python 3.12 is found it prints why and exits 0: the main suite does not depend on it.
-# The lock is made by scripts/refresh_lerobot_lock.sh.
+#
+# What is installed: torch 2.13.0 first (PyPI's build: there is no CPU-only 3.12 wheel here, and
+# lerobot's torchvision needs a matching torch), then roboart without extras and lerobot with the
+# extras the tests use (dataset: LeRobotDatasetMetadata, as lerobot-train reads a dataset; diffusion;
+# smolvla: transformers). Not roboart's [lerobot] extra: lerobot[dataset] pins av < 16 where roboart
+# pins av 18; these tests do not decode video with roboart.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 VENV=${ROBOART_LEROBOT_VENV:-.venv-lerobot}
 LOCK=${ROBOART_LEROBOT_LOCK:-requirements/lock-lerobot-py312.txt}
+REFRESH=0
+if [ "${1:-}" = --refresh-lock ]; then REFRESH=1; shift; fi
 
 skip() { echo "lerobot tests skipped: $*" >&2; exit 0; }
 [ "${ROBOART_LEROBOT:-1}" = 0 ] && skip "ROBOART_LEROBOT=0"
@@ -36,6 +44,7 @@ find_python312() {
 }
 PY312=$(find_python312) || skip "no Python 3.12 found (python3.12 on PATH, pyenv's, or ROBOART_PYTHON312); lerobot 0.7 needs it"
 
+if [ "$REFRESH" = 1 ]; then VENV="$VENV-refresh"; ROBOART_FRESH=1; fi
 if [ "${ROBOART_FRESH:-0}" = 1 ]; then rm -rf "$VENV"; fi
 if [ ! -x "$VENV/bin/python" ]; then
   "$PY312" -m venv "$VENV"
@@ -43,9 +52,22 @@ fi
 PY="$VENV/bin/python"
 # torch first and pinned, as scripts/install.sh (here PyPI's build: lerobot's torchvision needs it)
 "$PY" -m pip install -q "torch==2.13.0"
-"$PY" -m pip install -q -c "$LOCK" -e ".[lerobot]" "lerobot[diffusion,smolvla]>=0.7,<0.8" "pytest>=8.0.2,<10"
+WANT=(-e . "lerobot[dataset,diffusion,smolvla]>=0.7,<0.8" "pytest>=8.0.2,<10")
+if [ "$REFRESH" = 1 ]; then
+  "$PY" -m pip install -q "torch==2.13.0" "${WANT[@]}"
+else
+  "$PY" -m pip install -q -c "$LOCK" "${WANT[@]}"
+fi
 
 echo "lerobot tests with $("$PY" -V) in $VENV: $("$PY" -m pip freeze 2>/dev/null \
   | grep -iE '^(torch|lerobot|transformers|diffusers)==' | tr '\n' ' ')"
 # offline, as a run is: nothing is fetched from a model hub
-HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 exec "$PY" -m pytest -m lerobot "$@" tests/core/test_lerobot_*.py
+if [ "$REFRESH" = 0 ]; then
+  HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 exec "$PY" -m pytest -m lerobot "$@" tests/core/test_lerobot_*.py
+fi
+HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 "$PY" -m pytest -m lerobot -q tests/core/test_lerobot_*.py
+{ echo "# The tested set for the lerobot tests (scripts/test_lerobot.sh): $("$PY" -V), $(uname -m) Linux, $(date -u +%Y-%m-%d)."
+  echo "# Made by resolving  torch==2.13.0 -e . 'lerobot[dataset,diffusion,smolvla]>=0.7,<0.8' pytest  in a fresh 3.12 venv"
+  echo "# and pip freeze (roboart itself left out). Refresh: bash scripts/test_lerobot.sh --refresh-lock"
+  "$PY" -m pip freeze --exclude-editable | grep -v '^-e '; } > "$LOCK"
+echo "tests passed; $LOCK rewritten"

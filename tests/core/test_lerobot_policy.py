@@ -238,7 +238,7 @@ def test_the_mimic_policy_embeds_as_by_hand(tmp_path):
 def _readme_policy_table():
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     blocks = [b.split("```", 1)[0] for b in readme.split("```toml\n")[1:]]
-    (table,) = [b for b in blocks if "ACTPolicy.from_pretrained" in b]
+    (table,) = [b for b in blocks if "ACTPolicy.from_pretrained" in b and "act_demos" in b]
     return table
 
 

@@ -178,3 +178,57 @@ def test_the_writers_statistics_are_lerobot_0_7s(tmp_path):
 
 def aggregate_stats_all(per_episode, aggregate):
     return {k: aggregate([e[k] for e in per_episode]) for k in per_episode[0]}
+
+
+def _tiny_tokenizer(folder: Path) -> Path:
+    """A word-level tokenizer built here with the tokenizers library, saved as transformers saves one."""
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import PreTrainedTokenizerFast
+
+    words = ["[PAD]", "[UNK]", "pick", "up", "the", "plum", "\n"] + [str(i) for i in range(10)]
+    tok = Tokenizer(models.WordLevel({w: i for i, w in enumerate(words)}, unk_token="[UNK]"))
+    tok.pre_tokenizer = pre_tokenizers.Split(r"\s", behavior="isolated")
+    fast = PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]")
+    fast.save_pretrained(folder)
+    return folder
+
+
+def test_a_vla_pipeline_runs_every_step_through_lerobot(tmp_path):
+    """SmolVLA's saved preprocessor (rename, batch, newline, tokenizer, device, normaliser), its
+    tokenizer a tiny local one: LeRobotPreprocess hands the policy exactly what LeRobot's own
+    pipeline makes, tokens included; the built-in pipeline refuses the tokenizer step by name."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy_config, make_pre_post_processors
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+    from transformers import AutoTokenizer
+
+    from roboart.core.registry import BackendError
+
+    tok_dir = _tiny_tokenizer(tmp_path / "tokenizer_src")
+    meta = LeRobotDatasetMetadata("local/kuka_pick_sim", root=FIXTURE)
+    features = dataset_to_policy_features(meta.features)
+    cfg = make_policy_config("smolvla", device="cpu", push_to_hub=False, vlm_model_name=str(tok_dir),
+                             tokenizer_max_length=12)
+    cfg.output_features = {k: f for k, f in features.items() if k == "action"}
+    cfg.input_features = {k: f for k, f in features.items() if k != "action"}
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    ckpt = tmp_path / "pretrained_model"
+    cfg.save_pretrained(ckpt)
+    pre.save_pretrained(ckpt)
+    names = [s["registry_name"] for s in json.loads((ckpt / "policy_preprocessor.json").read_text())["steps"]]
+    assert "tokenizer_processor" in names and "normalizer_processor" in names
+
+    obs = _observations(3)
+    got = LeRobotPreprocess(checkpoint=ckpt)(obs)[0]  # pipeline "auto": lerobot is importable here
+    want = pre(dict(LeRobotPreprocess(pipeline="builtin")(obs)[0]))
+    tensors = sorted(k for k, v in want.items() if isinstance(v, torch.Tensor))
+    assert sorted(k for k, v in got.items() if isinstance(v, torch.Tensor)) == tensors
+    assert "observation.language.tokens" in tensors and "observation.language.attention_mask" in tensors
+    for key in tensors:
+        assert torch.equal(got[key], want[key]), key
+    tok = AutoTokenizer.from_pretrained(tok_dir)  # the tokens are the task text + "\n", right-padded
+    ids = tok([o.instruction.text + "\n" for o in obs], padding="longest", max_length=12, truncation=True)["input_ids"]
+    assert got["observation.language.tokens"].tolist() == ids
+    with pytest.raises(BackendError, match=r"step \d \(smolvla_new_line_processor\): roboart's LeRobot preprocess applies "
+                                           r"only .* without lerobot"):
+        LeRobotPreprocess(checkpoint=ckpt, pipeline="builtin")
