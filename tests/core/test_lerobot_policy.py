@@ -1,9 +1,10 @@
 """The "your own LeRobot policy" recipe: torch-hook with a factory, LeRobot's batch and normalisation
 from the checkpoint's saved statistics, end to end through `roboart run` on a LeRobot dataset.
 
-Without the lerobot package (not installable here), the policy is ``lerobot_mimic.MimicACTPolicy``:
-LeRobot's policy API and checkpoint layout on a tiny module. The test against lerobot itself is
-marked ``lerobot`` and runs only where ``import lerobot`` works."""
+Without the lerobot package (Python 3.11: lerobot 0.7 needs 3.12), the policy is
+``lerobot_mimic.MimicACTPolicy``: LeRobot's policy API and checkpoint layout on a tiny module. The
+test against lerobot itself is marked ``lerobot`` and runs where ``import lerobot`` works:
+scripts/test_lerobot.sh runs it (and tests/core/test_lerobot_real.py) in a Python 3.12 venv."""
 import importlib.util
 import json
 from pathlib import Path
@@ -283,11 +284,10 @@ def test_recipe_end_to_end_roboart_run_on_a_lerobot_dataset(tmp_path, monkeypatc
 
 # --- lerobot itself ---------------------------------------------------------------------------
 @pytest.mark.lerobot
-@pytest.mark.skipif(not HAVE_LEROBOT, reason="needs the lerobot package, which is not a dependency (lerobot >= 0.5 "
-                                             "needs Python >= 3.12, 0.4.4 pins torch < 2.11); runs where `import "
-                                             "lerobot` works")
+@pytest.mark.skipif(not HAVE_LEROBOT, reason="needs lerobot 0.7 (Python >= 3.12): bash scripts/test_lerobot.sh "
+                                             "runs it")
 def test_a_real_lerobot_act_checkpoint_matches_lerobots_own_preprocessor(tmp_path):
-    """Written from lerobot 0.4's API; it has not run here (no lerobot on this machine)."""
+    """lerobot's own ACTPolicy and make_pre_post_processors (lerobot 0.7.1, Python 3.12)."""
     try:
         from lerobot.configs.types import FeatureType, PolicyFeature
     except ImportError:  # later releases re-export them from lerobot.configs
@@ -310,10 +310,11 @@ def test_a_real_lerobot_act_checkpoint_matches_lerobots_own_preprocessor(tmp_pat
     obs = _observations(4)
     emb = EMBEDDERS.create("torch-hook", factory="lerobot.policies.act.modeling_act:ACTPolicy.from_pretrained",
                            factory_args=[str(ckpt)], method="predict_action_chunk", preprocess=PRE,
-                           preprocess_kwargs={"checkpoint": str(ckpt)}, layer="model.encoder", batch_dim=1,
+                           preprocess_kwargs={"checkpoint": str(ckpt), "pipeline": "builtin"}, layer="model.encoder",
+                           batch_dim=1,
                            reduce="mean")
     X = emb.embed(obs)
-    raw = LeRobotPreprocess()(obs)[0]  # unnormalised, as a robot hands it to lerobot's own preprocessor
+    raw = LeRobotPreprocess(pipeline="builtin")(obs)[0]  # unnormalised, as a robot hands it to lerobot
     policy = ACTPolicy.from_pretrained(str(ckpt)).eval()
     want = _encoder_mean(policy, pre(raw))
     np.testing.assert_allclose(X, want, rtol=1e-4, atol=1e-4)

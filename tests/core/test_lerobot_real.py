@@ -180,16 +180,43 @@ def aggregate_stats_all(per_episode, aggregate):
     return {k: aggregate([e[k] for e in per_episode]) for k in per_episode[0]}
 
 
-def _tiny_tokenizer(folder: Path) -> Path:
-    """A word-level tokenizer built here with the tokenizers library, saved as transformers saves one."""
-    from tokenizers import Tokenizer, models, pre_tokenizers
+VLM_TOKENS = {"fake_image_token": "<fake_token_around_image>", "image_token": "<image>",
+              "global_image_token": "<global-img>", "end_of_utterance_token": "<end_of_utterance>"}
+
+
+def _tiny_tokenizer(folder: Path, vlm_tokens: bool = False):
+    """A word-level tokenizer built here with the tokenizers library, saved as transformers saves one
+    (with SmolVLM's image tokens when ``vlm_tokens``). Returns it."""
+    from tokenizers import Regex, Tokenizer, models, pre_tokenizers
     from transformers import PreTrainedTokenizerFast
 
-    words = ["[PAD]", "[UNK]", "pick", "up", "the", "plum", "\n"] + [str(i) for i in range(10)]
+    words = ["[PAD]", "[UNK]", "pick", "up", "the", "plum", "\n", " "] + [str(i) for i in range(10)]
+    words += list(VLM_TOKENS.values()) if vlm_tokens else []
     tok = Tokenizer(models.WordLevel({w: i for i, w in enumerate(words)}, unk_token="[UNK]"))
-    tok.pre_tokenizer = pre_tokenizers.Split(r"\s", behavior="isolated")
-    fast = PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]")
+    tok.pre_tokenizer = pre_tokenizers.Split(Regex(r"\s"), behavior="isolated")
+    fast = PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]",
+                                   **({"extra_special_tokens": dict(VLM_TOKENS)} if vlm_tokens else {}))
     fast.save_pretrained(folder)
+    return fast
+
+
+def _tiny_smolvlm(folder: Path) -> Path:
+    """A SmolVLM backbone folder (config, tokenizer, processor) with tiny dimensions: what SmolVLA's
+    ``vlm_model_name`` names (HuggingFaceTB/SmolVLM2-500M-Video-Instruct in a real checkpoint, whose
+    weights are not needed: SmolVLA builds the backbone from its config and loads its own weights)."""
+    from transformers import SmolVLMConfig, SmolVLMImageProcessor, SmolVLMProcessor, SmolVLMVideoProcessor
+
+    tok = _tiny_tokenizer(folder, vlm_tokens=True)
+    n = len(tok)
+    SmolVLMConfig(vision_config=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2,
+                                     image_size=32, patch_size=8),
+                  text_config=dict(hidden_size=64, intermediate_size=128, num_hidden_layers=2, num_attention_heads=4,
+                                   num_key_value_heads=2, head_dim=16, vocab_size=n),
+                  image_token_id=tok.convert_tokens_to_ids("<image>"), scale_factor=2, vocab_size=n).save_pretrained(folder)
+    images = SmolVLMImageProcessor(size={"longest_edge": 32}, max_image_size={"longest_edge": 32},
+                                   do_image_splitting=False)
+    SmolVLMProcessor(image_processor=images, tokenizer=tok, video_processor=SmolVLMVideoProcessor(),
+                     image_seq_len=4).save_pretrained(folder)
     return folder
 
 
@@ -204,7 +231,8 @@ def test_a_vla_pipeline_runs_every_step_through_lerobot(tmp_path):
 
     from roboart.core.registry import BackendError
 
-    tok_dir = _tiny_tokenizer(tmp_path / "tokenizer_src")
+    tok_dir = tmp_path / "tokenizer_src"
+    _tiny_tokenizer(tok_dir)
     meta = LeRobotDatasetMetadata("local/kuka_pick_sim", root=FIXTURE)
     features = dataset_to_policy_features(meta.features)
     cfg = make_policy_config("smolvla", device="cpu", push_to_hub=False, vlm_model_name=str(tok_dir),
@@ -232,3 +260,32 @@ def test_a_vla_pipeline_runs_every_step_through_lerobot(tmp_path):
     with pytest.raises(BackendError, match=r"step \d \(smolvla_new_line_processor\): roboart's LeRobot preprocess applies "
                                            r"only .* without lerobot"):
         LeRobotPreprocess(checkpoint=ckpt, pipeline="builtin")
+
+
+def test_a_tiny_smolvla_is_embedded_through_its_own_pipeline(tmp_path):
+    """SmolVLA itself (tiny SmolVLM backbone built here, random weights), made and saved as
+    lerobot-train does; the embedding is the VLM backbone's output over the prefix of image, language
+    and state tokens (its text model's final norm, which the prefix pass runs first; averaged over
+    the tokens)."""
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+
+    vlm = _tiny_smolvlm(tmp_path / "smolvlm")
+    ckpt, pre = _train_like(tmp_path / "train", "smolvla", vlm_model_name=str(vlm), load_vlm_weights=False,
+                            num_vlm_layers=2, resize_imgs_with_padding=(32, 32), chunk_size=4, n_action_steps=4,
+                            tokenizer_max_length=12, num_steps=2)
+    assert (ckpt / "tokenizer").is_dir()  # lerobot saves the tokenizer beside the pipeline
+    obs = _observations(3)
+    policy = SmolVLAPolicy.from_pretrained(str(ckpt)).eval()
+    raw = LeRobotPreprocess(pipeline="builtin")(obs)[0]
+    layer = "model.vlm_with_expert.vlm.model.text_model.norm"
+    want = _hooked(policy, layer, lambda: policy.predict_action_chunk(pre(dict(raw))))  # (B, prefix tokens, D)
+    assert want.ndim == 3 and want.shape[0] == 3
+    emb = _embedder(ckpt, "lerobot.policies.smolvla.modeling_smolvla:SmolVLAPolicy.from_pretrained",
+                    preprocess="lerobot", method="predict_action_chunk", layer=layer, reduce="mean")
+    X = emb.embed(obs)
+    assert X.shape == (3, want.shape[2]) and np.abs(X - want.mean(1).numpy()).max() <= TOL
+    assert emb.config()["preprocess_config"]["pipeline"].startswith("lerobot 0.7")
+    # the language enters the embedding: another instruction, another prefix
+    other = [Observation(o.episode_id, o.timestep, o.images, o.proprio, Instruction(text="the plum 7"), id=o.id)
+             for o in obs]
+    assert np.abs(emb.embed(other) - X).max() > 1e-4
