@@ -18,7 +18,7 @@ from ..observations import Observation
 from ..progress import progress
 from . import PipelineError, ProgressCallback
 from .assemble import FactorAssembly
-from .sets import fingerprint
+from .sets import entry_features, fingerprint
 
 
 class EmbedStage:
@@ -124,7 +124,8 @@ class EmbedStage:
         ids = [s.data.ids[i] for i, _ in asm.kept]
         fps = []
         for i, blobs in asm.kept:
-            fps.append(fingerprint(blobs, s.data.proprio_row(i), s.data.entry(i).get("instruction")))
+            entry = s.data.entry(i)
+            fps.append(fingerprint(blobs, s.data.proprio_row(i), entry.get("instruction"), entry_features(entry)))
 
         def load(j: int) -> Observation:
             i, blobs = asm.kept[j]

@@ -24,13 +24,22 @@ from ..observations import ObservationSet
 from . import PipelineError
 
 
-def fingerprint(images: Mapping[str, str], proprio: np.ndarray | None, instruction: Any) -> str:
-    """Identity of an observation as a policy sees it: image hashes, proprio bytes, instruction."""
+def fingerprint(images: Mapping[str, str], proprio: np.ndarray | None, instruction: Any,
+                features: Any = None) -> str:
+    """Identity of an observation as a policy sees it: image hashes, proprio bytes, instruction and
+    (only where it has them: other observations keep their keys) a LeRobot dataset's other features."""
     p = None
     if proprio is not None:
         a = np.ascontiguousarray(proprio)
         p = [str(a.dtype), list(a.shape), sha256_bytes(a.tobytes())]
+    if features:
+        return cache_key(images=dict(images), proprio=p, instruction=instruction, features=features)
     return cache_key(images=dict(images), proprio=p, instruction=instruction)
+
+
+def entry_features(entry: Mapping[str, Any]) -> Any:
+    """The ``metadata["features"]`` an observation set's entry holds (LeRobot's observation.* features)."""
+    return (entry.get("metadata") or {}).get("features")
 
 
 @dataclass
@@ -70,7 +79,8 @@ class SetsStage:
                 for cam in data.cameras:
                     raw = data.image_bytes(i, cam)
                     imgs[cam] = self.store.put_png_bytes(raw) if copy_blobs else sha256_bytes(raw)
-                fp = fingerprint(imgs, data.proprio_row(i), data.entry(i).get("instruction"))
+                entry = data.entry(i)
+                fp = fingerprint(imgs, data.proprio_row(i), entry.get("instruction"), entry_features(entry))
                 hashes.append(imgs)
                 fps.append(fp)
                 rows.append((oid, i, imgs, fp))

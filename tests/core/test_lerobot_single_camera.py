@@ -161,3 +161,14 @@ reduce = "mean"
         model.predict_action_chunk(_by_hand(obs, _stats(root)))
     handle.remove()
     np.testing.assert_allclose(np.asarray(X), seen[0].mean(0).numpy(), rtol=1e-4, atol=1e-4)
+
+
+def test_the_environment_state_is_part_of_an_observations_identity():
+    """Embeddings are cached by an observation's fingerprint: two frames that differ only in their
+    environment state must not share one; observations without features keep their old keys."""
+    from roboart.core.stages.sets import fingerprint
+
+    imgs, proprio = {"image": "ab" * 32}, np.zeros(4, np.float32)
+    a = fingerprint(imgs, proprio, None, {ENV: [0.0, 1.0, 2.0]})
+    assert a != fingerprint(imgs, proprio, None, {ENV: [0.0, 1.0, 2.5]})
+    assert fingerprint(imgs, proprio, None, None) == fingerprint(imgs, proprio, None) != a
