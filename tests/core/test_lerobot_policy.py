@@ -318,3 +318,17 @@ def test_a_real_lerobot_act_checkpoint_matches_lerobots_own_preprocessor(tmp_pat
     policy = ACTPolicy.from_pretrained(str(ckpt)).eval()
     want = _encoder_mean(policy, pre(raw))
     np.testing.assert_allclose(X, want, rtol=1e-4, atol=1e-4)
+
+
+def test_preprocess_lerobot_is_the_short_name_and_takes_the_factorys_checkpoint(tmp_path):
+    ckpt = _checkpoint(tmp_path)
+    obs = _observations(4)
+    short = _hook(ckpt, preprocess="lerobot", preprocess_kwargs=None)
+    assert short.config()["preprocess_config"]["checkpoint"] == str(ckpt)  # factory_args[0]
+    np.testing.assert_allclose(short.embed(obs), _hook(ckpt).embed(obs), rtol=1e-6, atol=1e-6)
+    with pytest.raises(BackendError, match="field 'pipeline' must be one of auto, lerobot, builtin"):
+        LeRobotPreprocess(pipeline="mine")
+    if not HAVE_LEROBOT:  # here (no lerobot) "auto" is the built-in pipeline, and "lerobot" one clear line
+        assert "pipeline" not in short.config()["preprocess_config"]
+        with pytest.raises(BackendError, match=r"pipeline = \"lerobot\" needs the lerobot package"):
+            LeRobotPreprocess(checkpoint=ckpt, pipeline="lerobot")
