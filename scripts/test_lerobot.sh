@@ -11,6 +11,7 @@
 #              ROBOART_PYTHON312     the interpreter (default: python3.12 on PATH, else pyenv's)
 #              ROBOART_FRESH=1       a new venv (as scripts/install.sh)
 #              ROBOART_LEROBOT=0     skip (prints so)
+#              ROBOART_LEROBOT_WHEELS  where the locked wheels are kept (default ~/.cache/roboart/wheels-lerobot-py312)
 # Where no Python 3.12 is found it prints why and exits 0: the main suite does not depend on it.
 #
 # What is installed: torch 2.13.0 first (PyPI's build: there is no CPU-only 3.12 wheel here, and
@@ -50,13 +51,24 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY312" -m venv "$VENV"
 fi
 PY="$VENV/bin/python"
-# torch first and pinned, as scripts/install.sh (here PyPI's build: lerobot's torchvision needs it)
-"$PY" -m pip install -q "torch==2.13.0"
 WANT=(-e . "lerobot[dataset,diffusion,smolvla]>=0.7,<0.8" "pytest>=8.0.2,<10")
 if [ "$REFRESH" = 1 ]; then
+  # torch first and pinned, as scripts/install.sh (here PyPI's build: lerobot's torchvision needs it)
+  "$PY" -m pip install -q "torch==2.13.0"
   "$PY" -m pip install -q "torch==2.13.0" "${WANT[@]}"
 else
-  "$PY" -m pip install -q -c "$LOCK" "${WANT[@]}"
+  # The locked wheels (about 4 GB: PyPI's torch is the CUDA build) are kept in a wheelhouse on this
+  # machine, fetched once per lock, so that a fresh venv installs from local files.
+  WHEELS=${ROBOART_LEROBOT_WHEELS:-$HOME/.cache/roboart/wheels-lerobot-py312}
+  STAMP="$WHEELS/.complete-$(sha256sum "$LOCK" | cut -c1-16)"
+  if [ ! -f "$STAMP" ]; then
+    mkdir -p "$WHEELS"
+    grep -vE '^\s*(#|$)' "$LOCK" > "$WHEELS/.requirements.txt"
+    "$PY" -m pip download -q --no-deps -d "$WHEELS" -r "$WHEELS/.requirements.txt" "wheel" "setuptools>=77"
+    touch "$STAMP"
+  fi
+  "$PY" -m pip install -q --no-index --find-links "$WHEELS" "torch==2.13.0"
+  "$PY" -m pip install -q --no-index --find-links "$WHEELS" -c "$LOCK" "${WANT[@]}"
 fi
 
 echo "lerobot tests with $("$PY" -V) in $VENV: $("$PY" -m pip freeze 2>/dev/null \

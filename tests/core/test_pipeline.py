@@ -208,12 +208,16 @@ def test_cached_edits_count_as_success_for_the_failure_guard(tmp_path, sets):
     assert res.get("mat_blue", {}).get("n_kept", 0) == 0
 
 
-def test_factor_without_a_prompt_for_a_camera(tmp_path, sets):
+def test_factor_without_a_prompt_for_a_camera(tmp_path, sets, caplog):
+    """A camera the factor names no prompt for gets its first camera's prompt, with one notice."""
     pipe, *_ = _pipe(tmp_path, sets)
     typed = make_factor({"name": "purple", "category": "background", "params": {"target_color": "purple"},
                          "prompts": {"overhead": "purple mat"}, "instruction": "purple mat"}, ["overhead"])
-    with pytest.raises(PipelineError, match=r"'purple'.*'prompts'.*\['wrist'\]"):
+    with caplog.at_level("WARNING", logger="roboart.pipeline"):
         pipe.run_factor(typed)
+    assert [r.getMessage() for r in caplog.records if "no prompt for them" in r.getMessage()][0].startswith(
+        "camera(s) wrist:")
+    assert pipe.store.factor("purple").prompts == {"overhead": "purple mat", "wrist": "purple mat"}
 
 
 def test_run_factor_with_a_typed_factor(tmp_path, sets):
