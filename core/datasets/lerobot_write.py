@@ -86,12 +86,17 @@ def image_sample(n: int) -> np.ndarray:
 def feature_stats(values: np.ndarray, image: bool = False) -> dict[str, np.ndarray]:
     """min, max, mean, std, count and quantiles over the first axis (frames), as LeRobot 0.7 computes
     an episode's: quantiles by ``histogram_quantile`` (a single frame: the mean); an image's
-    (T, H, W, 3) uint8 per channel over the frames ``image_sample`` picks (count: every frame), in
+    (T, H, W, 3) uint8 per channel over the frames ``image_sample`` picks (count: every frame; a frame
+    300 pixels or more across strided down to about 150, as LeRobot's), in
     [0, 1], shaped (3, 1, 1). The std is computed in float64 (LeRobot 0.4.4's writer squared the
     uint8 pixels and got image stds wrong; LeRobot 0.7 and this writer do not)."""
     count = len(values)
     if image:
         sub = values[image_sample(count)] if count else values
+        h, w = sub.shape[1:3]
+        if max(h, w) >= 300:  # LeRobot 0.7 keeps every k-th row and column of a large frame (about 150 left)
+            k = int(w / 150) if w > h else int(h / 150)
+            sub = sub[:, ::k, ::k]
         x = sub.reshape(-1, 3).astype(np.float64)
     else:
         x = values.reshape(len(values), -1).astype(np.float64)

@@ -155,10 +155,11 @@ def test_the_writers_statistics_are_lerobot_0_7s(tmp_path):
     features = {"observation.state": {"dtype": "float32", "shape": [3]}, "index": {"dtype": "int64", "shape": [1]},
                 "observation.images.top": {"dtype": "image", "shape": [24, 32, 3]}}
     mine, theirs = [], []
-    for ep, T in enumerate((7, 130, 1)):  # 130 frames: LeRobot samples 100 of them for the image statistics
+    # 130 frames: LeRobot samples 100 of them for the image statistics; 310 x 320: it strides them down
+    for ep, (T, size) in enumerate(((7, (24, 32)), (130, (24, 32)), (1, (24, 32)), (3, (310, 320)))):
         state = rng.normal(size=(T, 3)).astype(np.float32) * [1, 10, 0.1]
         index = np.arange(T, dtype=np.int64) + 1000 * ep
-        frames = rng.integers(0, 256, (T, 24, 32, 3), dtype=np.uint8)
+        frames = rng.integers(0, 256, (T, *size, 3), dtype=np.uint8)
         paths = []
         for t, f in enumerate(frames):
             paths.append(str(tmp_path / f"e{ep}_{t}.png"))
