@@ -8,7 +8,8 @@ several tabs see the same state, and a tab that reconnects gets the current stat
 
 Binds 127.0.0.1 by default (viser's own default is 0.0.0.0): exposing the machine is an opt-in.
 Only the dashboard's own page may drive it (origin.py: other Origins are refused, ``allow_origins``
-adds some), and it serves on the port asked for or fails in one line (port.py).
+adds some), no other page may frame it (every response says so; ``allow_frame_from`` names pages
+that may), and it serves on the port asked for or fails in one line (port.py).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from typing import Any, Callable, Iterable
 from roboart.layouts.dashboard import DOCK, PANELS, THEME, WORKBENCH_TITLE, WORKBENCH_WIDTH
 
 from .model import DashboardModel
-from .origin import OriginCheck, allowed_origins, check_origins, guard, is_loopback
+from .origin import FramePolicy, OriginCheck, allowed_origins, check_origins, guard, is_loopback
 from .port import PortInUse, check_free, in_use_message
 from .text import plain
 from .panels.embedding_map import EmbeddingMapPanel
@@ -50,16 +51,18 @@ class DashboardApp:
     while the run is read (the sample's first start is then not their sum)."""
 
     def __init__(self, model: DashboardModel | None, host: str = "127.0.0.1", port: int = 8080,
-                 title: str = "roboart", allow_origins: Iterable[str] = ()) -> None:
+                 title: str = "roboart", allow_origins: Iterable[str] = (),
+                 allow_frame_from: Iterable[str] = ()) -> None:
         import viser
 
         self.model = model
         extra = check_origins(allow_origins)  # a malformed one: one line, before anything starts
+        self.frame_policy = FramePolicy(allow_frame_from)  # default: no page may frame the dashboard
         check_free(host, port)
         self.origin_check = OriginCheck()  # refuses every page until the port is known
         self.server = None
         try:
-            with guard(self.origin_check):
+            with guard(self.origin_check, self.frame_policy):
                 self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
             if port and self.server.get_port() != port:  # taken since check_free; viser moved on
                 raise PortInUse(in_use_message(host, port))
@@ -236,11 +239,12 @@ class DashboardApp:
 
 
 def serve(model: DashboardModel | Callable[[], DashboardModel], host: str = "127.0.0.1", port: int = 8080,
-          block: bool = True, allow_origins: Iterable[str] = ()) -> DashboardApp:
+          block: bool = True, allow_origins: Iterable[str] = (), allow_frame_from: Iterable[str] = ()) -> DashboardApp:
     """Serve ``model``; given a function that makes one, the page is served first and the model made
     while the browser loads it (a failure stops the server and is raised)."""
     make = model if callable(model) else None
-    app = DashboardApp(None if make else model, host=host, port=port, allow_origins=allow_origins)
+    app = DashboardApp(None if make else model, host=host, port=port, allow_origins=allow_origins,
+                       allow_frame_from=allow_frame_from)
     print(f"roboart dashboard: {app.url}  (Ctrl+C to stop)", flush=True)
     if not is_loopback(host):
         print(f"roboart dashboard: note: bound to {host}, so other machines can reach this page; pages at "

@@ -26,6 +26,14 @@ server (``ViserServer()`` returns once bound): websockets' ``serve`` is wrapped 
 runs before viser's own ``process_request`` (which serves the page; other servers started
 meanwhile are left alone). Should viser start its server some other way, :func:`guard` raises
 (and the app stops that server) rather than serve an unguarded dashboard.
+
+No other page may frame the dashboard either (clickjacking: a framed dashboard's websocket carries
+the dashboard's own Origin, so an invisible frame over a decoy button could write an override).
+:func:`guard` also installs websockets' ``process_response`` hook, which sees every HTTP response
+of viser's server (its page and files, a 404, the 101 of a websocket, this module's 403) and adds
+``X-Frame-Options: DENY`` and ``Content-Security-Policy: frame-ancestors 'none'``
+(:class:`FramePolicy`). ``roboart dashboard --allow-frame-from ORIGIN`` embeds it on purpose:
+``frame-ancestors ORIGIN`` then, and no ``X-Frame-Options`` (which cannot name an origin).
 """
 from __future__ import annotations
 
@@ -91,16 +99,35 @@ def allowed_origins(host: str, port: int, extra: Iterable[str] = ()) -> set[str]
     return out | set(check_origins(extra))
 
 
-def check_origins(origins: Iterable[str]) -> list[str]:
+def check_origins(origins: Iterable[str], option: str = "--allow-origin") -> list[str]:
     """``--allow-origin`` values, normalized; a RoboartError (one line) for one that is no origin."""
     out = []
     for o in origins:
         n = normalize(o)
         if n is None:
-            raise RoboartError(f"--allow-origin {o!r}: not an origin; expected SCHEME://HOST[:PORT], "
+            raise RoboartError(f"{option} {o!r}: not an origin; expected SCHEME://HOST[:PORT], "
                                f"e.g. http://192.168.1.5:8080 or https://dash.example.org")
         out.append(n)
     return out
+
+
+class FramePolicy:
+    """websockets' ``process_response`` hook: which pages may frame the dashboard, on every response."""
+
+    def __init__(self, allow_from: Iterable[str] = ()) -> None:
+        self.allow_from = tuple(check_origins(allow_from, option="--allow-frame-from"))
+
+    def headers(self) -> dict[str, str]:
+        if not self.allow_from:
+            return {"X-Frame-Options": "DENY", "Content-Security-Policy": "frame-ancestors 'none'"}
+        return {"Content-Security-Policy": "frame-ancestors " + " ".join(self.allow_from)}
+
+    def __call__(self, connection: Any, request: Any, response: Any) -> Any:
+        for name, value in self.headers().items():
+            if name in response.headers:
+                del response.headers[name]  # one value each, whatever the handler set
+            response.headers[name] = value
+        return None
 
 
 class OriginCheck:
@@ -138,8 +165,10 @@ def _chain(first: Any, then: Any) -> Any:
 
 
 @contextlib.contextmanager
-def guard(check: OriginCheck) -> Iterator[None]:
-    """Create the ``ViserServer`` inside this block: its websocket handshakes then go through ``check``."""
+def guard(check: OriginCheck, frames: FramePolicy | None = None) -> Iterator[None]:
+    """Create the ``ViserServer`` inside this block: its websocket handshakes then go through ``check``
+    and every response it sends gets ``frames``' headers (default: no page may frame it)."""
+    frames = FramePolicy() if frames is None else frames
     import websockets.asyncio.server as ws_server
 
     started: list[bool] = []
@@ -149,7 +178,11 @@ def guard(check: OriginCheck) -> Iterator[None]:
         def serve(*args: Any, process_request: Any = None, **kwargs: Any) -> Any:
             if not getattr(process_request, "__module__", "").startswith("viser."):
                 return original(*args, process_request=process_request, **kwargs)  # not viser's server
+            if kwargs.get("process_response") is not None:
+                raise RuntimeError("viser now sets its own process_response: the dashboard's frame headers "
+                                   "could not be installed (see roboart/dashboard/origin.py)")
             started.append(True)
+            kwargs["process_response"] = frames
             return original(*args, process_request=_chain(check, process_request), **kwargs)
 
         ws_server.serve = serve

@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also let pages at ORIGIN (e.g. https://dash.example.org) drive the dashboard; only its "
                         "own address may by default (see dashboard/origin.py). Repeatable; for serving on "
                         "purpose with --host behind another name or a proxy")
+    p.add_argument("--allow-frame-from", action="append", default=[], metavar="ORIGIN",
+                   help="let pages at ORIGIN show the dashboard in a frame (Content-Security-Policy "
+                        "frame-ancestors ORIGIN); by default no page may frame it. Repeatable")
     p.set_defaults(func=run_dashboard)
 
     a = sub.add_parser("audit", parents=[COMMON], help="open a run's audit recording in the Rerun viewer",
@@ -214,6 +217,7 @@ def run_dashboard(args: argparse.Namespace) -> int:
     from roboart.dashboard.origin import check_origins
 
     check_origins(args.allow_origin)  # before the run is opened
+    check_origins(args.allow_frame_from, option="--allow-frame-from")
     if args.run_dir is None:
         def make():
             return open_sample(quiet=True, fill=False)
@@ -223,7 +227,8 @@ def run_dashboard(args: argparse.Namespace) -> int:
         def make():
             return DashboardModel(store)
     try:  # the page is served first, the run read while the browser loads it (and before the heavy imports)
-        app = serve(make, host=args.host, port=args.port, block=False, allow_origins=args.allow_origin)
+        app = serve(make, host=args.host, port=args.port, block=False, allow_origins=args.allow_origin,
+                    allow_frame_from=args.allow_frame_from)
     except OSError as exc:
         raise RoboartError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
     model = app.model
