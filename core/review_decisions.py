@@ -14,6 +14,14 @@ Record fields (both formats): ``obs_id, factor, camera, accepted, best, reason, 
 created_at, content_key, edit_key, n_candidates``. JSON: ``{"format": "roboart-decisions",
 "version": 1, "decisions": [...]}``; CSV: one header row, ``accepted`` as true/false, an empty
 ``best`` for a rejection.
+
+A decisions file comes from someone else, so it is read as untrusted input. The CSV is opened in
+spreadsheets: a text cell that starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage return
+would run as a formula there, so the export puts a single quote in front of it (OWASP's advice;
+also in front of a cell that starts with a quote, so that the import, which takes exactly that
+quote away again, reads back every value as it was). Reading is bounded (:data:`MAX_BYTES`,
+:data:`MAX_DECISIONS`, :data:`MAX_FIELD_CHARS`, number sizes) and every problem,
+an encoding that is not UTF-8, deep nesting and ``Infinity`` included, is one :class:`DecisionsFileError` line.
 """
 from __future__ import annotations
 
@@ -32,6 +40,12 @@ FORMAT = "roboart-decisions"
 VERSION = 1
 FIELDS = ("obs_id", "factor", "camera", "accepted", "best", "reason", "reviewer", "created_at", "content_key",
           "edit_key", "n_candidates")
+# Bounds on a file from outside: a run has at most a few 100k reviewed cells of ~400 bytes each.
+MAX_BYTES = 256 * 1024 * 1024  # a whole file, read at most this far
+MAX_DECISIONS = 1_000_000  # records in one file
+MAX_FIELD_CHARS = 100_000  # one field (a reviewer's reason is the long one)
+MAX_INT_DIGITS = 18  # a candidate index or count: a 5000-digit number is no index
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")  # what makes a spreadsheet cell a formula (OWASP)
 
 
 class DecisionsFileError(RoboartError):
@@ -68,12 +82,28 @@ def decisions_json(records: Sequence[dict[str, Any]], run: str = "") -> str:
     return json.dumps({"format": FORMAT, "version": VERSION, "run": run, "decisions": list(records)}, indent=2)
 
 
+def csv_cell(value: Any) -> Any:
+    """A text cell a spreadsheet shows as text: one that would start a formula gets a leading quote."""
+    if isinstance(value, str) and value[:1] in (*FORMULA_START, "'"):
+        return "'" + value
+    return value
+
+
+def csv_value(cell: str) -> str:
+    """The value :func:`csv_cell` wrote (its leading quote taken away again)."""
+    if cell[:1] == "'" and cell[1:2] in (*FORMULA_START, "'"):
+        return cell[1:]
+    return cell
+
+
 def decisions_csv(records: Sequence[dict[str, Any]]) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=FIELDS, lineterminator="\n")
+    # RFC 4180's CRLF: the writer then quotes every field holding a CR or LF (with "\n" alone it left a
+    # CR unquoted, and the file unreadable)
+    w = csv.DictWriter(buf, fieldnames=FIELDS, lineterminator="\r\n")
     w.writeheader()
     for r in records:
-        w.writerow({**{k: r.get(k, "") for k in FIELDS}, "accepted": "true" if r["accepted"] else "false",
+        w.writerow({**{k: csv_cell(r.get(k, "")) for k in FIELDS}, "accepted": "true" if r["accepted"] else "false",
                     "best": "" if r.get("best") is None else int(r["best"])})
     return buf.getvalue()
 
@@ -86,30 +116,73 @@ def write_decisions(store: Any, stem: str = "decisions") -> tuple[Path, Path, in
     return j, c, len(records)
 
 
+def _read_text(p: Path) -> str:
+    """The file's text: a regular file, at most MAX_BYTES, UTF-8 (a BOM allowed)."""
+    try:
+        if not p.is_file():
+            raise DecisionsFileError(f"{p}: cannot read the decisions file (no such regular file)")
+        with p.open("rb") as fh:
+            raw = fh.read(MAX_BYTES + 1)
+    except OSError as exc:
+        raise DecisionsFileError(f"{p}: cannot read the decisions file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_BYTES:
+        raise DecisionsFileError(f"{p}: larger than {MAX_BYTES // 2**20} MiB, no decisions file the dashboard writes")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DecisionsFileError(f"{p}: not UTF-8 text (byte {exc.start}); the dashboard writes UTF-8, "
+                                 f"save the file as UTF-8") from None
+
+
+def _json_int(s: str) -> int:
+    if len(s.lstrip("-")) > MAX_INT_DIGITS:
+        raise ValueError(f"a number of {len(s)} digits")
+    return int(s)
+
+
+def _json_constant(s: str) -> Any:
+    raise ValueError(f"{s} is no JSON number")
+
+
 def read_decisions(path: str | Path) -> list[dict[str, Any]]:
     """The records of a decisions file (JSON or CSV, told apart by content), checked field by field."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DecisionsFileError(f"{p}: cannot read the decisions file ({exc.strerror or exc})") from None
+    text = _read_text(p)
     if text.lstrip().startswith("{"):
         try:
-            data = json.loads(text)
+            data = json.loads(text, parse_int=_json_int, parse_constant=_json_constant)
         except json.JSONDecodeError as exc:
             raise DecisionsFileError(f"{p}: not valid JSON ({exc})") from None
+        except RecursionError:  # the format nests 3 levels; Python's parser stops at its recursion limit
+            raise DecisionsFileError(f"{p}: JSON nested too deeply, not a roboart decisions file") from None
+        except ValueError as exc:  # Infinity / NaN, a number of thousands of digits
+            raise DecisionsFileError(f"{p}: not valid JSON for a decisions file ({str(exc)[:200]})") from None
         if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("decisions"), list):
             raise DecisionsFileError(f"{p}: not a roboart decisions file (expected {{\"format\": \"{FORMAT}\", "
                                      f"\"decisions\": [...]}}, as the dashboard's Export decisions writes)")
-        rows: Iterable[Any] = data["decisions"]
+        rows: list[Any] = data["decisions"]
+        if len(rows) > MAX_DECISIONS:
+            raise DecisionsFileError(f"{p}: {len(rows)} decisions, more than the {MAX_DECISIONS} one file may hold")
     else:
-        reader = csv.DictReader(io.StringIO(text))
-        missing = [f for f in ("obs_id", "factor", "camera", "accepted", "best", "content_key")
-                   if f not in (reader.fieldnames or [])]
-        if missing:
-            raise DecisionsFileError(f"{p}: not a roboart decisions CSV (no column {', '.join(missing)})")
-        rows = list(reader)
+        reader = csv.DictReader(io.StringIO(text, newline=""))  # CRs inside quoted fields kept
+        try:
+            missing = [f for f in ("obs_id", "factor", "camera", "accepted", "best", "content_key")
+                       if f not in (reader.fieldnames or [])]
+            if missing:
+                raise DecisionsFileError(f"{p}: not a roboart decisions CSV (no column {', '.join(missing)})")
+            rows = []
+            for row in reader:
+                if len(rows) >= MAX_DECISIONS:
+                    raise DecisionsFileError(f"{p}: more than the {MAX_DECISIONS} decisions one file may hold")
+                rows.append({k: csv_value(v) if isinstance(v, str) else v for k, v in row.items()})
+        except csv.Error as exc:  # e.g. a field larger than csv's limit (128 kB)
+            raise DecisionsFileError(f"{p}: not a readable CSV (line {reader.line_num}: {exc})") from None
     return [_record(p, i, r) for i, r in enumerate(rows, 1)]
+
+
+def _short(v: Any) -> str:
+    s = repr(v)
+    return s if len(s) <= 60 else f"{s[:40]}… ({len(s)} characters)"
 
 
 def _record(path: Path, n: int, r: Any) -> dict[str, Any]:
@@ -119,19 +192,28 @@ def _record(path: Path, n: int, r: Any) -> dict[str, Any]:
     for f in ("obs_id", "factor", "camera", "content_key"):
         if not isinstance(r.get(f), str) or not r[f]:
             raise DecisionsFileError(f"{where}: field '{f}' must be a non-empty string")
+    for f in FIELDS:
+        v = r.get(f)
+        if v is not None and not isinstance(v, (str, int, float, bool)):
+            raise DecisionsFileError(f"{where}: field '{f}' must be a string or a number, got {type(v).__name__}")
+        if isinstance(v, str) and len(v) > MAX_FIELD_CHARS:
+            raise DecisionsFileError(f"{where}: field '{f}' is {len(v)} characters long, more than {MAX_FIELD_CHARS}")
     acc = r.get("accepted")
     if isinstance(acc, str) and acc.strip().lower() in ("true", "false"):
         acc = acc.strip().lower() == "true"
     if not isinstance(acc, bool):
-        raise DecisionsFileError(f"{where}: field 'accepted' must be true or false, got {acc!r}")
+        raise DecisionsFileError(f"{where}: field 'accepted' must be true or false, got {_short(acc)}")
     best = r.get("best")
     if best in ("", None):
         best = None
     else:
         try:
+            if isinstance(best, bool) or (isinstance(best, float) and not (best.is_integer() and abs(best) < 1e15)) \
+                    or (isinstance(best, str) and len(best.strip()) > MAX_INT_DIGITS):
+                raise ValueError(best)
             best = int(best)
-        except (TypeError, ValueError):
-            raise DecisionsFileError(f"{where}: field 'best' must be a candidate index, got {best!r}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise DecisionsFileError(f"{where}: field 'best' must be a candidate index, got {_short(best)}") from None
     if acc and (best is None or best < 0):
         raise DecisionsFileError(f"{where}: an accepting decision needs 'best', the candidate index")
     return {"obs_id": r["obs_id"], "factor": r["factor"], "camera": r["camera"], "accepted": acc,
