@@ -23,7 +23,7 @@ from roboart.layouts.dashboard import DOCK, PANELS, THEME, WORKBENCH_TITLE, WORK
 from .model import DashboardModel
 from .origin import FramePolicy, OriginCheck, allowed_origins, check_origins, guard, is_loopback
 from .port import PortInUse, check_free, in_use_message
-from .text import plain
+from .text import Markdown, SafeGui, md
 from .panels.embedding_map import EmbeddingMapPanel
 from .panels.factors import FactorsPanel
 from .panels.neighbours import NeighboursPanel
@@ -84,7 +84,7 @@ class DashboardApp:
         self.server.on_client_connect(self._on_connect)
         self._loading = None
         if model is None:
-            self._loading = self.server.gui.add_markdown("**roboart** · loading the run…")
+            self._loading = SafeGui(self.server.gui).add_markdown(Markdown("**roboart** · loading the run…"))
         else:
             self._build()
 
@@ -106,7 +106,7 @@ class DashboardApp:
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
 
     def _build(self) -> None:
-        gui, m = self.server.gui, self.model
+        gui, m = SafeGui(self.server.gui), self.model  # Markdown / HTML elements take only escaped markup
         self.gui_header = gui.add_markdown("")
         self.gui_view = gui.add_button_group("View", ("Review", "Map"))
         self.gui_audit = gui.add_button("Write audit recording now", hint="audit.rrd in the run directory")
@@ -178,15 +178,15 @@ class DashboardApp:
     def _render_header(self) -> None:
         m = self.model
         running = [j for j in m.jobs.jobs.values() if j.state in ("queued", "running")]
-        job = f" · running {running[0].name} ({100 * running[0].progress:.0f}%)" if running else ""
-        msg = f"\n\n{plain(m.message)}" if m.message else ""
-        audit = f"\n\n**Audit recording could not be written:** {plain(m.audit_error)}" if m.audit_error else ""
+        job = md(" · running {} ({:.0f}%)", running[0].name, 100 * running[0].progress) if running else Markdown("")
+        msg = md("\n\n{}", m.message) if m.message else Markdown("")
+        audit = md("\n\n**Audit recording could not be written:** {}", m.audit_error) if m.audit_error else Markdown("")
         names = m.factor_names()
-        scored = " · ".join(f"{plain(p)}: {len(d.factors)} of {len(names)} factors scored"
-                            for p, d in list(m.policies.items()))
-        self.gui_header.content = (f"**roboart** · run {plain(m.store.root)} · policy **{plain(m.current_policy or '–')}**"
-                                   f" · {m.audit_status()}{plain(job)}  \n{scored or 'no policy scored yet'}"
-                                   f"{audit}{msg}")
+        scored = Markdown(" · ").join(md("{}: {} of {} factors scored", p, len(d.factors), len(names))
+                                      for p, d in list(m.policies.items()))
+        self.gui_header.content = md("**roboart** · run {} · policy **{}** · {}{}  \n{}{}{}", m.store.root,
+                                     m.current_policy or "–", Markdown(m.audit_status()), job,  # code's own text
+                                     scored or Markdown("no policy scored yet"), audit, msg)
 
     def _render_view(self) -> None:
         """The review view: the workbench fills the page; the map view: it folds away for the 3-D map."""

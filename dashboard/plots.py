@@ -2,6 +2,11 @@
 
 Figures are built with ``matplotlib.figure.Figure`` and the Agg canvas (no pyplot, no global
 state), so they can be drawn from the render thread while callbacks run elsewhere.
+
+Every text in a figure that comes from outside (factor and policy names) goes through :func:`label`:
+cut to :data:`MAX_LABEL` characters and its ``$`` escaped, so that matplotlib draws it as plain text
+(a ``$…$`` would be parsed as mathtext: a 1 MB name took minutes, nested ``\\sqrt`` raised
+RecursionError).
 """
 from __future__ import annotations
 
@@ -12,6 +17,16 @@ import numpy as np
 
 from .embedding_map import factor_color
 from .threshold import ThresholdState, predicted_ranks, true_ranks
+
+MAX_LABEL = 48  # characters of a name in a figure: a title or an annotation, not a paragraph
+
+
+def label(text: object, limit: int = MAX_LABEL) -> str:
+    """Outside text as matplotlib draws it literally: at most ``limit`` characters, no mathtext."""
+    s = str(text)
+    if len(s) > limit:
+        s = s[: limit - 1] + "…"
+    return s.replace("$", r"\$")  # no unescaped "$": matplotlib draws it as text, each "\$" as "$"
 
 
 def _render(fig: Any) -> np.ndarray:
@@ -56,7 +71,7 @@ def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
             ax.hist(f.scores, bins=bins, color=factor_color(names, f.name) / 255.0, alpha=0.8, density=True)
             fp = th.predictions.factors[f.name]
             rate = "n/a" if fp.anomaly_rate is None else f"{fp.anomaly_rate:.0%}"
-            title = f"{f.name}: α={rate} (n={len(f.scores)})"
+            title = f"{label(f.name)}: α={rate} (n={len(f.scores)})"
         if math.isfinite(th.tau):
             ax.axvline(th.tau, color="crimson", lw=1.5)
         ax.set_title(title, fontsize=8)
@@ -84,7 +99,7 @@ def figure6(th: ThresholdState) -> np.ndarray | None:
     a1.plot([0.5, m + 0.5], [0.5, m + 0.5], color="0.7", lw=1)
     for nm in names:
         a1.scatter(tr[nm], pr[nm], color=factor_color(list(th.data.factors), nm) / 255.0, s=28, zorder=3)
-        a1.annotate(nm, (tr[nm], pr[nm]), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        a1.annotate(label(nm), (tr[nm], pr[nm]), fontsize=6, xytext=(3, 2), textcoords="offset points")
     a1.set_xlabel("true rank (1 = most adverse)", fontsize=7)
     a1.set_ylabel("predicted rank", fontsize=7)
     a1.set_title("rank vs rank", fontsize=8)
@@ -94,7 +109,7 @@ def figure6(th: ThresholdState) -> np.ndarray | None:
         a2.errorbar(r["true_success"], r["predicted_success"],
                     yerr=[[r["predicted_success"] - r["ci_low"]], [r["ci_high"] - r["predicted_success"]]],
                     fmt="o", color=c, ms=4, lw=1, capsize=2)
-        a2.annotate(r["factor"], (r["true_success"], r["predicted_success"]), fontsize=6, xytext=(3, 2),
+        a2.annotate(label(r["factor"]), (r["true_success"], r["predicted_success"]), fontsize=6, xytext=(3, 2),
                     textcoords="offset points")
     a2.set_xlim(-0.02, 1.02)
     a2.set_ylim(-0.02, 1.02)
@@ -107,7 +122,7 @@ def figure6(th: ThresholdState) -> np.ndarray | None:
     rho, mae = met.get("spearman"), met.get("mean_abs_error")
     rho_s = "n/a" if rho is None or not np.isfinite(rho) else f"{rho:.2f}"
     mae_s = "n/a" if mae is None else f"{mae:.3f}"
-    fig.suptitle(f"{th.data.name}: Spearman ρ = {rho_s}, mean abs error = {mae_s}", fontsize=9)
+    fig.suptitle(f"{label(th.data.name)}: Spearman ρ = {rho_s}, mean abs error = {mae_s}", fontsize=9)
     fig.subplots_adjust(left=0.09, right=0.98, bottom=0.15, top=0.84, wspace=0.3)
     return _render(fig)
 
@@ -130,8 +145,8 @@ def compare(thresholds: Sequence[ThresholdState]) -> np.ndarray:
             lo.append(0 if np.isnan(y) else y - fp.ci_low)
             hi.append(0 if np.isnan(y) else fp.ci_high - y)
         ax.bar(x + (j - (len(thresholds) - 1) / 2) * width, ys, width, yerr=[lo, hi], capsize=2,
-               label=f"{th.data.name} (R_nom {th.r_nom:.2f})")
-    ax.set_xticks(x, names, rotation=45, ha="right", fontsize=6)
+               label=f"{label(th.data.name)} (R_nom {th.r_nom:.2f})")
+    ax.set_xticks(x, [label(n) for n in names], rotation=45, ha="right", fontsize=6)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("predicted success", fontsize=7)
     ax.tick_params(labelsize=6)

@@ -48,6 +48,7 @@ class PolicyData:
     # user chooses one. r_nom_source says where it came from, or why it is unknown.
     r_nom: float | None = None
     truth: dict[str, Any] | None = None  # truth.json: {"nominal": {...}, "factors": {NAME: {"success_rate", "trials"}}}
+    truth_error: str | None = None  # why the configured truth file is not used (one line), else None
     val_ids: list[str] = field(default_factory=list)
     n_nom: int | None = None  # seeded subsample of S_nom the scores used (None = all of it)
     seed: int = 0

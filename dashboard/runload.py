@@ -61,13 +61,47 @@ def resolve_r_nom(store: Any, policy: str, config: Any, config_error: str | None
 
 
 def load_truth(store: Any, policy: str, config: Any) -> dict[str, Any] | None:
-    """The policy's truth.json as the configuration names it (``truth.<policy>``), if readable."""
+    """The policy's truth.json as the configuration names it (``truth.<policy>``), if readable and valid."""
+    return load_truth_checked(store, policy, config)[0]
+
+
+def load_truth_checked(store: Any, policy: str, config: Any) -> tuple[dict[str, Any] | None, str | None]:
+    """(the truth file, None), (None, None) without one, or (None, one line saying why it is not used):
+    the predictions are then still shown, without metrics, and the page says why."""
     if config is None or policy not in config.truth:
-        return None
+        return None, None
     try:
-        return _pipeline(store, config).truth(policy)
-    except RoboartError:  # missing or malformed: the predictions are still shown, without metrics
-        return None
+        truth = _pipeline(store, config).truth(policy)
+    except RoboartError as exc:  # missing or malformed
+        return None, f"truth file not used: {exc}"
+    problem = truth_problem(truth)
+    if problem is not None:
+        return None, f"truth file {config.truth[policy]} not used: {problem}"
+    return truth, None
+
+
+def truth_problem(truth: Any) -> str | None:
+    """What makes a truth document unusable (None: usable): every factor an object whose
+    ``success_rate`` is a number in [0, 1] (or null) and whose ``trials`` is a count (or absent)."""
+    import math
+
+    if not isinstance(truth, dict) or not isinstance(truth.get("factors"), dict):
+        return "field 'factors' must map factor names to {success_rate, trials}"
+    entries = list(truth["factors"].items())
+    if isinstance(truth.get("nominal"), dict):
+        entries.append(("nominal", truth["nominal"]))
+    for name, entry in entries:
+        shown = repr(name) if len(str(name)) <= 60 else repr(str(name)[:60]) + "…"
+        if not isinstance(entry, dict):
+            return f"factor {shown} must be an object with success_rate and trials"
+        rate = entry.get("success_rate")
+        if rate is not None and (isinstance(rate, bool) or not isinstance(rate, (int, float))
+                                 or not math.isfinite(rate) or not 0.0 <= rate <= 1.0):
+            return f"factor {shown}: success_rate must be a number in [0, 1], got {str(repr(rate))[:40]}"
+        trials = entry.get("trials")
+        if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or trials < 0):
+            return f"factor {shown}: trials must be a non-negative whole number, got {str(repr(trials))[:40]}"
+    return None
 
 
 def _detector_settings(config: Any, policy: str) -> tuple[int | None, int | None]:
@@ -124,9 +158,10 @@ def load_policy(store: Any, policy: str, config: Any = None, config_error: str |
             n_disc = max(n_edit - len(ids), 0)
         factors[f.name] = FactorData(f.name, list(ids), scores, emb, int(n_disc))
     n_set = len(nom_ids) or pred.get("n_nominal_set")
+    truth, truth_error = load_truth_checked(store, policy, config)
     return PolicyData(policy, list(nom_ids), nom_emb, val_scores, factors, k=k, r_nom=r_nom, r_nom_source=r_source,
                       n_nominal_set=None if n_set is None else int(n_set),
-                      truth=load_truth(store, policy, config), val_ids=list(val_ids),
+                      truth=truth, truth_error=truth_error, val_ids=list(val_ids),
                       n_nom=None if n_nom is None else int(n_nom), seed=scoring.seed if scoring else 0,
                       score_name=str(last.get("score") or (scoring.score if scoring else None) or "knn-cosine"),
                       # a store written before the key was "threshold" said "method"

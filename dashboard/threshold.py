@@ -91,6 +91,8 @@ class ThresholdState:
             self.detector.conformalize_scores(self.data.val_scores, self.r_nom)  # cached S_val scores
         self.tau = self.detector.tau_
         self.warning = str(caught[-1].message) if caught else None
+        if self.data.truth_error:  # a truth file that is not valid: said on the page, not a crash
+            self.warning = "; ".join(w for w in (self.warning, self.data.truth_error) if w)
         scores = {name: f.scores for name, f in self.data.factors.items()}
         discarded = {name: f.n_discarded for name, f in self.data.factors.items()}
         self.predictions = self.detector.predict_scores(scores, discarded)

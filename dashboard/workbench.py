@@ -15,7 +15,9 @@ Why HTML (``gui.add_html``) and not ``gui.add_image`` or ``scene.add_image``: on
 images, captions, bars and tables side by side at exact CSS sizes (viser stacks GUI elements one
 per row, and scene images move with the 3-D camera); the browser upscales the PNGs this process
 sends at their own size (a 96 px PNG, not a 384 px one). Every text from outside goes through
-:func:`~roboart.dashboard.text.html_text`, every image through :func:`~roboart.dashboard.text.html_image`.
+:func:`~roboart.dashboard.text.html_text`, every image through :func:`~roboart.dashboard.text.html_image`,
+and the whole is :class:`~roboart.dashboard.text.Html` built by ``html()`` templates; a critic's
+reasoning shows its first :data:`MAX_REASONING` characters and says how long it was.
 """
 from __future__ import annotations
 
@@ -26,14 +28,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .text import html_image, html_text
+from .text import Html, html, html_image, html_text
 
 BIG_PX = 384  # original and kept edit, per camera
 THUMB_PX = 112  # candidates
 NEIGHBOUR_PX = 56  # nominal neighbours
 KEPT, HUMAN, FAIL = "#28aa3c", "#e67800", "#c8283c"
 
-CSS = f"""<style>
+# a critic's reasoning is the one long text (a 10 MB reply was 21 MB of HTML on every render)
+MAX_REASONING = 8_000
+
+CSS = Html(f"""<style>
 .rbw {{ font-size: 13px; line-height: 1.35; color: #222; padding-right: 10px; }}
 .rbw-img {{ image-rendering: pixelated; display: block; width: 100%; height: auto; background: #eee; }}
 .rbw-head {{ font-size: 14px; margin: 2px 0 4px; }}
@@ -73,7 +78,7 @@ CSS = f"""<style>
 .rbw-fail {{ color: {FAIL}; font-weight: 600; }}
 .rbw-reason {{ white-space: pre-wrap; background: #f7f7f7; border-radius: 4px; padding: 6px; margin: 0 0 8px;
   font-family: inherit; font-size: 12px; }}
-</style>"""
+</style>""")
 
 
 class PngCache:
@@ -111,8 +116,8 @@ def _fmt(v: Any, digits: int = 3) -> str:
         return str(int(v))
     try:
         v = float(v)
-    except (TypeError, ValueError):  # a critic's check value that is no number: shown as text
-        return html_text(v)
+    except (TypeError, ValueError, OverflowError):  # a critic's check value that is no number: shown as text
+        return html_text(v, limit=200)
     if math.isinf(v):
         return "+∞" if v > 0 else "−∞"
     if math.isnan(v):
@@ -126,7 +131,10 @@ def _sig(v: Any) -> str:
     """A score or τ with four significant digits (kNN cosine scores are often around 0.003)."""
     if v is None:
         return "–"
-    v = float(v)
+    try:
+        v = float(v)
+    except (TypeError, ValueError, OverflowError):
+        return html_text(v, limit=200)
     return ("+∞" if v > 0 else "−∞") if math.isinf(v) else f"{v:.4g}"
 
 
@@ -198,121 +206,123 @@ def _load(store: Any, blob: str) -> np.ndarray | None:
 
 
 # --- the view as HTML ---------------------------------------------------------------------------
-def _img(png: bytes | None, missing: str = "no image") -> str:
-    return html_image(png) if png is not None else f'<div class="rbw-none">{html_text(missing)}</div>'
+# Every piece is :class:`Html` built by html() templates (text.py): an argument that is not Html is
+# escaped, so outside text cannot leave its element; numbers and colours come from this module.
+def _img(png: bytes | None, missing: str = "no image") -> Html:
+    return html_image(png) if png is not None else html('<div class="rbw-none">{}</div>', missing)
 
 
-def _decision_words(dec: Any) -> str:
+def _decision_words(dec: Any) -> Html:
     if dec is None:
-        return "no decision yet"
+        return Html("no decision yet")
     if dec.source == "critic-failure":
-        return "the critic failed"
-    return f"accepted candidate {html_text(dec.best)}" if dec.accepted else "rejected every candidate"
+        return Html("the critic failed")
+    return html("accepted candidate {}", dec.best) if dec.accepted else Html("rejected every candidate")
 
 
-def _score_bar(s: dict[str, Any]) -> str:
+def _score_bar(s: dict[str, Any]) -> Html:
     tau, score = s["tau"], s["score"]
-    name = html_text(s["policy"]) + (" (shown)" if s["current"] else "")
+    name = html("{}{}", s["policy"], Html(" (shown)") if s["current"] else Html(""))
     if score is None:
-        return f'<div class="rbw-score">{name}: not kept, so not scored</div>'
+        return html('<div class="rbw-score">{}: not kept, so not scored</div>', name)
     if not math.isfinite(tau):
-        return f'<div class="rbw-score">{name}: score {_sig(score)}, τ = +∞ (nothing is flagged)</div>'
+        return html('<div class="rbw-score">{}: score {}, τ = +∞ (nothing is flagged)</div>', name, _sig(score))
     val = np.asarray(s["val"], float)
     hi = max(float(np.percentile(val, 99)) if len(val) else 0.0, 2 * tau, 1.1 * score, 1e-12)
     lo = min(float(np.min(val)) if len(val) else 0.0, score, 0.0)
     pos = lambda v: 100.0 * (v - lo) / (hi - lo)  # noqa: E731
     flagged = score > tau
-    colour = FAIL if flagged else KEPT
+    colour = Html(FAIL if flagged else KEPT)
     verdict = "anomalous" if flagged else "nominal-looking"
-    return (f'<div class="rbw-score">{name}: score <strong>{_sig(score)}</strong> '
-            f'{"&gt;" if flagged else "≤"} τ {_sig(tau)} → <span style="color:{colour}">{verdict}</span>'
-            f'<div class="rbw-bar" style="--tau:{pos(tau):.1f}%">'
-            f'<div class="rbw-tau" style="left:{pos(tau):.1f}%"></div>'
-            f'<div class="rbw-dot" style="left:{pos(score):.1f}%;background:{colour}"></div></div></div>')
+    return html('<div class="rbw-score">{}: score <strong>{}</strong> {} τ {} → <span style="color:{}">{}</span>'
+                '<div class="rbw-bar" style="--tau:{:.1f}%"><div class="rbw-tau" style="left:{:.1f}%"></div>'
+                '<div class="rbw-dot" style="left:{:.1f}%;background:{}"></div></div></div>',
+                name, _sig(score), Html("&gt;" if flagged else "≤"), _sig(tau), colour, verdict, pos(tau), pos(tau),
+                pos(score), colour)
 
 
-def _checks_table(i: int, checks: list[dict[str, Any]], chosen: bool) -> str:
+def _checks_table(i: int, checks: list[dict[str, Any]], chosen: bool) -> Html:
     ok = all(bool(c.get("passed")) for c in checks)
-    head = (f'candidate {i}: <span class="{"rbw-pass" if ok else "rbw-fail"}">{"passes" if ok else "fails"}</span>'
-            + (" · the critic's choice" if chosen else ""))
-    rows = "".join(
-        f'<tr><td>{html_text(c.get("name"))}{" (keep)" if c.get("role") == "keep" else ""}</td>'
-        f'<td class="num">{_fmt(c.get("value"))}</td>'
-        f'<td class="num">{html_text(c.get("op", ""))} {_fmt(c.get("limit"))}</td>'
-        f'<td class="{"rbw-pass" if c.get("passed") else "rbw-fail"}">{"pass" if c.get("passed") else "FAIL"}</td></tr>'
+    head = html('candidate {}: <span class="{}">{}</span>{}', i, Html("rbw-pass" if ok else "rbw-fail"),
+                "passes" if ok else "fails", Html(" · the critic's choice" if chosen else ""))
+    rows = Html("").join(
+        html('<tr><td>{}{}</td><td class="num">{}</td><td class="num">{} {}</td><td class="{}">{}</td></tr>',
+             c.get("name"), " (keep)" if c.get("role") == "keep" else "", _fmt(c.get("value")), c.get("op", ""),
+             _fmt(c.get("limit")), Html("rbw-pass" if c.get("passed") else "rbw-fail"),
+             "pass" if c.get("passed") else "FAIL")
         for c in checks)
-    return (f'<table class="rbw-t"><caption>{head}</caption><tr><th>check</th><th>value</th><th>limit</th>'
-            f'<th></th></tr>{rows}</table>')
+    return html('<table class="rbw-t"><caption>{}</caption><tr><th>check</th><th>value</th><th>limit</th>'
+                '<th></th></tr>{}</table>', head, rows)
 
 
-def _verdict(c: dict[str, Any]) -> str:
+def _verdict(c: dict[str, Any]) -> Html:
     crit, human = c["critic"], c["human"]
-    parts = [f'<div class="rbw-h">{html_text(c["camera"])}: verdict</div>',
-             f'<div class="rbw-dec">Critic: {_decision_words(crit)}.']
+    parts = [html('<div class="rbw-h">{}: verdict</div>', c["camera"]),
+             html('<div class="rbw-dec">Critic: {}.', _decision_words(crit))]
     if human is not None:
-        what = (f"chose candidate {html_text(human['best'])}" if human["accepted"] else "rejected every candidate")
-        who = html_text(human.get("reviewer") or "a reviewer (name not recorded)")
-        parts.append(f'<br><span class="rbw-human">Human: {what}</span> — {who}, {html_text(_when(human.get("created_at")))}'
-                     + (f' · “{html_text(human["reason"])}”' if human.get("reason") else ""))
+        what = html("chose candidate {}", human["best"]) if human["accepted"] else Html("rejected every candidate")
+        who = human.get("reviewer") or "a reviewer (name not recorded)"
+        parts.append(html('<br><span class="rbw-human">Human: {}</span> — {}, {}{}', what, who, _when(human.get("created_at")),
+                          html(" · “{}”", human["reason"]) if human.get("reason") else Html("")))
     else:
-        parts.append("<br>Human: not reviewed yet.")
-    parts.append("</div>")
+        parts.append(Html("<br>Human: not reviewed yet."))
+    parts.append(Html("</div>"))
     if crit is not None and crit.checks:
         chosen = crit.best if crit.accepted else None
         parts += [_checks_table(i, rows, i == chosen) for i, rows in enumerate(crit.checks)]
     elif crit is not None:
-        parts.append(f'<div class="rbw-reason">{html_text(crit.reasoning)}</div>')
-    return "<div>" + "".join(parts) + "</div>"
+        parts.append(html('<div class="rbw-reason">{}</div>', html_text(crit.reasoning, limit=MAX_REASONING)))
+    return html("<div>{}</div>", Html("").join(parts))
 
 
-def render_html(view: dict[str, Any] | None, empty: str = "Nothing to review.") -> str:
+def render_html(view: dict[str, Any] | None, empty: str = "Nothing to review.") -> Html:
     """The workbench as one HTML string (safe: outside text escaped, images as data URIs)."""
     if view is None:
-        return CSS + f'<div class="rbw"><div class="rbw-head">{html_text(empty)}</div></div>'
+        return CSS + html('<div class="rbw"><div class="rbw-head">{}</div></div>', empty)
     it = view["item"]
-    order = "by impact" if view["order"] == "impact" else "in the run's order"
-    why = ""
+    order = Html("by impact" if view["order"] == "impact" else "in the run's order")
+    why = Html("")
     if view["order"] == "impact" and view["impact"] is not None:
-        why = f" · impact {view['impact']:.2f}" + (f": {html_text(view['why'])}" if view["why"] else "")
-    head = (f'<div class="rbw-head"><strong>{view["position"]} of {view["total"]}</strong> in this queue ({order}; '
-            f'reviewed {view["reviewed"]} of {view["total"]}){why}<br>observation <strong>{html_text(it.obs_id)}</strong>'
-            f' · factor <strong>{html_text(it.factor)}</strong> · deciding the <strong>{html_text(it.camera)}</strong> edit'
-            f' (framed blue)</div>')
+        why = html(" · impact {:.2f}", view["impact"]) + (html(": {}", view["why"]) if view["why"] else Html(""))
+    head = html('<div class="rbw-head"><strong>{} of {}</strong> in this queue ({}; reviewed {} of {}){}<br>observation '
+                '<strong>{}</strong> · factor <strong>{}</strong> · deciding the <strong>{}</strong> edit (framed blue)'
+                '</div>', view["position"], view["total"], order, view["reviewed"], view["total"], why, it.obs_id,
+                it.factor, it.camera)
     preds = []
     for s in view["scores"]:
         if s["predicted"] is None:
-            preds.append(f"{html_text(s['policy'])} –")
+            preds.append(html("{} –", s["policy"]))
         else:
             lo, hi = s["ci"]
-            preds.append(f"{html_text(s['policy'])} <strong>{_fmt(s['predicted'], 2)}</strong> "
-                         f"[{_fmt(lo, 2)}, {_fmt(hi, 2)}] from {html_text(s['n_kept'])} kept edits")
-    sub = f'<div class="rbw-sub">Predicted success under {html_text(it.factor)}: {" · ".join(preds)}</div>'
+            preds.append(html("{} <strong>{}</strong> [{}, {}] from {} kept edits", s["policy"], _fmt(s["predicted"], 2),
+                              _fmt(lo, 2), _fmt(hi, 2), s["n_kept"]))
+    sub = html('<div class="rbw-sub">Predicted success under {}: {}</div>', it.factor, Html(" · ").join(preds))
     grid = []
     for row in ("original", "kept"):
         for c in view["cameras"]:
-            focus = " rbw-focus" if c["focus"] else ""
+            focus = Html(" rbw-focus" if c["focus"] else "")
             if row == "original":
-                body, cap = _img(c["original"], "original not readable"), f"{html_text(c['camera'])} · original"
+                body, cap = _img(c["original"], "original not readable"), html("{} · original", c["camera"])
             elif c["kept"] is not None and c["kept"] < len(c["candidates"]):
                 who = "human" if c["human"] is not None else "critic"
                 body = _img(c["candidates"][c["kept"]])
-                cap = f"{html_text(c['camera'])} · kept edit: candidate {c['kept']} ({who})"
+                cap = html("{} · kept edit: candidate {} ({})", c["camera"], c["kept"], who)
             else:
                 body = _img(None, "no edit kept (rejected)" if c["decided"] else "not decided yet")
-                cap = f"{html_text(c['camera'])} · no edit kept"
-            grid.append(f'<figure class="rbw-fig{focus}">{body}<figcaption>{cap}</figcaption></figure>')
-    side = ['<div class="rbw-h">Score against τ</div>'] + [_score_bar(s) for s in view["scores"]]
+                cap = html("{} · no edit kept", c["camera"])
+            grid.append(html('<figure class="rbw-fig{}">{}<figcaption>{}</figcaption></figure>', focus, body, cap))
+    side = [Html('<div class="rbw-h">Score against τ</div>')] + [_score_bar(s) for s in view["scores"]]
     nb = view["neighbours"]
     if nb.get("pending"):
-        side.append('<div class="rbw-h">Nearest S_nom observations</div><div>computing…</div>')
+        side.append(Html('<div class="rbw-h">Nearest S_nom observations</div><div>computing…</div>'))
     elif "missing" in nb:
-        side.append(f'<div class="rbw-h">Nearest S_nom observations</div><div>none: {html_text(nb["missing"])}</div>')
+        side.append(html('<div class="rbw-h">Nearest S_nom observations</div><div>none: {}</div>', nb["missing"]))
     else:
-        side.append(f'<div class="rbw-h">Nearest S_nom ({html_text(nb["policy"])}, k = {len(nb["ids"])}), '
-                    f'cosine distance</div>')
+        side.append(html('<div class="rbw-h">Nearest S_nom ({}, k = {}), cosine distance</div>', nb["policy"],
+                         len(nb["ids"])))
         for i, (oid, d, imgs) in enumerate(zip(nb["ids"], nb["distances"], nb["images"]), 1):
-            thumbs = "".join(_img(png, "–") for png in imgs)
-            side.append(f'<div class="rbw-nb">{thumbs}<div>#{i} {html_text(oid)}<br>d = {_sig(d)}</div></div>')
+            thumbs = Html("").join(_img(png, "–") for png in imgs)
+            side.append(html('<div class="rbw-nb">{}<div>#{} {}<br>d = {}</div></div>', thumbs, i, oid, _sig(d)))
     strip = []
     for c in view["cameras"]:
         crit = c["critic"]
@@ -321,19 +331,19 @@ def render_html(view: dict[str, Any] | None, empty: str = "Nothing to review.") 
             passed = None
             if crit is not None and crit.checks and i < len(crit.checks):
                 passed = all(bool(x.get("passed")) for x in crit.checks[i])
-            colour = (HUMAN if c["human"] is not None else KEPT) if c["kept"] == i else "transparent"
-            mark = "" if passed is None else (' <span class="rbw-pass">✓</span>' if passed
-                                               else ' <span class="rbw-fail">✗</span>')
+            colour = Html((HUMAN if c["human"] is not None else KEPT) if c["kept"] == i else "transparent")
+            mark = Html("" if passed is None else (' <span class="rbw-pass">✓</span>' if passed
+                                                    else ' <span class="rbw-fail">✗</span>'))
             pick = crit is not None and crit.accepted and crit.best == i
-            label = f"{i}{mark}" + (" kept" if c["kept"] == i else "") + (
-                " · critic's pick" if pick and c["kept"] != i else "")
-            cells.append(f'<div class="rbw-cand"><div class="rbw-frame" style="border-color:{colour}">{_img(png)}</div>'
-                         f'{label}</div>')
-        strip.append(f'<div><div class="rbw-h">{html_text(c["camera"])} candidates</div>'
-                     f'<div class="rbw-cands">{"".join(cells) or "none"}</div></div>')
-    verdicts = "".join(_verdict(c) for c in view["cameras"])
-    return (CSS + '<div class="rbw">' + head + sub
-            + f'<div class="rbw-main"><div class="rbw-grid">{"".join(grid)}</div>'
-            + f'<div class="rbw-side">{"".join(side)}</div></div>'
-            + f'<div class="rbw-strip">{"".join(strip)}</div>'
-            + f'<div class="rbw-verdicts">{verdicts}</div></div>')
+            label = html("{}{}{}{}", i, mark, " kept" if c["kept"] == i else "",
+                         Html(" · critic's pick" if pick and c["kept"] != i else ""))
+            cells.append(html('<div class="rbw-cand"><div class="rbw-frame" style="border-color:{}">{}</div>{}</div>',
+                              colour, _img(png), label))
+        strip.append(html('<div><div class="rbw-h">{} candidates</div><div class="rbw-cands">{}</div></div>',
+                          c["camera"], Html("").join(cells) or Html("none")))
+    verdicts = Html("").join(_verdict(c) for c in view["cameras"])
+    return (CSS + Html('<div class="rbw">') + head + sub
+            + html('<div class="rbw-main"><div class="rbw-grid">{}</div><div class="rbw-side">{}</div></div>',
+                   Html("").join(grid), Html("").join(side))
+            + html('<div class="rbw-strip">{}</div>', Html("").join(strip))
+            + html('<div class="rbw-verdicts">{}</div></div>', verdicts))

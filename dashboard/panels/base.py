@@ -1,10 +1,16 @@
-"""The panel base class and small helpers shared by the panels."""
+"""The panel base class and small helpers shared by the panels.
+
+A panel's GUI is a :class:`~roboart.dashboard.text.SafeGui`: its Markdown and HTML elements show
+only :class:`~roboart.dashboard.text.Markdown` / :class:`~roboart.dashboard.text.Html`, built with
+``md(...)`` / ``html(...)`` templates whose arguments are escaped (see ``dashboard/text.py``).
+"""
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
+
+from ..text import Markdown, SafeGui, num
 
 
 class Panel:
@@ -15,7 +21,7 @@ class Panel:
     def __init__(self, server: Any, model: Any) -> None:
         self.server = server
         self.model = model
-        self.gui = server.gui
+        self.gui = SafeGui(server.gui)  # Markdown / HTML elements take only escaped markup
 
     def build(self) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
@@ -24,20 +30,15 @@ class Panel:
         raise NotImplementedError
 
 
-def fmt(v: Any, digits: int = 3) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, float):
-        if math.isinf(v):
-            return "+∞"
-        if math.isnan(v):
-            return "n/a"
-        return f"{v:.{digits}f}"
-    return str(v)
+def fmt(v: Any, digits: int = 3) -> Markdown:
+    """A number for the page (``digits`` decimals); anything that is not a number, escaped as text."""
+    return num(v, digits)
 
 
-def pct(v: Any) -> str:
-    return "–" if v is None else f"{100 * v:.0f}%"
+def pct(v: Any) -> Markdown:
+    if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and np.isfinite(v):
+        return Markdown(f"{100 * float(v):.0f}%")
+    return num(v)
 
 
 def blank(h: int = 8, w: int = 8) -> np.ndarray:

@@ -6,12 +6,12 @@ import numpy as np
 
 from ..embedding_map import FLAG_COLOR, NOMINAL_COLOR, OK_COLOR, factor_color
 from ..policydata import NOMINAL
-from ..text import html_text, plain
+from ..text import Html, Markdown, html, md
 from .base import Panel
 
 
-CLICK_HINT = "Click a point in the 3-D view to select its observation."
-NO_EMBEDDINGS = "_No embeddings in this run yet._"
+CLICK_HINT = Markdown("Click a point in the 3-D view to select its observation.")
+NO_EMBEDDINGS = Markdown("_No embeddings in this run yet._")
 
 
 class EmbeddingMapPanel(Panel):
@@ -22,7 +22,7 @@ class EmbeddingMapPanel(Panel):
         self.gui_mode = g.add_dropdown("Colour by", ("factor", "anomaly flag"), initial_value="factor")
         self.gui_nominal = g.add_checkbox("Show nominal (S_nom)", True)
         self.gui_size = g.add_slider("Point size", min=0.005, max=0.08, step=0.005, initial_value=0.02)
-        self.gui_legend = g.add_html("")
+        self.gui_legend = g.add_html(Html(""))
         self.gui_info = g.add_markdown(CLICK_HINT)
         self._clouds: dict[str, object] = {}
         self._marker = None
@@ -49,7 +49,7 @@ class EmbeddingMapPanel(Panel):
             for h in list(self._clouds.values()) + ([self._marker] if self._marker is not None else []):
                 h.remove()
             self._clouds, self._marker = {}, None
-            self.gui_legend.content = ""
+            self.gui_legend.content = Html("")
             self.gui_info.content = NO_EMBEDDINGS
             return
         th = m.threshold
@@ -105,11 +105,11 @@ class EmbeddingMapPanel(Panel):
             items = [("S_nom", NOMINAL_COLOR), ("anomalous (score > τ)", FLAG_COLOR), ("nominal-looking", OK_COLOR)]
         else:
             items = [("S_nom", NOMINAL_COLOR)] + [(n, factor_color(names, n)) for n in names]
-        self.gui_legend.content = "<div style='font-size:0.8em'>" + " ".join(
-            f"<span style='white-space:nowrap'><span style='color:rgb({c[0]},{c[1]},{c[2]})'>●</span> "
-            f"{html_text(n)}</span>"
-            for n, c in items) + "<br>large points: anomalous (score &gt; τ)</div>"
+        self.gui_legend.content = html("<div style='font-size:0.8em'>{}<br>large points: anomalous (score &gt; τ)</div>",
+                                       Html(" ").join(html("<span style='white-space:nowrap'><span style='color:rgb("
+                                                           "{:d},{:d},{:d})'>●</span> {}</span>", int(c[0]), int(c[1]),
+                                                           int(c[2]), n) for n, c in items))
 
 
-def _selected(factor: str, obs_id: str) -> str:
-    return f"Selected **{plain(obs_id)}** ({plain(factor)}) — see Review and Neighbours."
+def _selected(factor: str, obs_id: str) -> Markdown:
+    return md("Selected **{}** ({}) — see Review and Neighbours.", obs_id, factor)

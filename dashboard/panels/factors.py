@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from ..programs import factor_from_rows, resolve_edit, rows_text
-from ..text import plain
+from ..text import Markdown, md
 from .base import Panel, fmt
 
 
@@ -27,7 +27,7 @@ class FactorsPanel(Panel):
             self.gui_new_text = g.add_text("Prompt", "", hint='e.g. "yellow light" or "a purple mat"')
             self.gui_new_name = g.add_text("Name (optional)", "")
             self.gui_interpret = g.add_button("Interpret")
-            self.gui_new_info = g.add_markdown("_Type a prompt and press Interpret._")
+            self.gui_new_info = g.add_markdown(Markdown("_Type a prompt and press Interpret._"))
             self.gui_new_rows = g.add_text("Understood as (one op per row)", "", multiline=True,
                                            hint="edit the rows before running; they are what runs")
             self.gui_new_run = g.add_button("Add and run", disabled=True)
@@ -57,10 +57,10 @@ class FactorsPanel(Panel):
                 try:  # the rows as edited are what runs
                     self._pending = factor_from_rows(self.gui_new_rows.value, self._pending, list(self.model.cameras))
                 except Exception as exc:  # ProgramError: names the row and field
-                    self.gui_new_info.content = f"**Rows not valid:** {plain(exc)}"
+                    self.gui_new_info.content = md("**Rows not valid:** {}", exc)
                     return
                 self.model.run_factor(self._pending)
-                self.gui_new_info.content = f"Running **{plain(self._pending.name)}** in the background."
+                self.gui_new_info.content = md("Running **{}** in the background.", self._pending.name)
                 self._launched = self._pending.name
                 self._pending = None
                 self.gui_new_run.disabled = True
@@ -68,22 +68,21 @@ class FactorsPanel(Panel):
     def _interpret(self) -> None:
         text = self.gui_new_text.value.strip()
         if not text:
-            self.gui_new_info.content = "_Type a prompt first._"
+            self.gui_new_info.content = Markdown("_Type a prompt first._")
             return
         try:
             factor, explanation = self.model.interpret(text, self.gui_new_name.value.strip() or None)
         except Exception as exc:  # RoboartError: the message says what was not understood
             self._pending = None
             self.gui_new_run.disabled = True
-            self.gui_new_info.content = f"**Not understood:** {plain(exc)}"
+            self.gui_new_info.content = md("**Not understood:** {}", exc)
             return
         self._pending = factor
         self.gui_new_run.disabled = False
         from roboart.core.programs import program_for
         self.gui_new_rows.value = rows_text(program_for(factor))
-        self.gui_new_info.content = (f"**{plain(factor.name)}** ({plain(factor.category)}, {plain(factor.params)}): "
-                                     f"{plain(explanation)}  \n"
-                                     + "  \n".join(f"{plain(cam)}: _{plain(p)}_" for cam, p in factor.prompts.items()))
+        self.gui_new_info.content = (md("**{}** ({}, {}): {}  \n", factor.name, factor.category, factor.params, explanation)
+                                     + Markdown("  \n").join(md("{}: _{}_", cam, p) for cam, p in factor.prompts.items()))
 
     def _run_selected(self, f) -> None:
         """Run the selected factor as edited: its program rows, and its prompts (which the offline
@@ -95,14 +94,14 @@ class FactorsPanel(Panel):
         try:
             rows_factor = factor_from_rows(self.gui_rows.value, f, cams) if self.gui_rows.value.strip() else f
         except Exception as exc:  # ProgramError naming the row
-            self.gui_run_info.content = f"**Rows not valid:** {plain(exc)}"
+            self.gui_run_info.content = md("**Rows not valid:** {}", exc)
             return
         if program_for(rows_factor).to_json() != program_for(f).to_json():
             run, msg = rows_factor, f"running the edited rows: {program_for(rows_factor).describe()}"
         else:
             out = resolve_edit(f, prompts, editor, cams)
             run, msg = out.factor, out.message
-        self.gui_run_info.content = plain(msg) if msg else ""
+        self.gui_run_info.content = md("{}", msg) if msg else Markdown("")
         self.model.run_factor(run)
 
     def render(self) -> None:
@@ -115,12 +114,11 @@ class FactorsPanel(Panel):
         th = m.threshold
         if f is not None:
             fp = th.predictions.factors.get(f.name) if th is not None and th.predictions is not None else None
-            state = "not run yet" if fp is None else (
-                f"predicted success **{fmt(fp.predicted_success, 2)}** for {plain(th.data.name)} "
-                f"({fp.n_kept} kept, {fp.n_discarded} discarded)")
-            self.gui_info.content = (f"**{plain(f.name)}** · {plain(f.category)} · "
-                                     f"params {plain(f.params or '{}')}  \n"
-                                     f"critic instruction: _{plain(f.instruction)}_  \n{state}")
+            state = Markdown("not run yet") if fp is None else md(
+                "predicted success **{}** for {} ({} kept, {} discarded)", fmt(fp.predicted_success, 2),
+                th.data.name, fp.n_kept, fp.n_discarded)
+            self.gui_info.content = md("**{}** · {} · params {}  \ncritic instruction: _{}_  \n{}", f.name, f.category,
+                                       f.params or "{}", f.instruction, state)
             if getattr(self, "_shown", None) != f.name:  # load the prompts when the selection changes
                 for cam, h in self.gui_prompts.items():
                     h.value = f.prompts.get(cam, "")
@@ -129,31 +127,30 @@ class FactorsPanel(Panel):
                     self.gui_rows.value = rows_text(program_for(f))
                 except Exception:  # a factor of a category without a program (a plugin's): no rows
                     self.gui_rows.value = ""
-                self.gui_run_info.content = ""
+                self.gui_run_info.content = Markdown("")
                 self._shown = f.name
         jobs = list(m.jobs.jobs.values())
         launched = getattr(self, "_launched", None)
         st = m.jobs.jobs.get(launched) if launched else None
         if st is not None and st.state in ("done", "failed"):
-            self.gui_new_info.content = (f"**{plain(launched)}** is scored: see Threshold and Review."
-                                         if st.state == "done" else
-                                         f"**{plain(launched)}** FAILED: {plain(st.message)}")
+            self.gui_new_info.content = (md("**{}** is scored: see Threshold and Review.", launched)
+                                         if st.state == "done" else md("**{}** FAILED: {}", launched, st.message))
             self._launched = None
         running = [j for j in jobs if j.state in ("queued", "running")]
         if running:
             j = running[0]
             self.gui_progress.value = 100.0 * j.progress
             self.gui_progress.animated = True
-            self.gui_job.content = f"**{plain(j.name)}**: {plain(j.state)} {plain(j.message)}" + (
-                f" (+{len(running) - 1} queued)" if len(running) > 1 else "")
+            self.gui_job.content = md("**{}**: {} {}", j.name, j.state, j.message) + (
+                md(" (+{} queued)", len(running) - 1) if len(running) > 1 else "")
         else:
             self.gui_progress.animated = False
             self.gui_progress.value = 100.0 if jobs else 0.0
             last = max(jobs, key=lambda j: j.finished or 0) if jobs else None
-            self.gui_job.content = "" if last is None else (
-                f"**{plain(last.name)}** done" if last.state == "done" else
-                f"**{plain(last.name)}** FAILED: {plain(last.message)}")
+            self.gui_job.content = Markdown("") if last is None else (
+                md("**{}** done", last.name) if last.state == "done" else
+                md("**{}** FAILED: {}", last.name, last.message))
         done = set(th.data.factors) if th is not None else set()
-        self.gui_list.content = "Factors: " + ", ".join(
-            f"**{plain(n)}**" if n in done else plain(n) for n in names) + \
-            "  \n_(bold = scored for the current policy)_"
+        self.gui_list.content = (Markdown("Factors: ")
+                                 + Markdown(", ").join(md("**{}**", n) if n in done else md("{}", n) for n in names)
+                                 + Markdown("  \n_(bold = scored for the current policy)_"))

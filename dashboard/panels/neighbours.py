@@ -2,11 +2,11 @@
 cosine distances) and its anomaly score against tau."""
 from __future__ import annotations
 
-from ..text import plain
+from ..text import Markdown, md
 from .base import Panel, blank, fmt, montage
 
 MAX_NEIGHBOURS = 10
-NO_SELECTION = "_Select an observation in Review or click a point in the Map._"
+NO_SELECTION = Markdown("_Select an observation in Review or click a point in the Map._")
 
 
 class NeighboursPanel(Panel):
@@ -33,18 +33,17 @@ class NeighboursPanel(Panel):
         nb = m.neighbours()
         if nb is None or nb.get("missing"):  # every text below follows the state: no stale neighbours
             self.gui_images.visible = False
-            self.gui_ids.content = ""
+            self.gui_ids.content = Markdown("")
             self.gui_summary.content = (NO_SELECTION if nb is None else
-                                        f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}) has no embedding for "
-                                        f"{plain(m.current_policy)}: {m.why_no_embedding(nb['factor'], nb['obs_id'])}.")
+                                        md("**{}** ({}) has no embedding for {}: {}.", nb["obs_id"], nb["factor"],
+                                           m.current_policy, m.why_no_embedding(nb["factor"], nb["obs_id"])))
             return
         cam = self.gui_camera.value
         verdict = "ANOMALOUS" if nb["flagged"] else "nominal"
-        self.gui_summary.content = (
-            f"**{plain(nb['obs_id'])}** ({plain(nb['factor'])}, policy {plain(m.current_policy)}): "
-            f"score **{fmt(nb['score'], 4)}** "
-            f"vs τ **{fmt(nb['tau'], 4)}** → **{verdict}**  \n"
-            f"mean of the k = {len(nb['ids'])} nearest cosine distances to S_nom")
+        self.gui_summary.content = md(
+            "**{}** ({}, policy {}): score **{}** vs τ **{}** → **{}**  \n"
+            "mean of the k = {} nearest cosine distances to S_nom", nb["obs_id"], nb["factor"], m.current_policy,
+            fmt(nb["score"], 4), fmt(nb["tau"], 4), verdict, len(nb["ids"]))
         img = self._query_image(nb["factor"], nb["obs_id"], cam)
         imgs, labels = [img if img is not None else blank()], ["selected"]
         for i, (oid, d) in enumerate(zip(nb["ids"][:MAX_NEIGHBOURS], nb["distances"])):
@@ -53,8 +52,8 @@ class NeighboursPanel(Panel):
             labels.append(f"#{i + 1} d={d:.3f}")
         self.gui_images.visible = True
         self.gui_images.image = montage(imgs, labels, 0, color=(200, 40, 60), tile=96)
-        self.gui_ids.content = "  \n".join(f"#{i + 1} **{plain(oid)}** · cosine distance {d:.4f}"
-                                           for i, (oid, d) in enumerate(zip(nb["ids"], nb["distances"])))
+        self.gui_ids.content = Markdown("  \n").join(md("#{} **{}** · cosine distance {:.4f}", i + 1, oid, d)
+                                                     for i, (oid, d) in enumerate(zip(nb["ids"], nb["distances"])))
 
     def _query_image(self, factor: str, obs_id: str, cam: str):
         m = self.model

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from .. import plots
-from ..text import plain
+from ..text import Markdown, cell, md
 from .base import Panel, blank, fmt
 
 
@@ -38,12 +38,12 @@ class PoliciesPanel(Panel):
             self.gui_compare.value = m.compare
         ths = [m.thresholds[p] for p in m.policies]
         if not ths:
-            self.gui_table.content = "_No policy scored yet._"
+            self.gui_table.content = Markdown("_No policy scored yet._")
             return
         shown = ths if m.compare else [m.thresholds[m.current_policy]]
-        names = [plain(t.data.name, one_line=True) for t in shown]
-        head = "| factor | " + " | ".join(f"{n} pred. | {n} true" for n in names) + " |"
-        sep = "|---|" + "---|---|" * len(shown)
+        names = [cell(t.data.name) for t in shown]
+        head = Markdown("| factor | ") + Markdown(" | ").join(md("{} pred. | {} true", n, n) for n in names) + Markdown(" |")
+        sep = Markdown("|---|" + "---|---|" * len(shown))
         factors: list[str] = []
         for t in shown:
             factors += [f for f in t.data.factors if f not in factors]
@@ -53,15 +53,15 @@ class PoliciesPanel(Panel):
             for t in shown:
                 fp = None if t.predictions is None else t.predictions.factors.get(f)
                 tr = ((t.data.truth or {}).get("factors") or {}).get(f, {}).get("success_rate")
-                cells += [fmt(None if fp is None else fp.predicted_success, 2), fmt(tr, 2)]
-            lines.append(f"| {plain(f, one_line=True)} | " + " | ".join(cells) + " |")
+                cells += [fmt(None if fp is None else fp.predicted_success, 2), cell(fmt(tr, 2))]
+            lines.append(md("| {} | ", cell(f)) + Markdown(" | ").join(cells) + Markdown(" |"))
         summary = []
         for t in shown:
             met = t.metrics or {}
-            summary.append(f"**{plain(t.data.name)}**: R_nom {fmt(t.r_nom, 2)}, τ {fmt(t.tau, 4)}, most adverse "
-                           f"{plain(', '.join(t.ranking[:3]) or '–')}; ρ {fmt(met.get('spearman'), 2)}, "
-                           f"error {fmt(met.get('mean_abs_error'), 3)}")
-        self.gui_table.content = "  \n".join(summary) + "\n\n" + "\n".join(lines)
+            summary.append(md("**{}**: R_nom {}, τ {}, most adverse {}; ρ {}, error {}", t.data.name, fmt(t.r_nom, 2),
+                              fmt(t.tau, 4), ", ".join(t.ranking[:3]) or "–", fmt(met.get("spearman"), 2),
+                              fmt(met.get("mean_abs_error"), 3)))
+        self.gui_table.content = Markdown("  \n").join(summary) + Markdown("\n\n") + Markdown("\n").join(lines)
 
     def render_slow(self) -> None:
         m = self.model

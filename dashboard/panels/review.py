@@ -6,7 +6,7 @@ The item itself, its images and verdicts, fill the page (the workbench panel).""
 from __future__ import annotations
 
 from ..review import ORDERS, STATUSES
-from ..text import plain
+from ..text import Markdown, cell, md
 from .base import Panel
 
 UPCOMING = 8
@@ -85,29 +85,28 @@ class ReviewPanel(Panel):
                 h.value = v
         if self.gui_reviewer.value != m.reviewer:
             self.gui_reviewer.value = m.reviewer
-        self.gui_export_info.content = plain(m.export_message) if m.export_message else ""
+        self.gui_export_info.content = md("{}", m.export_message) if m.export_message else Markdown("")
         reviewed, total = rv.progress()
         self.gui_progress_bar.value = 100.0 * reviewed / total if total else 0.0
-        self.gui_progress.content = f"Reviewed **{reviewed} of {total}** in this queue" + (
-            f" ({len(rv.all_items)} in the run)" if total != len(rv.all_items) else "")
+        self.gui_progress.content = md("Reviewed **{} of {}** in this queue", reviewed, total) + (
+            md(" ({} in the run)", len(rv.all_items)) if total != len(rv.all_items) else "")
         it = rv.current
         if it is None:
-            self.gui_decision.content = ("_Nothing to review_" + (" with these filters." if rv.all_items else
-                                                                 ": no edited observations in this run yet."))
-            self.gui_upcoming.content = ""
+            self.gui_decision.content = Markdown("_Nothing to review_" + (" with these filters." if rv.all_items else
+                                                                          ": no edited observations in this run yet."))
+            self.gui_upcoming.content = Markdown("")
             return
         dec = rv.decision(it)
         if dec is None:
-            verdict = "no decision yet"
+            verdict = Markdown("no decision yet")
         else:
-            what = f"keeps candidate {plain(dec.best)}" if dec.accepted else "discards the edit"
-            verdict = ("**HUMAN override**" if dec.source == "human" else f"**{plain(dec.source)}**") + f" {what}"
-        self.gui_decision.content = (f"**{rv.position + 1} / {total}** · {plain(it.obs_id)} · {plain(it.factor)} · "
-                                     f"{plain(it.camera)}: {verdict}")
+            what = md("keeps candidate {}", dec.best) if dec.accepted else Markdown("discards the edit")
+            verdict = (Markdown("**HUMAN override**") if dec.source == "human" else md("**{}**", dec.source)) + md(" {}", what)
+        self.gui_decision.content = md("**{} / {}** · {} · {} · {}: {}", rv.position + 1, total, it.obs_id, it.factor,
+                                       it.camera, verdict)
         lines = []
         start = rv.position
         for n, (item, value, why) in enumerate(rv.ranked[start:start + UPCOMING], start + 1):
-            impact = "" if value is None else f" — impact {value:.2f}" + (f", {plain(why)}" if why else "")
-            lines.append(f"**{n}** {plain(item.obs_id, one_line=True)} · {plain(item.factor, one_line=True)} · "
-                         f"{plain(item.camera, one_line=True)}{impact}")
-        self.gui_upcoming.content = "Next in the queue:  \n" + "  \n".join(lines)
+            impact = Markdown("") if value is None else md(" — impact {:.2f}", value) + (md(", {}", why) if why else "")
+            lines.append(md("**{}** {} · {} · {}{}", n, cell(item.obs_id), cell(item.factor), cell(item.camera), impact))
+        self.gui_upcoming.content = Markdown("Next in the queue:  \n") + Markdown("  \n").join(lines)

@@ -7,7 +7,7 @@ from __future__ import annotations
 from roboart.core.conformal import THRESHOLDS
 
 from .. import plots
-from ..text import plain
+from ..text import Markdown, cell, md
 from .base import Panel, blank, fmt, pct
 
 
@@ -46,9 +46,10 @@ class ThresholdPanel(Panel):
     def render(self) -> None:
         th = self.model.threshold
         if th is None:
-            self.gui_summary.content = "**No scored policy in this run yet.** Predictions appear here as the run fills in."
-            self.gui_table.content = ""
-            self.gui_metrics.content = ""
+            self.gui_summary.content = Markdown("**No scored policy in this run yet.** Predictions appear here as "
+                                                "the run fills in.")
+            self.gui_table.content = Markdown("")
+            self.gui_metrics.content = Markdown("")
             self.gui_r_nom.disabled = True
             return
         self.gui_r_nom.disabled = False
@@ -60,39 +61,37 @@ class ThresholdPanel(Panel):
             self.gui_threshold.value = th.threshold
         d = th.data
         if th.r_nom is None:  # no usable configuration: nothing invented, the user chooses
-            self.gui_summary.content = (f"**Policy {plain(d.name)}** · **R_nom is not known** ({plain(th.r_nom_source)}). "
-                                        f"Move the slider to the policy's nominal success rate; nothing is "
-                                        f"predicted until then.")
-            self.gui_table.content = self.gui_metrics.content = ""
+            self.gui_summary.content = md("**Policy {}** · **R_nom is not known** ({}). Move the slider to the "
+                                          "policy's nominal success rate; nothing is predicted until then.",
+                                          d.name, th.r_nom_source)
+            self.gui_table.content = self.gui_metrics.content = Markdown("")
             return
-        warn = f"\n\n⚠ {plain(th.warning)}" if th.warning else ""
-        self.gui_summary.content = (
-            f"**Policy {plain(d.name)}** · R_nom = **{th.r_nom:.2f}** (from {plain(th.r_nom_source)}) · quantile level "
-            f"⌈(n_val+1)·R_nom⌉/n_val = **{th.quantile_level:.3f}** · "
-            f"τ = **{fmt(th.tau, 4)}**  \n"
-            f"n_val = {len(d.val_scores)}, k = {plain(d.k)}, |S_nom| = {plain(d.n_nom_used)}, "
-            f"score = {plain(d.score_name)}, threshold = {plain(th.threshold)}; "
-            f"S_val flagged: {pct(th.detector.val_anomaly_rate_)}{warn}")
-        lines = ["| # | factor | α | predicted success | 95% interval | kept / discarded | true |",
-                 "|---|---|---|---|---|---|---|"]
+        warn = md("\n\n⚠ {}", th.warning) if th.warning else Markdown("")
+        self.gui_summary.content = md(
+            "**Policy {}** · R_nom = **{:.2f}** (from {}) · quantile level ⌈(n_val+1)·R_nom⌉/n_val = **{:.3f}** · "
+            "τ = **{}**  \nn_val = {}, k = {}, |S_nom| = {}, score = {}, threshold = {}; S_val flagged: {}{}",
+            d.name, th.r_nom, th.r_nom_source, th.quantile_level, fmt(th.tau, 4), len(d.val_scores), d.k,
+            d.n_nom_used, d.score_name, th.threshold, pct(th.detector.val_anomaly_rate_), warn)
+        lines = [Markdown("| # | factor | α | predicted success | 95% interval | kept / discarded | true |"),
+                 Markdown("|---|---|---|---|---|---|---|")]
         for r in th.rows():
-            true = ("–" if r["true_success"] is None else
-                    f"{r['true_success']:.2f} (n={plain(r['trials'], one_line=True)})")
-            lines.append(f"| {r['rank'] or '–'} | {plain(r['factor'], one_line=True)} | {pct(r['anomaly_rate'])} | "
-                         f"**{fmt(r['predicted_success'], 2)}** | [{fmt(r['ci_low'], 2)}, {fmt(r['ci_high'], 2)}] | "
-                         f"{plain(r['n_kept'])} / {plain(r['n_discarded'])} | {true} |")
-        self.gui_table.content = "\n".join(lines) if th.rows() else "_No factor scored yet._"
+            true = (Markdown("–") if r["true_success"] is None else
+                    md("{} (n={})", fmt(r["true_success"], 2), cell(r["trials"])))
+            lines.append(md("| {} | {} | {} | **{}** | [{}, {}] | {} / {} | {} |", r["rank"] or "–", cell(r["factor"]),
+                            pct(r["anomaly_rate"]), fmt(r["predicted_success"], 2), fmt(r["ci_low"], 2),
+                            fmt(r["ci_high"], 2), cell(r["n_kept"]), cell(r["n_discarded"]), cell(true)))
+        self.gui_table.content = Markdown("\n").join(lines) if th.rows() else Markdown("_No factor scored yet._")
         met = th.metrics
         if met:
-            self.gui_metrics.content = (f"Against the truth file: **Spearman ρ = {fmt(met.get('spearman'), 2)}**, "
-                                        f"**mean abs error = {fmt(met.get('mean_abs_error'), 3)}** "
-                                        f"over {met.get('n_factors', len(met.get('per_factor', {})))} factors "
-                                        f"(paper: ρ 0.8 / 0.10 hybrid, 0.7 / 0.19 diffusion)")
+            metrics = md("Against the truth file: **Spearman ρ = {}**, **mean abs error = {}** over {} factors "
+                         "(paper: ρ 0.8 / 0.10 hybrid, 0.7 / 0.19 diffusion)", fmt(met.get("spearman"), 2),
+                         fmt(met.get("mean_abs_error"), 3), met.get("n_factors", len(met.get("per_factor", {}))))
             pub = (getattr(self.model, "published", None) or {}).get(d.name)
             if pub:
-                self.gui_metrics.content += "  \n" + published_comparison(th, met, pub)
+                metrics += md("  \n{}", published_comparison(th, met, pub))
+            self.gui_metrics.content = metrics
         else:
-            self.gui_metrics.content = "_No truth file for this policy: Spearman ρ and error need real trials._"
+            self.gui_metrics.content = Markdown("_No truth file for this policy: Spearman ρ and error need real trials._")
 
     def render_slow(self) -> None:
         """The figures (matplotlib, ~0.3 s each): drawn after the numbers, skipped while the slider moves."""
@@ -109,7 +108,7 @@ class ThresholdPanel(Panel):
 
 
 
-def published_comparison(th, met: dict, pub: dict) -> str:
+def published_comparison(th, met: dict, pub: dict) -> Markdown:
     """One line: the published experiment's ρ / error (the README's) and why the page's may differ."""
     det = pub.get("detector") or {}
     n_pub = len(pub.get("factors") or {})
@@ -118,15 +117,16 @@ def published_comparison(th, met: dict, pub: dict) -> str:
     n_nom_here = d.n_nom_used
     why = []
     if n_here != n_pub:
-        why.append(f"{n_here} of its {n_pub} factors scored here")
-    if det.get("k") is not None and int(det["k"]) != int(d.k):
-        why.append(f"k {plain(d.k)} here, {plain(det['k'])} there")
-    if det.get("n_nom") is not None and int(det["n_nom"]) != n_nom_here:
-        why.append(f"|S_nom| {n_nom_here} here, {plain(det['n_nom'])} there")
-    if det.get("r_nom") is not None and th.r_nom is not None and abs(float(det["r_nom"]) - th.r_nom) > 1e-9:
-        why.append(f"R_nom {th.r_nom:.2f} here, {float(det['r_nom']):.2f} there")
+        why.append(md("{} of its {} factors scored here", n_here, n_pub))
+    if det.get("k") is not None and det["k"] != d.k:
+        why.append(md("k {} here, {} there", d.k, det["k"]))
+    if det.get("n_nom") is not None and det["n_nom"] != n_nom_here:
+        why.append(md("|S_nom| {} here, {} there", n_nom_here, det["n_nom"]))
+    r_pub = det.get("r_nom")
+    if isinstance(r_pub, (int, float)) and th.r_nom is not None and abs(float(r_pub) - th.r_nom) > 1e-9:
+        why.append(md("R_nom {:.2f} here, {:.2f} there", th.r_nom, float(r_pub)))
     if det.get("threshold") and det["threshold"] != th.threshold:
-        why.append(f"{plain(th.threshold)} threshold here, {plain(det['threshold'])} there")
-    head = (f"Published experiment (README, sample_data/experiment): ρ {fmt(pub.get('spearman'), 2)} / "
-            f"error {fmt(pub.get('mean_abs_error'), 3)} over {n_pub} factors")
-    return head + (f"; differs because {', '.join(why)}." if why else "; same settings as here.")
+        why.append(md("{} threshold here, {} there", th.threshold, det["threshold"]))
+    head = md("Published experiment (README, sample_data/experiment): ρ {} / error {} over {} factors",
+              fmt(pub.get("spearman"), 2), fmt(pub.get("mean_abs_error"), 3), n_pub)
+    return head + (md("; differs because {}.", Markdown(", ").join(why)) if why else Markdown("; same settings as here."))

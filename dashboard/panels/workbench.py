@@ -3,7 +3,7 @@ panel; the embedding map is the other view). One-click decisions on the framed c
 followed by the next item of the queue; the view itself is ``dashboard/workbench.py``."""
 from __future__ import annotations
 
-from ..text import plain
+from ..text import Markdown, md
 from ..workbench import PngCache, neighbour_view, render_html, review_view
 from .base import Panel
 
@@ -23,7 +23,7 @@ class WorkbenchPanel(Panel):
                                               hint="on the framed camera's edit; then the next item of the queue")
         self.gui_choose = g.add_button_group("Keep", tuple(f"candidate {i}" for i in range(4)),
                                              hint="keep this candidate instead; then the next item of the queue")
-        self.gui_note = g.add_markdown("")
+        self.gui_note = g.add_markdown(Markdown(""))
         self.gui_view = g.add_html(render_html(None, EMPTY_RUN))
 
         @self.gui_actions.on_click
@@ -46,9 +46,9 @@ class WorkbenchPanel(Panel):
         try:
             self.model.override(action, index, advance=True)
         except Exception as exc:  # e.g. nothing to review, or an index the candidates don't have
-            self.gui_note.content = f"⚠ {plain(exc)}"
+            self.gui_note.content = md("⚠ {}", exc)
         else:
-            self.gui_note.content = ""
+            self.gui_note.content = Markdown("")
 
     def _options(self, it) -> None:
         n = min(len(self.model.store.candidates(it.obs_id, it.factor, it.camera)), MAX_CANDIDATES)

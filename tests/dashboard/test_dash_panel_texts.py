@@ -75,7 +75,7 @@ def test_the_neighbours_text_follows_a_rejection(tmp_path, app_on):
         render(app)
         text = nb.gui_summary.content
         assert f"**{plain(it.obs_id)}** ({plain('mat_blue')}) has no embedding for toy" in text
-        assert "you rejected it (a human override)" in text and "critic" not in text
+        assert plain("you rejected it (a human override)") in text and "critic" not in text
         assert nb.gui_ids.content == "" and not nb.gui_images.visible  # no neighbours listed any more
     finally:
         store.close()

@@ -54,3 +54,78 @@ def make_hostile(store) -> None:
 def hostile_run(synthetic_run):
     make_hostile(synthetic_run)
     return synthetic_run
+
+
+# --- round 2: every file of a run a page shows, hostile (F1) ------------------------------------
+def js(n: int) -> str:
+    """An element that runs script ``window.__pwned = n`` if it ever becomes HTML."""
+    return f"<img src=x onerror=window.__pwned={n}>"
+
+
+# nested mathtext (no quotes or backslashes: names end up in JSON columns): RecursionError in a figure
+MATH_NAME = "$" + "{" * 400 + "x" + "}" * 400 + "$ light"
+
+
+def hostile_search() -> dict:
+    """RUN/search.json with script in every field the Search panel shows (numbers as strings too)."""
+    return {"policy": js(20), "r_nom": js(21), "budget": js(22), "edits_used": js(23), "stopped": js(24),
+            "settings": {"rounds": js(25), "per_round": js(26)},
+            "rounds": [{"round": js(27), "factors": [NAMES["laptop"]], "edits": js(28), "best": NAMES["laptop"]},
+                       {"round": 1, "factors": js(29), "edits": 3, "best": ["not", "a", "name"]}, js(30)],
+            "factors": [{"name": NAMES["laptop"], "round": js(31), "predicted_success": js(32), "ci_low": js(33),
+                         "ci_high": js(34), "n_kept": js(35), "n_discarded": js(36), "describe": js(37),
+                         "parents": js(38)},
+                        {"name": js(39), "round": 1, "predicted_success": 0.1, "ci_low": js(40), "ci_high": 0.3,
+                         "n_kept": 2, "parents": [NAMES["laptop"], js(41)], "describe": js(42)},
+                        {"name": js(43), "predicted_success": None, "n_discarded": js(44), "round": 2,
+                         "parents": [js(39)]},
+                        js(45), {"name": 7}]}
+
+
+def hostile_truths(store) -> dict[str, dict]:
+    """Truth files at the paths the run's configuration names: one with script in its names and a
+    string success_rate (it crashed the panels), one valid but with hostile and mathtext names."""
+    cfg = store.config
+    out = {}
+    for i, (policy, rel) in enumerate(sorted(cfg["truth"].items())):
+        factors = {f.name: {"success_rate": 0.2 + 0.2 * j, "trials": 50} for j, f in enumerate(store.factors())}
+        if i == 0:
+            first = next(iter(factors))
+            factors[first] = {"success_rate": js(50), "trials": js(51)}
+            factors[js(52)] = {"success_rate": "0.5", "trials": 10}
+        doc = {"policy": js(53), "nominal": {"success_rate": 0.7, "trials": 50}, "factors": factors}
+        path = store.root / rel  # "truth_<i>diffusion</i>.json": a folder "truth_<i>diffusion<" too
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc))
+        out[policy] = doc
+    return out
+
+
+def make_everything_hostile(store) -> None:
+    """The hostile run, plus a mathtext factor name, search.json, truth files and the records a
+    snapshot seeds (thresholds and predictions with script in their text fields)."""
+    make_hostile(store)
+    with store.transaction() as con:
+        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        for t in tables:
+            cols = [r[1] for r in con.execute(f"PRAGMA table_info({t})") if r[2].upper() == "TEXT"
+                    and r[1] not in ("file", "blob", "cache_key", "edit_key", "embedding_key", "nominal_key")]
+            for c in cols:
+                con.execute(f"UPDATE {t} SET {c} = REPLACE({c}, 'light_red', ?)", (MATH_NAME,))
+    (store.root / "search.json").write_text(json.dumps(hostile_search()))
+    hostile_truths(store)
+    for policy in store.policies():  # what dashboard/snapshot.py seeds, hostile
+        pred = store.latest_predictions(policy)
+        if pred is not None:
+            pred = dict(pred, r_nom_source=js(60), score=js(61), threshold=js(62))
+            store.save_predictions(policy, pred)
+
+
+SNAPSHOT_NOTE = f"The predictions are the bundled snapshot's (made {js(63)}) until the background fill"
+# everything a page may hold that came from here: a script run sets window.__pwned
+INJECTED_JS = """() => [...document.querySelectorAll("iframe, script, img, a, i, u, s, b, object, embed")]
+    .filter(e => !(e.tagName === "IMG" && e.className === "rbw-img"
+                   && (e.getAttribute("src") || "").startsWith("data:image/png;base64,")))
+    .filter(e => e.tagName === "IFRAME" || e.getAttribute("src") === "x" || e.hasAttribute("onerror")
+                 || /pwned|evil|diffusion|edit_000|wrist|distractor/.test(e.outerHTML))
+    .map(e => e.outerHTML.slice(0, 160))"""

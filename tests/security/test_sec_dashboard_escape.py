@@ -69,13 +69,18 @@ def test_html_text_escapes_for_html():
 
 
 def _handles(app):
+    """Every Markdown and HTML element of the app and its panels (all are SafeElements: text.py)."""
     import viser
+
+    from roboart.dashboard.text import SafeElement
 
     owners = [app, *app.panels.values()]
     for owner in owners:
         for name, h in vars(owner).items():
-            if isinstance(h, (viser.GuiMarkdownHandle, viser.GuiHtmlHandle)):
-                yield f"{type(owner).__name__}.{name}", h
+            assert not isinstance(h, (viser.GuiMarkdownHandle, viser.GuiHtmlHandle)), \
+                f"{type(owner).__name__}.{name}: a Markdown / HTML element not made through SafeGui"
+            if isinstance(h, SafeElement):
+                yield f"{type(owner).__name__}.{name}", h.handle
 
 
 # the only images the page's HTML may hold: a class named in code and a data URI of this process's PNG
