@@ -18,7 +18,18 @@
    under review (the background fill's first factor: edits, critic verdicts, and the embedding of
    S_nom and S_val by both policies).
 
+5. With ``--clients N``: many reviewers at once. The dashboard serves the 12-factor run in a
+   subprocess; N websocket clients (viser's own protocol, as its page speaks it) move the R_nom
+   slider and review (Accept / Reject, 1 interaction in 5) with 0.2-1 s between interactions, for
+   ``--seconds`` each. An interaction's latency: from sending it until the client receives the
+   page update that shows it: the Threshold summary with its R_nom, or with a value another
+   client sent later (a newer state that superseded it), for a slider move; the workbench (the
+   review view) saying "reviewed X of Y" with X past what the client last saw, for a decision. A 1-client run in the
+   same invocation is the baseline. Prints one JSON line per run (median / p90 / max in seconds,
+   the machine's load average beside them). Target with 12 clients: median <= 0.3 s, p90 <= 1 s.
+
     python benchmarks/bench_dashboard.py [--repeats 50] [--skip-paint] [--first-review]
+    python benchmarks/bench_dashboard.py --clients 12 [--seconds 30]
 """
 from __future__ import annotations
 
@@ -236,13 +247,185 @@ def bench_paint(first_review: bool = False) -> list[dict]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+# --- many reviewers at once ----------------------------------------------------------------------
+SERVE = """
+import json, sys, time
+sys.path.insert(0, {tests!r})
+from pathlib import Path
+from roboart.core.runstore import RunStore
+from roboart.dashboard.app import DashboardApp
+from roboart.dashboard.model import DashboardModel
+model = DashboardModel(RunStore.open(Path({run!r})), audit=False)
+app = DashboardApp(model, host="127.0.0.1", port={port}).start()
+p = app.panels
+print(json.dumps({{"slider": p["threshold"].gui_r_nom._impl.uuid, "summary": p["threshold"].gui_summary.handle._impl.uuid,
+                  "decide": p["workbench"].gui_actions._impl.uuid, "progress": p["workbench"].gui_view.handle._impl.uuid}}),
+      flush=True)
+app.wait()
+"""
+
+
+def _decode(frame: bytes) -> list[dict]:
+    """viser's wire format: sizes, zstd-compressed msgpack of {"messages": [...]}, binary buffers."""
+    import msgspec
+    import zstandard
+
+    n = int.from_bytes(frame[:8], "little")
+    c = int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + c], max_output_size=n)
+    return msgspec.msgpack.decode(inner).get("messages", [])
+
+
+async def _client(i: int, url: str, ids: dict, until: float, sent: dict, out: list, seed: int) -> None:
+    import asyncio
+    import random
+    import re
+
+    import msgspec
+    import viser
+    from websockets.asyncio.client import connect
+
+    rng = random.Random(seed)
+    r_nom_re = re.compile(r"R_nom = \*\*([0-9.]+)\*\*")
+    done_re = re.compile(r"reviewed ([0-9]+) of")  # the workbench's head: what the reviewer looks at
+    state = {"r_nom": None, "reviewed": -1}
+    pending: dict = {}
+    arrived = asyncio.Event()
+    async with connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, compression=None,
+                       open_timeout=60) as ws:
+        await ws.send(msgspec.msgpack.encode({
+            "type": "ViewerCameraMessage", "wxyz": [1, 0, 0, 0], "position": [0, 0, 3], "fov": 1.0, "near": 0.01,
+            "far": 100.0, "image_height": 600, "image_width": 800, "look_at": [0, 0, 0], "up_direction": [0, 0, 1]}))
+
+        async def receive() -> None:
+            async for frame in ws:
+                if not isinstance(frame, bytes):
+                    continue
+                now = time.perf_counter()
+                for m in _decode(frame):
+                    content = None  # a Markdown element's text travels as "_markdown"
+                    if m.get("type") == "GuiUpdateMessage":
+                        u = m.get("updates") or {}
+                        content, uuid = u.get("_markdown", u.get("content")), m.get("uuid")
+                    elif m.get("type") == "GuiMarkdownMessage" and isinstance(m.get("props"), dict):
+                        content, uuid = m["props"].get("_markdown", m["props"].get("content")), m.get("uuid")
+                    if content is None:
+                        continue
+                    if uuid == ids["summary"] and (g := r_nom_re.search(content)):
+                        state["r_nom"] = v = round(float(g.group(1)), 2)
+                        p = pending.get("slider")
+                        if p and (v == p[1] or any(t >= p[0] for t in sent.get(v, ()))):
+                            out.append(("slider", now - p[0]))
+                            pending.pop("slider")
+                            arrived.set()
+                    elif uuid == ids["progress"] and (g := done_re.search(content)):
+                        state["reviewed"] = n = int(g.group(1))
+                        p = pending.get("review")
+                        if p and n > p[1]:
+                            out.append(("review", now - p[0]))
+                            pending.pop("review")
+                            arrived.set()
+
+        task = asyncio.create_task(receive())
+        await asyncio.sleep(1.0 + 0.1 * i)  # the initial state arrives first
+        while time.perf_counter() < until:
+            arrived.clear()
+            if rng.random() < 0.2 and state["reviewed"] >= 0:
+                t0 = time.perf_counter()
+                pending["review"] = (t0, state["reviewed"])
+                await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": ids["decide"],
+                                                      "updates": {"value": rng.choice(["Accept", "Reject"])}}))
+                kind = "review"
+            else:
+                v = round(rng.choice([x for x in range(5, 96) if x / 100 != state["r_nom"]]) / 100, 2)
+                t0 = time.perf_counter()
+                sent.setdefault(v, []).append(t0)
+                pending["slider"] = (t0, v)
+                await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": ids["slider"],
+                                                      "updates": {"value": v}}))
+                kind = "slider"
+            try:
+                await asyncio.wait_for(arrived.wait(), timeout=max(0.1, min(30.0, until + 30 - time.perf_counter())))
+            except asyncio.TimeoutError:
+                if pending.pop(kind, None) is not None:
+                    out.append((kind, 30.0))  # counted at the timeout: no update showed it
+            await asyncio.sleep(rng.uniform(0.2, 1.0))
+        task.cancel()
+
+
+def bench_clients(n_clients: int, seconds: float, run_dir: Path) -> dict:
+    import asyncio
+    import json
+
+    port = _free_port()
+    code = SERVE.format(tests=str(ROOT / "tests" / "dashboard"), run=str(run_dir), port=port)
+    log = open(os.environ.get("ROBOART_BENCH_SERVER_LOG", str(run_dir.parent / f"server-{n_clients}.log")), "w")
+    cmd = [sys.executable, "-c", code]
+    if os.environ.get("ROBOART_BENCH_SERVER"):  # a profiling server script: SCRIPT RUN_DIR PORT
+        cmd = [sys.executable, os.environ["ROBOART_BENCH_SERVER"], str(run_dir), str(port)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
+    try:
+        line = ""
+        while not line.startswith('{"slider"'):  # viser prints its banner first
+            line = proc.stdout.readline()
+            if not line and proc.poll() is not None:
+                raise RuntimeError("the dashboard server did not start")
+        ids = json.loads(line)
+        out: list = []
+        sent: dict = {}
+
+        async def go() -> None:
+            until = time.perf_counter() + seconds
+            await asyncio.gather(*(_client(i, f"ws://127.0.0.1:{port}", ids, until, sent, out, seed=i)
+                                   for i in range(n_clients)))
+
+        load_before = os.getloadavg()
+        asyncio.run(go())
+        lat = np.array([t for _k, t in out]) if out else np.array([np.nan])
+        by_kind = {k: int(sum(1 for kk, _ in out if kk == k)) for k in ("slider", "review")}
+        return {"clients": n_clients, "seconds": seconds, "interactions": len(out), "by_kind": by_kind,
+                "median_s": round(float(np.median(lat)), 4), "p90_s": round(float(np.percentile(lat, 90)), 4),
+                "max_s": round(float(np.max(lat)), 4), "timeouts": int(sum(1 for _k, t in out if t >= 30.0)),
+                "load_avg_before": [round(x, 2) for x in load_before],
+                "load_avg_after": [round(x, 2) for x in os.getloadavg()], "cpus": os.cpu_count()}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+        log.close()
+
+
+def main_clients(n_clients: int, seconds: float) -> None:
+    import json
+
+    tmp = Path(tempfile.mkdtemp(prefix="roboart-bench-clients-"))
+    try:
+        store, _n, _q = build_store(tmp / "run")
+        store.close()
+        for n in (1, n_clients) if n_clients != 1 else (1,):
+            r = bench_clients(n, seconds, tmp / "run")
+            r["uptime"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+            print(json.dumps(r), flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--skip-paint", action="store_true")
     ap.add_argument("--first-review", action="store_true",
                     help="also time the cold start until the first edited observation is under review (minutes)")
+    ap.add_argument("--clients", type=int, default=0,
+                    help="many reviewers at once: N websocket clients (and a 1-client baseline); nothing else runs")
+    ap.add_argument("--seconds", type=float, default=30.0, help="how long each --clients run lasts (default 30)")
     args = ap.parse_args()
+    if args.clients:
+        main_clients(args.clients, args.seconds)
+        return
     r = bench_slider(args.repeats)
     print("slider -> predictions (12 factors x 100 obs, n_val 200, |S_nom| 3000, D 512, with truth metrics)")
     print(f"  DashboardModel.set_r_nom: median {r['median_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms, "

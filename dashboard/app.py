@@ -2,8 +2,13 @@
 
 Following viser's own examples: handles are named ``gui_*`` and grouped in folders and tabs;
 callbacks only call model methods (which set state and mark panels dirty); one render thread
-applies dirty panels inside ``server.atomic()`` and does the slow, debounced work (persisting
-threshold changes, re-writing the audit recording). GUI state lives on the server and is shared:
+applies dirty panels inside ``server.atomic()`` (all changes since the last render in one: a later
+state supersedes a pending one) and does the debounced work (persisting threshold changes,
+re-writing the audit recording). The heavy work (figures, the kNN neighbours, the 3-D map) runs in
+a second thread once changes rest for ``SLOW_SETTLE_S``, outside ``server.atomic()`` (viser sends
+no message at all while an atomic block is open, so a figure drawn inside one held back every
+client's updates), and it gives up as soon as a newer state arrives: with many reviewers at once,
+their numbers keep coming while figures wait. GUI state lives on the server and is shared:
 several tabs see the same state, and a tab that reconnects gets the current state.
 
 Binds 127.0.0.1 by default (viser's own default is 0.0.0.0): exposing the machine is an opt-in.
@@ -41,6 +46,7 @@ AUDIT_SETTLE_S = 2.0  # the audit recording is re-written once changes rest this
 # Figures (matplotlib) hold the GIL for a while: they wait this long after start-up and after a
 # browser connects, so that the page (viser's client bundle and the numbers) is served first.
 QUIET_AFTER_CONNECT_S = 2.5
+SLOW_SETTLE_S = 1.0  # heavy work waits until changes rest this long (a later state would supersede it)
 
 
 class DashboardApp:
@@ -81,6 +87,11 @@ class DashboardApp:
         self._thread: threading.Thread | None = None
         self._quiet_until = time.time() + QUIET_AFTER_CONNECT_S
         self._connected = False  # a browser has connected since the start
+        self._slow: set[str] = set()  # panels whose heavy part is still to be drawn for the latest state
+        self._slow_lock = threading.Lock()
+        self._slow_wanted = threading.Event()
+        self._changed_at = 0.0
+        self._slow_thread: threading.Thread | None = None
         self.server.on_client_connect(self._on_connect)
         self._loading = None
         if model is None:
@@ -143,7 +154,6 @@ class DashboardApp:
         def _(_event) -> None:
             m.request_audit()  # written by the render loop, which reports the outcome on the page
 
-        self._slow: set[str] = set()
         self.render(set(self.panels) | {"status"})  # the numbers are there before anyone connects
 
     def render(self, names: set[str]) -> None:
@@ -156,17 +166,24 @@ class DashboardApp:
                 if key in names:
                     self._guard(panel.render)
                     if hasattr(panel, "render_slow"):
-                        self._slow.add(key)
+                        with self._slow_lock:
+                            self._slow.add(key)
         self.renders += 1
+        self._changed_at = time.time()
+        self._slow_wanted.set()
 
     def render_slow(self) -> None:
-        """Figures of the panels rendered since; each waits while new changes keep arriving."""
-        for key in list(self._slow):
+        """The heavy part of the panels rendered since (figures, neighbours, map), one by one, outside
+        ``server.atomic()``; stops as soon as a newer state waits (it is drawn for that one then)."""
+        while True:
             if self.model.dirty.event.is_set():
                 return  # newer state first: the slider is still moving
-            self._slow.discard(key)
-            with self.server.atomic():
-                self._guard(self.panels[key].render_slow)
+            with self._slow_lock:
+                key = next((k for k in self.panels if k in self._slow), None)
+                if key is None:
+                    return
+                self._slow.discard(key)
+            self._guard(self.panels[key].render_slow)
 
     def _guard(self, fn) -> None:
         try:
@@ -203,21 +220,43 @@ class DashboardApp:
             names = m.dirty.take()
             if names:
                 self.render(names)
-            if self._slow and time.time() >= self._quiet_until:
-                self.render_slow()
             if self._connected and not self._slow and not m.page_served.is_set():
                 m.page_served.set()  # a browser has the page, figures drawn: background fills may start
             m.tick(THRESHOLD_SETTLE_S, AUDIT_SETTLE_S)  # thresholds recorded, audit re-written
 
+    def _slow_loop(self) -> None:
+        """Heavy work once changes rest (and the page is served first); a newer state supersedes it."""
+        while not self._stop.is_set():
+            self._slow_wanted.wait(0.25)
+            if not self._slow:
+                self._slow_wanted.clear()
+                continue
+            now = time.time()
+            wait = max(self._quiet_until - now, self._changed_at + SLOW_SETTLE_S - now)
+            if wait > 0:
+                self._stop.wait(min(wait, 0.25))
+                continue
+            self._slow_wanted.clear()
+            self.render_slow()
+
     def start(self) -> "DashboardApp":
+        from . import plots
+
+        plots.start_worker()  # figures drawn in a process of their own: the GIL stays with the clients
         self._thread = threading.Thread(target=self._loop, name="roboart-render", daemon=True)
         self._thread.start()
+        self._slow_thread = threading.Thread(target=self._slow_loop, name="roboart-figures", daemon=True)
+        self._slow_thread.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+        for t in (self._thread, self._slow_thread):
+            if t is not None:
+                t.join(timeout=5)
+        from . import plots
+
+        plots.stop_worker()
         try:
             self.model.finish()  # pending thresholds recorded, a complete audit left behind
         finally:

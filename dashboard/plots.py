@@ -3,6 +3,11 @@
 Figures are built with ``matplotlib.figure.Figure`` and the Agg canvas (no pyplot, no global
 state), so they can be drawn from the render thread while callbacks run elsewhere.
 
+:func:`draw` draws a figure in a worker process once :func:`start_worker` has started one (the
+serving dashboard does): matplotlib holds the GIL for seconds per figure, and in the server's own
+process that time was taken from every client's updates. Without a worker (tests, a failed start)
+it draws here.
+
 Every text in a figure that comes from outside (factor and policy names) goes through :func:`label`:
 cut to :data:`MAX_LABEL` characters and its ``$`` escaped, so that matplotlib draws it as plain text
 (a ``$…$`` would be parsed as mathtext: a 1 MB name took minutes, nested ``\\sqrt`` raised
@@ -17,6 +22,69 @@ import numpy as np
 
 from .embedding_map import factor_color
 from .threshold import ThresholdState, predicted_ranks, true_ranks
+
+_worker: Any = None  # a ProcessPoolExecutor of one, or None: figures drawn in this process
+
+
+def start_worker() -> bool:
+    """Draw figures in a worker process from now on (True), or here if none can start (False)."""
+    global _worker
+    if _worker is not None:
+        return True
+    try:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        _worker = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver"))
+        _worker.submit(_warm)  # imports matplotlib there before the first figure (not waited for)
+    except Exception:
+        stop_worker()
+        return False
+    return True
+
+
+def stop_worker() -> None:
+    global _worker
+    w, _worker = _worker, None
+    if w is not None:
+        w.shutdown(wait=False, cancel_futures=True)
+
+
+def _warm() -> bool:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+
+    return True
+
+
+def _light(th: ThresholdState) -> ThresholdState:
+    """``th`` without its embeddings (what a figure needs is scores, predictions and truth)."""
+    import copy
+
+    data = copy.copy(th.data)
+    data.nominal_embeddings = np.zeros((0, 0), np.float32)
+    data.factors = {}
+    for name, f in th.data.factors.items():
+        g = copy.copy(f)
+        g.embeddings = None
+        data.factors[name] = g
+    out = copy.copy(th)
+    out.data = data
+    out.history = []
+    return out
+
+
+def draw(name: str, *thresholds: Any) -> np.ndarray | None:
+    """``histograms(th)``, ``figure6(th)`` or ``compare(ths)`` by name, in the worker when one runs."""
+    fn = {"histograms": histograms, "figure6": figure6, "compare": compare}[name]
+    w = _worker
+    if w is not None:
+        try:
+            args = [[_light(t) for t in a] if isinstance(a, (list, tuple)) else _light(a) for a in thresholds]
+            return w.submit(fn, *args).result(timeout=300)
+        except Exception:  # a broken worker: draw here from now on
+            stop_worker()
+    return fn(*thresholds)
+
 
 MAX_LABEL = 48  # characters of a name in a figure: a title or an annotation, not a paragraph
 
@@ -43,6 +111,17 @@ def _figure(w: float, h: float, dpi: int = 80) -> Any:
     return Figure(figsize=(w, h), dpi=dpi)  # fixed margins: constrained layout costs ~0.3 s a figure
 
 
+def _hist(ax: Any, values: Any, bins: np.ndarray, **style: Any) -> None:
+    """A density histogram as one filled step artist (``ax.hist`` makes a patch per bin: with 13
+    panels of 24 bins, most of a figure's drawing time)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return
+    counts, _ = np.histogram(v, bins=bins, density=True)
+    ax.stairs(counts, bins, fill=True, **style)
+
+
 def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
     """Per-factor score histograms (nominal validation scores in grey behind) with tau."""
     data = th.data
@@ -63,12 +142,12 @@ def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
         if i >= n:
             ax.axis("off")
             continue
-        ax.hist(data.val_scores, bins=bins, color="0.75", density=True, label="S_val")
+        _hist(ax, data.val_scores, bins, color="0.75")
         if i == 0:
             title = f"nominal S_val (n={len(data.val_scores)})"
         else:
             f = data.factors[names[i - 1]]
-            ax.hist(f.scores, bins=bins, color=factor_color(names, f.name) / 255.0, alpha=0.8, density=True)
+            _hist(ax, f.scores, bins, color=factor_color(names, f.name) / 255.0, alpha=0.8)
             fp = th.predictions.factors[f.name]
             rate = "n/a" if fp.anomaly_rate is None else f"{fp.anomaly_rate:.0%}"
             title = f"{label(f.name)}: α={rate} (n={len(f.scores)})"

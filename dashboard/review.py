@@ -153,13 +153,15 @@ class ReviewState:
             return False
         return True
 
-    def refresh(self, rerank: bool = False) -> None:
+    def refresh(self, rerank: bool = False, reload: bool = True) -> None:
         """Re-apply the filters (after an override or a threshold change), keeping the current item
-        and the impact order it was given (``rerank``: order every item anew)."""
+        and the impact order it was given (``rerank``: order every item anew; ``reload``: read every
+        cell from the run store again, else the cells as :meth:`_note_override` keeps them)."""
         current = self.current if self._ordered else None  # a new queue starts at its top
         self._ordered = True
         cells = getattr(self.store, "review_cells", None)
-        self.cells = cells() if callable(cells) else {}
+        if reload or not self.cells:
+            self.cells = cells() if callable(cells) else {}
         items = self.all_items
         if self.order == "impact" and self.signals is not None:
             if rerank or self._rank is None or any(it not in self._rank for it in items):
@@ -235,12 +237,22 @@ class ReviewState:
             dec = self.decision(it)
             best = dec.best if dec is not None and dec.best is not None else 0
         self.store.set_override(it.obs_id, it.factor, it.camera, True, int(best), reason, reviewer=self.reviewer)
-        self.refresh()
+        self.refresh(reload=not self._note_override(it))
 
     def reject(self, reason: str = "rejected by a human reviewer") -> None:
         it = self._need_current()
         self.store.set_override(it.obs_id, it.factor, it.camera, False, None, reason, reviewer=self.reviewer)
-        self.refresh()
+        self.refresh(reload=not self._note_override(it))
+
+    def _note_override(self, it: ReviewItem) -> bool:
+        """Put the cell's new override into the cells kept (one query, not all of them again: with
+        many reviewers at once a full re-read per decision was most of a decision's time)."""
+        cell = self.cells.get((it.obs_id, it.factor, it.camera))
+        record = getattr(self.store, "override_record", None)
+        if cell is None or not callable(record):
+            return False
+        cell["override"] = record(it.obs_id, it.factor, it.camera, cell.get("edit_key"))
+        return True
 
     def choose(self, index: int, reason: str | None = None) -> None:
         self.accept(index, reason or f"candidate {index} chosen by a human reviewer")

@@ -72,4 +72,4 @@ class PoliciesPanel(Panel):
         self.gui_plot.visible = bool(shown)
         if not shown:
             return
-        self.gui_plot.image = plots.compare(shown)
+        self.gui_plot.image = plots.draw("compare", shown)

@@ -4,6 +4,8 @@ truth file, Spearman rho, mean absolute error and the paper's figure 6 (rank vs 
 vs true)."""
 from __future__ import annotations
 
+import threading
+
 from roboart.core.conformal import THRESHOLDS
 
 from .. import plots
@@ -33,15 +35,42 @@ class ThresholdPanel(Panel):
         # keystrokes that arrive while a render of the previous value is under way.
         self._slider_source: object | None = None
 
+        # Slider moves coalesce: viser runs callbacks in a thread pool, and with many reviewers moving
+        # sliders the moves queue up behind each other's recomputation; only the latest matters, so
+        # one callback at a time applies whatever value is newest and the others just leave theirs.
+        self._r_nom_wanted: float | None = None
+        self._r_nom_busy = False
+        self._r_nom_lock = threading.Lock()
+
         @self.gui_r_nom.on_update
         def _(event) -> None:
             if event.client is not None:  # a user moved it (server-side syncs have client None)
-                self.model.set_r_nom(round(float(self.gui_r_nom.value), 4))
+                self.apply_r_nom(round(float(self.gui_r_nom.value), 4))
 
         @self.gui_threshold.on_update
         def _(event) -> None:
             if event.client is not None:
                 self.model.set_threshold(self.gui_threshold.value)
+
+    def apply_r_nom(self, r_nom: float) -> None:
+        """Set R_nom from the slider; a move that arrives while one is applied supersedes it."""
+        with self._r_nom_lock:
+            self._r_nom_wanted = r_nom
+            if self._r_nom_busy:
+                return  # the callback applying one picks this value up next
+            self._r_nom_busy = True
+        try:
+            while True:
+                with self._r_nom_lock:
+                    r_nom, self._r_nom_wanted = self._r_nom_wanted, None
+                    if r_nom is None:
+                        self._r_nom_busy = False
+                        return
+                self.model.set_r_nom(r_nom)
+        except BaseException:
+            with self._r_nom_lock:
+                self._r_nom_busy = False
+            raise
 
     def render(self) -> None:
         th = self.model.threshold
@@ -99,8 +128,8 @@ class ThresholdPanel(Panel):
         if th is None or th.predictions is None:
             return
         if th.data.factors:
-            self.gui_hist.image = plots.histograms(th)
-        fig6 = plots.figure6(th)
+            self.gui_hist.image = plots.draw("histograms", th)
+        fig6 = plots.draw("figure6", th)
         self.gui_fig6.visible = fig6 is not None
         self.gui_fig6_folder.visible = fig6 is not None
         if fig6 is not None:

@@ -67,16 +67,17 @@ class WorkbenchPanel(Panel):
         m = self.model
         with m.lock:
             it = m.review.current
-            nb = None
-            if it is not None:
-                # the neighbours of this item under this policy's current arrays (a reload makes new ones)
-                key = (m.current_policy, id(m.data), it.obs_id, it.factor)
-                nb = self._nb.get(key)
-                if nb is None and compute:
-                    nb = self._nb[key] = neighbour_view(m, self._cache, it.factor, it.obs_id)
-                    while len(self._nb) > 64:
-                        self._nb.pop(next(iter(self._nb)))
-            view = review_view(m, self._cache, nb)
+            key = None if it is None else (m.current_policy, id(m.data), it.obs_id, it.factor)
+        if key is not None and compute and key not in self._nb:
+            # the neighbours of this item under this policy's current arrays (a reload makes new ones):
+            # the kNN search and image loads run without the model's lock, so decisions are not held up
+            self._nb[key] = neighbour_view(m, self._cache, it.factor, it.obs_id)
+            while len(self._nb) > 64:
+                self._nb.pop(next(iter(self._nb)))
+        with m.lock:
+            it = m.review.current
+            key = None if it is None else (m.current_policy, id(m.data), it.obs_id, it.factor)
+            view = review_view(m, self._cache, self._nb.get(key) if key is not None else None)
         if view is None:
             self.gui_view.content = render_html(None, EMPTY_QUEUE if m.review.all_items else EMPTY_RUN)
             return
