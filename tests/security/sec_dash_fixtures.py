@@ -66,6 +66,16 @@ def js(n: int) -> str:
 MATH_NAME = "$" + "{" * 400 + "x" + "}" * 400 + "$ light"
 
 
+def search_six() -> dict:
+    """RUN/search.json with script in the six fields that ran it in round 2 (search r_nom,
+    settings.rounds, settings.per_round, factors.round, predicted_success, ci_low), the rest well-formed."""
+    return {"policy": "hybrid", "r_nom": js(21), "budget": 100, "edits_used": 10, "stopped": "budget",
+            "settings": {"rounds": js(25), "per_round": js(26)},
+            "rounds": [{"round": 0, "factors": [NAMES["laptop"]], "edits": 4, "best": NAMES["laptop"]}],
+            "factors": [{"name": NAMES["laptop"], "round": js(31), "predicted_success": js(32), "ci_low": js(33),
+                         "ci_high": 0.5, "n_kept": 3, "n_discarded": 1, "describe": "a lamp", "parents": []}]}
+
+
 def hostile_search() -> dict:
     """RUN/search.json with script in every field the Search panel shows (numbers as strings too)."""
     return {"policy": js(20), "r_nom": js(21), "budget": js(22), "edits_used": js(23), "stopped": js(24),
@@ -112,7 +122,7 @@ def make_everything_hostile(store) -> None:
                     and r[1] not in ("file", "blob", "cache_key", "edit_key", "embedding_key", "nominal_key")]
             for c in cols:
                 con.execute(f"UPDATE {t} SET {c} = REPLACE({c}, 'light_red', ?)", (MATH_NAME,))
-    (store.root / "search.json").write_text(json.dumps(hostile_search()))
+    (store.root / "search.json").write_text(json.dumps(search_six()))  # hostile_search() after it, by Reload
     hostile_truths(store)
     for policy in store.policies():  # what dashboard/snapshot.py seeds, hostile
         pred = store.latest_predictions(policy)

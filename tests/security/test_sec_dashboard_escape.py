@@ -69,18 +69,23 @@ def test_html_text_escapes_for_html():
 
 
 def _handles(app):
-    """Every Markdown and HTML element of the app and its panels (all are SafeElements: text.py)."""
+    """Every Markdown and HTML element of the app and its panels, as (where, viser handle, made
+    through SafeGui: text.py's SafeElement)."""
     import viser
 
-    from roboart.dashboard.text import SafeElement
+    try:
+        from roboart.dashboard.text import SafeElement
+    except ImportError:  # before escaping by type: every element is a bare viser handle
+        SafeElement = ()
 
     owners = [app, *app.panels.values()]
     for owner in owners:
         for name, h in vars(owner).items():
-            assert not isinstance(h, (viser.GuiMarkdownHandle, viser.GuiHtmlHandle)), \
-                f"{type(owner).__name__}.{name}: a Markdown / HTML element not made through SafeGui"
-            if isinstance(h, SafeElement):
-                yield f"{type(owner).__name__}.{name}", h.handle
+            where = f"{type(owner).__name__}.{name}"
+            if SafeElement and isinstance(h, SafeElement):
+                yield where, h.handle, True
+            elif isinstance(h, (viser.GuiMarkdownHandle, viser.GuiHtmlHandle)):
+                yield where, h, False
 
 
 # the only images the page's HTML may hold: a class named in code and a data URI of this process's PNG
@@ -90,7 +95,10 @@ OWN_IMAGE = re.compile(r'<img class="rbw-img" src="data:image/png;base64,[A-Za-z
 def _check(app, md, seen):
     import viser
 
-    for where, h in _handles(app):
+    bare = []
+    for where, h, safe in _handles(app):
+        if not safe:
+            bare.append(where)
         content = h.content
         if isinstance(h, viser.GuiMarkdownHandle):
             assert "<" not in content, f"{where}: {content!r}"
@@ -99,6 +107,7 @@ def _check(app, md, seen):
             rendered = OWN_IMAGE.sub("", content)
         assert not re.search(r"<(iframe|img|script|i|u|s|b|a)\b", rendered), f"{where}: {rendered!r}"
         seen[where] = content
+    assert not bare, f"Markdown / HTML elements not made through SafeGui: {bare}"
 
 
 def test_every_panel_escapes_outside_text(hostile_run):

@@ -10,13 +10,14 @@ render error), then in Chromium, tab by tab, where no script may run and no elem
 """
 from __future__ import annotations
 
+import json
 import re
 import time
 
 import pytest
 
-from sec_dash_fixtures import (CHROMIUM, INJECTED_JS, MATH_NAME, NAMES, SNAPSHOT_NOTE, _free_port, _wait,
-                               js, make_everything_hostile, open_dashboard)
+from sec_dash_fixtures import (CHROMIUM, INJECTED_JS, SNAPSHOT_NOTE, _free_port, _wait, hostile_search, js,
+                               make_everything_hostile, open_dashboard)
 from test_sec_dashboard_escape import _check, _handles, _markdown
 
 TABS = ("Threshold", "Factors", "Queue", "Neighbours", "Map", "Policies", "Search")
@@ -42,15 +43,18 @@ def _app(store):
 def test_every_panel_renders_hostile_files_as_text(everything_hostile):
     from roboart.dashboard import text
 
-    text.RAW_WRITES.clear()
+    getattr(text, "RAW_WRITES", []).clear()
     app = _app(everything_hostile)
     seen: dict[str, str] = {}
     try:
         app.render(set(app.panels) | {"status"})
+        _check(app, _markdown(), seen)  # the six search.json fields that ran script
         app.render_slow()
         _check(app, _markdown(), seen)
         assert not app.render_errors, app.render_errors  # a string success_rate crashed the panels
-        assert not text.RAW_WRITES, text.RAW_WRITES  # every element got escaped markup, none a plain str
+        (everything_hostile.root / "search.json").write_text(json.dumps(hostile_search()))  # every field
+        app.render({"search"})
+        _check(app, _markdown(), seen)
         search = app.panels["search"]
         summary = search.gui_summary.content + search.gui_tree.content
         assert "stopped" in summary and "onerror" in summary  # shown, as text
@@ -63,7 +67,7 @@ def test_every_panel_renders_hostile_files_as_text(everything_hostile):
         assert not app.render_errors, app.render_errors
         warned = " ".join(t.warning or "" for t in app.model.thresholds.values())
         assert "success_rate must be a number in [0, 1]" in warned, warned  # one clear line instead
-        assert not text.RAW_WRITES, text.RAW_WRITES
+        assert not text.RAW_WRITES, text.RAW_WRITES  # every element got escaped markup, none a plain str
     finally:
         app.server.stop()
     assert len(seen) >= 20, sorted(seen)
@@ -122,10 +126,18 @@ def test_chromium_walk_finds_no_script_and_no_injected_element(everything_hostil
                 time.sleep(1.0)  # an injected script would have run by now
                 assert page.evaluate(INJECTED_JS) == [], tab
                 assert page.evaluate("() => window.__pwned") is None, tab
-                if tab == "Search":
-                    shown = page.get_by_text("stopped", exact=False).first.inner_text()
-                    assert js(24) in shown.replace("\u2060", ""), shown  # literally, as the file says
                 page.screenshot(path=str(artifacts_dir / f"dashboard-walk-{tab.lower()}.png"))
+            # the Search tab is open: the six fields shown literally; then every field hostile, by Reload
+            shown = page.get_by_text("after round 0", exact=False).first.inner_text().replace("\u2060", "")
+            assert js(25) in shown and js(26) in shown, shown
+            (everything_hostile.root / "search.json").write_text(json.dumps(hostile_search()))
+            page.get_by_role("button", name="Reload search.json").click()
+            page.get_by_text("stopped", exact=False).first.wait_for(timeout=15_000)
+            _wait(lambda: js(24) in page.get_by_text("stopped", exact=False).first.inner_text().replace("\u2060", ""))
+            time.sleep(1.0)
+            assert page.evaluate(INJECTED_JS) == [] and page.evaluate("() => window.__pwned") is None
+            assert js(24) in page.get_by_text("stopped", exact=False).first.inner_text().replace("\u2060", "")
+            page.screenshot(path=str(artifacts_dir / "dashboard-walk-search-hostile.png"))
             time.sleep(2.0)  # the figures (mathtext names) and the neighbours arrive after the numbers
             assert page.evaluate(INJECTED_JS) == [] and page.evaluate("() => window.__pwned") is None
             browser.close()
