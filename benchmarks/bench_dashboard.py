@@ -258,9 +258,9 @@ from roboart.dashboard.model import DashboardModel
 model = DashboardModel(RunStore.open(Path({run!r})), audit=False)
 app = DashboardApp(model, host="127.0.0.1", port={port}).start()
 p = app.panels
-print(json.dumps({{"slider": p["threshold"].gui_r_nom._impl.uuid, "summary": p["threshold"].gui_summary.handle._impl.uuid,
-                  "decide": p["workbench"].gui_actions._impl.uuid, "progress": p["workbench"].gui_view.handle._impl.uuid}}),
-      flush=True)
+uuid = lambda h: getattr(h, "handle", h)._impl.uuid  # a SafeElement's viser handle (or an older checkout's own)
+print(json.dumps({{"slider": uuid(p["threshold"].gui_r_nom), "summary": uuid(p["threshold"].gui_summary),
+                  "decide": uuid(p["workbench"].gui_actions), "progress": uuid(p["workbench"].gui_view)}}), flush=True)
 app.wait()
 """
 
