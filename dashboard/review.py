@@ -153,17 +153,19 @@ class ReviewState:
             return False
         return True
 
-    def refresh(self, rerank: bool = False, top: bool = False) -> None:
+    def refresh(self, rerank: bool = False, top: bool = False, reload: bool = True) -> None:
         """Re-apply the filters (after an override or a threshold change), keeping the current item
         and the impact order it was given (``rerank``: order every item anew; ``top``: start at the
-        queue's first item). Items that arrive later (a factor filled in the background) are ordered
-        among themselves and queued after the others, so the item under review keeps its place."""
+        queue's first item; ``reload``: read every cell from the run store again, else the cells as
+        :meth:`_note_override` keeps them). Items that arrive later (a factor filled in the background)
+        are ordered among themselves and queued after the others, so the item under review keeps its place."""
         current = self.current if self._ordered and not top else None  # a new queue starts at its top
         if current is None:
             self.position = 0
         self._ordered = True
         cells = getattr(self.store, "review_cells", None)
-        self.cells = cells() if callable(cells) else {}
+        if reload or not self.cells:
+            self.cells = cells() if callable(cells) else {}
         items = self.all_items
         if self.order == "impact" and self.signals is not None:
             new = [] if self._rank is None else [it for it in items if it not in self._rank]
@@ -246,13 +248,23 @@ class ReviewState:
             best = dec.best if dec is not None and dec.best is not None else 0
         self.store.set_override(it.obs_id, it.factor, it.camera, True, int(best), reason, reviewer=self.reviewer,
                                 action=action)
-        self.refresh()
+        self.refresh(reload=not self._note_override(it))
 
     def reject(self, reason: str = "rejected by a human reviewer") -> None:
         it = self._need_current()
         self.store.set_override(it.obs_id, it.factor, it.camera, False, None, reason, reviewer=self.reviewer,
                                 action="reject")
-        self.refresh()
+        self.refresh(reload=not self._note_override(it))
+
+    def _note_override(self, it: ReviewItem) -> bool:
+        """Put the cell's new override into the cells kept (one query, not all of them again: with
+        many reviewers at once a full re-read per decision was most of a decision's time)."""
+        cell = self.cells.get((it.obs_id, it.factor, it.camera))
+        record = getattr(self.store, "override_record", None)
+        if cell is None or not callable(record):
+            return False
+        cell["override"] = record(it.obs_id, it.factor, it.camera, cell.get("edit_key"))
+        return True
 
     def choose(self, index: int, reason: str | None = None) -> None:
         self.accept(index, reason or f"candidate {index} chosen by a human reviewer", action="choose")

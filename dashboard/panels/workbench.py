@@ -11,7 +11,7 @@ page says so and the decision buttons are disabled.
 from __future__ import annotations
 
 from ..reviewing import action_words, decision_words
-from ..text import plain
+from ..text import Markdown, md, plain
 from ..workbench import PngCache, neighbour_view, render_html, review_view
 from .base import Panel
 
@@ -54,11 +54,11 @@ class WorkbenchPanel(Panel):
                                            hint="previous / next item of the queue; undo this tab's last decision")
         self.gui_choose = g.add_button_group("Keep", tuple(f"candidate {i}" for i in range(4)), visible=False,
                                              hint="keep this candidate of the framed camera instead; then the next item")
-        self.gui_confirm_note = g.add_markdown("", visible=False)
+        self.gui_confirm_note = g.add_markdown(Markdown(""), visible=False)
         self.gui_confirm = g.add_button_group("Replace?", ("Replace it", "Keep the earlier one"), visible=False)
-        self.gui_note = g.add_markdown("")
+        self.gui_note = g.add_markdown(Markdown(""))
         self.gui_view = g.add_html(render_html(None, EMPTY_RUN))
-        self.gui_audit = g.add_markdown("")
+        self.gui_audit = g.add_markdown(Markdown(""))
 
         self.gui_accept.on_click(lambda _e: self._do(("accept",)))
         self.gui_reject.on_click(lambda _e: self._do(("reject",)))
@@ -129,18 +129,19 @@ class WorkbenchPanel(Panel):
         self.gui_choose.visible = can_decide  # (button groups cannot be disabled: hidden instead)
         if p is not None:
             ex = p.existing
-            self.gui_confirm_note.content = (
-                f"**{plain(p.item.obs_id)} · {plain(p.item.factor)} · {plain(p.item.camera)} already has a human "
-                f"decision**: {plain(ex.get('reviewer') or 'someone')} chose to "
-                f"{plain(decision_words(ex.get('accepted'), ex.get('best')))} ({plain(ex.get('created_at') or '')[:19]}). "
-                f"Replace it with **{plain(action_words(p.action, p.index))}**?")
+            self.gui_confirm_note.content = md(
+                "**{} · {} · {} already has a human decision**: {} chose to {} ({}). Replace it with **{}**?",
+                p.item.obs_id, p.item.factor, p.item.camera, ex.get("reviewer") or "someone",
+                decision_words(ex.get("accepted"), ex.get("best")), str(ex.get("created_at") or "")[:19],
+                action_words(p.action, p.index))
         self.gui_confirm_note.visible = self.gui_confirm.visible = p is not None
-        note = s.note
         if s.at_end:
             reviewed, total = s.review.progress()
-            note = (f"**End of this queue**: reviewed {reviewed} of {total}. Nothing more to decide here: "
-                    f"go back (◀ Back, ←) to change a decision, Undo, or change the filters in the Queue tab.")
-        self.gui_note.content = note if s.at_end else plain(note)
+            self.gui_note.content = md("**End of this queue**: reviewed {} of {}. Nothing more to decide here: "
+                                       "go back (◀ Back, ←) to change a decision, Undo, or change the filters in "
+                                       "the Queue tab.", reviewed, total)
+        else:
+            self.gui_note.content = md("{}", s.note)
 
     def render(self) -> None:
         self._render(compute=False)
@@ -153,23 +154,24 @@ class WorkbenchPanel(Panel):
         m = self.model
         with m.lock:
             it = self.s.review.current
-            nb = None
-            if it is not None:
-                # the neighbours of this item under this policy's current arrays (a reload makes new ones)
-                key = (m.current_policy, id(m.data), it.obs_id, it.factor)
-                nb = self._nb.get(key)
-                if nb is None and compute:
-                    nb = self._nb[key] = neighbour_view(m, self._cache, it.factor, it.obs_id)
-                    while len(self._nb) > 64:
-                        self._nb.pop(next(iter(self._nb)))
-            view = review_view(m, self._cache, nb, session=self.s)
+            key = None if it is None else (m.current_policy, id(m.data), it.obs_id, it.factor)
+        if key is not None and compute and key not in self._nb:
+            # the neighbours of this item under this policy's current arrays (a reload makes new ones):
+            # the kNN search and image loads run without the model's lock, so decisions are not held up
+            self._nb[key] = neighbour_view(m, self._cache, it.factor, it.obs_id)
+            while len(self._nb) > 64:
+                self._nb.pop(next(iter(self._nb)))
+        with m.lock:
+            it = self.s.review.current
+            key = None if it is None else (m.current_policy, id(m.data), it.obs_id, it.factor)
+            view = review_view(m, self._cache, self._nb.get(key) if key is not None else None, session=self.s)
         if view is None:
             self._controls(None, None)
             self.gui_view.content = render_html(None, EMPTY_QUEUE if self.s.review.all_items else EMPTY_RUN)
-            self.gui_audit.content = ""
+            self.gui_audit.content = Markdown("")
             return
         self._controls(it, view)
         self._options(view["item"])
         self.gui_view.content = render_html(view)
-        self.gui_audit.content = (f"**Open in audit** (Rerun, served from this machine; prints the URL to open):  \n"
-                                  f"{plain(audit_command(m.store.root, view['item']), one_line=True)}")
+        self.gui_audit.content = md("**Open in audit** (Rerun, served from this machine; prints the URL to open):  \n{}",
+                                    plain(audit_command(m.store.root, view["item"]), one_line=True))
