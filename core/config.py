@@ -22,9 +22,11 @@ from .datasets.sources import LeRobotSource
 from .errors import RoboartError
 from .ann import check_index  # scoring.index / index_params, checked beside the code they name
 from .scoring import KNN_SCORES, score_names  # the names of scoring.score
-from .secrets import has_userinfo
+from . import schema
+from .schema import run as rs
+from .secrets import has_query_secret, has_userinfo
 from .tomlfile import read_toml
-from .validate import Fail, check_int, check_number, check_str
+from .validate import Fail, check_str
 
 # parameter names that hold a secret: the configuration is stored verbatim in the run store
 _SECRET = re.compile(r"(api_?key|secret|token|password)$")
@@ -40,7 +42,7 @@ def _carries_userinfo(value: Any) -> bool:
         return any(_carries_userinfo(v) for v in value.values())
     if isinstance(value, list):
         return any(_carries_userinfo(v) for v in value)
-    return has_userinfo(value)
+    return has_userinfo(value) or has_query_secret(value)
 
 
 def _path_like_key(key: str) -> bool:
@@ -59,73 +61,36 @@ def _field_error(name: str) -> Fail:
     return lambda why: ConfigError(f"config field '{name}' {why}")
 
 
-class _Reader:
-    """Pops typed fields from one TOML table; leftover keys are reported as unknown fields."""
+def _path(v: str, name: str, base: Path | None, check: bool, kind: str = "dir") -> Path:
+    """A path field, resolved against the config's folder; with ``check``, it must exist."""
+    p = Path(_resolve(v, base))
+    if check and not (p.is_dir() if kind == "dir" else p.is_file()):
+        raise ConfigError(f"config field '{name}': {'directory' if kind == 'dir' else 'file'} not found: {p}")
+    return p
 
-    def __init__(self, data: Any, where: str, base: Path | None) -> None:
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"config field '{where}' must be a table")
-        self.data, self.where, self.base = dict(data), where, base
 
-    def name(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
+def _params(v: Any, name: str, base: Path | None) -> dict[str, Any]:
+    """A backend's free-form params: bounded, free of secrets, path-like ones resolved."""
+    if v is schema.UNSET:
+        return {}
+    schema.check_tree(v, f"config field '{name}'", ConfigError)
+    for k in v:
+        if _SECRET.search(str(k).lower()):
+            raise ConfigError(f"config field '{name}.{k}': secrets never go in a config (it is "
+                              f"stored in the run); backends read API keys from the environment")
+        if _carries_userinfo(v[k]):  # the value is not echoed: it holds the secret
+            raise ConfigError(f"config field '{name}.{k}': a URL must not carry credentials "
+                              f"(user:pass@host or ?key=...; the config is stored in the run); backends read "
+                              f"API keys from the environment")
+    return {k: (_resolve(x, base) if _path_like_key(k) else x) for k, x in v.items()}
 
-    def fail(self, key: str) -> Fail:
-        return _field_error(self.name(key))
 
-    def get(self, key: str, default: Any = None, required: bool = False) -> Any:
-        if key not in self.data:
-            if required:
-                raise ConfigError(f"config field '{self.name(key)}' is required")
-            return default
-        return self.data.pop(key)
-
-    def int(self, key: str, default: Any, minimum: int | None = None, optional: bool = False) -> Any:
-        v = self.get(key, default)
-        if v is None and optional:
-            return None
-        return check_int(v, self.fail(key), minimum)
-
-    def str(self, key: str, default: Any = None, required: bool = False, choices: tuple[str, ...] | None = None) -> Any:
-        v = self.get(key, default, required)
-        if v is None and not required:
-            return None
-        return check_str(v, self.fail(key), choices)
-
-    def path(self, key: str, required: bool = False, check: bool = True, kind: str = "dir") -> Path | None:
-        v = self.get(key, None, required)
-        if v is None:
-            return None
-        if not isinstance(v, str) or not v:
-            raise ConfigError(f"config field '{self.name(key)}' must be a path string, got {v!r}")
-        p = Path(_resolve(v, self.base))
-        if check:
-            ok = p.is_dir() if kind == "dir" else p.is_file()
-            if not ok:
-                raise ConfigError(f"config field '{self.name(key)}': {'directory' if kind == 'dir' else 'file'} "
-                                  f"not found: {p}")
-        return p
-
-    def params(self, key: str = "params") -> dict[str, Any]:
-        v = self.get(key, {})
-        if not isinstance(v, Mapping):
-            raise ConfigError(f"config field '{self.name(key)}' must be a table")
-        for k in v:
-            if _SECRET.search(str(k).lower()):
-                raise ConfigError(f"config field '{self.name(key)}.{k}': secrets never go in a config (it is "
-                                  f"stored in the run); backends read API keys from the environment")
-            if _carries_userinfo(v[k]):  # the value is not echoed: it holds the secret
-                raise ConfigError(f"config field '{self.name(key)}.{k}': a URL must not carry credentials "
-                                  f"(user:pass@host; the config is stored in the run); backends read API keys "
-                                  f"from the environment")
-        return {k: (_resolve(x, self.base) if _path_like_key(k) else x) for k, x in v.items()}
-
-    def done(self) -> None:
-        if self.data:
-            names = ", ".join(f"'{self.name(k)}'" for k in sorted(self.data))
-            raise ConfigError(f"config has unknown field(s) {names}")
+def _set(obj: Any, table: Any, skip: tuple[str, ...] = ()) -> Any:
+    """``obj`` with the fields ``table`` (a schema struct) gives; absent ones keep ``obj``'s default."""
+    for k, v in schema.given(table).items():
+        if k not in skip:
+            setattr(obj, k, v)
+    return obj
 
 
 @dataclass
@@ -140,20 +105,20 @@ class ObservationsConfig:
         return self.edit if self.edit is not None else self.val
 
 
-def _observation_source(r: _Reader, key: str, required: bool = False,
-                        check: bool = True) -> Path | LeRobotSource | None:
+def _observation_source(v: Any, name: str, base: Path | None, check: bool) -> Path | LeRobotSource | None:
     """A set named by its folder, or a LeRobot dataset: ``{ lerobot = PATH, timesteps, episodes, cameras }``."""
-    if not isinstance(r.data.get(key), Mapping):
-        return r.path(key, required=required, check=check)
-    t = _Reader(r.get(key), r.name(key), r.base)
-    path = t.path("lerobot", required=True, check=check)
+    if v is schema.UNSET:
+        return None
+    if isinstance(v, str):
+        return _path(v, name, base, check)
+    path = _path(v.lerobot, f"{name}.lerobot", base, check)
+    t = schema.given(v)
     try:
-        options = LeRobotOptions(parse_cameras(t.get("cameras"), f"config field '{t.name('cameras')}'"),
-                                 Timesteps.parse(t.get("timesteps", "0"), f"config field '{t.name('timesteps')}'"),
-                                 Episodes.parse(t.get("episodes"), f"config field '{t.name('episodes')}'"))
+        options = LeRobotOptions(parse_cameras(t.get("cameras"), f"config field '{name}.cameras'"),
+                                 Timesteps.parse(t.get("timesteps", "0"), f"config field '{name}.timesteps'"),
+                                 Episodes.parse(t.get("episodes"), f"config field '{name}.episodes'"))
     except LeRobotError as exc:
         raise ConfigError(str(exc)) from None
-    t.done()
     return LeRobotSource(path, options)
 
 
@@ -163,7 +128,7 @@ class FactorsConfig:
     names: list[str] | None = None  # a subset to run; None = every factor in the library
 
 
-MAX_CONCURRENCY = 256  # a thread (or a Ray task) per call in flight: a typo of 10000 would be 10000 threads
+MAX_CONCURRENCY = rs.MAX_CONCURRENCY  # a thread (or a Ray task) per call in flight (declared in core/schema/run.py)
 
 
 @dataclass
@@ -207,37 +172,32 @@ class ExecutionConfig:
                 "embedder_gpus": self.embedder_gpus}
 
 
-def _backend_config(r: _Reader, default: str) -> BackendConfig:
+def _backend_config(t: Any, where: str, default: str, base: Path | None) -> BackendConfig:
     """``[editor]`` / ``[critic]``: name, params and how many calls run at once."""
-    cfg = BackendConfig(r.str("name", default), r.params(), r.int("concurrency", None, minimum=1, optional=True))
-    if cfg.concurrency is not None and cfg.concurrency > MAX_CONCURRENCY:
-        raise ConfigError(f"config field '{r.name('concurrency')}' must be <= {MAX_CONCURRENCY}, got {cfg.concurrency}")
-    rpm = r.get("requests_per_minute")
-    if rpm is not None:
-        cfg.requests_per_minute = check_number(rpm, r.fail("requests_per_minute"), 0, open_lo=True)
+    if t is schema.UNSET:
+        return BackendConfig(default)
+    cfg = _set(BackendConfig(default), t, skip=("params",))
+    cfg.params = _params(t.params, f"{where}.params", base)
     for key, param in (("concurrency", "max_concurrency"), ("requests_per_minute", "requests_per_minute")):
         if getattr(cfg, key) is not None and param in cfg.params:
-            raise ConfigError(f"config fields '{r.name(key)}' and '{r.name('params.' + param)}' say the same "
-                              f"thing; keep '{r.name(key)}'")
+            raise ConfigError(f"config fields '{where}.{key}' and '{where}.params.{param}' say the same "
+                              f"thing; keep '{where}.{key}'")
     return cfg
 
 
-def _execution_config(r: _Reader) -> ExecutionConfig:
-    ex = ExecutionConfig(r.str("backend", "local", choices=EXECUTION_BACKENDS))
-    ex.address = r.str("address", None)
-    ex.num_cpus = r.int("num_cpus", None, minimum=1, optional=True)
-    ex.num_gpus = r.int("num_gpus", None, minimum=0, optional=True)
+def _execution_config(t: Any) -> ExecutionConfig:
+    ex = ExecutionConfig() if t is schema.UNSET else _set(ExecutionConfig(), t)
     for key in ("editor_gpus", "critic_gpus", "embedder_gpus"):
-        setattr(ex, key, check_number(r.get(key, 0.0), r.fail(key), 0))
+        setattr(ex, key, float(getattr(ex, key)))
     ray_only = [k for k in ("address", "num_cpus", "num_gpus", "editor_gpus", "critic_gpus", "embedder_gpus")
                 if getattr(ex, k) not in (None, 0.0)]
     if ex.backend != "ray" and ray_only:
-        raise ConfigError(f"config field '{r.name(ray_only[0])}' applies to backend = \"ray\" only "
-                          f"(config field '{r.name('backend')}' is {ex.backend!r})")
+        raise ConfigError(f"config field 'execution.{ray_only[0]}' applies to backend = \"ray\" only "
+                          f"(config field 'execution.backend' is {ex.backend!r})")
     if ex.address and (ex.num_cpus is not None or ex.num_gpus is not None):
         key = "num_cpus" if ex.num_cpus is not None else "num_gpus"
-        raise ConfigError(f"config field '{r.name(key)}' sizes a Ray instance started here; a cluster at "
-                          f"'{r.name('address')}' has its own")
+        raise ConfigError(f"config field 'execution.{key}' sizes a Ray instance started here; a cluster at "
+                          f"'execution.address' has its own")
     return ex
 
 
@@ -301,60 +261,39 @@ class RunConfig:
     def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path | None = None,
                   check_paths: bool = True) -> "RunConfig":
         base = None if base_dir is None else Path(base_dir)
-        top = _Reader(data, "", base)
+        f = schema.decode(data, rs.RunFile, ConfigError, "config field")  # fields, types, bounds
 
-        r = _Reader(top.get("observations", required=True), "observations", base)
-        obs = ObservationsConfig(_observation_source(r, "nominal", required=True, check=check_paths),
-                                 _observation_source(r, "val", required=True, check=check_paths),
-                                 _observation_source(r, "edit", check=check_paths))
-        r.done()
+        o = f.observations
+        obs = ObservationsConfig(_observation_source(o.nominal, "observations.nominal", base, check_paths),
+                                 _observation_source(o.val, "observations.val", base, check_paths),
+                                 _observation_source(o.edit, "observations.edit", base, check_paths))
 
-        r = _Reader(top.get("factors"), "factors", base)
-        library = r.path("library", check=check_paths, kind="file")
-        names = r.get("names")
-        if names is not None and (not isinstance(names, list) or not names
-                                  or not all(isinstance(n, str) and n for n in names)):
-            raise ConfigError("config field 'factors.names' must be a non-empty list of factor names")
-        if names is not None and len(set(names)) != len(names):
-            raise ConfigError("config field 'factors.names' lists a factor twice")
-        factors = FactorsConfig(library, names)
-        r.done()
+        factors = FactorsConfig()
+        if f.factors is not schema.UNSET:
+            if f.factors.library is not schema.UNSET:
+                factors.library = _path(f.factors.library, "factors.library", base, check_paths, kind="file")
+            if f.factors.names is not schema.UNSET:
+                if len(set(f.factors.names)) != len(f.factors.names):
+                    raise ConfigError("config field 'factors.names' lists a factor twice")
+                factors.names = list(f.factors.names)
 
-        backends = {}
-        for key, default in (("editor", "procedural"), ("critic", "heuristic")):
-            r = _Reader(top.get(key), key, base)
-            backends[key] = _backend_config(r, default)
-            r.done()
+        editor = _backend_config(f.editor, "editor", "procedural", base)
+        critic = _backend_config(f.critic, "critic", "heuristic", base)
+        edit = EditConfig() if f.edit is schema.UNSET else _set(EditConfig(), f.edit)
 
-        r = _Reader(top.get("edit"), "edit", base)
-        edit = EditConfig(r.int("n_candidates", 4, minimum=1), r.int("n_per_factor", 100, minimum=1),
-                          r.int("seed", 0, minimum=0))
-        r.done()
-
-        raw_policies = top.get("policies", required=True)
-        if not isinstance(raw_policies, list) or not raw_policies:
-            raise ConfigError("config field 'policies' must be a non-empty list of [[policies]] tables")
-        policies = []
-        for i, raw in enumerate(raw_policies):
-            r = _Reader(raw, f"policies[{i}]", base)
-            pol = PolicyConfig(r.str("name", required=True), r.str("embedder", required=True), r.params(),
-                               _r_nom(r.get("r_nom"), r.name("r_nom")),
-                               r.int("k", None, minimum=1, optional=True),
-                               r.int("n_nom", None, minimum=1, optional=True),
-                               r.get("index"), r.get("index_params"))
-            r.done()
+        policies: list[PolicyConfig] = []
+        for i, raw in enumerate(f.policies):
+            pol = _set(PolicyConfig(raw.name, raw.embedder), raw, skip=("params",))
+            pol.params = _params(raw.params, f"policies[{i}].params", base)
             if pol.name in {p.name for p in policies}:
                 raise ConfigError(f"config field 'policies[{i}].name': duplicate policy name {pol.name!r}")
             policies.append(pol)
 
-        r = _Reader(top.get("scoring"), "scoring", base)
-        scoring = ScoringConfig(r.str("score", "knn-cosine", choices=score_names()), r.int("k", 5, minimum=1),
-                                r.int("n_nom", None, minimum=1, optional=True),
-                                _r_nom(r.get("r_nom"), "scoring.r_nom"),
-                                r.str("threshold", "conformal", choices=THRESHOLDS), r.int("seed", 0, minimum=0))
-        scoring.index, scoring.index_params = _index_fields("scoring", r.get("index", "auto"), r.get("index_params"),
+        scoring = ScoringConfig() if f.scoring is schema.UNSET else _set(ScoringConfig(), f.scoring)
+        check_str(scoring.score, _field_error("scoring.score"), score_names())
+        check_str(scoring.threshold, _field_error("scoring.threshold"), THRESHOLDS)
+        scoring.index, scoring.index_params = _index_fields("scoring", scoring.index, scoring.index_params or None,
                                                             scoring.score)
-        r.done()
         for i, pol in enumerate(policies):  # a policy's index or knobs override [scoring]'s, checked together
             if pol.index is not None or pol.index_params is not None:
                 index, params = _index_fields(f"policies[{i}]", scoring.index if pol.index is None else pol.index,
@@ -362,24 +301,19 @@ class RunConfig:
                 pol.index, pol.index_params = (None if pol.index is None else index,
                                                None if pol.index_params is None else params)
 
-        r = _Reader(top.get("truth"), "truth", base)
         truth = {}
-        for name in list(r.data):
+        for name, v in ({} if f.truth is schema.UNSET else f.truth).items():
             if name not in {p.name for p in policies}:
                 raise ConfigError(f"config field 'truth.{name}' names no policy in 'policies'")
-            truth[name] = r.path(name, check=check_paths, kind="file")
-        r.done()
+            truth[name] = _path(v, f"truth.{name}", base, check_paths, kind="file")
 
-        r = _Reader(top.get("execution"), "execution", base)
-        execution = _execution_config(r)
-        r.done()
-        top.done()
+        execution = _execution_config(f.execution)
 
         for i, pol in enumerate(policies):
             if pol.r_nom is None and scoring.r_nom is None and pol.name not in truth:
                 raise ConfigError(f"config field 'scoring.r_nom' is required (or 'policies[{i}].r_nom', or a "
                                   f"truth file 'truth.{pol.name}' with a nominal success rate)")
-        return cls(obs, policies, factors, backends["editor"], backends["critic"], edit, scoring, truth, execution)
+        return cls(obs, policies, factors, editor, critic, edit, scoring, truth, execution)
 
     # --- the exact configuration as JSON ----------------------------------------------------
     def to_json(self) -> dict[str, Any]:
@@ -430,12 +364,6 @@ class RunConfig:
             if p.name == name:
                 return p
         raise ConfigError(f"unknown policy {name!r}; the config has: {', '.join(p.name for p in self.policies)}")
-
-
-def _r_nom(v: Any, field_name: str) -> float | None:
-    if v is None:
-        return None
-    return check_number(v, _field_error(field_name), 0, 1, open_lo=True, open_hi=True)
 
 
 def _index_fields(where: str, index: Any, params: Any, score: str) -> tuple[str, dict[str, int]]:

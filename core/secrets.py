@@ -10,15 +10,17 @@ onto a terminal.
 Values shorter than :data:`MIN_LEN` are not registered: "x" or "EMPTY" (placeholder keys of local
 servers) are no credentials, and masking them would mangle every text they occur in.
 
-:func:`has_userinfo` spots ``scheme://user:pass@host`` URLs; the config refuses them (a URL is
+:func:`has_userinfo` spots ``scheme://user:pass@host`` URLs and :func:`has_query_secret` ``?key=...``
+ones; the config refuses them (a URL is
 stored verbatim in the run) and so does the HTTP client.
 """
 from __future__ import annotations
 
 import json
+import re
 import threading
 from typing import Any
-from urllib.parse import urlsplit
+from urllib.parse import parse_qsl, urlsplit
 
 MASK = "***"  # what a secret reads as (also ApiKey's repr)
 MIN_LEN = 8
@@ -68,3 +70,19 @@ def has_userinfo(url: Any) -> bool:
         return "@" in urlsplit(url.strip()).netloc
     except ValueError:
         return False
+
+
+# query parameters that carry a credential (``?key=...``, ``&access_token=...``, a signed URL's ``sig``)
+_QUERY_SECRET = re.compile(r"(^|[_-])(key|apikey|token|secret|password|passwd|pwd|sig|signature|auth|"
+                           r"credential|credentials|session)$", re.I)
+
+
+def has_query_secret(url: Any) -> bool:
+    """Whether ``url`` is a URL whose query string carries a credential (``?key=...``, ``?api_key=...``)."""
+    if not isinstance(url, str) or "://" not in url:
+        return False
+    try:
+        query = urlsplit(url.strip()).query
+    except ValueError:
+        return False
+    return any(_QUERY_SECRET.search(name) for name, _ in parse_qsl(query, keep_blank_values=True))

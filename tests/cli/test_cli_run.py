@@ -149,7 +149,7 @@ def test_config_defaults_and_paths_relative_to_the_file(tmp_path):
     (lambda d: d["scoring"].update(score="knn-manhattan"), "config field 'scoring.score' must be one of"),
     (lambda d: d["scoring"].update(threshold="magic"), "config field 'scoring.threshold'"),
     (lambda d: d["scoring"].update(n_nom=0), "config field 'scoring.n_nom' must be >= 1"),
-    (lambda d: d["scoring"].update(kk=3), "unknown field(s) 'scoring.kk'"),
+    (lambda d: d["scoring"].update(kk=3), "config field 'scoring.kk' is not a known field"),
     (lambda d: d.update(edit={"n_candidates": 0}), "config field 'edit.n_candidates' must be >= 1"),
     (lambda d: d.update(edit={"n_per_factor": -1}), "config field 'edit.n_per_factor' must be >= 1"),
     (lambda d: d.update(edit={"seed": 1.5}), "config field 'edit.seed' must be an integer"),
@@ -164,7 +164,7 @@ def test_config_defaults_and_paths_relative_to_the_file(tmp_path):
     (lambda d: d.update(factors={"library": "lib.toml"}), "config field 'factors.library': file not found"),
     (lambda d: d.update(truth={"other": "t.json"}), "config field 'truth.other' names no policy"),
     (lambda d: d.update(editor={"name": ""}), "config field 'editor.name' must be a non-empty string"),
-    (lambda d: d.update(colour="red"), "unknown field(s) 'colour'"),
+    (lambda d: d.update(colour="red"), "config field 'colour' is not a known field"),
     (lambda d: d.update(critic={"name": "gemini", "params": {"api_key": "sk-123"}}),
      "config field 'critic.params.api_key': secrets never go in a config"),
 ])

@@ -173,7 +173,7 @@ def _config(scoring=None, policy=None):
      "config field 'scoring.index_params.nprobe' must be >= 1, got 0"),
     ({"index": "ivf-flat", "index_params": {"M": 16}}, None,
      "config field 'scoring.index_params.M' is not a parameter of index 'ivf-flat'"),
-    ({"index_params": 8}, None, "config field 'scoring.index_params' must be a table of integers"),
+    ({"index_params": 8}, None, "config field 'scoring.index_params' must be a table, got 8"),
     (None, {"index": "annoy"}, "config field 'policies[0].index' must be one of"),
     (None, {"index_params": {"ef_search": 64}}, "config field 'policies[0].index_params.ef_search' is not a "
                                                 "parameter of index 'auto'"),
