@@ -73,7 +73,7 @@ def _params(v: Any, name: str, base: Path | None) -> dict[str, Any]:
     """A backend's free-form params: bounded, free of secrets, path-like ones resolved."""
     if v is schema.UNSET:
         return {}
-    schema.check_tree(v, f"config field '{name}'", ConfigError)
+    schema.check_tree(v, ConfigError, "config field", name)
     for k in v:
         if _SECRET.search(str(k).lower()):
             raise ConfigError(f"config field '{name}.{k}': secrets never go in a config (it is "

@@ -17,7 +17,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
+from . import schema
 from .errors import RoboartError
+from .schema import library as ls
 from .tomlfile import parse_toml, read_toml
 
 CATEGORIES = ("lighting", "background", "distractor", "person", "geometry")  # one-op programs
@@ -75,23 +77,19 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
                 index: int | None = None) -> Factor:
     """Validate one raw factor table (as read from TOML or typed in the dashboard) into a Factor."""
     templates = templates or {}
-    if not isinstance(raw, Mapping):
-        raise FactorError(f"factor #{index}: must be a table with name, category, params, prompts, instruction")
-    name = raw.get("name")
-    label = f"factor {name!r}" if name else f"factor #{index}"
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
-        raise FactorError(f"{label}: field 'name' must be a non-empty identifier (letters, digits, '_', '-')")
+    name = raw.get("name") if isinstance(raw, Mapping) else None
+    label = f"factor {schema.short(name)}" if isinstance(name, str) and name else f"factor #{index}"
+    f = schema.decode(raw, ls.FactorTable, FactorError, f"{label}: field")  # fields, types, bounds
+    name = f.name
     if name == NOMINAL:
         raise FactorError(f"{label}: field 'name': {NOMINAL!r} is reserved for the unchanged scene")
-    ops = raw.get("ops")
-    category = raw.get("category", PROGRAM if ops is not None else None)
+    ops = None if f.ops is schema.UNSET else f.ops
+    category = (PROGRAM if ops is not None else None) if f.category is schema.UNSET else f.category
     if category not in CATEGORIES and not (ops is not None and category in (PROGRAM, "camera")):
         raise FactorError(f"{label}: field 'category' is {category!r}; expected one of {', '.join(CATEGORIES)}"
                           f" (or give the factor's edit program as field 'ops')")
-    params = raw.get("params") or {}
-    if not isinstance(params, Mapping):
-        raise FactorError(f"{label}: field 'params' must be a table of template variables, got {params!r}")
-    params = dict(params)
+    params = {} if f.params is schema.UNSET else dict(f.params)
+    schema.check_tree(params, FactorError, f"{label}: field", "params")
     program = None
     if ops is not None:
         from .programs import Program, ProgramError
@@ -100,10 +98,12 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
         except ProgramError as exc:
             raise FactorError(f"{label}: field 'ops': {exc}") from None
         params["ops"] = program.to_json()
+    raw = {"prompts": None if f.prompts is schema.UNSET else f.prompts,
+           "instruction": None if f.instruction is schema.UNSET else f.instruction}
     prompts_raw = raw.get("prompts")
     if prompts_raw is None and program is not None:
         prompts_raw = {cam: program.prompt(cam) for cam in cameras}
-    if not isinstance(prompts_raw, Mapping):
+    if prompts_raw is None:
         raise FactorError(f"{label}: field 'prompts' must map each camera to a prompt")
     prompts = {}
     for cam in cameras:
@@ -160,12 +160,10 @@ class FactorLibrary:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<library>") -> "FactorLibrary":
-        cameras = data.get("cameras")
-        if not isinstance(cameras, list) or not cameras or not all(isinstance(c, str) for c in cameras):
-            raise FactorError(f"{source}: field 'cameras' must be a non-empty list of camera names")
-        templates = data.get("templates") or {}
-        raw_factors = data.get("factor")
-        if not isinstance(raw_factors, list) or not raw_factors:
+        lib = schema.decode(data, ls.LibraryFile, FactorError, "field", source)  # fields, types, bounds
+        cameras, raw_factors = lib.cameras, lib.factor
+        templates = {} if lib.templates is schema.UNSET else lib.templates
+        if not raw_factors:
             raise FactorError(f"{source}: no [[factor]] tables")
         factors: dict[str, Factor] = {}
         for i, raw in enumerate(raw_factors):

@@ -233,21 +233,37 @@ class Program:
 
     @classmethod
     def from_json(cls, raw: Any, where: str = "") -> "Program":
-        if not isinstance(raw, (list, tuple)) or not raw:
+        """A program from plain data (a factor's ``ops``, a translator's or an API's reply): its shape
+        and bounds checked against ``core/schema`` (at most MAX_OPS ops, MAX_PROGRAM_OBJECTS objects
+        added, values finite and bounded), then each op by its own class."""
+        from .. import schema
+        from ..schema.library import OpTable
+        if isinstance(raw, tuple):
+            raw = list(raw)
+        if not isinstance(raw, list) or not raw:
             raise ProgramError(f"{where}an edit program must be a non-empty list of op tables "
-                               f"({{op = \"relight\", ...}}), got {raw!r}")
+                               f"({{op = \"relight\", ...}}), got {schema.short(raw)}")
+        if len(raw) > schema.MAX_OPS:
+            raise ProgramError(f"{where}an edit program has at most {schema.MAX_OPS} ops, got {len(raw)}")
         ops = []
         for i, r in enumerate(raw):
             if isinstance(r, Op):
                 ops.append(r)
                 continue
             if not isinstance(r, Mapping) or not isinstance(r.get("op"), str):
-                raise ProgramError(f"{where}op #{i}: must be a table with an 'op' name, got {r!r}")
+                raise ProgramError(f"{where}op #{i}: must be a table with an 'op' name, got {schema.short(r)}")
+            schema.decode(r, OpTable, ProgramError, f"{where}op #{i}: field")  # its size, its names
+            schema.check_tree(dict(r), ProgramError, f"{where}op #{i}: field")  # finite, bounded values
             try:
                 op_cls = OPS.get(r["op"])
             except RoboartError:
-                raise ProgramError(f"{where}op #{i}: unknown op {r['op']!r}; known: {', '.join(OPS.names())}") from None
+                raise ProgramError(f"{where}op #{i}: unknown op {schema.short(r['op'])}; "
+                                   f"known: {', '.join(OPS.names())}") from None
             ops.append(op_cls.from_json(r, where=f"{where}op #{i}: "))
+        added = sum(int(getattr(op, "count", 0) or 0) for op in ops if op.name in ("add_object", "add_person"))
+        if added > schema.MAX_PROGRAM_OBJECTS:
+            raise ProgramError(f"{where}the program adds {added} objects and people; at most "
+                               f"{schema.MAX_PROGRAM_OBJECTS} fit in one scene")
         return cls(tuple(ops))
 
 

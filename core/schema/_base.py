@@ -79,7 +79,7 @@ def given(struct: msgspec.Struct) -> dict[str, Any]:
 # -- decoding -------------------------------------------------------------------------------------
 _TYPES = {"int": "an integer", "float": "a number", "str": "a string", "array": "a list", "object": "a table",
           "bool": "true or false", "null": "absent"}
-_AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+_AT = re.compile(r"^(?P<msg>.*?)(?: - at `(?P<key>key` in `)?\$(?P<path>[^`]*)`)?$", re.S)
 
 
 def _words(t: str) -> str:
@@ -176,6 +176,9 @@ def why(exc: msgspec.ValidationError, data: Any, schema: Any) -> tuple[str, str]
     m = _AT.match(str(exc))
     msg, raw_path = (m.group("msg"), m.group("path") or "") if m else (str(exc), "")
     path = raw_path.lstrip(".")
+    if m and m.group("key"):  # a table's key: the value is the table, so no "got" (it may be huge)
+        _, kind = why(msgspec.ValidationError(m.group("msg")), None, None)
+        return path, "has a key that " + kind.split(", got ")[0].replace("must be", "is not", 1)
     unknown = re.match(r"Object contains unknown field `(.*)`", msg)
     if unknown:
         name = f"{path}.{unknown.group(1)}" if path else unknown.group(1)
@@ -226,26 +229,30 @@ def decode(data: Any, schema: type[T], error: type[Exception], prefix: str = "fi
 
 
 # -- free-form values -----------------------------------------------------------------------------
-def check_tree(value: Any, where: str, fail: Any) -> None:
-    """A free-form value (a backend's params): at most MAX_DEPTH deep and MAX_TREE values, numbers
-    finite, strings at most MAX_TEXT characters. ``fail(why)`` builds the caller's error."""
+def check_tree(value: Any, fail: Any, prefix: str = "field", path: str = "") -> None:
+    """A free-form value (a backend's params, an op's fields): at most MAX_DEPTH deep and MAX_TREE
+    values, numbers finite, strings at most MAX_TEXT characters. ``fail(line)`` builds the caller's
+    error; the line is ``<prefix> '<path>' <why>`` (``config field 'editor.params.x' must be ...``)."""
+    def line(at: str, what: str) -> Exception:
+        return fail(f"{prefix} '{at}' {what}" if at else f"{prefix.removesuffix(' field')} {what}")
+
     seen = 0
-    stack = [(value, where, 0)]
+    stack = [(value, path, 0)]
     while stack:
         v, at, depth = stack.pop()
         seen += 1
         if seen > MAX_TREE:
-            raise fail(f"{where} holds more than {MAX_TREE} values")
+            raise line(path, f"holds more than {MAX_TREE} values")
         if depth > MAX_DEPTH:
-            raise fail(f"{at} is nested more than {MAX_DEPTH} deep")
+            raise line(at, f"is nested more than {MAX_DEPTH} deep")
         if isinstance(v, float) and not math.isfinite(v):
-            raise fail(f"{at} must be a finite number, got {v!r}")
+            raise line(at, f"must be a finite number, got {v!r}")
         if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2**63:
-            raise fail(f"{at} is too large an integer")
+            raise line(at, "is too large an integer")
         if isinstance(v, str) and len(v) > MAX_TEXT:
-            raise fail(f"{at} is longer than {MAX_TEXT} characters")
+            raise line(at, f"is longer than {MAX_TEXT} characters")
         if isinstance(v, dict):
-            stack.extend((x, f"{at}.{k}", depth + 1) for k, x in v.items())
+            stack.extend((x, f"{at}.{k}" if at else str(k), depth + 1) for k, x in v.items())
         elif isinstance(v, (list, tuple)):
             stack.extend((x, f"{at}[{i}]", depth + 1) for i, x in enumerate(v))
 
