@@ -34,7 +34,7 @@ import numpy as np
 from .. import png
 from ..errors import RoboartError
 from ..registry import BackendError, require_package
-from ..secrets import contains_secret, has_userinfo, redact, register
+from ..secrets import contains_secret, has_query_secret, has_userinfo, redact, register
 from .pacing import Pacing, parse_retry_after, retry_delay
 
 log = logging.getLogger("roboart.remote")
@@ -147,9 +147,15 @@ class RemoteClient:
                  backend: str = "remote", secrets: tuple[ApiKey | None, ...] = (),
                  requests_per_minute: float | None = None, max_retry_after: float = MAX_RETRY_AFTER) -> None:
         self.httpx = require_package("httpx", "api")
-        if has_userinfo(base_url):  # the URL itself is not shown: it holds the secret
-            raise BackendError(f"{backend}: base_url must not carry credentials (user:pass@host); "
+        if has_userinfo(base_url) or has_query_secret(base_url):  # not shown: the URL holds the secret
+            raise BackendError(f"{backend}: base_url must not carry credentials (user:pass@host or ?key=...); "
                                "the key goes in the environment variable the backend reads")
+        from ..schema import decode
+        from ..schema.run import RemoteClientSettings
+        decode({"base_url": base_url, "timeout": timeout, "max_retries": max_retries, "backoff": backoff,
+                "max_backoff": max_backoff, "max_concurrency": max_concurrency,
+                "requests_per_minute": requests_per_minute, "max_retry_after": max_retry_after},
+               RemoteClientSettings, BackendError, f"{backend}: setting")  # bounds: core/schema/run.py
         self.base_url = base_url.rstrip("/")
         self._origin = origin(self.base_url)
         self._headers = dict(headers or {})
@@ -213,7 +219,7 @@ class RemoteClient:
                           status=resp.status_code)
             try:
                 return resp.json()
-            except (json.JSONDecodeError, ValueError):
+            except (json.JSONDecodeError, ValueError, RecursionError):
                 snippet = " ".join(resp.text[:120].split())
                 raise RemoteError(self._clean(f"{self.backend}: POST {url} returned invalid JSON: {snippet!r}"),
                                   status=resp.status_code) from None

@@ -40,6 +40,9 @@ def op_schema() -> dict[str, Any]:
 
 def parse_reply(text: str) -> Program:
     """The program in a model's reply (a JSON object, possibly in a ```json fence), validated."""
+    from ..schema import MAX_TEXT_BYTES
+    if len(text) > MAX_TEXT_BYTES:  # before any regex or JSON parse of it
+        raise PromptError(f"the translator's reply is {len(text)} characters; at most {MAX_TEXT_BYTES} are read")
     fenced = re.search(r"```(?:json)?\s*(.*?)```", text, re.S)
     body = fenced.group(1) if fenced else text
     start, end = body.find("{"), body.rfind("}")
@@ -47,8 +50,8 @@ def parse_reply(text: str) -> Program:
         raise PromptError(f"the translator's reply holds no JSON object: {' '.join(text.split())[:120]!r}")
     try:
         obj = json.loads(body[start:end + 1])
-    except ValueError as exc:
-        raise PromptError(f"the translator's reply is not valid JSON ({exc})") from None
+    except (ValueError, RecursionError) as exc:
+        raise PromptError(f"the translator's reply is not valid JSON ({str(exc)[:200] or 'nested too deep'})") from None
     ops = obj.get("ops") if isinstance(obj, dict) else None
     try:
         return Program.from_json(ops)

@@ -105,3 +105,19 @@ class RunFile(Table):
 
 __all__ = ["RunFile", "Observations", "LeRobotSource", "Factors", "Backend", "Execution", "Edit", "Policy",
            "Scoring", "MAX_CANDIDATES", "MAX_CONCURRENCY", "MAX_K", "MIN_RPM", "MAX_RPM", "Finite", "NonNeg"]
+
+
+class RemoteClientSettings(Table):
+    """The HTTP client of a remote editor, critic or translator (``core/editors/remote.py``)."""
+
+    base_url: Annotated[str, Meta(min_length=1, max_length=2048, pattern=r"^[A-Za-z][A-Za-z0-9+.-]*://")]
+    timeout: Range(0.001, 86_400.0)  # seconds: a day at most; 0 or less never answers
+    max_retries: IntRange(0, 100)
+    backoff: Range(0.0, 3600.0)
+    max_backoff: Range(0.0, 86_400.0)
+    max_concurrency: IntRange(1, MAX_CONCURRENCY)
+    max_retry_after: Range(0.0, 86_400.0)
+    requests_per_minute: Range(MIN_RPM, MAX_RPM) | None = None
+
+
+__all__ += ["RemoteClientSettings"]
