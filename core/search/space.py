@@ -49,12 +49,15 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .. import schema
 from ..editors.colors import parse_color
 from ..editors.sprites import manifest
 from ..errors import RoboartError
 from ..programs import OPS, Op, Program, ProgramError
 from ..programs.objects import PLACEMENTS
 from ..programs.resurface import SURFACES
+from ..schema.space import MAX_GRID, MIN_FACTOR_STEP, SpaceFile
+from ..tomlfile import read_toml
 
 KIND_ORDER = ("resurface", "add_object", "add_person", "geometry", "relight", "camera")
 STACKABLE = ("add_object",)  # kinds a combination may hold twice (two different distractors)
@@ -117,49 +120,38 @@ class ProgramSpace:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any], where: str = "search space") -> "ProgramSpace":
-        """A space from plain data (a TOML table, search.json's ``space``); lists become tuples and
-        an unknown field is one line naming it."""
-        if not isinstance(raw, dict):
-            raise SearchError(f"{where} must be a table of ProgramSpace fields, got {type(raw).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(raw) - names)
-        if unknown:
-            raise SearchError(f"{where}: unknown field(s) {unknown}; expected some of {', '.join(sorted(names))}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+        """A space from plain data (a TOML table, search.json's ``space``), checked against
+        ``core/schema/space.py`` (unknown fields, types, bounds: one line naming the field)."""
+        table = schema.decode(raw, SpaceFile, SearchError, "field", where)
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in schema.given(table).items()})
 
     @classmethod
     def load(cls, path: str | Path) -> "ProgramSpace":
         """A space from a TOML file of ProgramSpace fields (``roboart search --space``)."""
-        import tomllib
-
-        try:
-            raw = tomllib.loads(Path(path).read_text())
-        except OSError as exc:
-            raise SearchError(f"{path}: cannot read the search space ({exc.strerror or exc})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SearchError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(raw, where=f"{path}")
+        return cls.from_dict(read_toml(path, "search space", SearchError), where=f"{path}")
 
     def __post_init__(self) -> None:
+        values = {f.name: list(v) if isinstance(v, tuple) else v for f in fields(self) for v in [getattr(self, f.name)]}
+        schema.decode(values, SpaceFile, SearchError, "search space field")  # types and bounds, declared once
         for f in fields(self):
             v = getattr(self, f.name)
-            where = f"search space field {f.name!r}"
-            if f.name.endswith("_range"):
-                if not (isinstance(v, (tuple, list)) and len(v) == 2 and all(_num(x) for x in v) and v[0] <= v[1]):
-                    raise SearchError(f"{where} must be [low, high] numbers with low <= high, got {v!r}")
+            if isinstance(v, list):
                 object.__setattr__(self, f.name, tuple(v))
-            elif isinstance(f.default, tuple):
-                if not (isinstance(v, (tuple, list)) and v and all(isinstance(x, str) and x for x in v)):
-                    raise SearchError(f"{where} must be a non-empty list of names, got {v!r}")
-                object.__setattr__(self, f.name, tuple(v))
-            elif f.name in ("max_ops", "random_max_ops"):
-                if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 6:
-                    raise SearchError(f"{where} must be an integer in [1, 6], got {v!r}")
-            elif not _num(v) or v <= 0:
-                raise SearchError(f"{where} must be a positive number, got {v!r}")
-        for name in ("intensity_factor", "exposure_factor"):
-            if getattr(self, name) == 1:
-                raise SearchError(f"search space field {name!r} must differ from 1, got {getattr(self, name)!r}")
+            if f.name.endswith("_range") and v[0] > v[1]:
+                raise SearchError(f"search space field {f.name!r} must be [low, high] numbers with low <= high, "
+                                  f"got {list(v)!r}")
+        for name in ("intensity_factor", "scale_factor", "exposure_factor"):
+            f = getattr(self, name)
+            if max(f, 1 / f) < MIN_FACTOR_STEP:  # 1.0000000000000002 would step ~10^16 times to leave its range
+                raise SearchError(f"search space field {name!r} must differ from 1 by at least "
+                                  f"{MIN_FACTOR_STEP - 1:.0%} (x or / it is one step), got {f!r}")
+        for step, rng_ in (("temperature_step", "temperature_range"), ("zoom_step", "zoom_range"),
+                           ("blur_step", "blur_range"), ("noise_step", "noise_range"),
+                           ("occlusion_step", "occlusion_range"), ("shift_step", None)):
+            lo, hi = getattr(self, rng_) if rng_ else (-self.shift_limit, self.shift_limit)
+            if (hi - lo) / getattr(self, step) > MAX_GRID:
+                raise SearchError(f"search space field {step!r} makes more than {MAX_GRID} steps across "
+                                  f"{rng_ or 'shift_limit'!r}; take a larger step")
         for name, allowed in (("surfaces", SURFACES), ("placements", PLACEMENTS),
                               ("person_placements", PLACEMENTS), ("patterns", ("solid", "checker", "stripes", "noise"))):
             bad = [x for x in getattr(self, name) if x not in allowed]
@@ -436,10 +428,6 @@ def _hex(rgb: Sequence[float]) -> str:
 
 def _label(color: Any) -> str:
     return str(color) if not isinstance(color, (list, tuple)) else _hex([c / 255.0 for c in color])
-
-
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
 __all__ = ["ProgramSpace", "Proposal", "SearchError", "key", "KIND_ORDER"]

@@ -121,7 +121,7 @@ def test_kinds_limit_the_random_draws_and_a_toml_file_sets_the_space(tmp_path):
 
 
 @pytest.mark.parametrize("raw,needle", [
-    ({"hue_stp": 5}, "unknown field(s) ['hue_stp']"),
+    ({"hue_stp": 5}, "field 'hue_stp' is not a known field"),
     ({"kinds": ["relight", "weather"]}, "'kinds' must be distinct op kinds"),
     ({"kinds": ["camera"], "random_max_ops": 2}, "'random_max_ops' (2) exceeds the 1 op kind(s)"),
 ])
@@ -132,12 +132,12 @@ def test_a_bad_space_table_is_one_line(raw, needle):
 
 
 @pytest.mark.parametrize("kwargs,needle", [
-    ({"hue_step": -5}, "'hue_step' must be a positive number"),
+    ({"hue_step": -5}, "'hue_step' must be a number in [0.1, 180], got -5"),
     ({"zoom_range": (1.2, 0.9)}, "'zoom_range' must be [low, high]"),
     ({"placements": ("on_mat", "ceiling")}, "'placements': unknown ['ceiling']"),
     ({"intensity_factor": 1}, "'intensity_factor' must differ from 1"),
     ({"palette": ("red", "plaid")}, "unknown colour 'plaid'"),
-    ({"max_ops": 0}, "'max_ops' must be an integer in [1, 6]"),
+    ({"max_ops": 0}, "'max_ops' must be >= 1, got 0"),
 ])
 def test_a_bad_space_names_its_field(kwargs, needle):
     with pytest.raises(SearchError) as exc:
