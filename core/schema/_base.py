@@ -142,9 +142,9 @@ def _interval(metas: list[Any]) -> tuple[str, str]:
     lo = hi = ""
     for m in metas:
         if m.ge is not None or m.gt is not None:
-            lo = f"[{m.ge:g}" if m.ge is not None else f"({m.gt:g}"
+            lo = f"[{m.ge!r}" if m.ge is not None else f"({m.gt!r}"
         if m.le is not None or m.lt is not None:
-            hi = f"{m.le:g}]" if m.le is not None else f"{m.lt:g})"
+            hi = f"{m.le!r}]" if m.le is not None else f"{m.lt!r})"
     return lo, hi
 
 

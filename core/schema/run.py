@@ -16,7 +16,7 @@ MAX_K = 100_000  # neighbours in a kNN score
 MIN_RPM, MAX_RPM = 1e-3, 1e6  # request starts per minute: below one a day and a half is a typo
 MAX_POLICIES = 64
 
-Rnom = Annotated[float, Meta(gt=0.0, lt=1.0)]  # a success rate strictly inside (0, 1)
+Rnom = Annotated[float, Meta(gt=0, lt=1)]  # a success rate strictly inside (0, 1)
 IndexParams = Annotated[dict[Name, IntRange(0, 1 << 30)], Meta(max_length=16)]
 
 

@@ -88,14 +88,14 @@ def _write_variant(tmp_path, old, new, name="f.toml"):
 
 
 @pytest.mark.parametrize("old,new,needle", [
-    ('mat = { color = [0.8, 0.1, 0.1] }', 'mat = { colour = [0.8, 0.1, 0.1] }', "'mat_red' mat: field 'color' is missing"),
-    ('mat = { color = [0.8, 0.1, 0.1] }', 'mat = { color = [0.8, 0.1] }', "field 'color' must be a list of 3 numbers"),
+    ('mat = { color = [0.8, 0.1, 0.1] }', 'mat = { colour = [0.8, 0.1, 0.1] }', "'mat_red' mat: field 'colour' is not a known field"),
+    ('mat = { color = [0.8, 0.1, 0.1] }', 'mat = { color = [0.8, 0.1] }', "field 'color' must be a list with length >= 3, got [0.8, 0.1]"),
     ('table = { height_offset = 0.06 }', 'table = { height_offset = "high" }', "field 'height_offset'"),
-    ('region = "beside_table"', 'region = "on_the_moon"', "field 'region' is 'on_the_moon'"),
-    ('name = "candle"\ndescription', 'name = "candle"\nshine = 3\ndescription', "unknown field(s) shine"),
-    ('shape = "sphere", size = [0.025]', 'shape = "cone", size = [0.025]', "field 'shape' is 'cone'"),
-    ('objects = [3, 5]', 'objects = [3, 40]', "field 'objects'"),
-    ('light = { color = [1.8, 0.35, 0.3]', 'light = { color = [1.8, 0.35, "red"]', "[[factor]] 'light_red' light: field 'color'"),
+    ('region = "beside_table"', 'region = "on_the_moon"', "field 'region' must be one of mat_edge, beside_table, on_mat, got 'on_the_moon'"),
+    ('name = "candle"\ndescription', 'name = "candle"\nshine = 3\ndescription', "field 'shine' is not a known field"),
+    ('shape = "sphere", size = [0.025]', 'shape = "cone", size = [0.025]', "field 'shape' must be one of box, cylinder, sphere, capsule, got 'cone'"),
+    ('objects = [3, 5]', 'objects = [3, 40]', "field 'objects[1]' must be <= 20, got 40"),
+    ('light = { color = [1.8, 0.35, 0.3]', 'light = { color = [1.8, 0.35, "red"]', "[[factor]] 'light_red' light: field 'color[2]' must be a number, got 'red'"),
 ])
 def test_malformed_realisation_file_names_file_and_field(tmp_path, capsys, old, new, needle):
     path = _write_variant(tmp_path, old, new)

@@ -47,17 +47,17 @@ def _lib_with(extra: str):
 
 # --- validation (no pybullet) ----------------------------------------------------------------------
 @pytest.mark.parametrize("table,needle", [
-    ('mat = { pattern = "plaid", colors = [[0, 0, 0], [1, 1, 1]], scale = 0.1 }', "mat: field 'pattern' is 'plaid'"),
+    ('mat = { pattern = "plaid", colors = [[0, 0, 0], [1, 1, 1]], scale = 0.1 }', "mat: field 'pattern' must be one of solid, checker, stripes, noise, got 'plaid'"),
     ('mat = { pattern = "checker", scale = 0.1 }', "mat: field 'colors' is missing"),
-    ('mat = { pattern = "checker", colors = [[0, 0, 0]], scale = 0.1 }', "mat: field 'colors' must be two colours"),
+    ('mat = { pattern = "checker", colors = [[0, 0, 0]], scale = 0.1 }', "mat: field 'colors' must be a list with length >= 2"),
     ('mat = { pattern = "stripes", colors = [[0, 0, 0], [1, 1, 1]] }', "mat: field 'scale' is missing"),
     ('mat = { color = [1, 0, 0], scale = 0.1 }', "mat: field 'scale' is only for a pattern"),
-    ('table = { pattern = "noise", colors = [[0, 0, 0], [1, 1, 2]], scale = 0.1 }', "table: field 'colors'"),
+    ('table = { pattern = "noise", colors = [[0, 0, 0], [1, 1, 2]], scale = 0.1 }', "table: field 'colors[1][2]' must be a number in [0.0, 1.0], got 2"),
     ('floor = { pattern = "checker", colors = [[0, 0, 0], [1, 1, 1]], scale = 0 }', "floor: field 'scale'"),
-    ('camera = { overhead = { blurr = 1.0 } }', "camera overhead: unknown field(s) blurr"),
+    ('camera = { overhead = { blurr = 1.0 } }', "camera overhead: field 'blurr' is not a known field"),
     ('camera = { overhead = { blur = -1 } }', "camera overhead: field 'blur'"),
-    ('camera = { wrist = { eye_offset = [0, 0.1] } }', "camera wrist: field 'eye_offset' must be a list of 3"),
-    ('camera = { top = { blur = 1 } }', "camera: unknown field(s) top"),
+    ('camera = { wrist = { eye_offset = [0, 0.1] } }', "camera wrist: field 'eye_offset' must be a list with length >= 3"),
+    ('camera = { top = { blur = 1 } }', "camera: field 'top' is not a known field"),
     ('camera = { overhead = { occlusion = 1.5 } }', "camera overhead: field 'occlusion'"),
 ])
 def test_bad_appearance_and_camera_fields_are_named(table, needle):
