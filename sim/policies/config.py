@@ -6,20 +6,19 @@ another version fails with :class:`PolicyError` naming the file and field.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
+from roboart.core import schema
 from roboart.core.errors import RoboartError
+from roboart.core.schema import sim as ss
 
 FORMAT = "roboart.policy"
 FORMAT_VERSION = 1
 ARCHS = ("hybrid", "diffusion")
-# upper bounds far beyond the sample policies: a config.json asking for more is corrupt or hostile,
-# and is refused before a single tensor is allocated (d_model = 10**9 would ask for exabytes)
-LIMITS = {"image_size": 4096, "d_model": 8192, "tokens_per_camera": 4096, "patch_size": 4096,
-          "fourier_freqs": 64, "proprio_dim": 4096, "action_dim": 4096, "waypoint_dim": 4096, "horizon": 10000,
-          "fuser_layers": 256, "denoiser_layers": 256, "heads": 256, "execute_steps": 10000, "ode_steps": 10000}
-MAX_CAMERAS = 16
+# the bounds of every field (far beyond the sample policies: a config.json asking for more is corrupt
+# or hostile, and is refused before a single tensor is allocated) are declared in core/schema/sim.py
+MAX_CAMERAS = ss.MAX_CAMERAS
 
 
 class PolicyError(RoboartError, ValueError):
@@ -55,23 +54,13 @@ class PolicyNetConfig:
     p_std: float = 1.2
 
     def __post_init__(self) -> None:
+        values = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        schema.decode(values, ss.PolicyNet, PolicyError, "config field")  # types and bounds
         self.cameras = tuple(self.cameras)
-        for name, limit in LIMITS.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v > limit:
-                raise PolicyError(f"config field {name!r} must be an integer <= {limit}, got {v!r}")
-        if not 1 <= len(self.cameras) <= MAX_CAMERAS or not all(isinstance(c, str) and c for c in self.cameras):
-            raise PolicyError(f"config field 'cameras' must list 1 to {MAX_CAMERAS} camera names, got {self.cameras!r}")
         if self.arch not in ARCHS:
             raise PolicyError(f"config field 'arch': {self.arch!r} is not one of {', '.join(ARCHS)}")
         if self.instruction_camera not in self.cameras:
             raise PolicyError(f"config field 'instruction_camera': {self.instruction_camera!r} not in cameras")
-        for name in ("image_size", "d_model", "tokens_per_camera", "patch_size", "horizon",
-                     "fuser_layers", "denoiser_layers", "heads", "ode_steps", "execute_steps"):
-            if int(getattr(self, name)) < 1:
-                raise PolicyError(f"config field {name!r} must be >= 1, got {getattr(self, name)!r}")
-        if int(self.fourier_freqs) < 0:
-            raise PolicyError(f"config field 'fourier_freqs' must be >= 0, got {self.fourier_freqs}")
         if self.execute_steps > self.horizon:
             raise PolicyError(f"config field 'execute_steps' ({self.execute_steps}) exceeds 'horizon' ({self.horizon})")
         if self.d_model % self.heads:
@@ -117,12 +106,9 @@ class PolicyNetConfig:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any], where: str = "config") -> "PolicyNetConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise PolicyError(f"{where}: unknown field(s) {sorted(unknown)}")
+        table = schema.decode(d, ss.PolicyNet, PolicyError, "field", where)  # unknown fields, types, bounds
         try:
-            return cls(**dict(d))
+            return cls(**schema.given(table))
         except PolicyError as exc:
             raise PolicyError(f"{where}: {exc}") from None
 
@@ -143,11 +129,5 @@ class Normalization:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any], where: str = "normalization") -> "Normalization":
-        known = {f.name for f in fields(cls)}
-        missing, unknown = known - set(d), set(d) - known
-        if missing or unknown:
-            raise PolicyError(f"{where}: missing {sorted(missing)} / unknown {sorted(unknown)} field(s)")
-        try:
-            return cls(**{k: [float(x) for x in v] for k, v in d.items()})
-        except (TypeError, ValueError):
-            raise PolicyError(f"{where}: every field must be a list of numbers") from None
+        table = schema.decode(d, ss.Normalization, PolicyError, "field", where)  # every field, finite numbers
+        return cls(**{k: [float(x) for x in v] for k, v in schema.given(table).items()})
