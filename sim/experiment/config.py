@@ -10,11 +10,13 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from roboart.core import schema
 from roboart.core.conformal import THRESHOLDS
 from roboart.core.errors import RoboartError
 from roboart.core.factors import PAPER_FACTORS
+from roboart.core.schema import experiment as es
 from roboart.core.scoring import SCORES
-from roboart.core.validate import Fail, check_int, check_number, check_str, is_int
+from roboart.core.validate import check_str
 
 PRESETS = ("tiny", "full")
 STEPS = ("truth", "predict", "real", "ablation", "targeted", "report")
@@ -29,20 +31,18 @@ def _bad(name: str, why: str) -> ExperimentError:
     return ExperimentError(f"experiment config field {name!r} {why}")
 
 
-def _fail(obj: Any, name: str) -> Fail:
-    return lambda why: _bad(f"{obj._where}.{name}", why)
+def _plain(v: Any) -> Any:
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
 
 
-def _int(obj: Any, name: str, minimum: int = 1) -> None:
-    check_int(getattr(obj, name), _fail(obj, name), minimum)
-
-
-def _float(obj: Any, name: str, lo: float, hi: float, open_lo: bool = True, open_hi: bool = True) -> None:
-    check_number(getattr(obj, name), _fail(obj, name), lo, hi, open_lo, open_hi)
-
-
-def _choice(obj: Any, name: str, choices: tuple[str, ...]) -> None:
-    check_str(getattr(obj, name), _fail(obj, name), choices)
+def _check(obj: Any, table: type, root: str | None = None) -> None:
+    """``obj``'s fields against its table of ``core/schema/experiment.py`` (types and bounds)."""
+    values = {f.name: _plain(getattr(obj, f.name)) for f in fields(obj) if not f.name.startswith("_")}
+    schema.decode(values, table, ExperimentError, "experiment config field", root=obj._where if root is None else root)
 
 
 @dataclass
@@ -58,15 +58,11 @@ class PolicySpec:
     _where: str = field(default="policies", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self._where = f"policies.{self.name}"
         if not self.name or not isinstance(self.name, str):
             raise _bad("policies", f"names a policy without a name: {self.name!r}")
+        self._where = f"policies.{self.name}"
+        _check(self, es.PolicySpec)
         self.path = Path(self.path)
-        _int(self, "k")
-        if self.n_nom is not None:
-            _int(self, "n_nom")
-        if self.r_nom is not None:
-            _float(self, "r_nom", 0.0, 1.0)
         if self.truth is not None:
             self.truth = Path(self.truth)
 
@@ -83,8 +79,7 @@ class TruthConfig:
     _where: str = field(default="truth", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        _int(self, "episodes")
-        _int(self, "seed", 0)
+        _check(self, es.Truth)
 
 
 @dataclass
@@ -101,10 +96,8 @@ class PredictConfig:
     _where: str = field(default="predict", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        _int(self, "n_edit")
-        _int(self, "n_candidates")
-        _int(self, "seed", 0)
-        _choice(self, "threshold", THRESHOLDS)
+        _check(self, es.Predict)
+        check_str(self.threshold, lambda why: _bad(f"{self._where}.threshold", why), THRESHOLDS)
 
 
 @dataclass
@@ -115,8 +108,7 @@ class RealConfig:
     _where: str = field(default="real", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.episodes is not None:
-            _int(self, "episodes")
+        _check(self, es.Real)
 
 
 @dataclass
@@ -129,11 +121,8 @@ class AblationConfig:
     _where: str = field(default="ablation", repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        _check(self, es.Ablation)
         self.ks, self.n_noms, self.scores = tuple(self.ks), tuple(self.n_noms), tuple(self.scores)
-        for name in ("ks", "n_noms"):
-            values = getattr(self, name)
-            if not values or not all(is_int(v) and v >= 1 for v in values):
-                raise _bad(f"ablation.{name}", f"must be a non-empty list of integers >= 1, got {list(values)}")
 
 
 @dataclass
@@ -167,21 +156,11 @@ class TargetedConfig:
     _where: str = field(default="targeted", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("n_factors", "demos", "steps", "batch_size", "threads"):
-            _int(self, name)
-        if self.original_episodes is not None:
-            _int(self, "original_episodes")
-        _int(self, "seed", 0)
-        _int(self, "warmup", 0)
-        _float(self, "lr", 0.0, 1.0)
-        _float(self, "mix", 0.0, 1.0)
+        _check(self, es.Targeted)
         if self.original_data is not None:
             self.original_data = Path(self.original_data)
-        if self.episodes is not None:
-            _int(self, "episodes")
-        _choice(self, "schedule", ("constant", "cosine"))
-        _float(self, "min_lr", 0.0, self.lr, open_lo=False, open_hi=False)
-        _choice(self, "measure", ("all", "paper", "targeted"))
+        if self.min_lr > self.lr:
+            raise _bad("targeted.min_lr", f"must be a number in [0.0, {self.lr!r}] (at most lr), got {self.min_lr!r}")
 
 
 @dataclass
@@ -210,8 +189,7 @@ class ExperimentConfig:
     _where: str = field(default="experiment", repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
-            raise _bad("preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        _check(self, es.Experiment, root="")
         self.out, self.nominal, self.val = Path(self.out), Path(self.nominal), Path(self.val)
         self.library = Path(self.library) if self.library is not None else None
         self.work = Path(self.work) if self.work is not None else self.out / "work"
@@ -225,15 +203,6 @@ class ExperimentConfig:
             raise _bad("factors", f"must be distinct off-nominal factor names, got {list(self.factors)}")
         if len(self.factors) < 2:
             raise _bad("factors", "needs at least 2 factors (Spearman rho compares rankings)")
-        unknown = [s for s in self.steps if s not in STEPS]
-        if unknown or not self.steps:
-            raise _bad("steps", f"must be a subset of {', '.join(STEPS)}, got {list(self.steps)}")
-        _int(self, "workers")
-        for name in ("max_queries", "max_steps"):
-            if getattr(self, name) is not None:
-                _int(self, name)
-        if not 16 <= self.resolution <= 1024:
-            raise _bad("resolution", f"must be in [16, 1024], got {self.resolution}")
         if "targeted" in self.steps and self.targeted.policy not in names:
             raise _bad("targeted.policy", f"{self.targeted.policy!r} is not among the policies {names}")
         self.targeted.n_factors = min(self.targeted.n_factors, len(self.factors))
@@ -304,25 +273,18 @@ def make_config(preset: str, out: str | Path, policies: dict[str, str | Path] | 
                                             warmup=1, lr=1e-4, threads=1))
     subs = {"truth": TruthConfig, "predict": PredictConfig, "real": RealConfig, "ablation": AblationConfig,
             "targeted": TargetedConfig}
-    for key, value in overrides.items():
-        if value is None:
-            continue
+    given = {k: v for k, v in overrides.items() if v is not None and k != "policy_overrides"}
+    schema.decode(_plain(given), es.Experiment, ExperimentError, "experiment config field")  # unknown, types, bounds
+    for key, value in given.items():
         if key in subs:
-            cur = base.get(key) or subs[key]()
-            valid = {f.name for f in fields(subs[key]) if not f.name.startswith("_")}
-            bad = set(value) - valid
-            if bad:
-                raise _bad(key, f"has unknown field(s) {sorted(bad)}")
-            base[key] = replace(cur, **value)
-        elif key == "policy_overrides":
-            for name, over in value.items():
-                spec = next((s for s in specs if s.name == name), None)
-                if spec is None:
-                    raise _bad("policies", f"override for unknown policy {name!r}")
-                specs[specs.index(spec)] = replace(spec, **over)
+            schema.decode(_plain(value), es.STEP_TABLES[key], ExperimentError, "experiment config field", root=key)
+            base[key] = replace(base.get(key) or subs[key](), **value)
         else:
-            valid = {f.name for f in fields(ExperimentConfig)}
-            if key not in valid or key.startswith("_"):
-                raise _bad(key, "is not a field of the experiment config")
             base[key] = value
+    for name, over in (overrides.get("policy_overrides") or {}).items():
+        spec = next((s for s in specs if s.name == name), None)
+        if spec is None:
+            raise _bad("policies", f"override for unknown policy {name!r}")
+        schema.decode(_plain(over), es.PolicySpec, ExperimentError, "experiment config field", root=f"policies.{name}")
+        specs[specs.index(spec)] = replace(spec, **over)
     return ExperimentConfig(out=Path(out), preset=preset, policies=specs, **base)

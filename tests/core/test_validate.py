@@ -77,7 +77,7 @@ def _realisations(**light):
     (lambda: make_config("tiny", "out", truth={"episodes": 0}), ExperimentError,
      "experiment config field 'truth.episodes' must be >= 1, got 0"),
     (lambda: make_config("tiny", "out", targeted={"mix": 1.5}), ExperimentError,
-     "experiment config field 'targeted.mix' must be a number in (0.0, 1.0), got 1.5"),
+     "experiment config field 'targeted.mix' must be a number in (0, 1), got 1.5"),
     (lambda: make_config("tiny", "out", targeted={"schedule": "linear"}), ExperimentError,
      "experiment config field 'targeted.schedule' must be one of constant, cosine, got 'linear'"),
 ])

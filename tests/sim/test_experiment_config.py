@@ -26,11 +26,11 @@ def test_full_preset_follows_the_paper(tmp_path):
 
 @pytest.mark.parametrize("over, field", [
     ({"truth": {"episodes": 0}}, "truth.episodes"),
-    ({"steps": ("truth", "fly")}, "steps"),
+    ({"steps": ("truth", "fly")}, "steps\\[1\\]"),
     ({"factors": ("nominal", "laptop")}, "factors"),
     ({"factors": ("laptop",)}, "factors"),
     ({"targeted": {"mix": 1.5}}, "targeted.mix"),
-    ({"targeted": {"colour": 1}}, "targeted"),
+    ({"targeted": {"colour": 1}}, "targeted.colour"),
     ({"targeted": {"schedule": "linear"}}, "targeted.schedule"),
     ({"targeted": {"min_lr": 1.0}}, "targeted.min_lr"),
     ({"bogus": 1}, "bogus"),
