@@ -182,11 +182,9 @@ class Op(ABC):
 
     @classmethod
     def from_json(cls, raw: Mapping[str, Any], where: str = "") -> "Op":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(raw) - names - {"op"})
-        if unknown:
-            raise ProgramError(f"{where}op {cls.name!r}: unknown field(s) {', '.join(unknown)} "
-                               f"(fields: {', '.join(sorted(names))})")
+        from .. import schema
+        names = [f.name for f in dataclasses.fields(cls)]
+        schema.known_fields(raw, names + ["op"], ProgramError, f"{where}op {cls.name!r}: field")
         kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in raw.items() if k != "op"}
         try:
             return cls(**kwargs)

@@ -228,6 +228,14 @@ def decode(data: Any, schema: type[T], error: type[Exception], prefix: str = "fi
         raise error(f"{source}: {line}" if source else line) from None
 
 
+def known_fields(raw: Any, names: Any, fail: Any, prefix: str = "field") -> None:
+    """The one unknown-field check of a table whose fields are a class's own (an op registered by a
+    plugin): worded as :func:`decode` words it."""
+    unknown = sorted(str(k) for k in raw if k not in names)
+    if unknown:
+        raise fail(f"{prefix} {short(unknown[0])} is not a known field (known: {', '.join(sorted(names))})")
+
+
 # -- free-form values -----------------------------------------------------------------------------
 def check_tree(value: Any, fail: Any, prefix: str = "field", path: str = "") -> None:
     """A free-form value (a backend's params, an op's fields): at most MAX_DEPTH deep and MAX_TREE
@@ -258,6 +266,6 @@ def check_tree(value: Any, fail: Any, prefix: str = "field", path: str = "") -> 
 
 
 __all__ = ["UNSET", "UnsetType", "Meta", "Table", "Opt", "Lst", "Vec", "Range", "IntRange", "given", "decode",
-           "check_tree", "short", "why", "Finite", "Unit", "NonNeg", "Positive", "Count", "Seed", "Name", "Ident",
+           "check_tree", "known_fields", "short", "why", "Finite", "Unit", "NonNeg", "Positive", "Count", "Seed", "Name", "Ident",
            "Text", "PathStr", "MAX_FLOAT", "MAX_NAME", "MAX_TEXT", "MAX_PATH", "MAX_ITEMS", "MAX_DEPTH",
            "MAX_TREE", "MAX_OPS", "MAX_PROGRAM_OBJECTS", "MAX_TEXT_BYTES"]

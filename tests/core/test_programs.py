@@ -142,7 +142,7 @@ PAPER_EDITS_HASH = "8aee5f858fa8186d"  # computed with the category editor of co
     ([{"op": "add_object", "target_object": "cup", "count": 20}], "field 'count' must be an integer in [1, 8]"),
     ([{"op": "add_object"}], "name the object to add"),
     ([{"op": "geometry"}], "changes nothing"),
-    ([{"op": "geometry", "zoom": 1.2, "shear": 3}], "unknown field(s) shear"),
+    ([{"op": "geometry", "zoom": 1.2, "shear": 3}], "field 'shear' is not a known field"),
     ([{"op": "camera", "blur": -1}], "field 'blur' must be in [0, 6]"),
     ([{"op": "teleport"}], "unknown op 'teleport'"),
     ([], "non-empty list"),
