@@ -12,6 +12,8 @@ import re
 import numpy as np
 
 from ..factors import FactorError
+from ..schema import MAX_NAME, short
+from ..validate import is_number
 
 # Plain sRGB values chosen to read clearly at 96x96 (not a colour standard).
 COLORS: dict[str, tuple[int, int, int]] = {
@@ -31,7 +33,11 @@ _HEX = re.compile(r"^#?([0-9a-fA-F]{6})$")
 def parse_color(name: object, where: str = "target_color") -> tuple[int, int, int]:
     """``"yellow"``, ``"pale grey"``, ``"#ffcc00"`` or an ``[r, g, b]`` list -> (r, g, b) ints."""
     if isinstance(name, (list, tuple)) and len(name) == 3:
+        if not all(is_number(v) for v in name):  # NaN, inf, true or "1" is no channel value
+            raise FactorError(f"{where}: an [r, g, b] colour must be three finite numbers, got {short(name)}")
         return tuple(int(np.clip(v, 0, 255)) for v in name)  # type: ignore[return-value]
+    if isinstance(name, str) and len(name) > MAX_NAME:
+        raise FactorError(f"{where}: a colour name is at most {MAX_NAME} characters, got {len(name)}")
     if not isinstance(name, str) or not name.strip():
         raise FactorError(f"{where}: expected a colour name, got {name!r}")
     text = name.strip().lower()
