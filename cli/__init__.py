@@ -8,12 +8,17 @@ Each module in ``COMMANDS`` exposes ``register(subparsers)``, which adds its sub
 their functions, so ``roboart --help`` stays fast. A separately installed package adds commands
 through the entry point group ``roboart.commands`` (a module exposing ``register``).
 
-Errors a user can cause (``RoboartError``) print as one line and exit with status 2.
+Errors a user can cause print as one line and exit with status 2: a ``RoboartError``, and, as the
+last resort, any ``OSError`` (a full disk, a file that cannot be read), ``sqlite3.Error`` ("database
+or disk is full"), ``ValueError``, ``UnicodeError``, ``RecursionError`` or ``MemoryError`` that a
+file, an argument or a server's reply caused. ``roboart --debug ...`` shows the full traceback
+instead. A plugin whose entry point cannot be loaded is named in one warning line and left out.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import sqlite3
 import sys
 
 from roboart.core.errors import RoboartError
@@ -35,6 +40,8 @@ COMMAND_GROUP = "roboart.commands"  # installed packages add command modules (wi
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="roboart", description="Predictive red teaming of robot policies.")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an error instead of its one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         try:
@@ -47,8 +54,32 @@ def build_parser() -> argparse.ArgumentParser:
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=COMMAND_GROUP):  # a plugin's module, imported only here
-        ep.load().register(sub)
+        try:
+            ep.load().register(sub)
+        except Exception as exc:  # noqa: BLE001 (a broken plugin must not take every command down)
+            print(f"roboart: warning: plugin command {ep.name!r} ({ep.value}) is left out: "
+                  f"{one_line(exc)}", file=sys.stderr)
     return parser
+
+
+# what a user's file, argument, disk or server can raise below the commands' own checks
+USER_ERRORS = (OSError, sqlite3.Error, ValueError, UnicodeError, RecursionError, MemoryError)
+
+
+def one_line(exc: BaseException, limit: int = 500) -> str:
+    """An exception as one redacted line: its type unless it is a RoboartError, never a traceback."""
+    if isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror + (f": {exc.filename}" if exc.filename else "")
+    elif isinstance(exc, RecursionError):
+        text = "input nested too deep"
+    elif isinstance(exc, MemoryError):
+        text = "out of memory (an input too large?)"
+    else:
+        text = str(exc) or type(exc).__name__
+    if not isinstance(exc, RoboartError):
+        text = f"{type(exc).__name__}: {text}"
+    text = " ".join(redact(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,12 +90,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except RoboartError as exc:
-        print(f"roboart: error: {redact(str(exc))}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("roboart: interrupted (finished work is kept in the run store)", file=sys.stderr)
         return 130
+    except (RoboartError, *USER_ERRORS) as exc:
+        if args.debug:
+            raise
+        print(f"roboart: error: {one_line(exc, limit=2000)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -200,6 +200,8 @@ def why(exc: msgspec.ValidationError, data: Any, schema: Any) -> tuple[str, str]
         if bound == "of length >= 1":
             return path, f"must be {kind.replace('a ', 'a non-empty ', 1)}{got}"
         if bound.startswith("of length"):
+            if isinstance(value, (list, dict, str)) and len(value) > 60:
+                got = f", got {len(value)} {'characters' if isinstance(value, str) else 'items'}"
             return path, f"must be {kind} {bound.replace('of length', 'with length')}{got}"
         if bound.startswith("matching regex"):
             return path, f"must be {kind} of letters, digits, '_' and '-'{got}" if "A-Za-z0-9_" in bound \
