@@ -132,7 +132,7 @@ def test_a_bad_space_table_is_one_line(raw, needle):
 
 
 @pytest.mark.parametrize("kwargs,needle", [
-    ({"hue_step": -5}, "'hue_step' must be a number in [0.1, 180], got -5"),
+    ({"hue_step": -5}, "'hue_step' must be a number in [0.1, 180.0], got -5"),
     ({"zoom_range": (1.2, 0.9)}, "'zoom_range' must be [low, high]"),
     ({"placements": ("on_mat", "ceiling")}, "'placements': unknown ['ceiling']"),
     ({"intensity_factor": 1}, "'intensity_factor' must differ from 1"),

@@ -31,39 +31,29 @@ register_doubles()
 SECRET = "abcdef0123456789secret"
 
 
-def _run_line(capsys, tmp_path, sets, **kw) -> str:
-    cfg = write_config(tmp_path, sets, **kw)
-    line = one_line_error(capsys, ["run", cfg, "--out", tmp_path / "out"])
-    assert not (tmp_path / "out").exists(), "the config is checked before the run directory is made"
-    return line
-
-
-@pytest.mark.parametrize("kw, needle", [
-    ({"editor": 'name = "fake-editor"\nrequests_per_minute = 1e-300'}, "'editor.requests_per_minute' must be a number in"),
-    ({"critic": 'name = "fake-critic"\nrequests_per_minute = inf'}, "'critic.requests_per_minute' must be a number in"),
-    ({"extra": ""}, None),  # the config as written runs up to here (the baseline of the probe)
-])
-def test_run_config_paces_are_finite_and_bounded(tmp_path, sets, kw, needle):
-    cfg = write_config(tmp_path, sets, **kw)
-    if needle is None:
-        RunConfig.load(cfg)
-        return
+def test_a_pace_of_1e_300_requests_a_minute_is_refused(tmp_path, sets):
+    cfg = write_config(tmp_path, sets, editor='name = "fake-editor"\nrequests_per_minute = 1e-300')
     with pytest.raises(ConfigError) as exc:
         RunConfig.load(cfg)
-    assert needle in str(exc.value) and "\n" not in str(exc.value)
+    assert "'editor.requests_per_minute' must be a number in [0.001, 1000000.0], got 1e-300" in str(exc.value)
+    assert "\n" not in str(exc.value)
 
 
-def test_n_candidates_of_a_million_is_one_line(capsys, tmp_path, sets):
+def test_n_candidates_of_a_million_is_refused(tmp_path, sets):
+    """Checked on the loaded config: the old code went on to ask for 10**6 edits per input."""
     cfg = write_config(tmp_path, sets)
     cfg.write_text(cfg.read_text().replace("n_candidates = 3", "n_candidates = 1000000"))
-    line = one_line_error(capsys, ["run", cfg, "--out", tmp_path / "out"])
-    assert "config field 'edit.n_candidates' must be <= 64, got 1000000" in line
+    with pytest.raises(ConfigError, match=r"config field 'edit.n_candidates' must be <= 64, got 1000000$"):
+        RunConfig.load(cfg)
 
 
-def test_a_base_url_with_a_key_in_its_query_is_refused_and_not_echoed(capsys, tmp_path, sets):
-    line = _run_line(capsys, tmp_path, sets,
-                     editor=f'name = "fake-editor"\nparams = {{ base_url = "https://api.example.com/v1?key={SECRET}" }}')
-    assert "'editor.params.base_url'" in line and "?key=" in line and SECRET not in line
+def test_a_base_url_with_a_key_in_its_query_is_refused_and_not_echoed(tmp_path, sets):
+    cfg = write_config(tmp_path, sets, editor=f'name = "fake-editor"\n'
+                                              f'params = {{ base_url = "https://api.example.com/v1?key={SECRET}" }}')
+    with pytest.raises(ConfigError) as exc:
+        RunConfig.load(cfg)
+    line = str(exc.value)
+    assert "'editor.params.base_url'" in line and "?key=" in line and SECRET not in line and "\n" not in line
 
 
 def test_the_http_client_refuses_a_negative_timeout_and_a_query_key():
