@@ -3,8 +3,9 @@
 ``RunConfig.load(path)`` reads a TOML file (see ``core/data/example_run.toml``, which documents
 every field). Relative paths are resolved against the config file's folder: the observation
 directories, the factor library, truth files, and backend parameters named ``path``, ``dir`` or
-ending in ``_path`` / ``_dir`` (e.g. a policy checkpoint directory). Every error names the field,
-e.g. ``config field 'scoring.k' must be >= 1``.
+ending in ``_path`` / ``_dir`` (e.g. a policy checkpoint directory). Fields, types and bounds are
+declared once in ``core/schema/run.py``; every error is one line naming the field, e.g.
+``config field 'scoring.k' must be >= 1, got 0``. The defaults below say why each is what it is.
 
 ``RunConfig.to_json()`` is the exact configuration as stored in the run store; ``from_json``
 reads it back (``roboart rescore`` uses that).
