@@ -4,7 +4,7 @@
 #   bash scripts/install.sh [EXTRAS]        EXTRAS default "sim"; "dev" is everything the tests need
 #
 # Environment: ROBOART_VENV  the venv (default .venv; made with `python3 -m venv` if missing)
-#              ROBOART_LOCK  constraints file (default requirements/lock.txt; "none": newest in range)
+#              ROBOART_LOCK  the lock (default requirements/lock.txt, pins with sha256 hashes; "none": newest in range)
 #              ROBOART_FRESH=1  delete the venv first
 # Used by the README's command 1, by scripts/test.sh (README command 2 and CI) and scripts/refresh_lock.sh.
 set -euo pipefail
@@ -26,6 +26,25 @@ PY="$VENV/bin/python"
 "$PY" -m pip install -q "torch==2.13.0"
 if [ "$LOCK" = none ]; then
   "$PY" -m pip install -q -e ".[$EXTRAS]"
+  exit 0
+fi
+
+# The lock's hashes (scripts/hash_lock.py) are those of the files pip picks on the platform the set
+# was tested on. There, "dev" (the whole tested set: CI and the README's test command) installs in
+# pip's hash-checking mode: every file must match its sha256 in the lock, then the project itself
+# goes in without dependencies (an editable install has no hash, and everything it needs is in).
+same_platform() {
+  "$PY" -c 'import platform, sys; sys.exit(not (sys.platform == "linux" and platform.machine() == "x86_64"
+            and sys.version_info[:2] == (3, 11)))'
+}
+if [ "$EXTRAS" = dev ] && grep -q -- '--hash=sha256:' "$LOCK" && same_platform; then
+  "$PY" -m pip install -q --require-hashes --no-deps -r "$LOCK"
+  "$PY" -m pip install -q --no-deps --no-build-isolation -e ".[$EXTRAS]"
+  "$PY" -m pip check
 else
-  "$PY" -m pip install -q -c "$LOCK" -e ".[$EXTRAS]"
+  # a constraints file carries no hashes (pip would then require them of the project itself)
+  PINS=$(mktemp)
+  trap 'rm -f "$PINS"' EXIT
+  sed -E -e '/^[[:space:]]*--hash=/d' -e 's/[[:space:]]*\\$//' "$LOCK" > "$PINS"
+  "$PY" -m pip install -q -c "$PINS" -e ".[$EXTRAS]"
 fi

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Refresh requirements/lock.txt: a fresh venv, the newest releases inside pyproject.toml's ranges,
-# the full test suite, and only if it passes, the exact versions written to the lock.
+# the full test suite, and only if it passes, the exact versions written to the lock with their hashes.
 #
 #   bash scripts/refresh_lock.sh            newest in range -> test -> write requirements/lock.txt
 #   bash scripts/refresh_lock.sh --floor    requirements/floor.txt (the lower bounds) -> test; writes nothing
@@ -24,5 +24,7 @@ ROBOART_VENV="$VENV" ROBOART_FRESH=1 ROBOART_LOCK=none bash scripts/test.sh -q -
   # the project itself is not a constraint; torch's local label (+cpu) is dropped so that the CUDA build satisfies it too
   "$VENV/bin/python" -m pip freeze --all --exclude-editable | grep -viE '^(pip|roboart)==' | sed -E 's/^(torch==[^+]+)\+.*/\1/' | LC_ALL=C sort -f
 } > requirements/lock.txt.new
+# every pin's sha256 (of the file pip picks here): scripts/install.sh dev installs with --require-hashes
+"$VENV/bin/python" scripts/hash_lock.py requirements/lock.txt.new
 mv requirements/lock.txt.new requirements/lock.txt
 echo "wrote requirements/lock.txt ($(grep -vc '^#' requirements/lock.txt) packages)"

@@ -73,5 +73,5 @@ def test_a_bad_space_file_is_one_line_before_any_work(tmp_path, sets, capsys):
     space = tmp_path / "space.toml"
     space.write_text("zoom_rang = [0.9, 1.1]\n")
     assert main(["search", str(cfg), "--out", str(tmp_path / "run"), "--space", str(space), "--quiet"]) == 2
-    _one_line_error(capsys, "unknown field(s) ['zoom_rang']")
+    _one_line_error(capsys, "field 'zoom_rang' is not a known field")
     assert not (tmp_path / "run").exists()

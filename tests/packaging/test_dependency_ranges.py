@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parents[2]
 def _pins(path: Path) -> dict[str, Version]:
     pins = {}
     for line in path.read_text().splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
+        line = line.split("#", 1)[0].strip().removesuffix("\\").strip()
+        if line and not line.startswith("--hash="):  # a hashed lock: "name==ver \" then its hash lines
             name, _, ver = line.partition("==")
             assert ver, f"{path.name}: {line!r} is not an exact pin"
             pins[canonicalize_name(name)] = Version(ver)
@@ -57,6 +57,14 @@ def test_lower_bounds_are_the_floor_set_and_the_lock_lies_in_range():
             assert max(lows).release[:2] == floor[name].release[:2], f"{req}: lower bound is not the floor {floor[name]}"
         assert name in lock, f"{req.name} is missing from requirements/lock.txt"
         assert req.specifier.contains(lock[name], prereleases=True), f"lock {req.name}=={lock[name]} is outside {req}"
+
+
+def test_every_locked_pin_has_a_sha256_hash():
+    """The lock is installed in pip's hash-checking mode by scripts/install.sh dev (CI)."""
+    lines = (ROOT / "requirements" / "lock.txt").read_text().splitlines()
+    pins = [i for i, line in enumerate(lines) if "==" in line and not line.startswith("#")]
+    assert pins and all(lines[i].endswith(" \\") and lines[i + 1].strip().startswith("--hash=sha256:")
+                        for i in pins)
 
 
 def test_installed_versions_are_the_lock():
