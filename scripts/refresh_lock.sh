@@ -19,7 +19,8 @@ fi
 ROBOART_VENV="$VENV" ROBOART_FRESH=1 ROBOART_LOCK=none bash scripts/test.sh -q -p no:cacheprovider
 {
   echo "# The tested set: exact versions the whole test suite passed on (Python $("$VENV/bin/python" -c 'import platform; print(platform.python_version())'), $(uname -m), $(date -u +%Y-%m-%d))."
-  echo "# Written by scripts/refresh_lock.sh; install with: pip install -c requirements/lock.txt -e '.[EXTRAS]'"
+  echo "# Written by scripts/refresh_lock.sh; install with: bash scripts/install.sh [EXTRAS] (dev: pip install --require-hashes)."
+  echo "# Hashes (scripts/hash_lock.py): of the file pip picks for CPython 3.11 on Linux x86_64."
   echo "# torch is installed first by scripts/install.sh (torch==2.13.0, CPU build); its line is here for the record."
   # the project itself is not a constraint; torch's local label (+cpu) is dropped so that the CUDA build satisfies it too
   "$VENV/bin/python" -m pip freeze --all --exclude-editable | grep -viE '^(pip|roboart)==' | sed -E 's/^(torch==[^+]+)\+.*/\1/' | LC_ALL=C sort -f
