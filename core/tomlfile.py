@@ -7,6 +7,8 @@ from typing import Any
 
 from .errors import RoboartError
 
+MAX_BYTES = 16 << 20  # a config, library or space file: far beyond any written by hand
+
 
 def parse_toml(text: str, source: str, error: type[RoboartError]) -> dict[str, Any]:
     """Parse TOML text; a syntax error raises ``error`` naming ``source``."""
@@ -14,14 +16,18 @@ def parse_toml(text: str, source: str, error: type[RoboartError]) -> dict[str, A
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{source}: invalid TOML ({exc})") from None
+    except RecursionError:
+        raise error(f"{source}: invalid TOML (nested too deep)") from None
 
 
 def read_toml(path: str | Path, what: str, error: type[RoboartError], source: str | None = None) -> dict[str, Any]:
     """Read a TOML file; a missing file raises ``error("<path>: <what> not found")``."""
     p = Path(path)
-    if not p.is_file():
+    if not p.is_file():  # a FIFO or a device is no file either: reading it could block
         raise error(f"{p}: {what} not found")
     try:
+        if p.stat().st_size > MAX_BYTES:
+            raise error(f"{p}: the {what} is larger than {MAX_BYTES >> 20} MB")
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise error(f"{p}: {what} is not UTF-8 text (byte {exc.start})") from None
