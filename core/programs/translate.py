@@ -83,6 +83,9 @@ class LLMTranslator:
     def translate(self, text: str) -> Program:
         if not isinstance(text, str) or not text.strip():
             raise PromptError("empty prompt: describe a change")
+        from ..schema import MAX_TEXT
+        if len(text) > MAX_TEXT:  # it goes to a paid API: a pasted file is a mistake
+            raise PromptError(f"the prompt is {len(text)} characters; at most {MAX_TEXT}")
         body = {"model": self.model, "temperature": self.temperature,
                 "messages": [{"role": "system", "content": SYSTEM + json.dumps(op_schema(), indent=None)},
                              {"role": "user", "content": " ".join(text.split())}]}
