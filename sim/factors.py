@@ -445,12 +445,12 @@ def _factor_effects(t: Any, where: str, source: str, scene: SceneSpec, base: Rea
 
 def library_from_dict(data: Mapping[str, Any], source: str = "<realisations>") -> RealisationLibrary:
     top = schema.decode(data, ss.RealisationFile, RealisationError, "table", source)
-    scene = _scene(_or(top.scene, {}), source)
+    scene = _scene(_or(top.scene, None), source)
     objects = _objects(_or(top.object, None), scene, source)
     nominal = Realisation(NOMINAL, scene.light, Surface(scene.mat_color), Surface(scene.table_color),
                           Surface(scene.floor_color), description="the unchanged cell")
     lib = RealisationLibrary(scene, objects, {NOMINAL: nominal}, source)
-    for i, raw in enumerate(_or(top.factor, ())):
+    for i, raw in enumerate(_or(top.factor, None) or ()):
         name = raw.get("name") if isinstance(raw, Mapping) else None
         where = f"[[factor]] {schema.short(name)}" if isinstance(name, str) and name else f"[[factor]] #{i}"
         t = _table(raw, ss.Factor, where, source)

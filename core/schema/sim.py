@@ -120,9 +120,11 @@ class Factor(Table):
 
 
 class RealisationFile(Table):
-    scene: Opt(Table_) = UNSET
-    object: Opt(Lst(Any, 0, 1000)) = UNSET
-    factor: Opt(Lst(Any, 0, 10_000)) = UNSET
+    """The top level (``None`` = absent: a realisation built from programs passes its tables so)."""
+
+    scene: Opt(Table_ | None) = UNSET
+    object: Opt(Lst(Any, 0, 1000) | None) = UNSET
+    factor: Opt(Lst(Any, 0, 10_000) | None) = UNSET
 
 
 # -- a sample policy's config.json ------------------------------------------------------------------
