@@ -106,10 +106,10 @@ def test_the_config_table_round_trips_and_its_errors_name_the_field(tmp_path):
         ('{ lerobot = "%s", timesteps = "x" }' % FIXTURE,
          "config field 'observations.nominal.timesteps' must be 'all', 'every:N', or frame indices"),
         ('{ lerobot = "%s", episodes = "a-b:c" }' % FIXTURE, "config field 'observations.nominal.episodes' must be"),
-        ('{ lerobot = "%s", cameras = 3 }' % FIXTURE, "config field 'observations.nominal.cameras' must map"),
+        ('{ lerobot = "%s", cameras = 3 }' % FIXTURE, "config field 'observations.nominal.cameras' must be a string or a table or a list, got 3"),
         ('{ lerobot = "%s", frames = "0" }' % FIXTURE, "config field 'observations.nominal.frames' is not a known field"),
         ('{ lerobot = "nowhere" }', "config field 'observations.nominal.lerobot': directory not found"),
-        ('{ path = "x" }', "config field 'observations.nominal.lerobot' is required"),
+        ('{ path = "x" }', "config field 'observations.nominal.path' is not a known field"),
     ]:
         with pytest.raises(ConfigError) as e:
             RunConfig.load(_config(tmp_path, nominal=nominal))

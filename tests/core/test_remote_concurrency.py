@@ -184,7 +184,7 @@ def test_remote_backends_run_on_threads_here_even_under_ray(tmp_path, sets):
 @pytest.mark.parametrize("table, body, message", [
     ("editor", 'name = "gemini"\nconcurrency = 0', r"'editor.concurrency' must be >= 1, got 0"),
     ("editor", 'name = "gemini"\nconcurrency = 1000', r"'editor.concurrency' must be <= 256"),
-    ("critic", 'name = "gemini"\nrequests_per_minute = -5', r"'critic.requests_per_minute' must be a number in \[0.001, 1e\+06\], got -5"),
+    ("critic", 'name = "gemini"\nrequests_per_minute = -5', r"'critic.requests_per_minute' must be a number in \[0.001, 1000000.0\], got -5"),
     ("editor", 'name = "gemini"\nconcurrency = 8\nparams = { max_concurrency = 2 }',
      r"'editor.concurrency' and 'editor.params.max_concurrency' say the same thing"),
 ])
