@@ -9,15 +9,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from roboart.core.schema.sim import EDGES, MAX_COUNT, PATTERNS, REGIONS, SHAPES  # noqa: F401 (declared with the file's bounds)
+
 from .config import SimError
 
 NOMINAL = "nominal"
-SHAPES = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}  # shape -> number of size values
-EDGES = ("front", "back", "left", "right")  # front = +x (towards the overhead camera), left = +y
-REGIONS = ("mat_edge", "beside_table", "on_mat")
-PATTERNS = ("solid", "checker", "stripes", "noise")
 CAMERA_NAMES = ("overhead", "wrist")  # as sim/cameras.py's CAMERAS (no pybullet import here)
-MAX_COUNT = 20  # copies of one distractor
 
 
 class RealisationError(SimError):
