@@ -96,7 +96,7 @@ def faiss_or_error(index: str):
         import faiss
     except ImportError:
         raise ScoringError(f"index {index!r} (approximate nearest-neighbour search) needs the package "
-                           f"'faiss-cpu': install it with  pip install 'roboart[ann]'") from None
+                           f"'faiss-cpu': install it with pip install 'roboart[ann]'") from None
     return faiss
 
 

@@ -33,7 +33,7 @@ def require_package(module: str, extra: str, pip_name: str | None = None) -> Any
         return importlib.import_module(module)
     except ImportError:
         raise BackendError(f"this backend needs the package {pip_name or module!r}: "
-                           f"install it with  pip install 'roboart[{extra}]'") from None
+                           f"install it with pip install 'roboart[{extra}]'") from None
 
 
 def version_at_least(module: Any, major_minor: tuple[int, int]) -> bool:

@@ -125,7 +125,7 @@ class DiffusersEditor(Editor):
                     if hasattr(diffusers, n)), None)
         if cls is None:
             raise BackendError(f"diffusers editor: the installed diffusers {diffusers.__version__} has no "
-                               f"{' or '.join(names)}; upgrade with  pip install -U 'roboart[diffusers]'")
+                               f"{' or '.join(names)}; upgrade with pip install -U 'roboart[diffusers]'")
         device = self._resolve_device(torch)
         dtype = self.dtype if self.dtype != "auto" else ("float16" if device == "cuda" else "float32")
         try:

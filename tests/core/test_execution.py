@@ -112,7 +112,7 @@ def test_run_calls_keeps_what_is_in_flight_when_interrupted():
 
 def test_ray_missing_is_one_line_naming_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    with pytest.raises(BackendError, match=r"install it with  pip install 'roboart\[ray\]'"):
+    with pytest.raises(BackendError, match=r"install it with pip install 'roboart\[ray\]'"):
         RayExecutor()
 
 

@@ -339,7 +339,7 @@ def test_a_missing_extra_is_one_line_naming_it(monkeypatch, capsys):
 
     monkeypatch.setattr(importlib, "import_module", no_av)
     err = _error(capsys, FIXTURE)
-    assert err == "this backend needs the package 'av': install it with  pip install 'roboart[lerobot]'"
+    assert err == "this backend needs the package 'av': install it with pip install 'roboart[lerobot]'"
 
 
 def test_a_hub_snapshots_symlinks_are_followed_only_inside_the_folder_named_to_confine(tmp_path):
