@@ -40,8 +40,10 @@ class EditRecords(BlobStore, RunDatabase):
     def save_edit(self, key: str, obs_id: str, factor: str, camera: str, original: str, prompt: str,
                   editor_config: Mapping[str, Any], n: int, seed: int,
                   candidates: Sequence[tuple[np.ndarray, Mapping[str, Any]]]) -> list[tuple[int, str, dict[str, Any]]]:
-        """Store the candidate images (blobs first), then the edit and its candidates in one transaction."""
-        blobs = [self.put_image(img) for img, _ in candidates]
+        """Store the candidate images (blobs first), then the edit and its candidates in one transaction.
+        An image may be given as its PNG bytes (``core.png.encode_png``: a worker encoded it)."""
+        blobs = [self.put_png_bytes(bytes(img)) if isinstance(img, (bytes, bytearray)) else self.put_image(img)
+                 for img, _ in candidates]
         cfg = canonical_json(editor_config)
         out = [(i, h, dict(p)) for i, (h, (_, p)) in enumerate(zip(blobs, candidates))]
         with self.transaction() as con:

@@ -17,6 +17,8 @@ memory stays at ``window`` items however long the run. A call's exception is its
 
 * :class:`LocalExecutor`: ``window`` threads of this process (``window=1``: in the calling thread,
   in order, no thread at all: what a local model gets). For calls that wait on a server.
+* :class:`ProcessExecutor`: ``workers`` processes of this machine (for CPU-bound local models:
+  the GIL runs threads one at a time), ``fn`` and ``items`` pickled.
 * :class:`RayExecutor`: each call a Ray task (``pip install 'roboart[ray]'``), ``fn`` and ``items``
   pickled to the workers; ``TaskResources`` asks Ray for CPUs / GPUs per task. ``ray`` is
   imported only when one is made.
@@ -204,6 +206,80 @@ class LocalExecutor(Executor):
     def map_unordered(self, fn: Callable[[T], Any], items: Iterable[T], *, window: int = 1,
                       resources: TaskResources | None = None) -> Completions[T]:
         return _Inline(fn, items, 1) if int(window) <= 1 else _Threads(fn, items, window)
+
+
+# --- worker processes of this machine ---------------------------------------------------------
+class _Processes(_Windowed[T]):
+    """Up to ``window`` calls on a :class:`ProcessExecutor`'s worker processes (pool kept between maps)."""
+
+    def __init__(self, executor: "ProcessExecutor", fn: Callable[[T], Any], items: Iterable[T], window: int) -> None:
+        super().__init__(fn, items, window)
+        self._executor = executor
+        self._done: deque[Future] = deque()
+
+    def _start(self, item: T) -> Future:
+        return self._executor.pool().submit(self._fn, item)
+
+    def __next__(self) -> tuple[T, Outcome]:
+        self._fill()
+        if not self._done:
+            if not self._running:
+                raise StopIteration
+            finished, _ = wait(list(self._running), return_when=FIRST_COMPLETED)
+            self._done.extend(f for f in self._running if f in finished)  # submission order among ties
+        fut = self._done.popleft()
+        item = self._running.pop(fut)
+        exc = fut.exception()
+        if exc is not None and type(exc).__name__ == "BrokenProcessPool":
+            self._executor.discard()  # a worker died (killed, out of memory): the next map starts a new pool
+            return item, Outcome(error=TaskLost("a worker process died before it answered"))
+        return item, Outcome(error=exc) if exc is not None else Outcome(fut.result())
+
+    def close(self) -> None:
+        super().close()
+        for fut in self._running:  # not started yet: dropped; running ones finish, unread
+            fut.cancel()
+
+
+class ProcessExecutor(Executor):
+    """Calls on ``workers`` processes of this machine, for CPU-bound local models (the GIL runs
+    threads one at a time). ``fn`` and items are pickled; ``fn`` must be importable by reference
+    (a module-level function, or an object of such a class). The pool is started on first use with
+    the ``forkserver`` method (no fork of a process that runs torch or threads), ``preload`` modules
+    imported once in the server, and kept for the next maps (its start costs about a second)."""
+
+    name = "processes"
+
+    def __init__(self, workers: int, preload: Iterable[str] = ()) -> None:
+        self.workers = max(1, int(workers))
+        self.preload = list(preload)
+        self._pool: Any = None
+        self._lock = threading.Lock()
+
+    def pool(self) -> Any:
+        with self._lock:
+            if self._pool is None:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                ctx = multiprocessing.get_context("forkserver")
+                ctx.set_forkserver_preload(self.preload)
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx)
+            return self._pool
+
+    def discard(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def map_unordered(self, fn: Callable[[T], Any], items: Iterable[T], *, window: int | None = None,
+                      resources: TaskResources | None = None) -> Completions[T]:
+        return _Processes(self, fn, items, window or self.default_window())
+
+    def default_window(self) -> int:
+        """Twice the workers: every worker busy, with its next call already pickled and queued."""
+        return 2 * self.workers
 
 
 # --- Ray ---------------------------------------------------------------------------------------

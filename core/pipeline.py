@@ -28,13 +28,16 @@ Use::
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import sys
 import threading
 from collections import Counter
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
+from .cachekeys import canonical_json
 from .config import ConfigError, RunConfig
 from .critics.base import CRITICS, Critic
 from .editors.base import EDITORS, Editor
@@ -62,8 +65,11 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
     def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,
                  editor: Editor | None = None, critic: Critic | None = None,
                  embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True,
-                 allow_config_change: bool = False, audit_layout: Callable[[RunStore], Any] | None = None) -> None:
+                 allow_config_change: bool = False, audit_layout: Callable[[RunStore], Any] | None = None,
+                 workers: int | None = None) -> None:
         self.config, self.store, self.quiet, self.audit = config, store, quiet, audit
+        # worker processes that edit and judge (core/stages/calls.py: worker_count); None: one per core
+        self.workers = workers
         # store -> the Rerun blueprint stored with audit.rrd; the front end passes it (core imports
         # no layouts): roboart.layouts.audit.blueprint_for. None: the viewer's own layout.
         self.audit_layout = audit_layout
@@ -103,7 +109,12 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
     def embedder(self, policy: str) -> PolicyEmbedder:
         if policy not in self._embedders:
             pc = self.config.policy(policy)
-            self._embedders[policy] = self._build(f"policy {policy}", EMBEDDERS, pc.embedder, dict(pc.params))
+            emb = self._build(f"policy {policy}", EMBEDDERS, pc.embedder, dict(pc.params))
+            self._embedders[policy] = emb
+            keyed = self._policy_keys.get(policy)
+            if keyed is not None and canonical_json(keyed["config"]) != canonical_json(emb.config()):
+                raise PipelineError(f"embedder {pc.embedder!r} of policy {policy!r}: static_config() differs from "
+                                    f"config() of the built embedder (a bug in that backend)")
         return self._embedders[policy]
 
     def _build(self, role: str, registry: Any, name: str, params: dict[str, Any]) -> Any:
@@ -133,8 +144,16 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         embedder that learns ``dim`` from its first batch must not change its key mid-run)."""
         if policy not in self._policy_keys:
             pc = self.config.policy(policy)
+            cfg = None
+            if policy not in self._embedders:  # known without building it: a cached run loads no model
+                try:
+                    cfg = EMBEDDERS.get(pc.embedder).static_config(**dict(pc.params))
+                except (TypeError, AttributeError):  # parameters it does not take: building says why
+                    cfg = None
+            if cfg is None:
+                cfg = self.embedder(policy).config()
             self._policy_keys[policy] = {"name": pc.name, "embedder": pc.embedder, "params": pc.params,
-                                         "config": self.embedder(policy).config()}
+                                         "config": cfg}
         return self._policy_keys[policy]
 
     # --- running ----------------------------------------------------------------------------
@@ -156,8 +175,9 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                 todo = self.selected_factors()
             self.check_cameras()
             self.check_disjoint_sets()
-            for f in todo:
-                self._edit_and_critique(f, on_progress)
+            with self._base_sets_meanwhile(todo, on_progress):
+                for f in todo:
+                    self._edit_and_critique(f, on_progress)
             return self._predict_and_save(on_progress)
 
     def run_factor(self, factor: Factor, on_progress: ProgressCallback | None = None) -> dict[str, dict[str, Any]]:
@@ -196,6 +216,47 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                                        source=source)
         self._write_predictions({policy: pred})
         return pred
+
+    @contextlib.contextmanager
+    def _base_sets_meanwhile(self, factors: Sequence[Factor], on_progress: ProgressCallback | None) -> Iterator[None]:
+        """While worker processes edit and judge, embed S_nom and S_val on a thread of this process
+        (torch releases the GIL; one torch thread, the cores are the workers'), so that a cold run
+        overlaps its two largest stages. Nothing happens when they are embedded already, when
+        nothing is to be edited, or without worker processes."""
+        job = None
+        if factors and self._fused_plan() is not None:
+            missing = [pc.name for pc in self.config.policies
+                       if any(self.store.find_embeddings(self._base_key(pc.name, n), touch=False) is None
+                              for n in ("nominal", "val"))]
+            if missing:
+                errors: list[BaseException] = []
+
+                def embed() -> None:
+                    try:
+                        for name in missing:
+                            self.embedder(name)  # built (torch imported) before the thread count is set
+                        with _torch_threads(1):
+                            for name in missing:
+                                for set_name in ("nominal", "val"):
+                                    self._embed_base(name, set_name, None)
+                    except BaseException as exc:  # raised in the run's thread, after the edits
+                        errors.append(exc)
+
+                job = threading.Thread(target=embed, name="roboart-embed-base", daemon=True)
+                job.start()
+        try:
+            yield
+        finally:
+            if job is not None:
+                job.join()
+                if errors:
+                    raise errors[0]
+
+    def _base_key(self, policy: str, set_name: str) -> str:
+        from .cachekeys import cache_key
+
+        s = self.observation_set(set_name)
+        return cache_key(stage="embed", policy=self.policy_key(policy), set=set_name, fingerprints=s.fingerprints)
 
     # --- after edit + critique: assemble, embed, score and predict for every policy ----------
     def _predict_and_save(self, on_progress: ProgressCallback | None) -> dict[str, dict[str, Any]]:
@@ -245,17 +306,47 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         if self.audit:
             self.write_audit()
 
-    def write_audit(self) -> str | None:
-        """Write RUN/audit.rrd. Returns None when it was written, else the one-line reason it was not
-        (also kept in ``audit_error``): the audit is a secondary output, the predictions and report
-        are saved before it, so a failure here is reported, never raised."""
+    def write_audit(self, force: bool = False) -> str | None:
+        """Write RUN/audit.rrd unless the recording there has this run's content key already
+        (``force``: write anyway; core/stages/report.py). Returns None when it is current, else the
+        one-line reason it was not written (also kept in ``audit_error``): the audit is a secondary
+        output, the predictions and report are saved before it, so a failure here is reported,
+        never raised."""
+        from .stages.report import AUDIT_FILE, audit_content_key, audit_is_current, remember_audit_key
+
+        path = self.store.root / AUDIT_FILE
+        key = audit_content_key(self.store, self.audit_layout)
+        if not force and audit_is_current(self.store.root, key):
+            self.stats["audit_unchanged"] += 1
+            self.audit_path, self.audit_error = path, None
+            return None
         from .audit import audit_failure, write_run_recording
 
         try:
             blueprint = self.audit_layout(self.store) if self.audit_layout is not None else None
-            self.audit_path = write_run_recording(self.store, self.store.root / "audit.rrd", blueprint=blueprint)
+            self.audit_path = write_run_recording(self.store, path, blueprint=blueprint)
             self.audit_error = None
+            self.stats["audit_writes"] += 1
+            remember_audit_key(self.store.root, key)
         except Exception as exc:
             self.audit_error = audit_failure(exc)
+            remember_audit_key(self.store.root, None)
             log.warning("audit recording not written (predictions and report are saved): %s", self.audit_error)
         return self.audit_error
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` meanwhile (when torch is imported: an embedder uses it).
+    Measured on the 2-core machine under load: one thread per batch is 2-5x faster than two when
+    other processes compete for the cores, with bit-identical embeddings (README "Performance")."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

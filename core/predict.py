@@ -27,8 +27,8 @@ class PredictionError(RoboartError):
 def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion successes/n at confidence ``level``.
 
-    Computed by ``scipy.stats.binomtest(successes, n).proportion_ci(level, method="wilson")``;
-    n = 0 gives the uninformative (0.0, 1.0).
+    The floats of ``scipy.stats.binomtest(successes, n).proportion_ci(level, method="wilson")``
+    (computed here, without importing scipy for the usual levels); n = 0 gives the uninformative (0.0, 1.0).
     """
     if not (0.0 < float(level) < 1.0):
         raise PredictionError(f"ci_level must lie strictly between 0 and 1, got {level!r}")
@@ -39,16 +39,29 @@ def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float,
     return _wilson(int(successes), int(n), float(level))
 
 
+# scipy.special.ndtri(0.5 + level / 2) for the usual levels, as scipy computes it (a test compares):
+# with these an interval needs no scipy import (scipy.stats costs about a second of every CLI
+# start, most of a cached run); another level asks scipy.
+NORMAL_QUANTILES = {0.8: 1.2815515655446004, 0.9: 1.6448536269514722, 0.95: 1.959963984540054,
+                    0.98: 2.3263478740408408, 0.99: 2.5758293035489004, 0.999: 3.2905267314919255}
+
+
 @functools.lru_cache(maxsize=4096)
 def _wilson(successes: int, n: int, level: float) -> tuple[float, float]:
-    # Cached: binomtest also computes an exact p-value (~0.5 ms), and the dashboard's R_nom slider
-    # asks again for the same few (successes, n) pairs of every factor on each move.
-    from scipy.stats import binomtest  # here: scipy.stats costs about a second of every CLI start
+    # scipy.stats.binomtest(successes, n).proportion_ci(level, method="wilson"), operation for
+    # operation (scipy/stats/_binomtest.py, _binom_wilson_conf_int), so the floats are the same
+    z = NORMAL_QUANTILES.get(level)
+    if z is None:
+        from scipy.special import ndtri
 
-    ci = binomtest(successes, n).proportion_ci(confidence_level=level, method="wilson")
+        z = ndtri(0.5 + 0.5 * level)
+    p = successes / n
+    denom = 2 * (n + z ** 2)
+    center = (2 * n * p + z ** 2) / denom
+    delta = z / denom * math.sqrt(4 * n * p * (1 - p) + z ** 2)
     # exact ends: rounding must not exclude the observed 0 or 1
-    low = 0.0 if successes == 0 else max(0.0, float(ci.low))
-    high = 1.0 if successes == n else min(1.0, float(ci.high))
+    low = 0.0 if successes == 0 else max(0.0, float(center - delta))
+    high = 1.0 if successes == n else min(1.0, float(center + delta))
     return low, high
 
 

@@ -24,5 +24,13 @@ class PolicyEmbedder(ABC):
     def config(self) -> dict[str, Any]:
         return {"name": self.name, "dim": getattr(self, "dim", None)}
 
+    @classmethod
+    def static_config(cls, **params: Any) -> dict[str, Any] | None:
+        """What ``cls(**params).config()`` would return, computed without building the backend
+        (no model loaded, no heavy import), or None when it cannot be known that way. A cached run
+        keys its embeddings with it and so never builds an embedder it does not call; a backend
+        that offers it must return exactly its ``config()`` (the pipeline's tests compare them)."""
+        return None
+
 
 EMBEDDERS: Registry[PolicyEmbedder] = Registry("embedder")

@@ -7,9 +7,12 @@ The rule, one for every stage (edit, critique, embed):
   ``[execution] backend`` says: its calls wait on a server, its API key is in this process's
   environment only, and one client paces every request (requests per minute, Retry-After);
 * a **local** model (procedural, diffusers, heuristic, transformers, embedders) runs one call at a
-  time in this process with ``backend = "local"`` (today's behaviour: a model is not thread-safe),
-  or as Ray tasks with ``backend = "ray"``, ``concurrency`` in flight (default: twice the cluster's
-  CPUs), each asking Ray for ``execution.<stage>_gpus`` GPUs.
+  time in this process with ``backend = "local"`` (a model is not thread-safe), or as Ray tasks with ``backend = "ray"``, ``concurrency`` in flight (default: twice the cluster's
+  CPUs), each asking Ray for ``execution.<stage>_gpus`` GPUs;
+* except: a local editor *and* critic built from the config, with ``backend = "local"``, edit and
+  judge each cell in one call on worker processes of this machine (:func:`worker_count`, one per
+  core; ``$ROBOART_WORKERS`` = 1 turns them off), because editing and critique are CPU-bound
+  numpy code that threads would run one at a time (core/stages/edit.py, ``EditAndJudge``).
 
 A Ray worker builds a backend named in the config itself (:class:`BackendSpec`: the class, pickled
 by reference, and its parameters; built once per worker process); a backend object passed to the
@@ -18,13 +21,14 @@ thread commits them to the run store.
 """
 from __future__ import annotations
 
+import os
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
 from ..cachekeys import canonical_json
 from ..config import BackendConfig, ConfigError, ExecutionConfig
-from ..execution import Completions, Executor, LocalExecutor, RayExecutor, TaskResources
+from ..execution import Completions, Executor, LocalExecutor, ProcessExecutor, RayExecutor, TaskResources
 
 _BUILT: dict[str, Any] = {}  # in a worker: the backends built there, by class and parameters
 _BUILT_LOCK = threading.Lock()
@@ -103,10 +107,45 @@ def backend_params(cls: type, cfg: BackendConfig) -> dict[str, Any]:
     return params
 
 
+def worker_count() -> int:
+    """Worker processes for CPU-bound local editing and critique: ``$ROBOART_WORKERS`` if set
+    (0 or 1: none, everything in this process), else the cores this process may use (a 2-core
+    machine edits two cells at once; the GIL would run threads one at a time)."""
+    raw = os.environ.get("ROBOART_WORKERS", "").strip()
+    if raw:
+        try:
+            return max(0, int(raw))
+        except ValueError:
+            raise ConfigError(f"environment variable ROBOART_WORKERS must be an integer, got {raw!r}") from None
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+_POOLS: dict[int, ProcessExecutor] = {}  # one pool per worker count, kept for the process's later runs
+_POOLS_LOCK = threading.Lock()
+
+
+def shared_pool(workers: int) -> ProcessExecutor | None:
+    """The process's pool of ``workers`` processes (started on first use), None for fewer than 2."""
+    if workers < 2:
+        return None
+    with _POOLS_LOCK:
+        if workers not in _POOLS:
+            _POOLS[workers] = ProcessExecutor(workers, preload=["roboart.core.stages.edit"])
+        return _POOLS[workers]
+
+
 class CallsMixin:
     """Pipeline methods: the run's executor and each stage's :class:`CallPlan`."""
 
     _LOCAL = LocalExecutor()
+
+    def worker_pool(self) -> ProcessExecutor | None:
+        """The worker processes that edit and judge cells (:func:`worker_count`), or None."""
+        workers = getattr(self, "workers", None)
+        return shared_pool(worker_count() if workers is None else int(workers))
 
     @property
     def executor(self) -> Executor:

@@ -23,6 +23,7 @@ import contextlib
 import hashlib
 import json
 import logging
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -31,14 +32,15 @@ from ..cachekeys import cache_key, canonical_json
 from ..critics.base import Decision
 from ..editors.base import Candidate
 from ..errors import RoboartError
-from ..execution import Outcome
+from ..execution import Outcome, TaskResources
 from ..factors import Factor
 from ..observations import Instruction, Observation
+from ..png import encode_png
 from ..progress import progress
 from ..registry import BackendError
 from ..secrets import redact
 from . import PipelineError, ProgressCallback
-from .calls import CallPlan
+from .calls import BackendSpec, CallPlan, is_remote
 
 log = logging.getLogger("roboart.pipeline")
 
@@ -57,6 +59,13 @@ class EditStage:
     """Pipeline methods: edit and critique cache keys, one factor's edits and decisions."""
 
     def edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
+        memo = self.__dict__.setdefault("_edit_key_memo", {})
+        sig = (canonical_json(factor.to_json()), obs_index, camera)
+        if sig not in memo:
+            memo[sig] = self._edit_key(factor, obs_index, camera)
+        return memo[sig]
+
+    def _edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
         s = self.observation_set("edit")
         obs_id = s.data.ids[obs_index]
         seed = derive_seed(self.config.edit.seed, obs_id, factor.name, camera)
@@ -80,14 +89,18 @@ class EditStage:
                          candidates=list(blobs), instruction=factor.instruction, critic=self.critic_config(),
                          context=dict(context))
 
-    def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None) -> None:
+    def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None,
+                           indices: Sequence[int] | None = None) -> None:
+        """Edit and judge the factor's cells (``indices``: these observations of the edit subset
+        only, e.g. a first batch for a preliminary estimate; default all of them)."""
         s = self.observation_set("edit")
         missing = set(s.data.cameras) - set(factor.prompts)
         if missing:
             raise PipelineError(f"factor {factor.name!r}: field 'prompts' has no prompt for camera(s) "
                                 f"{sorted(missing)} of the observations in {s.data.root}")
-        self.store.save_factor(factor)
-        cells = [(i, cam) for i in self.edit_indices() for cam in s.data.cameras]
+        if self.store.factor(factor.name) != factor:
+            self.store.save_factor(factor)
+        cells = [(i, cam) for i in (self.edit_indices() if indices is None else indices) for cam in s.data.cameras]
         obs_cache: dict[int, Observation] = {}
 
         def load(i: int) -> Observation:
@@ -97,19 +110,56 @@ class EditStage:
                 obs_cache[i] = s.data[i]
             return obs_cache[i]
 
-        self._edit_cells(factor, cells, load, on_progress)
-        self._critique_cells(factor, cells, load, on_progress)
+        to_edit, to_judge = self._lookup_cells(factor, cells)
+        if not to_edit and not to_judge:  # all cached: no backend is built, nothing decoded
+            if on_progress:
+                on_progress("edit", len(cells), len(cells))
+                on_progress("critique", len(cells), len(cells))
+            return
+        if to_edit and self._fused_plan() is not None:
+            self._edit_and_judge_cells(factor, to_edit, len(cells), load, on_progress)
+            to_edit = []
+        if to_edit:
+            self._edit_cells(factor, to_edit, load, on_progress, total=len(cells))
+        # the cells edited above and those edited earlier but not judged (yet, or a critic failure)
+        todo = set(to_edit) | set(to_judge)
+        left = [c for c in cells if c in todo]
+        if left:
+            self._critique_cells(factor, left, load, on_progress, total=len(cells))
+
+    def _lookup_cells(self, factor: Factor, cells: Sequence[tuple[int, str]]
+                      ) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
+        """The cells without a stored edit, and those edited but without a critic verdict, looked
+        up in one transaction (a cached factor is a few thousand indexed reads and one commit)."""
+        s = self.observation_set("edit")
+        to_edit, to_judge = [], []
+        with self.store.transaction():  # the lookups' "latest used" marks: one commit, not one per cell
+            for i, cam in cells:
+                key, _ = self.edit_key(factor, i, cam)
+                cands = self.store.find_edit(key)
+                if cands is None:
+                    to_edit.append((i, cam))
+                    continue
+                self.stats["edit_cache_hits"] += 1
+                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+                ckey = self.critique_key(factor, i, cam, key, [h for _, h, _ in cands], ctx)
+                found = self.store.find_decision(ckey)
+                if found is not None and found.source != "critic-failure":
+                    self.stats["critic_cache_hits"] += 1
+                else:
+                    to_judge.append((i, cam))
+        return to_edit, to_judge
 
     def _edit_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], load: Callable[[int], Observation],
-                    on_progress: ProgressCallback | None) -> None:
+                    on_progress: ProgressCallback | None, total: int | None = None) -> None:
         """Edit every cell not in the store yet, ``[editor] concurrency`` at a time; each edit is
         committed as it arrives (a killed run loses only the edits in flight)."""
-        editor, n, total = self.editor, self.config.edit.n_candidates, len(cells)
+        editor, n, total = self.editor, self.config.edit.n_candidates, total or len(cells)
         plan = self.call_plan("editor", editor, "edit", self.backend_spec("editor", editor), self.config.editor)
-        done = _Counter(on_progress, "edit", total)
+        done = _Counter(on_progress, "edit", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
-            for i, cam in progress(cells, desc=f"edit {factor.name}", total=total, quiet=self.quiet):
+            for i, cam in progress(cells, desc=f"edit {factor.name}", total=len(cells), quiet=self.quiet):
                 key, seed = self.edit_key(factor, i, cam)
                 if self.store.find_edit(key) is not None:
                     self.stats["edit_cache_hits"] += 1
@@ -120,43 +170,51 @@ class EditStage:
                 yield (i, cam, key, seed, obs.id), (obs.images[cam], factor, cam, n, seed, obs.instruction)
 
         def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
-            i, cam, key, seed, oid = tag
-            image = args[0]
-            try:
-                if not outcome.ok:
-                    raise outcome.error
-                cands = _check_candidates(outcome.value, image, f"editor {editor.name!r} on {oid}/{factor.name}/{cam}")
-            except BackendError:
-                raise  # a missing extra, weights or key: the user's to fix, not one bad image
-            except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
-                self.stats["edit_failures"] += 1
-                msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
-                log.warning("edit failed for %s/%s/%s (retried next run): %s", oid, factor.name, cam, msg)
-                done.step()
-                # a cached edit of this configuration is a success too: the editor works, the
-                # failures are this factor's (an object with no room), not a misconfigured backend
-                worked = self.stats["edit_successes"] or self.stats["edit_cache_hits"]
-                if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not worked:
-                    raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
-                                        f"last: {msg}") from None
-                return
-            self.stats["edit_successes"] += 1
-            self.store.save_edit(key, oid, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
-                                 factor.prompt(cam), self.editor_config(), n, seed, [(c.image, c.params) for c in cands])
+            self._commit_edit(factor, tag, args[0], outcome, editor)
             done.step()
 
         run_calls(plan, todo(), commit)
 
+    def _commit_edit(self, factor: Factor, tag: tuple, image: np.ndarray, outcome: Outcome, editor: Any,
+                     encoded: Sequence[bytes] | None = None) -> list[tuple[int, str, dict[str, Any]]] | None:
+        """Store one edit's candidates (``encoded``: their PNG bytes, made by a worker), or count
+        its failure; returns the stored candidates, None for a failure."""
+        i, cam, key, seed, oid = tag
+        n = self.config.edit.n_candidates
+        try:
+            if not outcome.ok:
+                raise outcome.error
+            cands = outcome.value if encoded is not None else \
+                _check_candidates(outcome.value, image, f"editor {editor.name!r} on {oid}/{factor.name}/{cam}")
+        except BackendError:
+            raise  # a missing extra, weights or key: the user's to fix, not one bad image
+        except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
+            self.stats["edit_failures"] += 1
+            msg = redact(str(exc) if isinstance(exc, RoboartError) else f"{type(exc).__name__}: {exc}")
+            log.warning("edit failed for %s/%s/%s (retried next run): %s", oid, factor.name, cam, msg)
+            # a cached edit of this configuration is a success too: the editor works, the
+            # failures are this factor's (an object with no room), not a misconfigured backend
+            worked = self.stats["edit_successes"] or self.stats["edit_cache_hits"]
+            if self.stats["edit_failures"] >= MAX_FAILURES_WITHOUT_SUCCESS and not worked:
+                raise PipelineError(f"{self.stats['edit_failures']} edits failed and none succeeded; "
+                                    f"last: {msg}") from None
+            return None
+        self.stats["edit_successes"] += 1
+        images = list(encoded) if encoded is not None else [c.image for c in cands]
+        return self.store.save_edit(key, oid, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
+                                    factor.prompt(cam), self.editor_config(), n, seed,
+                                    [(img, c.params) for img, c in zip(images, cands)])
+
     def _critique_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], load: Callable[[int], Observation],
-                        on_progress: ProgressCallback | None) -> None:
+                        on_progress: ProgressCallback | None, total: int | None = None) -> None:
         """Judge every edited cell without a decision yet (a critic failure is judged again),
         ``[critic] concurrency`` at a time; each decision is committed as it arrives."""
-        s, critic, total = self.observation_set("edit"), self.critic, len(cells)
+        s, critic, total = self.observation_set("edit"), self.critic, total or len(cells)
         plan = self.call_plan("critic", critic, "judge", self.backend_spec("critic", critic), self.config.critic)
-        done = _Counter(on_progress, "critique", total)
+        done = _Counter(on_progress, "critique", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
-            for i, cam in progress(cells, desc=f"critique {factor.name}", total=total, quiet=self.quiet):
+            for i, cam in progress(cells, desc=f"critique {factor.name}", total=len(cells), quiet=self.quiet):
                 edit_key, _ = self.edit_key(factor, i, cam)
                 cands = self.store.find_edit(edit_key, touch=False)
                 if cands is None:  # the edit failed: retried next run, judged then
@@ -176,29 +234,120 @@ class EditStage:
                 yield (cam, edit_key, key, obs.id, len(images)), (obs.images[cam], images, factor.instruction, ctx)
 
         def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
-            cam, edit_key, key, oid, n = tag
-            exc = outcome.error
-            if outcome.ok:
-                decision = _check_decision(outcome.value, n)
-            elif isinstance(exc, BackendError):
-                raise exc  # a missing extra, weights or key is the user's to fix, not a verdict
-            elif isinstance(exc, RoboartError):
-                decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
-            else:
-                decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
-            if decision.source == "critic-failure":
-                self.stats["critic_failures"] += 1
-            self.store.save_decision(key, edit_key, oid, factor.name, cam, decision, self.critic_config())
+            self._commit_decision(factor, tag, outcome)
             done.step()
 
         run_calls(plan, todo(), commit)
 
+    def _commit_decision(self, factor: Factor, tag: tuple, outcome: Outcome) -> None:
+        cam, edit_key, key, oid, n = tag
+        exc = outcome.error
+        if outcome.ok:
+            decision = _check_decision(outcome.value, n)
+        elif isinstance(exc, BackendError):
+            raise exc  # a missing extra, weights or key is the user's to fix, not a verdict
+        elif isinstance(exc, RoboartError):
+            decision = Decision(False, None, f"critic failed: {exc}", "critic-failure")
+        else:
+            decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
+        if decision.source == "critic-failure":
+            self.stats["critic_failures"] += 1
+        self.store.save_decision(key, edit_key, oid, factor.name, cam, decision, self.critic_config())
+
+    # --- edit and judge in one call on a worker process (local editor and critic) -----------
+    def _fused_plan(self) -> CallPlan | None:
+        """Edit + critique of a cell as one call on the worker processes, when both backends are
+        local models built from the config and more than one core is there (core/stages/calls.py)."""
+        editor, critic = self.editor, self.critic
+        e_spec, c_spec = self.backend_spec("editor", editor), self.backend_spec("critic", critic)
+        pool = self.worker_pool()
+        if pool is None or e_spec is None or c_spec is None or is_remote(editor) or is_remote(critic) \
+                or self.config.execution.backend != "local":
+            return None
+        fn = EditAndJudge(e_spec, c_spec, f"the editor {editor.name!r} and the critic {critic.name!r}")
+        return CallPlan(pool, fn, pool.default_window(), TaskResources())
+
+    def _edit_and_judge_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], total: int,
+                              load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> None:
+        """Edit and judge each cell in one worker call: the candidates never leave memory between
+        the two (no PNG decode), the worker encodes them, this thread commits edit then verdict."""
+        s, n = self.observation_set("edit"), self.config.edit.n_candidates
+        plan = self._fused_plan()
+        editor = self.editor
+        edits = _Counter(on_progress, "edit", total, total - len(cells))
+        judged = _Counter(on_progress, "critique", total, total - len(cells))
+
+        def todo() -> Iterator[tuple[tuple, tuple]]:
+            for i, cam in progress(cells, desc=f"edit+critique {factor.name}", total=len(cells), quiet=self.quiet):
+                key, seed = self.edit_key(factor, i, cam)
+                obs = load(i)
+                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+                self.stats["editor_calls"] += 1
+                yield (i, cam, key, seed, obs.id), (obs.images[cam], factor, cam, n, seed, obs.instruction,
+                                                    factor.instruction, ctx)
+
+        def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
+            i, cam, key, seed, oid = tag
+            edit_out, encoded, verdict = outcome.value if outcome.ok else (outcome, None, None)
+            stored = self._commit_edit(factor, tag, args[0], edit_out, editor, encoded)
+            edits.step()
+            if stored is None:  # the edit failed: retried next run, judged then
+                judged.step()
+                return
+            self.stats["critic_calls"] += 1
+            blobs = [h for _, h, _ in stored]
+            ckey = self.critique_key(factor, i, cam, key, blobs, args[7])
+            found = self.store.find_decision(ckey)
+            if found is not None and found.source != "critic-failure":
+                self.stats["critic_cache_hits"] += 1
+            else:
+                self._commit_decision(factor, (cam, key, ckey, oid, len(blobs)), verdict)
+            judged.step()
+
+        run_calls(plan, todo(), commit)
+
+
+@dataclass(frozen=True)
+class EditAndJudge:
+    """A worker's call: ``editor.edit`` then ``critic.judge`` on the candidates in memory. Returns
+    (the edit's Outcome, the candidates' PNG bytes or None, the verdict's Outcome or None); errors
+    travel as plain RoboartError / BackendError (any exception class need not unpickle here)."""
+
+    editor: BackendSpec
+    critic: BackendSpec
+    describe: str = "an editor and a critic"
+
+    def __call__(self, item: tuple[Any, tuple]) -> tuple[Outcome, list[bytes] | None, Outcome | None]:
+        image, factor, cam, n, seed, instruction, text, ctx = item[1]
+        try:
+            cands = self.editor.build().edit(image, factor, cam, n, seed, instruction)
+            cands = _check_candidates(cands, image, f"editor {self.editor.cls.name!r} on {factor.name}/{cam}")
+        except Exception as exc:
+            return Outcome(error=_portable(exc)), None, None
+        encoded = [encode_png(c.image) for c in cands]
+        try:
+            verdict = Outcome(self.critic.build().judge(image, [c.image for c in cands], text, ctx))
+        except Exception as exc:
+            verdict = Outcome(error=_portable(exc))
+        return Outcome([Candidate(None, c.params) for c in cands]), encoded, verdict
+
+
+def _portable(exc: BaseException) -> Exception:
+    """An exception that pickles and keeps what the pipeline reads of it: BackendError stays one,
+    a RoboartError its message, anything else "Type: message"."""
+    if isinstance(exc, BackendError):
+        return BackendError(str(exc))
+    if isinstance(exc, RoboartError):
+        return RoboartError(str(exc))
+    return RoboartError(f"{type(exc).__name__}: {exc}")
+
 
 class _Counter:
-    """Cells done (called, cached or failed) of one pass, reported to ``on_progress``."""
+    """Cells done (called, cached or failed) of one pass, reported to ``on_progress``; ``done``
+    starts at the cells found in the store."""
 
-    def __init__(self, on_progress: ProgressCallback | None, stage: str, total: int) -> None:
-        self.on_progress, self.stage, self.total, self.done = on_progress, stage, total, 0
+    def __init__(self, on_progress: ProgressCallback | None, stage: str, total: int, done: int = 0) -> None:
+        self.on_progress, self.stage, self.total, self.done = on_progress, stage, total, done
 
     def step(self) -> None:
         self.done += 1

@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..cachekeys import cache_key
+from ..cachekeys import cache_key, json_default
 from ..errors import RoboartError
 from ..evaluate import truth_nominal_success
 from . import PipelineError, ProgressCallback
@@ -86,6 +86,23 @@ class ScoreStage:
         searched = {} if index == "exact" else {"index": index, "index_params": index_params}
         detector = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed, index=index,
                             index_params=index_params)
+        # the whole step's inputs: when the latest predictions were made from exactly these, they are
+        # the answer (a cached run imports no scipy, scores nothing, appends no row)
+        inputs = dict(policy=policy, nominal=nom_key, val=val[0], r_nom=r_nom, r_src=r_src, k=k, n_nom=n_nom,
+                      detector=detector.get_params(), source=source,
+                      factors=[[name, emb_key, _counts(assemblies.get(name))] for name, (emb_key, _) in factor_sets.items()],
+                      truth=_file_digest(self.config.truth.get(policy)), code=_code_digest())
+
+        def step_key() -> str:  # with the threshold history's last row: a dashboard's change counts
+            history = self.store.thresholds(policy)
+            return cache_key(stage="predict", last_threshold=history[-1]["id"] if history else None, **inputs)
+
+        latest = self.store.latest_predictions(policy)
+        if latest is not None and _predict_keys(self.store.root).get(policy) == step_key():
+            self.stats["predict_cache_hits"] += 1
+            if on_progress:
+                on_progress("predict", 1, 1)
+            return latest
         fitted = False  # S_nom is read only when a score is not in the store yet
 
         def scores_of(set_name: str, emb_key: str) -> np.ndarray:
@@ -121,8 +138,10 @@ class ScoreStage:
         for w in caught:
             log.warning("policy %s: %s", policy, w.message)
         tau = detector.tau_
-        self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, threshold=sc.threshold,
-                                 n_val=len(val_scores), source=source)
+        if not _same_threshold(self.store.thresholds(policy), r_nom, k, n_nom, sc.score, tau, sc.threshold,
+                               len(val_scores), source):  # the history records changes, not reruns
+            self.store.add_threshold(policy, r_nom, k, n_nom, sc.score, tau, threshold=sc.threshold,
+                                     n_val=len(val_scores), source=source)
         pred = detector.predict_scores(factor_scores, discarded)
         n_set = len(nom[1])
         rec = self.store.embedding_record(policy, nom_key)
@@ -148,7 +167,65 @@ class ScoreStage:
                 level = logging.INFO if len(out["factors"]) < 2 else logging.WARNING
                 log.log(level, "policy %s: evaluation skipped: %s", policy, exc)
                 out["evaluation"] = {"error": str(exc)}
-        self.store.save_predictions(policy, out)
+        if latest is None or json.loads(json.dumps(out, default=json_default)) != latest:
+            self.store.save_predictions(policy, out)  # a rerun that changed nothing adds no row
+        _remember_predict_key(self.store.root, policy, step_key())
         if on_progress:
             on_progress("predict", 1, 1)
         return out
+
+
+def _same_threshold(history: list[dict[str, Any]], r_nom: float, k: int, n_nom: int | None, score: str, tau: float,
+                    threshold: str, n_val: int, source: str) -> bool:
+    """Whether the policy's latest threshold row says exactly this (then none is appended)."""
+    if not history:
+        return False
+    last = history[-1]
+    tau_v = float("inf") if tau is None or not np.isfinite(tau) else float(tau)
+    return (last["r_nom"] == float(r_nom) and last["k"] == int(k) and last["n_nom"] == (None if n_nom is None else int(n_nom))
+            and last["score"] == score and last["threshold"] == threshold and last["n_val"] == int(n_val)
+            and last["tau"] == tau_v and last["source"] == source)
+
+
+PREDICT_KEYS = "predict.keys.json"  # RUN/: policy -> the inputs' key of its latest predictions
+
+
+def _counts(a: Any) -> list[int]:
+    if isinstance(a, FactorAssembly):
+        return [a.n_discarded, a.n_critic_failures]
+    return [int((a or {}).get("n_discarded", 0)), int((a or {}).get("n_critic_failures", 0))]
+
+
+def _file_digest(path: Any) -> str | None:
+    if path is None:
+        return None
+    import hashlib
+
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _predict_keys(root: Path) -> dict[str, str]:
+    try:
+        data = json.loads((root / PREDICT_KEYS).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _remember_predict_key(root: Path, policy: str, key: str) -> None:
+    from ..blobstore import atomic_write
+
+    keys = _predict_keys(root)
+    keys[policy] = key
+    atomic_write(root / PREDICT_KEYS, json.dumps(keys, indent=1, sort_keys=True).encode(), fsync=False)
+
+
+def _code_digest() -> list[str | None]:
+    """The modules that make a prediction: a changed one (an upgrade) predicts again."""
+    from .report import _source_hash
+
+    return [_source_hash(m) for m in ("roboart.core.predict", "roboart.core.detector", "roboart.core.evaluate",
+                                      "roboart.core.conformal", "roboart.core.stages.score")]

@@ -6,13 +6,25 @@
 Entry points: :func:`load_policy` (a checkpoint -> sim Controller), :class:`PolicyCheckpointEmbedder`
 (the red-teaming embedding), ``PolicyNet.from_pretrained(DIR)`` (the loader a torch-hook ``factory``
 names, as for a user's policy), ``roboart.sim.train`` (``roboart train``). Importing this package
-imports torch.
+does not import torch: the checkpoint format, the configuration and the embedder's class are
+torch-free until a model is built (a cached ``roboart run`` never builds one); ``PolicyNet``,
+``PolicyController`` and ``load_policy`` import it when first named.
 """
 from .checkpoint import load_model, read_meta, save_checkpoint
 from .config import ARCHS, FORMAT_VERSION, Normalization, PolicyNetConfig, PolicyError
-from .controller import PolicyController, load_policy
 from .embedder import PolicyCheckpointEmbedder
-from .model import PolicyNet
+
+_LAZY = {"PolicyController": ".controller", "load_policy": ".controller", "PolicyNet": ".model"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["ARCHS", "FORMAT_VERSION", "Normalization", "PolicyCheckpointEmbedder", "PolicyNetConfig",
            "PolicyController", "PolicyError", "PolicyNet", "load_model", "load_policy", "read_meta",

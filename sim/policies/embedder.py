@@ -16,15 +16,13 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import torch
 
 from roboart.core.devices import check_device
 from roboart.core.embedders.base import PolicyEmbedder
 from roboart.core.observations import Observation
 
-from .checkpoint import load_model
-from .config import PolicyError
-from .inputs import batch_from_observations
+from .checkpoint import CONFIG, WEIGHTS, load_model, read_meta
+from .config import PolicyError, PolicyNetConfig
 
 
 class PolicyCheckpointEmbedder(PolicyEmbedder):
@@ -49,23 +47,52 @@ class PolicyCheckpointEmbedder(PolicyEmbedder):
         self.dim = len(range(self.model.cfg.embedding_dim)[self.columns])
         # The weights' content hash enters config() (and so the run store's cache key): a checkpoint
         # retrained in place must not reuse the old checkpoint's cached embeddings.
-        weights = Path(path) / "model.safetensors"
-        self.weights_sha256 = hashlib.sha256(weights.read_bytes()).hexdigest() if weights.is_file() else None
+        self.weights_sha256 = _weights_sha256(path)
 
-    @torch.no_grad()
     def embed(self, observations: Sequence[Observation]) -> np.ndarray:
+        import torch
+
+        from .inputs import batch_from_observations
+
         obs = list(observations)
         if not obs:
             return np.zeros((0, self.dim), dtype=np.float32)
         out = []
-        for start in range(0, len(obs), self.batch_size):
-            batch = batch_from_observations(obs[start:start + self.batch_size], self.model.cfg, self.device)
-            out.append(self.model.embedding(batch)[:, self.columns].cpu().numpy().astype(np.float32))
+        with torch.no_grad():
+            for start in range(0, len(obs), self.batch_size):
+                batch = batch_from_observations(obs[start:start + self.batch_size], self.model.cfg, self.device)
+                out.append(self.model.embedding(batch)[:, self.columns].cpu().numpy().astype(np.float32))
         return np.concatenate(out)
 
     def config(self) -> dict[str, Any]:
-        out = {"name": self.name, "dim": self.dim, "path": self.path, "arch": self.arch,
-               "step": self.meta.get("step"), "weights_sha256": self.weights_sha256}
-        if self.tokens != "all":  # only then: the existing run stores' cache keys stay valid
-            out["tokens"] = self.tokens
-        return out
+        return _config(self.name, self.dim, self.path, self.arch, self.meta.get("step"), self.weights_sha256,
+                       self.tokens)
+
+    @classmethod
+    def static_config(cls, path: str | os.PathLike, device: str = "cpu", batch_size: int = 64,
+                      tokens: str = "all") -> dict[str, Any] | None:
+        """``config()`` from config.json and the weights' hash alone, without torch or a model
+        (a cached run looks its embeddings up with it); None where building would refuse the
+        parameters (the constructor then says why)."""
+        try:
+            meta = read_meta(path)
+            cfg = PolicyNetConfig.from_json(meta["config"], where=f"{Path(path) / CONFIG}: field 'config'")
+        except PolicyError:
+            return None
+        groups = cfg.token_groups()
+        if tokens != "all" and tokens not in groups:
+            return None
+        dim = len(range(cfg.embedding_dim)[groups.get(tokens, slice(None))])
+        return _config(cls.name, dim, str(path), cfg.arch, meta.get("step"), _weights_sha256(path), tokens)
+
+
+def _weights_sha256(path: str | os.PathLike) -> str | None:
+    weights = Path(path) / WEIGHTS
+    return hashlib.sha256(weights.read_bytes()).hexdigest() if weights.is_file() else None
+
+
+def _config(name: str, dim: int, path: str, arch: str, step: Any, sha: str | None, tokens: str) -> dict[str, Any]:
+    out = {"name": name, "dim": dim, "path": path, "arch": arch, "step": step, "weights_sha256": sha}
+    if tokens != "all":  # only then: the existing run stores' cache keys stay valid
+        out["tokens"] = tokens
+    return out

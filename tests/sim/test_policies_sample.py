@@ -92,3 +92,16 @@ def test_sample_policies_meet_the_nominal_success_target(arch):
     assert 0.5 <= truth["nominal"]["success_rate"] <= 0.85
     cfg = json.loads((SAMPLE / "policies" / arch / "config.json").read_text())["config"]
     assert cfg["execute_steps"] == cfg["horizon"] == 10
+
+
+@pytest.mark.parametrize("policy,tokens", [("hybrid", "all"), ("diffusion", "all"), ("diffusion", "overhead")])
+def test_static_config_is_the_built_embedders_config(policy, tokens):
+    """A cached run keys the policy's embeddings with static_config() (no torch, no model): it must
+    be exactly what the built embedder's config() says."""
+    from roboart.sim.policies import PolicyCheckpointEmbedder
+
+    path = str(SAMPLE / "policies" / policy)
+    static = PolicyCheckpointEmbedder.static_config(path, tokens=tokens)
+    assert static is not None
+    assert static == PolicyCheckpointEmbedder(path, tokens=tokens).config()
+    assert PolicyCheckpointEmbedder.static_config(path, tokens="no-such-group") is None

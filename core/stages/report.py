@@ -1,0 +1,106 @@
+"""Report and audit: the run's output files, each rewritten only when what it shows changed.
+
+``predictions.json`` and ``report.md`` are small and rewritten by every run. ``audit.rrd`` is
+large (every edit's candidates, per policy its embeddings and scores: seconds to write), so it is
+rewritten only when its content key changed: :func:`audit_content_key` hashes everything
+``core.audit.write_run_recording`` reads from the store (configuration, factors, observation
+sets, each cell's current edit, critic verdict and override, the override and threshold
+histories, each set's current embeddings and scores, the latest predictions), the recording code
+itself and the rerun-sdk version. The key of the recording on disk is kept beside it in
+``audit.rrd.key``. The recording is one file: a changed threshold or decision rewrites all of it
+(the JPEG strips of the candidates are cached in ``RUN/audit-cache/``, so a rewrite encodes
+nothing again).
+"""
+from __future__ import annotations
+
+import hashlib
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from ..cachekeys import canonical_json
+
+AUDIT_FILE = "audit.rrd"
+KEY_SUFFIX = ".key"
+
+
+def audit_content_key(store: Any, layout: Any = None) -> str:
+    """The content key of the audit recording ``store`` would get (see the module docstring)."""
+    h = hashlib.sha256()
+
+    def part(name: str, value: Any) -> None:
+        h.update(name.encode())
+        h.update(canonical_json(value).encode())
+        h.update(b"\0")
+
+    part("code", [_source_hash("roboart.core.audit"), _source_hash(getattr(layout, "__module__", None)),
+                  _version("rerun-sdk")])
+    part("config", store.config)
+    part("factors", [f.to_json() for f in store.factors()])
+    for set_name in ("nominal", "val", "edit"):
+        part(f"observations/{set_name}", store.observation_rows(set_name))
+    cells = store.review_cells()
+    part("cells", [[list(k), c["edit_key"], c["blobs"], _decision(c["critic"]),
+                    None if c["override"] is None else c["override"].get("id")]
+                   for k, c in sorted(cells.items())])
+    part("overrides", store.overrides())
+    part("thresholds", [{k: v for k, v in t.items()} for t in store.thresholds()])
+    for policy in store.policies():
+        recs = store.embedding_records(policy)  # latest used first
+        current: dict[str, str] = {}
+        for r in recs:
+            current.setdefault(r["set_name"], r["cache_key"])
+        part(f"embeddings/{policy}", sorted(current.items()))
+        part(f"scores/{policy}", {name: _scores_digest(store, policy, name) for name in sorted(current)})
+        part(f"predictions/{policy}", store.latest_predictions(policy))
+    return h.hexdigest()
+
+
+def audit_is_current(root: Path, key: str) -> bool:
+    """Whether RUN/audit.rrd exists and was written for ``key``."""
+    path, keyfile = root / AUDIT_FILE, root / (AUDIT_FILE + KEY_SUFFIX)
+    try:
+        return path.is_file() and keyfile.read_text().strip() == key
+    except OSError:
+        return False
+
+
+def remember_audit_key(root: Path, key: str | None) -> None:
+    """Record the key of the recording just written (None: it was not written, forget any)."""
+    keyfile = root / (AUDIT_FILE + KEY_SUFFIX)
+    if key is None:
+        keyfile.unlink(missing_ok=True)
+    else:
+        from ..blobstore import atomic_write
+
+        atomic_write(keyfile, (key + "\n").encode(), fsync=False)
+
+
+def _decision(d: Any) -> Any:
+    return None if d is None else [bool(d.accepted), d.best, d.source, d.checks]
+
+
+def _scores_digest(store: Any, policy: str, set_name: str) -> Any:
+    got = store.scores(policy, set_name)
+    if got is None:
+        return None
+    ids, scores = got
+    return hashlib.sha256(canonical_json([ids, [float(v) for v in scores]]).encode()).hexdigest()
+
+
+def _source_hash(module: str | None) -> str | None:
+    if not module:
+        return None
+    import importlib.util
+
+    spec = importlib.util.find_spec(module)
+    if spec is None or not spec.origin or not Path(spec.origin).is_file():
+        return None
+    return hashlib.sha256(Path(spec.origin).read_bytes()).hexdigest()
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
