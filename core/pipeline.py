@@ -31,11 +31,14 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import sys
 import threading
 from collections import Counter
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
 
 from .cachekeys import canonical_json
 from .config import ConfigError, RunConfig
@@ -58,6 +61,8 @@ __all__ = ["Pipeline", "PipelineError", "ProgressCallback", "FactorAssembly", "M
 
 log = logging.getLogger("roboart.pipeline")
 
+FIRST_BATCH = 16  # observations per factor behind a preliminary estimate (the issue asks for 10-20)
+
 
 class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, CallsMixin):
     """Runs the method for one configuration into one run store (see the module docstring)."""
@@ -66,10 +71,15 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                  editor: Editor | None = None, critic: Critic | None = None,
                  embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True,
                  allow_config_change: bool = False, audit_layout: Callable[[RunStore], Any] | None = None,
-                 workers: int | None = None) -> None:
+                 workers: int | None = None, first_batch: int | None = None,
+                 on_estimate: Callable[[str, str, dict], None] | None = None) -> None:
         self.config, self.store, self.quiet, self.audit = config, store, quiet, audit
         # worker processes that edit and judge (core/stages/calls.py: worker_count); None: one per core
         self.workers = workers
+        # observations of a factor edited first, then a preliminary prediction from those kept
+        # (estimate()); 0: none. Default: the dashboard's typed prompt gets its first number early
+        self.first_batch = FIRST_BATCH if first_batch is None else int(first_batch)
+        self.on_estimate = on_estimate  # (policy, factor, its prediction) for each preliminary estimate
         # store -> the Rerun blueprint stored with audit.rrd; the front end passes it (core imports
         # no layouts): roboart.layouts.audit.blueprint_for. None: the viewer's own layout.
         self.audit_layout = audit_layout
@@ -89,6 +99,7 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         # role ("editor", "critic", a policy) -> (the backend built from the config, how a worker builds it)
         self._specs: dict[str, tuple[Any, BackendSpec]] = {}
         self._lock = threading.RLock()
+        self._estimators: dict[str, Any] = {}  # policy -> Detector fitted for preliminary estimates
         self.stats: Counter[str] = Counter()
 
     # --- backends (created on first use: heavy imports stay lazy) ---------------------------
@@ -177,7 +188,12 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
             self.check_disjoint_sets()
             with self._base_sets_meanwhile(todo, on_progress):
                 for f in todo:
-                    self._edit_and_critique(f, on_progress)
+                    indices = self.edit_indices()
+                    head, rest = indices[:self.first_batch or 0], indices[self.first_batch or 0:]
+                    if head and self._edit_and_critique(f, on_progress, head) and rest:
+                        self.estimate(f, head, on_progress)  # a first answer while the rest is edited
+                    if rest:  # (each cell once per run: a critic failure is retried by the next run)
+                        self._edit_and_critique(f, on_progress, rest)
             return self._predict_and_save(on_progress)
 
     def run_factor(self, factor: Factor, on_progress: ProgressCallback | None = None) -> dict[str, dict[str, Any]]:
@@ -251,6 +267,79 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                 job.join()
                 if errors:
                     raise errors[0]
+
+    def warm(self) -> None:
+        """Build what a typed prompt's first estimate needs (each policy's embedder, and its
+        estimator where S_nom and S_val are embedded), so that the prompt pays only for its own
+        edits: the dashboard calls it in the background once the fill is done."""
+        self.editor_config(), self.critic_config()
+        ex = self.worker_pool() if self._fused_plan() is not None else None
+        if ex is not None:  # the worker processes started (their imports done once)
+            for fut in [ex.pool().submit(os.getpid) for _ in range(ex.workers)]:
+                fut.result()
+        for pc in self.config.policies:
+            self.embedder(pc.name)
+            self._estimator(pc.name, self.store.latest_predictions(pc.name))
+
+    def _estimator(self, policy: str, latest: Mapping[str, Any] | None) -> Any:
+        """The Detector fitted on S_nom with tau from S_val for preliminary estimates (None: a
+        base set is not embedded yet, or nothing was predicted to take R_nom from)."""
+        from .detector import Detector
+
+        det = self._estimators.get(policy)
+        if det is not None or latest is None:
+            return det
+        nom = self.store.find_embeddings(self._base_key(policy, "nominal"), touch=False)
+        val = self.store.find_embeddings(self._base_key(policy, "val"), touch=False)
+        if nom is None or val is None:
+            return None
+        k, n_nom = self.config.detector_settings(policy)
+        sc = self.config.scoring
+        det = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed,
+                       index=latest.get("index") or "exact").fit(np.asarray(nom[1]))
+        det.conformalize_scores(det.score_samples(np.asarray(val[1])), float(latest["r_nom"]))
+        self._estimators[policy] = det
+        return det
+
+    def estimate(self, factor: Factor, indices: Sequence[int], on_progress: ProgressCallback | None = None
+                 ) -> dict[str, dict[str, Any]]:
+        """A preliminary prediction of ``factor`` from its kept edits among ``indices``, per policy
+        whose S_nom and S_val are embedded already: embedded in memory (never stored, so the final
+        embeddings, hence predictions, are those of a run without it), scored against S_nom, its
+        Wilson interval on what is kept so far, marked ``"preliminary": true`` and stored as the
+        policy's latest predictions (the ranking with it); the final prediction replaces it."""
+        asm = self.assemble(factor, indices)
+        out: dict[str, dict[str, Any]] = {}
+        if not asm.kept:
+            return out
+        s = self.observation_set("edit")
+        for pc in self.config.policies:
+            latest = self.store.latest_predictions(pc.name)
+            det = self._estimator(pc.name, latest)
+            if det is None:
+                continue  # nothing to rank against yet (a cold run's first factors)
+            obs = [s.data[i].with_images({cam: self.store.load_image(h) for cam, h in blobs.items()},
+                                         factor=factor.name) for i, blobs in asm.kept]
+            X = self.embedder(pc.name).embed(obs)
+            self.stats["estimate_rows"] += len(obs)
+            pred = det.predict_scores({factor.name: det.score_samples(np.asarray(X, dtype=np.float32))},
+                                      {factor.name: asm.n_discarded})
+            entry = pred.to_json({})["factors"][factor.name]
+            entry.update(preliminary=True, n_edited=len(indices), n_critic_failures=asm.n_critic_failures)
+            merged = dict(latest)
+            merged["factors"] = {**latest.get("factors", {}), factor.name: entry}
+            merged["ranking"] = sorted((n for n, v in merged["factors"].items() if v.get("predicted_success") is not None),
+                                       key=lambda n: (merged["factors"][n]["predicted_success"], n))
+            merged.pop("evaluation", None)  # against the truth: for final predictions only
+            self.store.save_predictions(pc.name, merged)
+            out[pc.name] = entry
+            if self.on_estimate is not None:
+                self.on_estimate(pc.name, factor.name, entry)
+        if out:
+            self._write_predictions({})
+            if on_progress:
+                on_progress("estimate", 1, 1)
+        return out
 
     def _base_key(self, policy: str, set_name: str) -> str:
         from .cachekeys import cache_key

@@ -184,6 +184,8 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
             pipe.run([name], on_progress=on_progress)
             if pipe.audit:  # the run re-wrote audit.rrd: its outcome goes on the page
                 model.note_audit(pipe.audit_error)
+            if name == todo[-1]:  # models loaded, workers started: a typed prompt pays for its edits only
+                pipe.warm()
         return job
 
     def done_cb(_status):
@@ -192,8 +194,10 @@ def fill_in_background(model, config, quiet: bool = True) -> None:
         model.message = note(left) if left > 0 else (getattr(model, "sample_note", None) or "")
         model.dirty.mark("status")
 
-    for n in todo:
-        model.jobs.submit(n, work(n), on_done=done_cb)
+    from roboart.dashboard.jobs import BACKGROUND
+
+    for n in todo:  # behind anything the user asks for meanwhile (a typed prompt goes first)
+        model.jobs.submit(n, work(n), on_done=done_cb, priority=BACKGROUND)
 
 
 # --- handlers --------------------------------------------------------------------------------

@@ -97,7 +97,7 @@ def cmd_run(args) -> int:
     store = RunStore.open(run_dir)
     try:
         pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
-                        audit_layout=blueprint_for)
+                        audit_layout=blueprint_for, on_estimate=None if args.quiet else _print_estimate)
         results = pipe.run(factors=args.factor or None)
         if decisions is not None:
             results = _import_decisions(pipe, store, decisions, args.import_decisions, args.factor or None, results)
@@ -110,6 +110,13 @@ def cmd_run(args) -> int:
     finally:
         store.close()
     return 0
+
+
+def _print_estimate(policy: str, factor: str, entry: dict) -> None:
+    """A factor's preliminary prediction, as soon as its first batch of edits is kept and scored."""
+    print(f"{policy}: {factor}: predicted success {_fmt(entry.get('predicted_success'), '.2f')} "
+          f"[{_fmt(entry.get('ci_low'), '.2f')}, {_fmt(entry.get('ci_high'), '.2f')}] (preliminary: "
+          f"{entry.get('n_kept')} kept of the first {entry.get('n_edited')} edited)", flush=True)
 
 
 def _import_decisions(pipe, store, decisions, source, factors, results):

@@ -7,6 +7,7 @@ an accepted candidate; the store alone is read (no backend runs here).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 from ..factors import Factor
 from ..observations import Instruction
@@ -26,11 +27,12 @@ class FactorAssembly:
 class AssembleStage:
     """Pipeline method ``assemble`` (uses the edit stage's cache keys)."""
 
-    def assemble(self, factor: Factor) -> FactorAssembly:
-        """The factor's kept edited observations (override > critic), from the store only."""
+    def assemble(self, factor: Factor, indices: Sequence[int] | None = None) -> FactorAssembly:
+        """The factor's kept edited observations (override > critic), from the store only
+        (``indices``: of these observations of the edit subset only)."""
         s = self.observation_set("edit")
         asm = FactorAssembly(factor.name, [])
-        for i in self.edit_indices():
+        for i in (self.edit_indices() if indices is None else indices):
             ins = Instruction.from_json(s.data.entry(i).get("instruction"))
             chosen: dict[str, str] = {}
             status = "kept"

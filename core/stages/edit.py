@@ -90,9 +90,10 @@ class EditStage:
                          context=dict(context))
 
     def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None,
-                           indices: Sequence[int] | None = None) -> None:
+                           indices: Sequence[int] | None = None) -> bool:
         """Edit and judge the factor's cells (``indices``: these observations of the edit subset
-        only, e.g. a first batch for a preliminary estimate; default all of them)."""
+        only, e.g. a first batch for a preliminary estimate; default all of them). Returns whether
+        any cell needed a backend (False: all were in the store)."""
         s = self.observation_set("edit")
         missing = set(s.data.cameras) - set(factor.prompts)
         if missing:
@@ -115,7 +116,7 @@ class EditStage:
             if on_progress:
                 on_progress("edit", len(cells), len(cells))
                 on_progress("critique", len(cells), len(cells))
-            return
+            return False
         if to_edit and self._fused_plan() is not None:
             self._edit_and_judge_cells(factor, to_edit, len(cells), load, on_progress)
             to_edit = []
@@ -126,6 +127,7 @@ class EditStage:
         left = [c for c in cells if c in todo]
         if left:
             self._critique_cells(factor, left, load, on_progress, total=len(cells))
+        return True
 
     def _lookup_cells(self, factor: Factor, cells: Sequence[tuple[int, str]]
                       ) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
@@ -262,7 +264,7 @@ class EditStage:
         e_spec, c_spec = self.backend_spec("editor", editor), self.backend_spec("critic", critic)
         pool = self.worker_pool()
         if pool is None or e_spec is None or c_spec is None or is_remote(editor) or is_remote(critic) \
-                or self.config.execution.backend != "local":
+                or self.config.execution.backend != "local" or not (_importable(e_spec.cls) and _importable(c_spec.cls)):
             return None
         fn = EditAndJudge(e_spec, c_spec, f"the editor {editor.name!r} and the critic {critic.name!r}")
         return CallPlan(pool, fn, pool.default_window(), TaskResources())
@@ -330,6 +332,11 @@ class EditAndJudge:
         except Exception as exc:
             verdict = Outcome(error=_portable(exc))
         return Outcome([Candidate(None, c.params) for c in cands]), encoded, verdict
+
+
+def _importable(cls: type) -> bool:
+    """Whether a worker process can import ``cls`` by name (not one defined in ``__main__`` or a function)."""
+    return cls.__module__ not in ("__main__", "__mp_main__") and "<locals>" not in cls.__qualname__
 
 
 def _portable(exc: BaseException) -> Exception:

@@ -98,7 +98,8 @@ class ScoreStage:
             return cache_key(stage="predict", last_threshold=history[-1]["id"] if history else None, **inputs)
 
         latest = self.store.latest_predictions(policy)
-        if latest is not None and _predict_keys(self.store.root).get(policy) == step_key():
+        preliminary = latest is not None and any(v.get("preliminary") for v in (latest.get("factors") or {}).values())
+        if latest is not None and not preliminary and _predict_keys(self.store.root).get(policy) == step_key():
             self.stats["predict_cache_hits"] += 1
             if on_progress:
                 on_progress("predict", 1, 1)

@@ -151,3 +151,31 @@ def test_predictions_file_is_unchanged_by_a_cached_run(tmp_path, sets):
     again.run()
     assert path.read_text() == text
     assert json.loads(text)["policies"]["toy"]["factors"]
+
+
+def _two_step(tmp_path, sets, run, first_batch, seen=None):
+    config = RunConfig.load(write_config(tmp_path, sets))
+    pipe = Pipeline(config, RunStore.open(tmp_path / run), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+                    embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False, first_batch=first_batch,
+                    on_estimate=None if seen is None else (lambda p, f, e: seen.append((p, f, dict(e)))))
+    pipe.run(["light_red"])  # S_nom, S_val and a first factor: what a typed prompt is ranked against
+    events = []
+    res = pipe.run_factor(pipe.library["mat_blue"], on_progress=lambda st, d, t: events.append(st))
+    return pipe, res, events
+
+
+def test_a_preliminary_estimate_comes_first_and_the_final_one_is_unchanged(tmp_path, sets):
+    seen = []
+    pipe, res, events = _two_step(tmp_path, sets, "progressive", 4, seen)
+    assert [(p, f) for p, f, _ in seen] == [("toy", "mat_blue")]
+    entry = seen[0][2]
+    assert entry["preliminary"] is True and entry["n_edited"] == 4 and 0 < entry["n_kept"] <= 4
+    assert entry["ci_low"] <= entry["predicted_success"] <= entry["ci_high"]
+    # the estimate came after the first batch's critique and before the rest was edited
+    first_estimate = events.index("estimate")
+    assert "critique" in events[:first_estimate] and "edit" in events[first_estimate:]
+    # the final prediction is the one a run without the estimate makes, and carries no flag
+    plain, plain_res, _ = _two_step(tmp_path, sets, "plain", 0)
+    assert res == plain_res and "preliminary" not in res["toy"]["factors"]["mat_blue"]
+    assert (tmp_path / "progressive" / "predictions.json").read_text() == (tmp_path / "plain" / "predictions.json").read_text()
+    assert pipe.stats["estimate_rows"] == entry["n_kept"]

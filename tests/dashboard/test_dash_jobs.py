@@ -140,3 +140,36 @@ def test_the_render_tick_writes_the_audit_the_button_asked_for(synthetic_run, mo
     m.schedule_audit()
     m.tick(0.0, 0.0)
     assert not m.flush_audit(0.0)  # ... drops the pending write instead of retrying it every tick
+
+
+def test_an_urgent_job_goes_before_the_background_fill_which_resumes_after_it():
+    """A typed prompt (FOREGROUND) runs before the fill's queued factors, and the fill's running
+    factor steps aside at its next progress report, then runs again (a pipeline resumes from its
+    cache; here the job keeps its own count)."""
+    from roboart.dashboard.jobs import BACKGROUND, FOREGROUND
+
+    runner = JobRunner()
+    order, started = [], threading.Event()
+    progress_done = {"fill-1": 0}
+
+    def fill(name):
+        def fn(on_progress):
+            started.set()
+            while progress_done.get(name, 0) < 50:
+                time.sleep(0.005)
+                progress_done[name] = progress_done.get(name, 0) + 1  # finished work survives a yield
+                on_progress("edit", progress_done[name], 50)
+            order.append(name)
+        return fn
+
+    def prompt(on_progress):
+        on_progress("edit", 1, 1)
+        order.append("prompt")
+
+    f1 = runner.submit("fill-1", fill("fill-1"), priority=BACKGROUND)
+    runner.submit("fill-2", fill("fill-2"), priority=BACKGROUND)
+    assert started.wait(5)
+    p = runner.submit("prompt", prompt, priority=FOREGROUND)
+    assert runner.wait(20) and not runner.busy
+    assert order == ["prompt", "fill-1", "fill-2"]
+    assert p.state == f1.state == "done" and progress_done["fill-1"] == 50
