@@ -179,3 +179,17 @@ def test_a_preliminary_estimate_comes_first_and_the_final_one_is_unchanged(tmp_p
     assert res == plain_res and "preliminary" not in res["toy"]["factors"]["mat_blue"]
     assert (tmp_path / "progressive" / "predictions.json").read_text() == (tmp_path / "plain" / "predictions.json").read_text()
     assert pipe.stats["estimate_rows"] == entry["n_kept"]
+
+
+def test_warm_prepares_the_estimator_a_typed_prompt_uses(tmp_path, sets):
+    config = RunConfig.load(write_config(tmp_path, sets))
+    emb = FakeEmbedder(batch_size=5)
+    pipe = Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+                    embedders={"toy": emb}, audit=False, first_batch=4)
+    pipe.run(["light_red"])
+    assert pipe._estimators == {}
+    pipe.warm()
+    det = pipe._estimators["toy"]
+    pipe.run_factor(pipe.library["mat_blue"])
+    assert pipe._estimators["toy"] is det  # fitted once, by warm(): the prompt paid for its edits only
+    assert 0 < pipe.stats["estimate_rows"] <= 4
