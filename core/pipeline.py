@@ -286,8 +286,11 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         base set is not embedded yet, or nothing was predicted to take R_nom from)."""
         from .detector import Detector
 
+        from .ann import resolve_index
+        from .scoring import KNN_SCORES
+
         det = self._estimators.get(policy)
-        if det is not None or latest is None:
+        if det is not None:
             return det
         nom = self.store.find_embeddings(self._base_key(policy, "nominal"), touch=False)
         val = self.store.find_embeddings(self._base_key(policy, "val"), touch=False)
@@ -295,9 +298,14 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
             return None
         k, n_nom = self.config.detector_settings(policy)
         sc = self.config.scoring
-        det = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed,
-                       index=latest.get("index") or "exact").fit(np.asarray(nom[1]))
-        det.conformalize_scores(det.score_samples(np.asarray(val[1])), float(latest["r_nom"]))
+        r_nom = float(latest["r_nom"]) if latest else self.resolve_r_nom(policy)[0]
+        index, params = self.config.index_settings(policy)
+        n_used = len(nom[0]) if n_nom is None else min(int(n_nom), len(nom[0]))
+        index, params = resolve_index(index, n_used, params) if sc.score in KNN_SCORES else ("exact", {})
+        det = Detector(score=sc.score, k=k, n_nom=n_nom, threshold=sc.threshold, seed=sc.seed, index=index,
+                       index_params=params).fit(np.asarray(nom[1]))
+        det.conformalize_scores(det.score_samples(np.asarray(val[1])), r_nom)
+        det.r_nom_ = r_nom
         self._estimators[policy] = det
         return det
 
@@ -326,6 +334,8 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                                       {factor.name: asm.n_discarded})
             entry = pred.to_json({})["factors"][factor.name]
             entry.update(preliminary=True, n_edited=len(indices), n_critic_failures=asm.n_critic_failures)
+            if latest is None:  # a cold run's first factors: nothing predicted yet
+                latest = {"policy": pc.name, "tau": float(det.tau_), "r_nom": det.r_nom_, "factors": {}}
             merged = dict(latest)
             merged["factors"] = {**latest.get("factors", {}), factor.name: entry}
             merged["ranking"] = sorted((n for n, v in merged["factors"].items() if v.get("predicted_success") is not None),

@@ -193,3 +193,21 @@ def test_warm_prepares_the_estimator_a_typed_prompt_uses(tmp_path, sets):
     pipe.run_factor(pipe.library["mat_blue"])
     assert pipe._estimators["toy"] is det  # fitted once, by warm(): the prompt paid for its edits only
     assert 0 < pipe.stats["estimate_rows"] <= 4
+
+
+def test_a_cold_run_estimates_once_s_nom_and_s_val_are_embedded(tmp_path, sets):
+    """Before any prediction exists (a cold run whose S_nom / S_val were embedded meanwhile), the
+    estimate takes R_nom as the final prediction will, and the final predictions are unchanged."""
+    seen = []
+    config = RunConfig.load(write_config(tmp_path, sets))
+    pipe = Pipeline(config, RunStore.open(tmp_path / "a"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+                    embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False, first_batch=4,
+                    on_estimate=lambda p, f, e: seen.append((p, f, e)))
+    for set_name in ("nominal", "val"):  # what the embedding thread does while the workers edit
+        pipe._embed_base("toy", set_name, None)
+    res = pipe.run()
+    assert [f for _, f, _ in seen] == ["light_red", "mat_blue"] and all(e["preliminary"] for *_, e in seen)
+    plain = Pipeline(RunConfig.load(write_config(tmp_path, sets)), RunStore.open(tmp_path / "b"), quiet=True,
+                     editor=FakeEditor(), critic=FakeCritic(), embedders={"toy": FakeEmbedder(batch_size=5)},
+                     audit=False, first_batch=0).run()
+    assert res == plain
