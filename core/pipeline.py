@@ -28,13 +28,19 @@ Use::
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
+import sys
 import threading
 from collections import Counter
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
+import numpy as np
+
+from .cachekeys import canonical_json
 from .config import RunConfig
 from .critics.base import CRITICS, Critic
 from .editors.base import EDITORS, Editor
@@ -55,6 +61,8 @@ __all__ = ["Pipeline", "PipelineError", "ProgressCallback", "FactorAssembly", "M
 
 log = logging.getLogger("roboart.pipeline")
 
+FIRST_BATCH = 16  # observations per factor behind a preliminary estimate (the issue asks for 10-20)
+
 
 class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, CallsMixin):
     """Runs the method for one configuration into one run store (see the module docstring)."""
@@ -62,8 +70,16 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
     def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,
                  editor: Editor | None = None, critic: Critic | None = None,
                  embedders: Mapping[str, PolicyEmbedder] | None = None, audit: bool = True,
-                 allow_config_change: bool = False, audit_layout: Callable[[RunStore], Any] | None = None) -> None:
+                 allow_config_change: bool = False, audit_layout: Callable[[RunStore], Any] | None = None,
+                 workers: int | None = None, first_batch: int | None = None,
+                 on_estimate: Callable[[str, str, dict], None] | None = None) -> None:
         self.config, self.store, self.quiet, self.audit = config, store, quiet, audit
+        # worker processes that edit and judge (core/stages/calls.py: worker_count); None: one per core
+        self.workers = workers
+        # observations of a factor edited first, then a preliminary prediction from those kept
+        # (estimate()); 0: none. Default: the dashboard's typed prompt gets its first number early
+        self.first_batch = FIRST_BATCH if first_batch is None else int(first_batch)
+        self.on_estimate = on_estimate  # (policy, factor, its prediction) for each preliminary estimate
         # store -> the Rerun blueprint stored with audit.rrd; the front end passes it (core imports
         # no layouts): roboart.layouts.audit.blueprint_for. None: the viewer's own layout.
         self.audit_layout = audit_layout
@@ -83,6 +99,7 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         # role ("editor", "critic", a policy) -> (the backend built from the config, how a worker builds it)
         self._specs: dict[str, tuple[Any, BackendSpec]] = {}
         self._lock = threading.RLock()
+        self._estimators: dict[str, Any] = {}  # policy -> Detector fitted for preliminary estimates
         self.stats: Counter[str] = Counter()
 
     # --- backends (created on first use: heavy imports stay lazy) ---------------------------
@@ -103,7 +120,12 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
     def embedder(self, policy: str) -> PolicyEmbedder:
         if policy not in self._embedders:
             pc = self.config.policy(policy)
-            self._embedders[policy] = self._build(f"policy {policy}", EMBEDDERS, pc.embedder, dict(pc.params))
+            emb = self._build(f"policy {policy}", EMBEDDERS, pc.embedder, dict(pc.params))
+            self._embedders[policy] = emb
+            keyed = self._policy_keys.get(policy)
+            if keyed is not None and canonical_json(keyed["config"]) != canonical_json(emb.config()):
+                raise PipelineError(f"embedder {pc.embedder!r} of policy {policy!r}: static_config() differs from "
+                                    f"config() of the built embedder (a bug in that backend)")
         return self._embedders[policy]
 
     def _build(self, role: str, registry: Any, name: str, params: dict[str, Any]) -> Any:
@@ -133,8 +155,16 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         embedder that learns ``dim`` from its first batch must not change its key mid-run)."""
         if policy not in self._policy_keys:
             pc = self.config.policy(policy)
+            cfg = None
+            if policy not in self._embedders:  # known without building it: a cached run loads no model
+                try:
+                    cfg = EMBEDDERS.get(pc.embedder).static_config(**dict(pc.params))
+                except (TypeError, AttributeError):  # parameters it does not take: building says why
+                    cfg = None
+            if cfg is None:
+                cfg = self.embedder(policy).config()
             self._policy_keys[policy] = {"name": pc.name, "embedder": pc.embedder, "params": pc.params,
-                                         "config": self.embedder(policy).config()}
+                                         "config": cfg}
         return self._policy_keys[policy]
 
     # --- running ----------------------------------------------------------------------------
@@ -157,8 +187,14 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                 todo = self.selected_factors()
             self.check_cameras()
             self.check_disjoint_sets()
-            for f in todo:
-                self._edit_and_critique(f, on_progress)
+            with self._base_sets_meanwhile(todo, on_progress):
+                for f in todo:
+                    indices = self.edit_indices()
+                    head, rest = indices[:self.first_batch or 0], indices[self.first_batch or 0:]
+                    if head and self._edit_and_critique(f, on_progress, head) and rest:
+                        self.estimate(f, head, on_progress)  # a first answer while the rest is edited
+                    if rest:  # (each cell once per run: a critic failure is retried by the next run)
+                        self._edit_and_critique(f, on_progress, rest)
             return self._predict_and_save(on_progress)
 
     def run_factor(self, factor: Factor, on_progress: ProgressCallback | None = None) -> dict[str, dict[str, Any]]:
@@ -194,6 +230,121 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
                                        settings=base, source=source)
         self._write_predictions({policy: pred})
         return pred
+
+    @contextlib.contextmanager
+    def _base_sets_meanwhile(self, factors: Sequence[Factor], on_progress: ProgressCallback | None) -> Iterator[None]:
+        """While worker processes edit and judge, embed S_nom and S_val on a thread of this process
+        (torch releases the GIL; one torch thread, the cores are the workers'), so that a cold run
+        overlaps its two largest stages. Nothing happens when they are embedded already, when
+        nothing is to be edited, or without worker processes."""
+        job = None
+        if factors and self._fused_plan() is not None:
+            missing = [pc.name for pc in self.config.policies
+                       if any(self.store.find_embeddings(self._base_key(pc.name, n), touch=False) is None
+                              for n in ("nominal", "val"))]
+            if missing:
+                errors: list[BaseException] = []
+
+                def embed() -> None:
+                    try:
+                        for name in missing:
+                            self.embedder(name)  # built (torch imported) before the thread count is set
+                        with _torch_threads(1):
+                            for name in missing:
+                                for set_name in ("nominal", "val"):
+                                    self._embed_base(name, set_name, None)
+                    except BaseException as exc:  # raised in the run's thread, after the edits
+                        errors.append(exc)
+
+                job = threading.Thread(target=embed, name="roboart-embed-base", daemon=True)
+                job.start()
+        try:
+            yield
+        finally:
+            if job is not None:
+                job.join()
+                if errors:
+                    raise errors[0]
+
+    def warm(self) -> None:
+        """Build what a typed prompt's first estimate needs (each policy's embedder, and its
+        estimator where S_nom and S_val are embedded), so that the prompt pays only for its own
+        edits: the dashboard calls it in the background once the fill is done."""
+        self.editor_config(), self.critic_config()
+        ex = self.worker_pool() if self._fused_plan() is not None else None
+        if ex is not None:  # the worker processes started (their imports done once)
+            for fut in [ex.pool().submit(os.getpid) for _ in range(ex.workers)]:
+                fut.result()
+        for pc in self.config.policies:
+            self.embedder(pc.name)
+            self._estimator(pc.name, self.store.latest_predictions(pc.name))
+
+    def _estimator(self, policy: str, latest: Mapping[str, Any] | None) -> Any:
+        """The Detector fitted on S_nom with tau from S_val for preliminary estimates (None: a
+        base set is not embedded yet, or nothing was predicted to take R_nom from): the one the final
+        prediction builds (``detector_for``), with the R_nom of the latest predictions."""
+        det = self._estimators.get(policy)
+        if det is not None:
+            return det
+        nom = self.store.find_embeddings(self._base_key(policy, "nominal"), touch=False)
+        val = self.store.find_embeddings(self._base_key(policy, "val"), touch=False)
+        if nom is None or val is None:
+            return None
+        r_nom = float(latest["r_nom"]) if latest else self.resolve_r_nom(policy)[0]
+        det, _, _ = self.detector_for(self.settings[policy], len(nom[0]))
+        det.fit(np.asarray(nom[1]))
+        det.conformalize_scores(det.score_samples(np.asarray(val[1])), r_nom)
+        det.r_nom_ = r_nom
+        self._estimators[policy] = det
+        return det
+
+    def estimate(self, factor: Factor, indices: Sequence[int], on_progress: ProgressCallback | None = None
+                 ) -> dict[str, dict[str, Any]]:
+        """A preliminary prediction of ``factor`` from its kept edits among ``indices``, per policy
+        whose S_nom and S_val are embedded already: embedded in memory (never stored, so the final
+        embeddings, hence predictions, are those of a run without it), scored against S_nom, its
+        Wilson interval on what is kept so far, marked ``"preliminary": true`` and stored as the
+        policy's latest predictions (the ranking with it); the final prediction replaces it."""
+        asm = self.assemble(factor, indices)
+        out: dict[str, dict[str, Any]] = {}
+        if not asm.kept:
+            return out
+        s = self.observation_set("edit")
+        for pc in self.config.policies:
+            latest = self.store.latest_predictions(pc.name)
+            det = self._estimator(pc.name, latest)
+            if det is None:
+                continue  # nothing to rank against yet (a cold run's first factors)
+            obs = [s.data[i].with_images({cam: self.store.load_image(h) for cam, h in blobs.items()},
+                                         factor=factor.name) for i, blobs in asm.kept]
+            X = self.embedder(pc.name).embed(obs)
+            self.stats["estimate_rows"] += len(obs)
+            pred = det.predict_scores({factor.name: det.score_samples(np.asarray(X, dtype=np.float32))},
+                                      {factor.name: asm.n_discarded})
+            entry = pred.to_json({})["factors"][factor.name]
+            entry.update(preliminary=True, n_edited=len(indices), n_critic_failures=asm.n_critic_failures)
+            if latest is None:  # a cold run's first factors: nothing predicted yet
+                latest = {"policy": pc.name, "tau": float(det.tau_), "r_nom": det.r_nom_, "factors": {}}
+            merged = dict(latest)
+            merged["factors"] = {**latest.get("factors", {}), factor.name: entry}
+            merged["ranking"] = sorted((n for n, v in merged["factors"].items() if v.get("predicted_success") is not None),
+                                       key=lambda n: (merged["factors"][n]["predicted_success"], n))
+            merged.pop("evaluation", None)  # against the truth: for final predictions only
+            self.store.save_predictions(pc.name, merged)
+            out[pc.name] = entry
+            if self.on_estimate is not None:
+                self.on_estimate(pc.name, factor.name, entry)
+        if out:
+            self._write_predictions({})
+            if on_progress:
+                on_progress("estimate", 1, 1)
+        return out
+
+    def _base_key(self, policy: str, set_name: str) -> str:
+        from .cachekeys import cache_key
+
+        s = self.observation_set(set_name)
+        return cache_key(stage="embed", policy=self.policy_key(policy), set=set_name, fingerprints=s.fingerprints)
 
     # --- after edit + critique: assemble, embed, score and predict for every policy ----------
     def _predict_and_save(self, on_progress: ProgressCallback | None) -> dict[str, dict[str, Any]]:
@@ -243,17 +394,47 @@ class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, Call
         if self.audit:
             self.write_audit()
 
-    def write_audit(self) -> str | None:
-        """Write RUN/audit.rrd. Returns None when it was written, else the one-line reason it was not
-        (also kept in ``audit_error``): the audit is a secondary output, the predictions and report
-        are saved before it, so a failure here is reported, never raised."""
+    def write_audit(self, force: bool = False) -> str | None:
+        """Write RUN/audit.rrd unless the recording there has this run's content key already
+        (``force``: write anyway; core/stages/report.py). Returns None when it is current, else the
+        one-line reason it was not written (also kept in ``audit_error``): the audit is a secondary
+        output, the predictions and report are saved before it, so a failure here is reported,
+        never raised."""
+        from .stages.report import AUDIT_FILE, audit_content_key, audit_is_current, remember_audit_key
+
+        path = self.store.root / AUDIT_FILE
+        key = audit_content_key(self.store, self.audit_layout)
+        if not force and audit_is_current(self.store.root, key):
+            self.stats["audit_unchanged"] += 1
+            self.audit_path, self.audit_error = path, None
+            return None
         from .audit import audit_failure, write_run_recording
 
         try:
             blueprint = self.audit_layout(self.store) if self.audit_layout is not None else None
-            self.audit_path = write_run_recording(self.store, self.store.root / "audit.rrd", blueprint=blueprint)
+            self.audit_path = write_run_recording(self.store, path, blueprint=blueprint)
             self.audit_error = None
+            self.stats["audit_writes"] += 1
+            remember_audit_key(self.store.root, key)
         except Exception as exc:
             self.audit_error = audit_failure(exc)
+            remember_audit_key(self.store.root, None)
             log.warning("audit recording not written (predictions and report are saved): %s", self.audit_error)
         return self.audit_error
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` meanwhile (when torch is imported: an embedder uses it).
+    Measured on the 2-core machine under load: one thread per batch is 2-5x faster than two when
+    other processes compete for the cores, with bit-identical embeddings (README "Performance")."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
