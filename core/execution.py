@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import threading
+import time
 from abc import ABC, abstractmethod
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -241,6 +243,38 @@ class _Processes(_Windowed[T]):
             fut.cancel()
 
 
+PARENT_POLL_S = 0.5  # how often a worker looks whether the process that started its pool still runs
+
+
+def process_alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped by its parent, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # a process of another user took the pid: ours is gone
+        return False
+    try:  # Linux: the state after the command's closing parenthesis; Z (zombie) or X (dead)
+        state = open(f"/proc/{pid}/stat", "rb").read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state not in (b"Z", b"X")
+
+
+def exit_with_parent(parent: int) -> None:
+    """A pool worker's initializer: the worker exits as soon as ``parent`` (the process that
+    started the pool) is gone. A run killed with SIGKILL then leaves no worker behind
+    (multiprocessing's own workers block on their queue for ever, and keep the forkserver and the
+    killed run's stdout and stderr open with them: whoever waits for those pipes waits for ever)."""
+
+    def watch() -> None:
+        while process_alive(parent):
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="roboart-parent-watch", daemon=True).start()
+
+
 class ProcessExecutor(Executor):
     """Calls on ``workers`` processes of this machine, for CPU-bound local models (the GIL runs
     threads one at a time). ``fn`` and items are pickled; ``fn`` must be importable by reference
@@ -264,7 +298,8 @@ class ProcessExecutor(Executor):
 
                 ctx = multiprocessing.get_context("forkserver")
                 ctx.set_forkserver_preload(self.preload)
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx)
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=exit_with_parent,
+                                                 initargs=(os.getpid(),))
             return self._pool
 
     def discard(self) -> None:

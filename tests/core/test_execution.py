@@ -203,3 +203,30 @@ def test_cell_rollouts_as_ray_tasks_match_those_here(ray_local, tmp_path):
     assert there == json.loads(json.dumps(here))  # seeded episodes: successes, steps and seeds alike
     a, b = ObservationSet(tmp_path / "here"), ObservationSet(tmp_path / "there")
     assert a.ids == b.ids and all((a[i].images["overhead"] == b[i].images["overhead"]).all() for i in range(3))
+
+
+KILLED_POOL = """
+import os, signal, sys
+from roboart.core.execution import ProcessExecutor
+ex = ProcessExecutor(2)
+pids = sorted(set(f.result() for f in [ex.pool().submit(os.getpid) for _ in range(8)]))
+print(" ".join(map(str, pids)), flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_killed_run_leaves_no_worker_process_behind():
+    # multiprocessing's workers outlive a SIGKILLed parent, holding its stdout: a caller that waits
+    # for the output (subprocess.run, a CI log) would wait for ever; ours exit within a second
+    import subprocess
+
+    child = subprocess.run([sys.executable, "-c", KILLED_POOL], capture_output=True, text=True, timeout=120)
+    assert child.returncode == -signal.SIGKILL, child.stderr[-2000:]
+    pids = [int(p) for p in child.stdout.split()]
+    assert pids
+    deadline = time.time() + 10
+    from roboart.core.execution import process_alive
+
+    while any(process_alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(process_alive(p) for p in pids)
