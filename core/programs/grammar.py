@@ -1,5 +1,6 @@
 """The prompt language: a vocabulary (every word a prompt may use, by kind) and a Lark grammar of
-the phrases built from it. ``core/programs/parser.py`` turns the phrases into ops.
+the phrases built from it. ``core/programs/parser.py`` (with its ``parser_*`` modules) turns the
+phrases into ops.
 
 Reading a prompt is three explicit steps:
 
