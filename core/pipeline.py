@@ -52,6 +52,7 @@ from .stages.assemble import AssembleStage, FactorAssembly
 from .stages.calls import BackendSpec, CallsMixin, backend_params
 from .stages.edit import MAX_FAILURES_WITHOUT_SUCCESS, EditStage, derive_seed
 from .stages.embed import EmbedStage
+from .stages.fused import FusedEditStage
 from .stages.preflight import check_run
 from .stages.score import ScoreStage
 from .stages.sets import SetInfo, SetsStage
@@ -64,7 +65,7 @@ log = logging.getLogger("roboart.pipeline")
 FIRST_BATCH = 16  # observations per factor behind a preliminary estimate (the issue asks for 10-20)
 
 
-class Pipeline(SetsStage, EditStage, AssembleStage, EmbedStage, ScoreStage, CallsMixin):
+class Pipeline(SetsStage, EditStage, FusedEditStage, AssembleStage, EmbedStage, ScoreStage, CallsMixin):
     """Runs the method for one configuration into one run store (see the module docstring)."""
 
     def __init__(self, config: RunConfig, store: RunStore, quiet: bool = False, *,

@@ -12,7 +12,7 @@ The rule, one for every stage (edit, critique, embed):
 * except: a local editor *and* critic built from the config, with ``backend = "local"``, edit and
   judge each cell in one call on worker processes of this machine (:func:`worker_count`, one per
   core; ``$ROBOART_WORKERS`` = 1 turns them off), because editing and critique are CPU-bound
-  numpy code that threads would run one at a time (core/stages/edit.py, ``EditAndJudge``).
+  numpy code that threads would run one at a time (core/stages/fused.py, ``EditAndJudge``).
 
 A Ray worker builds a backend named in the config itself (:class:`BackendSpec`: the class, pickled
 by reference, and its parameters; built once per worker process); a backend object passed to the
@@ -133,7 +133,7 @@ def shared_pool(workers: int) -> ProcessExecutor | None:
         return None
     with _POOLS_LOCK:
         if workers not in _POOLS:
-            _POOLS[workers] = ProcessExecutor(workers, preload=["roboart.core.stages.edit"])
+            _POOLS[workers] = ProcessExecutor(workers, preload=["roboart.core.stages.fused"])
         return _POOLS[workers]
 
 

@@ -8,7 +8,9 @@ A factor is two passes: every cell's edit, then every edited cell's critique. Ea
 calls through the executor of ``core/stages/calls.py`` (a remote backend ``concurrency`` at a time
 on threads, a local model one at a time here or as Ray tasks) and commits each result in this
 thread as it arrives (:func:`run_calls`), so a killed run loses only the calls in flight and a rerun
-repeats none that finished.
+repeats none that finished. With a local editor and critic on worker processes, a cell's edit and
+critique are one call instead (core/stages/fused.py); the checks on their output are
+core/stages/checks.py.
 
 Failure policy: a critic exception or malformed answer is recorded as a ``critic-failure`` decision
 (counted, the observation discarded) and retried on the next run. An editor exception or malformed
@@ -27,26 +29,24 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
 from ..cachekeys import cache_key, canonical_json
 from ..critics.base import Decision
-from ..editors.base import Candidate
 from ..errors import RoboartError
-from ..execution import Outcome, TaskResources
+from ..execution import Outcome
 from ..factors import Factor
 from ..observations import Instruction, Observation
-from ..png import encode_png
 from ..progress import progress
 from ..registry import BackendError
 from ..secrets import redact
 from . import PipelineError, ProgressCallback
-from .calls import BackendSpec, CallPlan, is_remote
+from .calls import CallPlan
+from .checks import check_candidates, check_decision
 
 log = logging.getLogger("roboart.pipeline")
 
@@ -193,7 +193,7 @@ class EditStage:
         committed as it arrives (a killed run loses only the edits in flight)."""
         editor, n, total = self.editor, self.config.edit.n_candidates, total or len(cells)
         plan = self.call_plan("editor", editor, "edit", self.backend_spec("editor", editor), self.config.editor)
-        done = _Counter(on_progress, "edit", total, total - len(cells))
+        done = PassCounter(on_progress, "edit", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
             for i, cam in progress(cells, desc=f"edit {factor.name}", total=len(cells), quiet=self.quiet):
@@ -222,7 +222,7 @@ class EditStage:
             if not outcome.ok:
                 raise outcome.error
             cands = outcome.value if encoded is not None else \
-                _check_candidates(outcome.value, image, f"editor {editor.name!r} on {oid}/{factor.name}/{cam}")
+                check_candidates(outcome.value, image, f"editor {editor.name!r} on {oid}/{factor.name}/{cam}")
         except BackendError:
             raise  # a missing extra, weights or key: the user's to fix, not one bad image
         except Exception as exc:  # one failed edit (a refused prompt, a timeout) must not stop the run
@@ -249,7 +249,7 @@ class EditStage:
         ``[critic] concurrency`` at a time; each decision is committed as it arrives."""
         s, critic, total = self.observation_set("edit"), self.critic, total or len(cells)
         plan = self.call_plan("critic", critic, "judge", self.backend_spec("critic", critic), self.config.critic)
-        done = _Counter(on_progress, "critique", total, total - len(cells))
+        done = PassCounter(on_progress, "critique", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
             for i, cam in progress(cells, desc=f"critique {factor.name}", total=len(cells), quiet=self.quiet):
@@ -281,7 +281,7 @@ class EditStage:
         cam, edit_key, key, oid, n = tag
         exc = outcome.error
         if outcome.ok:
-            decision = _check_decision(outcome.value, n)
+            decision = check_decision(outcome.value, n)
         elif isinstance(exc, BackendError):
             raise exc  # a missing extra, weights or key is the user's to fix, not a verdict
         elif isinstance(exc, RoboartError):
@@ -292,100 +292,8 @@ class EditStage:
             self.stats["critic_failures"] += 1
         self.store.save_decision(key, edit_key, oid, factor.name, cam, decision, self.critic_config())
 
-    # --- edit and judge in one call on a worker process (local editor and critic) -----------
-    def _fused_plan(self) -> CallPlan | None:
-        """Edit + critique of a cell as one call on the worker processes, when both backends are
-        local models built from the config and more than one core is there (core/stages/calls.py)."""
-        editor, critic = self.editor, self.critic
-        e_spec, c_spec = self.backend_spec("editor", editor), self.backend_spec("critic", critic)
-        pool = self.worker_pool()
-        if pool is None or e_spec is None or c_spec is None or is_remote(editor) or is_remote(critic) \
-                or self.config.execution.backend != "local" or not (_importable(e_spec.cls) and _importable(c_spec.cls)):
-            return None
-        fn = EditAndJudge(e_spec, c_spec, f"the editor {editor.name!r} and the critic {critic.name!r}")
-        return CallPlan(pool, fn, pool.default_window(), TaskResources())
 
-    def _edit_and_judge_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], total: int,
-                              load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> None:
-        """Edit and judge each cell in one worker call: the candidates never leave memory between
-        the two (no PNG decode), the worker encodes them, this thread commits edit then verdict."""
-        s, n = self.observation_set("edit"), self.config.edit.n_candidates
-        plan = self._fused_plan()
-        editor = self.editor
-        edits = _Counter(on_progress, "edit", total, total - len(cells))
-        judged = _Counter(on_progress, "critique", total, total - len(cells))
-
-        def todo() -> Iterator[tuple[tuple, tuple]]:
-            for i, cam in progress(cells, desc=f"edit+critique {factor.name}", total=len(cells), quiet=self.quiet):
-                key, seed = self.edit_key(factor, i, cam)
-                obs = load(i)
-                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
-                self.stats["editor_calls"] += 1
-                yield (i, cam, key, seed, obs.id), (obs.images[cam], factor, cam, n, seed, obs.instruction,
-                                                    factor.instruction, ctx)
-
-        def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
-            i, cam, key, seed, oid = tag
-            edit_out, encoded, verdict = outcome.value if outcome.ok else (outcome, None, None)
-            stored = self._commit_edit(factor, tag, args[0], edit_out, editor, encoded)
-            edits.step()
-            if stored is None:  # the edit failed: retried next run, judged then
-                judged.step()
-                return
-            self.stats["critic_calls"] += 1
-            blobs = [h for _, h, _ in stored]
-            ckey = self.critique_key(factor, i, cam, key, blobs, args[7])
-            found = self.store.find_decision(ckey)
-            if found is not None and found.source != "critic-failure":
-                self.stats["critic_cache_hits"] += 1
-            else:
-                self._commit_decision(factor, (cam, key, ckey, oid, len(blobs)), verdict)
-            judged.step()
-
-        run_calls(plan, todo(), commit)
-
-
-@dataclass(frozen=True)
-class EditAndJudge:
-    """A worker's call: ``editor.edit`` then ``critic.judge`` on the candidates in memory. Returns
-    (the edit's Outcome, the candidates' PNG bytes or None, the verdict's Outcome or None); errors
-    travel as plain RoboartError / BackendError (any exception class need not unpickle here)."""
-
-    editor: BackendSpec
-    critic: BackendSpec
-    describe: str = "an editor and a critic"
-
-    def __call__(self, item: tuple[Any, tuple]) -> tuple[Outcome, list[bytes] | None, Outcome | None]:
-        image, factor, cam, n, seed, instruction, text, ctx = item[1]
-        try:
-            cands = self.editor.build().edit(image, factor, cam, n, seed, instruction)
-            cands = _check_candidates(cands, image, f"editor {self.editor.cls.name!r} on {factor.name}/{cam}")
-        except Exception as exc:
-            return Outcome(error=_portable(exc)), None, None
-        encoded = [encode_png(c.image) for c in cands]
-        try:
-            verdict = Outcome(self.critic.build().judge(image, [c.image for c in cands], text, ctx))
-        except Exception as exc:
-            verdict = Outcome(error=_portable(exc))
-        return Outcome([Candidate(None, c.params) for c in cands]), encoded, verdict
-
-
-def _importable(cls: type) -> bool:
-    """Whether a worker process can import ``cls`` by name (not one defined in ``__main__`` or a function)."""
-    return cls.__module__ not in ("__main__", "__mp_main__") and "<locals>" not in cls.__qualname__
-
-
-def _portable(exc: BaseException) -> Exception:
-    """An exception that pickles and keeps what the pipeline reads of it: BackendError stays one,
-    a RoboartError its message, anything else "Type: message"."""
-    if isinstance(exc, BackendError):
-        return BackendError(str(exc))
-    if isinstance(exc, RoboartError):
-        return RoboartError(str(exc))
-    return RoboartError(f"{type(exc).__name__}: {exc}")
-
-
-class _Counter:
+class PassCounter:
     """Cells done (called, cached or failed) of one pass, reported to ``on_progress``; ``done``
     starts at the cells found in the store."""
 
@@ -428,49 +336,3 @@ def run_calls(plan: CallPlan, items: Iterable[tuple[tuple, tuple]],
             raise
     if fatal is not None:
         raise fatal
-
-
-# --- checks on editor and critic output ----------------------------------------------------
-def _check_candidates(out: Any, image: np.ndarray, where: str) -> list[Candidate]:
-    if not isinstance(out, (list, tuple)) or not out:
-        raise PipelineError(f"{where}: must return a non-empty list of Candidate, got {type(out).__name__}")
-    cands = []
-    for j, c in enumerate(out):
-        img = getattr(c, "image", None)
-        if not isinstance(img, np.ndarray) or img.shape != image.shape or img.dtype != np.uint8:
-            shape = getattr(img, "shape", None)
-            raise PipelineError(f"{where}: candidate {j} must be a {image.shape} uint8 image, got "
-                                f"{type(img).__name__} {shape} {getattr(img, 'dtype', '')}")
-        params = getattr(c, "params", {}) or {}
-        try:
-            json.loads(canonical_json(params))
-        except TypeError as exc:
-            raise PipelineError(f"{where}: candidate {j} params are not JSON-serialisable ({exc})") from None
-        cands.append(Candidate(img, dict(params)))
-    return cands
-
-
-def _check_decision(d: Any, n: int) -> Decision:
-    if not isinstance(d, Decision):
-        return Decision(False, None, f"malformed critic answer: {type(d).__name__} instead of a Decision",
-                        "critic-failure")
-    if d.source == "critic-failure":
-        return d
-    if not isinstance(d.accepted, (bool, np.bool_)):
-        return Decision(False, None, f"malformed critic answer: accepted={d.accepted!r}", "critic-failure")
-    if d.accepted:
-        if isinstance(d.best, bool) or not isinstance(d.best, (int, np.integer)) or not 0 <= int(d.best) < n:
-            return Decision(False, None, f"malformed critic answer: best={d.best!r} for {n} candidates "
-                                         f"({d.reasoning})", "critic-failure")
-        return Decision(True, int(d.best), str(d.reasoning), "critic", _checks(d.checks, n))
-    return Decision(False, None, str(d.reasoning), "critic", _checks(d.checks, n))
-
-
-def _checks(checks: Any, n: int) -> list[list[dict]] | None:
-    """A critic's structured checks, kept when well formed (one JSON-able list per candidate)."""
-    if not isinstance(checks, list) or len(checks) != n or not all(isinstance(c, list) for c in checks):
-        return None
-    try:
-        return json.loads(canonical_json(checks))
-    except (TypeError, ValueError):
-        return None
