@@ -105,7 +105,13 @@ def _render(fig: Any) -> np.ndarray:
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()  # (H, W, 3) uint8
 
 
-def _figure(w: float, h: float, dpi: int = 80) -> Any:
+# The control panel shows an image at its own width (384 px, layouts/dashboard.py): a figure drawn at
+# about that width is shown 1:1, so its 7-9 pt text is 10-12 px on the page (drawn 512 px wide and
+# shrunk, it was 5 px: unreadable).
+PANEL_IN, DPI = 3.8, 100
+
+
+def _figure(w: float, h: float, dpi: int = DPI) -> Any:
     from matplotlib.figure import Figure
 
     return Figure(figsize=(w, h), dpi=dpi)  # fixed margins: constrained layout costs ~0.3 s a figure
@@ -122,15 +128,15 @@ def _hist(ax: Any, values: Any, bins: np.ndarray, **style: Any) -> None:
     ax.stairs(counts, bins, fill=True, **style)
 
 
-def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
+def histograms(th: ThresholdState, columns: int = 2) -> np.ndarray:
     """Per-factor score histograms (nominal validation scores in grey behind) with tau."""
     data = th.data
     names = list(data.factors)
     n = len(names) + 1
     columns = min(columns, n)
     rows = max(1, math.ceil(n / columns))
-    height = 1.5 * rows + 0.45
-    fig = _figure(6.4, height)
+    height = 1.45 * rows + 0.5
+    fig = _figure(PANEL_IN, height)
     axes = fig.subplots(rows, columns, squeeze=False, sharex=True)
     allv = [data.val_scores] + [f.scores for f in data.factors.values()]
     allv = np.concatenate([v for v in allv if len(v)]) if any(len(v) for v in allv) else np.zeros(1)
@@ -153,12 +159,12 @@ def histograms(th: ThresholdState, columns: int = 3) -> np.ndarray:
             title = f"{label(f.name)}: α={rate} (n={len(f.scores)})"
         if math.isfinite(th.tau):
             ax.axvline(th.tau, color="crimson", lw=1.5)
-        ax.set_title(title, fontsize=8)
-        ax.tick_params(labelsize=6)
+        ax.set_title(title, fontsize=7.5)
+        ax.tick_params(labelsize=7)
         ax.set_yticks([])
     fig.suptitle(f"anomaly scores, τ = {th.tau:.4f} (red line)", fontsize=9, y=0.995)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.3 / height, top=1 - 0.5 / height,
-                        hspace=0.6, wspace=0.08)
+    fig.subplots_adjust(left=0.03, right=0.97, bottom=0.3 / height, top=1 - 0.5 / height,
+                        hspace=0.75, wspace=0.1)
     return _render(fig)
 
 
@@ -172,37 +178,37 @@ def figure6(th: ThresholdState) -> np.ndarray | None:
         return None
     names = [r["factor"] for r in rows]
     pr, tr = predicted_ranks(rows), true_ranks(truth, names)
-    fig = _figure(6.4, 3.0)
-    a1, a2 = fig.subplots(1, 2)
+    fig = _figure(PANEL_IN, 6.6)
+    a1, a2 = fig.subplots(2, 1)  # one above the other: each the panel's width
     m = len(names)
     a1.plot([0.5, m + 0.5], [0.5, m + 0.5], color="0.7", lw=1)
     for nm in names:
         a1.scatter(tr[nm], pr[nm], color=factor_color(list(th.data.factors), nm) / 255.0, s=28, zorder=3)
-        a1.annotate(label(nm), (tr[nm], pr[nm]), fontsize=6, xytext=(3, 2), textcoords="offset points")
-    a1.set_xlabel("true rank (1 = most adverse)", fontsize=7)
-    a1.set_ylabel("predicted rank", fontsize=7)
-    a1.set_title("rank vs rank", fontsize=8)
+        a1.annotate(label(nm), (tr[nm], pr[nm]), fontsize=7, xytext=(3, 2), textcoords="offset points")
+    a1.set_xlabel("true rank (1 = most adverse)", fontsize=8)
+    a1.set_ylabel("predicted rank", fontsize=8)
+    a1.set_title("rank vs rank", fontsize=8.5)
     a2.plot([0, 1], [0, 1], color="0.7", lw=1)
     for r in rows:
         c = factor_color(list(th.data.factors), r["factor"]) / 255.0
         a2.errorbar(r["true_success"], r["predicted_success"],
                     yerr=[[r["predicted_success"] - r["ci_low"]], [r["ci_high"] - r["predicted_success"]]],
                     fmt="o", color=c, ms=4, lw=1, capsize=2)
-        a2.annotate(label(r["factor"]), (r["true_success"], r["predicted_success"]), fontsize=6, xytext=(3, 2),
+        a2.annotate(label(r["factor"]), (r["true_success"], r["predicted_success"]), fontsize=7, xytext=(3, 2),
                     textcoords="offset points")
     a2.set_xlim(-0.02, 1.02)
     a2.set_ylim(-0.02, 1.02)
-    a2.set_xlabel("true success rate", fontsize=7)
-    a2.set_ylabel("predicted success (1 − α)", fontsize=7)
-    a2.set_title("predicted vs true", fontsize=8)
+    a2.set_xlabel("true success rate", fontsize=8)
+    a2.set_ylabel("predicted success (1 − α)", fontsize=8)
+    a2.set_title("predicted vs true", fontsize=8.5)
     for ax in (a1, a2):
-        ax.tick_params(labelsize=6)
+        ax.tick_params(labelsize=7)
     met = th.metrics or {}
     rho, mae = met.get("spearman"), met.get("mean_abs_error")
     rho_s = "n/a" if rho is None or not np.isfinite(rho) else f"{rho:.2f}"
     mae_s = "n/a" if mae is None else f"{mae:.3f}"
     fig.suptitle(f"{label(th.data.name)}: Spearman ρ = {rho_s}, mean abs error = {mae_s}", fontsize=9)
-    fig.subplots_adjust(left=0.09, right=0.98, bottom=0.15, top=0.84, wspace=0.3)
+    fig.subplots_adjust(left=0.14, right=0.97, bottom=0.07, top=0.91, hspace=0.35)
     return _render(fig)
 
 
@@ -211,7 +217,7 @@ def compare(thresholds: Sequence[ThresholdState]) -> np.ndarray:
     names: list[str] = []
     for th in thresholds:
         names += [f for f in th.data.factors if f not in names]
-    fig = _figure(6.4, 2.8)
+    fig = _figure(PANEL_IN, 3.4)
     ax = fig.subplots()
     width = 0.8 / max(len(thresholds), 1)
     x = np.arange(len(names))
@@ -225,10 +231,10 @@ def compare(thresholds: Sequence[ThresholdState]) -> np.ndarray:
             hi.append(0 if np.isnan(y) else fp.ci_high - y)
         ax.bar(x + (j - (len(thresholds) - 1) / 2) * width, ys, width, yerr=[lo, hi], capsize=2,
                label=f"{label(th.data.name)} (R_nom {th.r_nom:.2f})")
-    ax.set_xticks(x, [label(n) for n in names], rotation=45, ha="right", fontsize=6)
+    ax.set_xticks(x, [label(n) for n in names], rotation=60, ha="right", fontsize=7)
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("predicted success", fontsize=7)
-    ax.tick_params(labelsize=6)
+    ax.set_ylabel("predicted success", fontsize=8)
+    ax.tick_params(labelsize=7)
     ax.legend(fontsize=7)
-    fig.subplots_adjust(left=0.09, right=0.99, bottom=0.3, top=0.97)
+    fig.subplots_adjust(left=0.14, right=0.98, bottom=0.36, top=0.97)
     return _render(fig)
