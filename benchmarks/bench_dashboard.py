@@ -42,6 +42,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -259,8 +260,10 @@ model = DashboardModel(RunStore.open(Path({run!r})), audit=False)
 app = DashboardApp(model, host="127.0.0.1", port={port}).start()
 p = app.panels
 uuid = lambda h: getattr(h, "handle", h)._impl.uuid  # a SafeElement's viser handle (or an older checkout's own)
-print(json.dumps({{"slider": uuid(p["threshold"].gui_r_nom), "summary": uuid(p["threshold"].gui_summary),
-                  "decide": uuid(p["workbench"].gui_actions), "progress": uuid(p["workbench"].gui_view)}}), flush=True)
+ids = {{"slider": uuid(p["threshold"].gui_r_nom), "summary": uuid(p["threshold"].gui_summary)}}
+if hasattr(p["workbench"], "gui_actions"):  # an older checkout: one shared workbench, a "Decide" group
+    ids.update(decide=uuid(p["workbench"].gui_actions), progress=uuid(p["workbench"].gui_view))
+print(json.dumps(ids), flush=True)  # else each tab's own workbench: its client finds its elements
 app.wait()
 """
 
@@ -289,6 +292,7 @@ async def _client(i: int, url: str, ids: dict, until: float, sent: dict, out: li
     r_nom_re = re.compile(r"R_nom = \*\*([0-9.]+)\*\*")
     done_re = re.compile(r"reviewed ([0-9]+) of")  # the workbench's head: what the reviewer looks at
     state = {"r_nom": None, "reviewed": -1}
+    own: dict = {}  # this client's own workbench elements (label -> uuid), as its page learns them
     pending: dict = {}
     arrived = asyncio.Event()
     async with connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, compression=None,
@@ -304,11 +308,19 @@ async def _client(i: int, url: str, ids: dict, until: float, sent: dict, out: li
                 now = time.perf_counter()
                 for m in _decode(frame):
                     content = None  # a Markdown element's text travels as "_markdown"
+                    props = m.get("props") if isinstance(m.get("props"), dict) else {}
+                    # this tab's own workbench (one per browser tab): its buttons and view, by label
+                    if m.get("type") == "GuiButtonMessage" and props.get("label") in ("Accept", "Reject"):
+                        own[props["label"]] = m.get("uuid")
+                    elif m.get("type") == "GuiButtonGroupMessage" and props.get("label") in ("Move", "Replace?"):
+                        own[props["label"]] = m.get("uuid")
                     if m.get("type") == "GuiUpdateMessage":
                         u = m.get("updates") or {}
                         content, uuid = u.get("_markdown", u.get("content")), m.get("uuid")
-                    elif m.get("type") == "GuiMarkdownMessage" and isinstance(m.get("props"), dict):
-                        content, uuid = m["props"].get("_markdown", m["props"].get("content")), m.get("uuid")
+                    elif m.get("type") in ("GuiMarkdownMessage", "GuiHtmlMessage") and props:
+                        content, uuid = props.get("_markdown", props.get("content")), m.get("uuid")
+                        if m["type"] == "GuiHtmlMessage" and "rbw-head" in (content or "") and "progress" not in ids:
+                            own["progress"] = uuid
                     if content is None:
                         continue
                     if uuid == ids["summary"] and (g := r_nom_re.search(content)):
@@ -318,7 +330,7 @@ async def _client(i: int, url: str, ids: dict, until: float, sent: dict, out: li
                             out.append(("slider", now - p[0]))
                             pending.pop("slider")
                             arrived.set()
-                    elif uuid == ids["progress"] and (g := done_re.search(content)):
+                    elif uuid == ids.get("progress", own.get("progress")) and (g := done_re.search(content)):
                         state["reviewed"] = n = int(g.group(1))
                         p = pending.get("review")
                         if p and n > p[1]:
@@ -328,13 +340,25 @@ async def _client(i: int, url: str, ids: dict, until: float, sent: dict, out: li
 
         task = asyncio.create_task(receive())
         await asyncio.sleep(1.0 + 0.1 * i)  # the initial state arrives first
+
+        async def click(uuid: str, value: Any) -> None:
+            await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}))
+
+        if "decide" not in ids and "Move" in own:  # each reviewer starts further down the queue
+            for _ in range(25 * i):
+                await click(own["Move"], "Skip ▶")
         while time.perf_counter() < until:
             arrived.clear()
             if rng.random() < 0.2 and state["reviewed"] >= 0:
                 t0 = time.perf_counter()
                 pending["review"] = (t0, state["reviewed"])
-                await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": ids["decide"],
-                                                      "updates": {"value": rng.choice(["Accept", "Reject"])}}))
+                choice = rng.choice(["Accept", "Reject"])
+                if "decide" in ids:
+                    await click(ids["decide"], choice)
+                elif choice in own:
+                    await click(own[choice], True)
+                    if "Replace?" in own:  # the item had a decision already: replace it, as a reviewer would
+                        await click(own["Replace?"], "Replace it")
                 kind = "review"
             else:
                 v = round(rng.choice([x for x in range(5, 96) if x / 100 != state["r_nom"]]) / 100, 2)

@@ -216,6 +216,8 @@ class SafeElement:
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "content":
             value = safe(value, self._kind, self._where)
+            if value == self._handle.content:  # unchanged: nothing is sent (every tab's panels re-render often)
+                return
         setattr(self._handle, name, value)
 
 

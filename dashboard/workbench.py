@@ -157,9 +157,8 @@ def review_view(model: Any, cache: PngCache, neighbours: dict[str, Any] | None =
     if it is None:
         return None
     store = model.store
-    from roboart.core.fates import edit_fates
-
-    fates = edit_fates(store, rv.cells or None).get(it.factor, {})
+    # the run's fates, computed once per change of the store (every tab's workbench reads them)
+    fates = model.edit_fates().get(it.factor, {})
     failures = store.edit_failures(it.factor)
     reviewed, total = rv.progress()
     value, why = rv.impact_of(it)
