@@ -22,13 +22,14 @@ never the recording. Rerun is imported inside the functions (``roboart --help`` 
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
 import os
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -367,6 +368,28 @@ def audit_failure(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}{installed}" if text else f"{type(exc).__name__}{installed}"
 
 
+@contextlib.contextmanager
+def saved_recording(path: str | os.PathLike, recording_id: str, blueprint: Any | None = None) -> Iterator[Any]:
+    """A ``RecordingStream`` that saves to ``path`` atomically: written under a temporary name beside
+    it (one a killed writer leaves is removed by the next run, core/runstore.py), renamed once every
+    entity is logged and flushed; nothing at ``path`` changes when the logging fails."""
+    import rerun as rr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id, send_properties=False)
+    try:
+        rec.save(tmp, default_blueprint=blueprint)
+        yield rec
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
 def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "all",
                         blueprint: Any | None = None) -> Path:
     """Write the run's audit recording to ``path`` (atomically); returns the path.
@@ -374,14 +397,7 @@ def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "
     ``blueprint``: the viewer layout stored with the recording as its default (a front end passes
     ``roboart.layouts.audit.blueprint_for(store)``); None leaves the layout to the viewer.
     """
-    import rerun as rr
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    rec = rr.RecordingStream(APP_ID, recording_id=f"run-{store.root.name}", send_properties=False)
-    try:
-        rec.save(tmp, default_blueprint=blueprint)
+    with saved_recording(path, f"run-{store.root.name}", blueprint) as rec:
         log_run(rec, store)
         log_factors(rec, store)
         log_observations(rec, store)
@@ -391,10 +407,4 @@ def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "
         log_overrides(rec, store)
         log_thresholds(rec, store)
         log_predictions(rec, store)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return Path(path)

@@ -169,29 +169,44 @@ class _Windowed(Completions[T]):
             self._running[self._start(item)] = item
 
 
-class _Threads(_Windowed[T]):
-    """Up to ``window`` calls on worker threads; outcomes handed back in the iterating thread."""
+class _Futures(_Windowed[T]):
+    """Calls as ``concurrent.futures`` Futures, handed back as they finish (submission order among ties)."""
 
     def __init__(self, fn: Callable[[T], Any], items: Iterable[T], window: int) -> None:
         super().__init__(fn, items, window)
-        self._pool = ThreadPoolExecutor(self._window, thread_name_prefix="roboart-call")
         self._done: deque[Future] = deque()
 
-    def _start(self, item: T) -> Future:
-        return self._pool.submit(self._fn, item)
+    def _all_answered(self) -> None:
+        """Every call answered and no item left (before StopIteration)."""
+
+    def _outcome(self, fut: Future, exc: BaseException | None) -> Outcome:
+        return Outcome(error=exc) if exc is not None else Outcome(fut.result())
 
     def __next__(self) -> tuple[T, Outcome]:
         self._fill()
         if not self._done:
             if not self._running:
-                self._pool.shutdown(wait=False)
+                self._all_answered()
                 raise StopIteration
             finished, _ = wait(list(self._running), return_when=FIRST_COMPLETED)
             self._done.extend(f for f in self._running if f in finished)  # submission order among ties
         fut = self._done.popleft()
         item = self._running.pop(fut)
-        exc = fut.exception()
-        return item, Outcome(error=exc) if exc is not None else Outcome(fut.result())
+        return item, self._outcome(fut, fut.exception())
+
+
+class _Threads(_Futures[T]):
+    """Up to ``window`` calls on worker threads; outcomes handed back in the iterating thread."""
+
+    def __init__(self, fn: Callable[[T], Any], items: Iterable[T], window: int) -> None:
+        super().__init__(fn, items, window)
+        self._pool = ThreadPoolExecutor(self._window, thread_name_prefix="roboart-call")
+
+    def _start(self, item: T) -> Future:
+        return self._pool.submit(self._fn, item)
+
+    def _all_answered(self) -> None:
+        self._pool.shutdown(wait=False)
 
     def close(self) -> None:
         super().close()
@@ -211,31 +226,21 @@ class LocalExecutor(Executor):
 
 
 # --- worker processes of this machine ---------------------------------------------------------
-class _Processes(_Windowed[T]):
+class _Processes(_Futures[T]):
     """Up to ``window`` calls on a :class:`ProcessExecutor`'s worker processes (pool kept between maps)."""
 
     def __init__(self, executor: "ProcessExecutor", fn: Callable[[T], Any], items: Iterable[T], window: int) -> None:
         super().__init__(fn, items, window)
         self._executor = executor
-        self._done: deque[Future] = deque()
 
     def _start(self, item: T) -> Future:
         return self._executor.pool().submit(self._fn, item)
 
-    def __next__(self) -> tuple[T, Outcome]:
-        self._fill()
-        if not self._done:
-            if not self._running:
-                raise StopIteration
-            finished, _ = wait(list(self._running), return_when=FIRST_COMPLETED)
-            self._done.extend(f for f in self._running if f in finished)  # submission order among ties
-        fut = self._done.popleft()
-        item = self._running.pop(fut)
-        exc = fut.exception()
+    def _outcome(self, fut: Future, exc: BaseException | None) -> Outcome:
         if exc is not None and type(exc).__name__ == "BrokenProcessPool":
             self._executor.discard()  # a worker died (killed, out of memory): the next map starts a new pool
-            return item, Outcome(error=TaskLost("a worker process died before it answered"))
-        return item, Outcome(error=exc) if exc is not None else Outcome(fut.result())
+            return Outcome(error=TaskLost("a worker process died before it answered"))
+        return super()._outcome(fut, exc)
 
     def close(self) -> None:
         super().close()
@@ -255,7 +260,8 @@ def process_alive(pid: int) -> bool:
     except PermissionError:  # a process of another user took the pid: ours is gone
         return False
     try:  # Linux: the state after the command's closing parenthesis; Z (zombie) or X (dead)
-        state = open(f"/proc/{pid}/stat", "rb").read().rsplit(b")", 1)[1].split()[0]
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            state = f.read().rsplit(b")", 1)[1].split()[0]
     except (OSError, IndexError):
         return True
     return state not in (b"Z", b"X")

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import math
 import os
-import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .audit import APP_ID, _at, _part, _png, _policy_tables, _thumb
+from .audit import _at, _part, _png, _policy_tables, _thumb, saved_recording
 
 OBS_STAGES = ("original", "candidates", "checks", "neighbours", "score")
 NEIGHBOUR_SIDE = 96  # the nearest S_nom observations, as JPEG thumbnails
@@ -160,19 +159,6 @@ def write_observation_recording(store: Any, path: str | os.PathLike, obs_id: str
                                 blueprint: Any | None = None) -> tuple[Path, dict[str, int]]:
     """One observation's audit recording (:func:`log_observation`) at ``path``, atomically; small
     (encoded images, thumbnails): it loads in Rerun's web viewer at once. Returns (path, counts)."""
-    import rerun as rr
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    rec = rr.RecordingStream(APP_ID, recording_id=f"run-{store.root.name}-{obs_id}", send_properties=False)
-    try:
-        rec.save(tmp, default_blueprint=blueprint)
+    with saved_recording(path, f"run-{store.root.name}-{obs_id}", blueprint) as rec:
         counts = log_observation(rec, store, obs_id, factors)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path, counts
+    return Path(path), counts

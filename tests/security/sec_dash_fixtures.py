@@ -34,16 +34,21 @@ CATEGORY = "<b>distractor</b>"
 INJECTED = "iframe, img[src='x'], script:not([src]), i, u, s, b"
 
 
+def replace_text(con, pairs: dict) -> None:
+    """Every text column of the run's tables (but file names and keys): each ``old`` replaced by ``new``."""
+    tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+    for t in tables:
+        cols = [r[1] for r in con.execute(f"PRAGMA table_info({t})") if r[2].upper() == "TEXT"
+                and r[1] not in ("file", "blob", "cache_key", "edit_key", "embedding_key", "nominal_key")]
+        for c in cols:
+            for old, new in pairs.items():
+                con.execute(f"UPDATE {t} SET {c} = REPLACE({c}, ?, ?)", (old, new))
+
+
 def make_hostile(store) -> None:
     """Rewrite the synthetic run in place (see the module docstring)."""
     with store.transaction() as con:
-        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-        for t in tables:
-            cols = [r[1] for r in con.execute(f"PRAGMA table_info({t})") if r[2].upper() == "TEXT"
-                    and r[1] not in ("file", "blob", "cache_key", "edit_key", "embedding_key", "nominal_key")]
-            for c in cols:
-                for old, new in NAMES.items():
-                    con.execute(f"UPDATE {t} SET {c} = REPLACE({c}, ?, ?)", (old, new))
+        replace_text(con, NAMES)
         con.execute("UPDATE decisions SET reasoning = ?", (REASONING,))
         factor = NAMES["laptop"]
         con.execute("UPDATE factors SET category = ?, prompts = ?, instruction = ? WHERE name = ?",
@@ -116,12 +121,7 @@ def make_everything_hostile(store) -> None:
     snapshot seeds (thresholds and predictions with script in their text fields)."""
     make_hostile(store)
     with store.transaction() as con:
-        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-        for t in tables:
-            cols = [r[1] for r in con.execute(f"PRAGMA table_info({t})") if r[2].upper() == "TEXT"
-                    and r[1] not in ("file", "blob", "cache_key", "edit_key", "embedding_key", "nominal_key")]
-            for c in cols:
-                con.execute(f"UPDATE {t} SET {c} = REPLACE({c}, 'light_red', ?)", (MATH_NAME,))
+        replace_text(con, {"light_red": MATH_NAME})
     (store.root / "search.json").write_text(json.dumps(search_six()))  # hostile_search() after it, by Reload
     hostile_truths(store)
     for policy in store.policies():  # what dashboard/snapshot.py seeds, hostile

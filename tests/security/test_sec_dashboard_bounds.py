@@ -11,17 +11,12 @@ import time
 
 import pytest
 
-from sec_dash_fixtures import MATH_NAME
+from sec_dash_fixtures import MATH_NAME, replace_text
 
 
 def _rename_factor(store, old: str, new: str) -> None:
     with store.transaction() as con:
-        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-        for t in tables:
-            cols = [r[1] for r in con.execute(f"PRAGMA table_info({t})") if r[2].upper() == "TEXT"
-                    and r[1] not in ("file", "blob", "cache_key", "edit_key", "embedding_key", "nominal_key")]
-            for c in cols:
-                con.execute(f"UPDATE {t} SET {c} = REPLACE({c}, ?, ?)", (old, new))
+        replace_text(con, {old: new})
     cfg = store.config
     for rel in cfg.get("truth", {}).values():  # the truth files name the factor too
         p = store.root / rel
