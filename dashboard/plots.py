@@ -16,6 +16,7 @@ RecursionError).
 from __future__ import annotations
 
 import math
+import os
 from typing import Any, Sequence
 
 import numpy as np
@@ -35,7 +36,11 @@ def start_worker() -> bool:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        _worker = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver"))
+        from roboart.core.execution import exit_with_parent
+
+        # the worker exits with this process (a killed dashboard leaves no figure process behind)
+        _worker = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver"),
+                                      initializer=exit_with_parent, initargs=(os.getpid(),))
         _worker.submit(_warm)  # imports matplotlib there before the first figure (not waited for)
     except Exception:
         stop_worker()
