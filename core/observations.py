@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import stat
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -37,6 +36,7 @@ import numpy as np
 
 from .errors import RoboartError
 from .png import ImageDecodeError, ImageModeError, decode_image, encode_png
+from .regularfile import FileProblem, read_regular
 
 FORMAT = "roboart.observations"
 VERSION = 1
@@ -122,19 +122,11 @@ def read_image_file(path: Path, where: str) -> bytes:
     """The bytes of an image file; only a regular file is read (a FIFO, a device or a folder in its
     place is one ObservationError, never a read that blocks)."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except FileNotFoundError:
-        raise ObservationError(f"{path}: {where}: image file is missing") from None
-    except OSError as exc:
-        raise ObservationError(f"{path}: {where}: cannot read the image ({exc.strerror or type(exc).__name__})") from None
-    with os.fdopen(fd, "rb") as fh:
-        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
-            raise ObservationError(f"{path}: {where}: the image is not a regular file")
-        try:
-            return fh.read()
-        except OSError as exc:
-            raise ObservationError(f"{path}: {where}: cannot read the image "
-                                   f"({exc.strerror or type(exc).__name__})") from None
+        return read_regular(path)
+    except FileProblem as exc:
+        why = {"missing": "image file is missing", "unreadable": f"cannot read the image ({exc.detail})",
+               "not regular": "the image is not a regular file"}[exc.reason]
+        raise ObservationError(f"{path}: {where}: {why}") from None
 
 
 def load_png(path: Path, where: str) -> np.ndarray:

@@ -31,6 +31,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..errors import RoboartError
+from ..regularfile import FileProblem, read_regular
 from ..registry import require_package
 
 EXTRA = "lerobot"
@@ -137,28 +138,13 @@ def open_regular(path: Path, what: str, limit: int | None = None) -> bytes:
     """The bytes of a regular file (a FIFO, a device or a folder is refused without blocking);
     more than ``limit`` bytes is refused before reading them."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except FileNotFoundError:
-        raise LeRobotError(f"{path}: {what} is missing") from None
-    except OSError as exc:
-        raise LeRobotError(f"{path}: cannot read {what} ({exc.strerror or type(exc).__name__})") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise LeRobotError(f"{path}: {what} is not a regular file")
-        if limit is not None and st.st_size > limit:
-            raise LeRobotError(f"{path}: {what} is {st.st_size} bytes, more than the {limit} this reader reads")
-        with os.fdopen(fd, "rb", closefd=True) as fh:
-            fd = -1
-            data = fh.read() if limit is None else fh.read(limit + 1)
-        if limit is not None and len(data) > limit:
-            raise LeRobotError(f"{path}: {what} is more than the {limit} bytes this reader reads")
-        return data
-    except OSError as exc:
-        raise LeRobotError(f"{path}: cannot read {what} ({exc.strerror or type(exc).__name__})") from None
-    finally:
-        if fd >= 0:
-            os.close(fd)
+        return read_regular(path, limit)
+    except FileProblem as exc:
+        why = {"missing": f"{what} is missing", "unreadable": f"cannot read {what} ({exc.detail})",
+               "not regular": f"{what} is not a regular file",
+               "too large": f"{what} is {exc.size} bytes, more than the {limit} this reader reads",
+               "grew": f"{what} is more than the {limit} bytes this reader reads"}[exc.reason]
+        raise LeRobotError(f"{path}: {why}") from None
 
 
 def check_regular(path: Path, what: str) -> Path:
