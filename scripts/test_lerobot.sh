@@ -51,7 +51,7 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY312" -m venv "$VENV"
 fi
 PY="$VENV/bin/python"
-WANT=(-e . "lerobot[dataset,diffusion,smolvla]>=0.7,<0.8" "pytest>=8.0.2,<10")
+WANT=(-e . "lerobot[dataset,diffusion,smolvla]>=0.7,<0.8" "pytest>=8.0.2,<10" "pytest-timeout>=2.4,<3")
 if [ "$REFRESH" = 1 ]; then
   # torch first and pinned, as scripts/install.sh (here PyPI's build: lerobot's torchvision needs it)
   "$PY" -m pip install -q "torch==2.13.0"

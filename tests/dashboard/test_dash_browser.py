@@ -26,10 +26,20 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# headless, no network chatter, and shared memory in /tmp: a container's /dev/shm is often 64 MB,
+# which a page of images outgrows (its renderer then stalls or dies)
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-dev-shm-usage"]
+
+
+def launch_chromium(p):
+    """Debian's Chromium through Playwright ``p`` (one browser a test: more pages or contexts in it)."""
+    return p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+
+
 def open_dashboard(p, url: str, width: int = 1400, height: int = 1000):
-    """Debian's Chromium (headless, no network chatter) on the dashboard, once its numbers are drawn."""
-    browser = p.chromium.launch(executable_path=str(CHROMIUM),
-                                args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+    """Debian's Chromium on the dashboard, once its numbers are drawn."""
+    browser = launch_chromium(p)
     page = browser.new_page(viewport={"width": width, "height": height})
     page.goto(url)
     page.get_by_text("quantile level").first.wait_for(timeout=120_000)  # a loaded 2-core machine is slow

@@ -24,7 +24,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dash_synthetic import add_factor_edits, make_synthetic_run  # noqa: E402
-from test_dash_browser import CHROMIUM, _free_port  # noqa: E402
+from test_dash_browser import CHROMIUM, _free_port, launch_chromium  # noqa: E402
 from test_dash_browser import _wait as _wait_for  # noqa: E402
 
 pytestmark = [pytest.mark.browser,
@@ -62,10 +62,10 @@ def served(tmp_path):
         store.close()
 
 
-def _open(p, url: str, reviewer: str | None = None):
-    browser = p.chromium.launch(executable_path=str(CHROMIUM),
-                                args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-    page = browser.new_page(viewport={"width": 1600, "height": 1200})
+def _open(browser, url: str, reviewer: str | None = None):
+    """A page of its own (a new browser context: its own cookies and storage, as a second person's
+    browser) on the dashboard's Queue tab, as ``reviewer``."""
+    page = browser.new_context(viewport={"width": 1600, "height": 1200}).new_page()
     page.goto(url)
     page.get_by_text("quantile level").first.wait_for(timeout=180_000)
     close = page.locator(".mantine-Notification-closeButton")
@@ -76,13 +76,15 @@ def _open(p, url: str, reviewer: str | None = None):
         box = page.locator("xpath=//*[normalize-space(text())='Reviewer']/following::input[1]").first
         box.fill(reviewer)
         box.press("Enter")
-    return browser, page
+    return page
 
 
 def _session(model, reviewer: str):
-    assert _wait(lambda: any(s.reviewer == reviewer for s in model.sessions.values())), \
-        [s.reviewer for s in model.sessions.values()]
-    return next(s for s in model.sessions.values() if s.reviewer == reviewer)
+    def sessions():
+        return list(model.sessions.values())  # a copy: the server adds and drops them meanwhile
+
+    assert _wait(lambda: any(s.reviewer == reviewer for s in sessions())), [s.reviewer for s in sessions()]
+    return next(s for s in sessions() if s.reviewer == reviewer)
 
 
 def _head(page) -> str:
@@ -101,7 +103,8 @@ def test_decisions_are_never_lost_and_failures_are_shown(served, screenshots_dir
 
     app, model, store = served
     with sync_playwright() as p:
-        browser, page = _open(p, app.url, "tester")
+        browser = launch_chromium(p)
+        page = _open(browser, app.url, "tester")
         s = _session(model, "tester")
 
         # (1) a queue filtered to one factor opens at its top, not at the old position clamped
@@ -200,8 +203,9 @@ def test_two_reviewers_at_once(served, screenshots_dir):
 
     app, model, store = served
     with sync_playwright() as p:
-        b1, alice = _open(p, app.url, "alice")
-        b2, bob = _open(p, app.url, "bob")
+        browser = launch_chromium(p)  # one browser, two people: a context each
+        alice = _open(browser, app.url, "alice")
+        bob = _open(browser, app.url, "bob")
         sa, sb = _session(model, "alice"), _session(model, "bob")
         assert sa is not sb and len(model.sessions) == 3  # the default one and one per page
 
@@ -239,7 +243,8 @@ def test_two_reviewers_at_once(served, screenshots_dir):
         assert hist[1]["previous"]["reviewer"] == "alice"
         alice.get_by_text("Human: chose candidate", exact=False).first.wait_for(timeout=T)
         assert "bob" in alice.get_by_text("Human: chose candidate", exact=False).first.locator("xpath=..").inner_text()
-        b1.close()
-        b2.close()
+        alice.context.close()
+        bob.context.close()
+        browser.close()
     assert _wait(lambda: len(model.sessions) == 1)  # the pages' sessions go with them
     assert not app.render_errors, app.render_errors
