@@ -6,7 +6,9 @@ Runs ``roboart run core/data/example_run.toml`` into a fresh temporary directory
 predictions.json of ``--run``) and compares it byte for byte with
 ``benchmarks/data/sample_predictions.json``, the predictions of the commit before the speed work
 (d4abba7; written by ``roboart run`` of this checkout, the checkout's path replaced by ``{ROOT}``
-because the truth files' paths are part of ``r_nom_source``). Exit status 0 when identical, 1 with
+because the truth files' paths are part of ``r_nom_source``), re-recorded at 362540a, whose
+evaluation added Pearson, Kendall, MMRV, intervals and the noise floor (every other byte as
+d4abba7's). Exit status 0 when identical, 1 with
 the first differing line when not. A cold run takes minutes on 2 cores.
 """
 from __future__ import annotations

@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -41,6 +41,17 @@ def canonical_json(obj: Any) -> str:
 def cache_key(**parts: Any) -> str:
     """sha256 (hex) of the canonical JSON of ``parts``: the identity of a stage's inputs."""
     return hashlib.sha256(canonical_json(parts).encode()).hexdigest()
+
+
+def canonical_object(encoded: Mapping[str, str]) -> str:
+    """The canonical JSON of a dict whose values are canonical JSON already: the same text as
+    ``canonical_json`` of the decoded dict, so keys that share parts encode those parts once."""
+    return "{" + ",".join(json.dumps(k, ensure_ascii=True) + ":" + encoded[k] for k in sorted(encoded)) + "}"
+
+
+def cache_key_encoded(encoded: Mapping[str, str]) -> str:
+    """``cache_key(**parts)`` from parts already in canonical JSON (``canonical_object``)."""
+    return hashlib.sha256(canonical_object(encoded).encode()).hexdigest()
 
 
 def sha256_bytes(data: bytes) -> str:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -21,6 +21,14 @@ from .blobstore import BlobStore
 from .cachekeys import canonical_json
 from .critics.base import Decision
 from .rundb import RunDatabase, RunStoreError, now
+
+
+class Verdict(NamedTuple):
+    """A decision without its reasoning and checks: what assembling and cache lookups read."""
+
+    accepted: bool
+    best: int | None
+    source: str
 
 
 class EditRecords(BlobStore, RunDatabase):
@@ -36,6 +44,19 @@ class EditRecords(BlobStore, RunDatabase):
             self._touch("edits", key)
         rows = con.execute("SELECT idx, blob, params FROM candidates WHERE cache_key = ? ORDER BY idx", (key,)).fetchall()
         return [(r["idx"], r["blob"], json.loads(r["params"])) for r in rows]
+
+    def find_edits(self, keys: Sequence[str], touch: bool = False) -> dict[str, list[str]]:
+        """``find_edit`` for many keys at once: each key with a finished edit -> its candidate blobs in
+        index order (their params left out), in a few queries; ``touch`` marks them latest used in
+        the order of ``keys``."""
+        edited = {r["cache_key"] for r in self._rows_for_keys("SELECT cache_key FROM edits", keys)}
+        out: dict[str, list[str]] = {k: [] for k in keys if k in edited}
+        for r in sorted(self._rows_for_keys("SELECT cache_key, idx, blob FROM candidates", list(out)),
+                        key=lambda r: (r["cache_key"], r["idx"])):
+            out[r["cache_key"]].append(r["blob"])
+        if touch:
+            self._touch_many("edits", list(out))
+        return out
 
     def save_edit(self, key: str, obs_id: str, factor: str, camera: str, original: str, prompt: str,
                   editor_config: Mapping[str, Any], n: int, seed: int,
@@ -76,6 +97,16 @@ class EditRecords(BlobStore, RunDatabase):
         if touch:
             self._touch("decisions", key)
         return self._decision(rows[0])
+
+    def find_verdicts(self, keys: Sequence[str], touch: bool = False) -> dict[str, Verdict]:
+        """``find_decision`` for many keys at once, the verdict only (accepted, best, source: no
+        reasoning or checks to decode); ``touch`` marks them latest used in the order of ``keys``."""
+        rows = self._rows_for_keys("SELECT cache_key, accepted, best, source FROM decisions", keys)
+        found = {r["cache_key"]: Verdict(bool(r["accepted"]), r["best"], r["source"]) for r in rows}
+        out = {k: found[k] for k in keys if k in found}
+        if touch:
+            self._touch_many("decisions", list(out))
+        return out
 
     def save_decision(self, key: str, edit_key: str, obs_id: str, factor: str, camera: str, decision: Decision,
                       critic_config: Mapping[str, Any]) -> None:
@@ -216,6 +247,15 @@ class EditRecords(BlobStore, RunDatabase):
                 latest[(r["obs_id"], r["factor"], r["camera"])] = r
             rows = list(latest.values())
         return rows
+
+    def overrides_in_effect(self, factor: str) -> dict[tuple[str, str], tuple[str | None, Decision]]:
+        """The latest override (not undone) of each (obs_id, camera) of ``factor``: the edit key it was
+        made on and the decision ``override_for`` gives for it. One query for a whole factor."""
+        out: dict[tuple[str, str], tuple[str | None, Decision]] = {}
+        for r in self._query("SELECT * FROM overrides WHERE factor = ? AND undone_at IS NULL ORDER BY id", (factor,)):
+            out[(r["obs_id"], r["camera"])] = (r["edit_key"], Decision(bool(r["accepted"]), r["best"],
+                                                                       r["reason"] or "human override", "human"))
+        return out
 
     def override_for(self, obs_id: str, factor: str, camera: str, edit_key: str | None) -> Decision | None:
         """The latest human override of this cell made on the candidates ``edit_key`` (or on none recorded)."""

@@ -48,6 +48,7 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         "edit_key FROM overrides ORDER BY id"),
 }
 BUSY_TIMEOUT_MS = 30_000  # the dashboard and the CLI wait for each other's short transactions
+KEYS_PER_QUERY = 900  # keys in one IN (...): under SQLite's oldest argument limit (999)
 
 
 class RunStoreError(RoboartError):
@@ -229,6 +230,27 @@ class RunDatabase:
         """A monotonically increasing counter shared by all processes (orders 'latest use')."""
         con.execute("UPDATE counters SET value = value + 1 WHERE name = 'clock'")
         return int(con.execute("SELECT value FROM counters WHERE name = 'clock'").fetchone()[0])
+
+    def _touch_many(self, table: str, keys: Sequence[str]) -> None:
+        """``_touch`` each of ``keys`` in their order, in one transaction and one counter update."""
+        if not keys:
+            return
+        with self.transaction() as con:
+            con.execute("UPDATE counters SET value = value + ? WHERE name = 'clock'", (len(keys),))
+            last = int(con.execute("SELECT value FROM counters WHERE name = 'clock'").fetchone()[0])
+            first = last - len(keys) + 1
+            con.executemany(f"UPDATE {table} SET last_used = ? WHERE cache_key = ?",
+                            [(first + j, k) for j, k in enumerate(keys)])
+
+    def _rows_for_keys(self, sql: str, keys: Sequence[str], column: str = "cache_key") -> list[sqlite3.Row]:
+        """``sql`` (``SELECT ... FROM t``) restricted to ``column IN keys``, a chunk of keys at a time
+        (SQLite limits the arguments of one statement)."""
+        rows: list[sqlite3.Row] = []
+        unique = list(dict.fromkeys(keys))
+        for j in range(0, len(unique), KEYS_PER_QUERY):
+            chunk = unique[j:j + KEYS_PER_QUERY]
+            rows += self._query(f"{sql} WHERE {column} IN ({','.join('?' * len(chunk))})", chunk)
+        return rows
 
     def _touch(self, table: str, key: str) -> None:
         """Mark the record ``key`` of ``table`` as the latest used: the read API shows what the last run used."""

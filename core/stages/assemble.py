@@ -10,7 +10,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ..factors import Factor
-from ..observations import Instruction
 
 
 @dataclass
@@ -32,29 +31,27 @@ class AssembleStage:
         (``indices``: of these observations of the edit subset only)."""
         s = self.observation_set("edit")
         asm = FactorAssembly(factor.name, [])
-        for i in (self.edit_indices() if indices is None else indices):
-            ins = Instruction.from_json(s.data.entry(i).get("instruction"))
+        indices = self.edit_indices() if indices is None else indices
+        records = self.cell_records(factor, [(i, cam) for i in indices for cam in s.data.cameras])
+        overrides = self.store.overrides_in_effect(factor.name)
+        for i in indices:
             chosen: dict[str, str] = {}
             status = "kept"
             for cam in s.data.cameras:
-                key, _ = self.edit_key(factor, i, cam)
-                cands = self.store.find_edit(key, touch=False)
-                if cands is None:
+                key, blobs, decision = records[(i, cam)]
+                if blobs is None:
                     status = "missing"
                     break
-                oid = s.data.ids[i]
-                decision = self.store.override_for(oid, factor.name, cam, key)
-                if decision is None:
-                    ctx = self._context(factor, cam, ins)
-                    decision = self.store.find_decision(
-                        self.critique_key(factor, i, cam, key, [h for _, h, _ in cands], ctx), touch=False)
+                made_on, human = overrides.get((s.data.ids[i], cam), (None, None))
+                if human is not None and (made_on is None or made_on == key):  # made on these candidates
+                    decision = human
                 if decision is None or decision.source == "critic-failure":
                     status = "failure"
                     break
-                if not decision.accepted or decision.best is None or not 0 <= decision.best < len(cands):
+                if not decision.accepted or decision.best is None or not 0 <= decision.best < len(blobs):
                     status = "discarded"
                     break
-                chosen[cam] = cands[decision.best][1]
+                chosen[cam] = blobs[decision.best]
             if status == "kept":
                 asm.kept.append((i, chosen))
             elif status == "missing":

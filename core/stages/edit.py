@@ -28,14 +28,13 @@ whole scene). Cameras the library names keep their own prompts.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 from dataclasses import replace
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from ..cachekeys import cache_key, canonical_json
+from ..cachekeys import canonical_json
 from ..critics.base import Decision
 from ..errors import RoboartError
 from ..execution import Outcome
@@ -46,6 +45,7 @@ from ..registry import BackendError
 from ..secrets import redact
 from . import PipelineError, ProgressCallback
 from .calls import CallPlan
+from .cellkeys import CellKeys, critic_keypoint, derive_seed  # noqa: F401  (derive_seed: the stage's API)
 from .checks import check_candidates, check_decision
 
 log = logging.getLogger("roboart.pipeline")
@@ -53,12 +53,6 @@ log = logging.getLogger("roboart.pipeline")
 # an editor that fails this often before its first success is misconfigured: stop instead of
 # burning through every observation (single failures are counted and retried next run)
 MAX_FAILURES_WITHOUT_SUCCESS = 5
-
-
-def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
-    """A per-edit seed in [0, 2**31) from (run seed, obs id, factor, camera)."""
-    h = hashlib.sha256(canonical_json([int(run_seed), obs_id, factor, camera]).encode()).digest()
-    return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
 
 
 def with_camera_prompts(factor: Factor, cameras: Sequence[str]) -> tuple[Factor, list[str]]:
@@ -95,37 +89,43 @@ class EditStage:
                         ", ".join(missing), next(iter(factor.prompts), "?"))
         return full
 
-    def edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
-        memo = self.__dict__.setdefault("_edit_key_memo", {})
-        sig = (canonical_json(factor.to_json()), obs_index, camera)
-        if sig not in memo:
-            memo[sig] = self._edit_key(factor, obs_index, camera)
-        return memo[sig]
+    def cell_keys(self, factor: Factor) -> CellKeys:
+        """The cache keys of ``factor``'s cells (made once per factor: core/stages/cellkeys.py)."""
+        by_id = self.__dict__.setdefault("_cell_keys_by_id", {})
+        hit = by_id.get(id(factor))
+        if hit is not None and hit[0] is factor:
+            return hit[1]
+        by_sig = self.__dict__.setdefault("_cell_keys", {})
+        sig = canonical_json(factor.to_json())
+        if sig not in by_sig:
+            by_sig[sig] = CellKeys(self, factor)
+        by_id[id(factor)] = (factor, by_sig[sig])
+        return by_sig[sig]
 
-    def _edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
-        s = self.observation_set("edit")
-        factor = self.for_cameras(factor)
-        obs_id = s.data.ids[obs_index]
-        seed = derive_seed(self.config.edit.seed, obs_id, factor.name, camera)
-        key = cache_key(stage="edit", original=s.image_hashes[obs_index][camera], prompt=factor.prompt(camera),
-                        factor={"name": factor.name, "category": factor.category, "params": factor.params},
-                        camera=camera, editor=self.editor_config(), n=self.config.edit.n_candidates, seed=seed,
-                        instruction=s.data.entry(obs_index).get("instruction"))
-        return key, seed
+    def edit_key(self, factor: Factor, obs_index: int, camera: str) -> tuple[str, int]:
+        """The cache key and seed of one edit."""
+        return self.cell_keys(factor).edit(obs_index, camera)
 
     def _context(self, factor: Factor, camera: str, ins: Instruction | None) -> dict[str, Any]:
-        kp = None
-        if ins is not None and ins.keypoint is not None and ins.camera in (None, camera):
-            kp = [float(ins.keypoint[0]), float(ins.keypoint[1])]
         return {"factor": {"name": factor.name, "category": factor.category, "params": dict(factor.params)},
-                "camera": camera, "keypoint": kp}
+                "camera": camera, "keypoint": critic_keypoint(ins, camera)}
 
     def critique_key(self, factor: Factor, obs_index: int, camera: str, edit_key: str,
                      blobs: Sequence[str], context: Mapping[str, Any]) -> str:
-        s = self.observation_set("edit")
-        return cache_key(stage="critique", edit=edit_key, original=s.image_hashes[obs_index][camera],
-                         candidates=list(blobs), instruction=factor.instruction, critic=self.critic_config(),
-                         context=dict(context))
+        return self.cell_keys(factor).critique(obs_index, camera, edit_key, blobs, context)
+
+    def cell_records(self, factor: Factor, cells: Sequence[tuple[int, str]], touch: bool = False
+                     ) -> dict[tuple[int, str], tuple[str, list[str] | None, Any]]:
+        """Each cell's edit key, its stored candidate blobs (None: not edited) and the critic's stored
+        verdict on them (None: not judged), in a few queries for all the cells (``touch``: marked
+        latest used, as a run that uses them)."""
+        keys = self.cell_keys(factor)
+        edit_keys = {c: keys.edit(*c)[0] for c in cells}
+        edits = self.store.find_edits(list(edit_keys.values()), touch=touch)
+        ckeys = {c: keys.critique(c[0], c[1], k, edits[k], keys.context_json(*c))
+                 for c, k in edit_keys.items() if k in edits}
+        verdicts = self.store.find_verdicts(list(ckeys.values()), touch=touch)
+        return {c: (k, edits.get(k), verdicts.get(ckeys[c]) if c in ckeys else None) for c, k in edit_keys.items()}
 
     def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None,
                            indices: Sequence[int] | None = None) -> bool:
@@ -166,25 +166,18 @@ class EditStage:
 
     def _lookup_cells(self, factor: Factor, cells: Sequence[tuple[int, str]]
                       ) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
-        """The cells without a stored edit, and those edited but without a critic verdict, looked
-        up in one transaction (a cached factor is a few thousand indexed reads and one commit)."""
-        s = self.observation_set("edit")
+        """The cells without a stored edit, and those edited but without a critic verdict (a cached
+        factor is a few queries and one commit, marking what it uses as the latest used)."""
         to_edit, to_judge = [], []
-        with self.store.transaction():  # the lookups' "latest used" marks: one commit, not one per cell
-            for i, cam in cells:
-                key, _ = self.edit_key(factor, i, cam)
-                cands = self.store.find_edit(key)
-                if cands is None:
-                    to_edit.append((i, cam))
-                    continue
-                self.stats["edit_cache_hits"] += 1
-                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
-                ckey = self.critique_key(factor, i, cam, key, [h for _, h, _ in cands], ctx)
-                found = self.store.find_decision(ckey)
-                if found is not None and found.source != "critic-failure":
-                    self.stats["critic_cache_hits"] += 1
-                else:
-                    to_judge.append((i, cam))
+        for cell, (_, blobs, verdict) in self.cell_records(factor, cells, touch=True).items():
+            if blobs is None:
+                to_edit.append(cell)
+                continue
+            self.stats["edit_cache_hits"] += 1
+            if verdict is not None and verdict.source != "critic-failure":
+                self.stats["critic_cache_hits"] += 1
+            else:
+                to_judge.append(cell)
         return to_edit, to_judge
 
     def _edit_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], load: Callable[[int], Observation],

@@ -1,0 +1,81 @@
+"""The cache keys of one factor's cells: its edits' and its critic decisions' (core/cachekeys.py).
+
+An edit's key covers the original image, the prompt, the factor, the camera, the editor's
+``config()``, the number of candidates, the seed and the observation's instruction; a decision's
+key covers the edit's key, the original, the candidates, the factor's instruction, the critic's
+``config()`` and the context the critic is given. Most of that is the same in every cell of a
+factor, so it is encoded once here and each cell costs a hash: a cached factor of 200 cells is
+thousands of keys, and JSON-encoding the factor, editor and critic for each was most of a cached
+rerun. The text hashed is byte for byte what ``cache_key(**parts)`` hashes.
+"""
+from __future__ import annotations
+
+import hashlib
+from typing import Any, Mapping, Sequence
+
+from ..cachekeys import cache_key_encoded, canonical_json, canonical_object
+from ..observations import Instruction
+
+
+def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
+    """A per-edit seed in [0, 2**31) from (run seed, obs id, factor, camera)."""
+    h = hashlib.sha256(canonical_json([int(run_seed), obs_id, factor, camera]).encode()).digest()
+    return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
+
+
+def critic_keypoint(ins: Instruction | None, camera: str) -> list[float] | None:
+    """The instruction's keypoint as the critic's context gives it: only in the camera it was marked in."""
+    if ins is not None and ins.keypoint is not None and ins.camera in (None, camera):
+        return [float(ins.keypoint[0]), float(ins.keypoint[1])]
+    return None
+
+
+class CellKeys:
+    """``edit(i, camera)`` and ``critique(...)`` keys of ``factor``'s cells for the pipeline ``stage``
+    (its edit set, editor, critic and edit settings, as they are when this is made)."""
+
+    def __init__(self, stage: Any, factor: Any) -> None:
+        self.stage = stage
+        self.set = stage.observation_set("edit")
+        self.factor = stage.for_cameras(factor)
+        f = self.factor
+        self._factor_json = canonical_json({"name": f.name, "category": f.category, "params": dict(f.params)})
+        self._edit_parts = {"stage": canonical_json("edit"), "factor": self._factor_json,
+                            "editor": canonical_json(stage.editor_config()),
+                            "n": canonical_json(stage.config.edit.n_candidates)}
+        self._critique_parts = {"stage": canonical_json("critique"), "instruction": canonical_json(factor.instruction),
+                                "critic": canonical_json(stage.critic_config())}
+        self._edits: dict[tuple[int, str], tuple[str, int]] = {}
+        self._instructions: dict[int, str] = {}
+
+    def _instruction(self, i: int) -> str:
+        if i not in self._instructions:
+            self._instructions[i] = canonical_json(self.set.data.entry(i).get("instruction"))
+        return self._instructions[i]
+
+    def edit(self, i: int, camera: str) -> tuple[str, int]:
+        """The cache key and seed of the edit of observation ``i`` (of the edit set) seen by ``camera``."""
+        cell = (i, camera)
+        if cell not in self._edits:
+            seed = derive_seed(self.stage.config.edit.seed, self.set.data.ids[i], self.factor.name, camera)
+            key = cache_key_encoded({**self._edit_parts, "original": canonical_json(self.set.image_hashes[i][camera]),
+                                     "prompt": canonical_json(self.factor.prompt(camera)),
+                                     "camera": canonical_json(camera), "seed": canonical_json(seed),
+                                     "instruction": self._instruction(i)})
+            self._edits[cell] = (key, seed)
+        return self._edits[cell]
+
+    def context_json(self, i: int, camera: str) -> str:
+        """The canonical JSON of the critic's context (``EditStage._context``) on observation ``i``."""
+        kp = critic_keypoint(Instruction.from_json(self.set.data.entry(i).get("instruction")), camera)
+        return canonical_object({"factor": self._factor_json, "camera": canonical_json(camera),
+                                 "keypoint": canonical_json(kp)})
+
+    def critique(self, i: int, camera: str, edit_key: str, blobs: Sequence[str],
+                 context: Mapping[str, Any] | str) -> str:
+        """The cache key of the critic's decision on the candidates ``blobs`` of edit ``edit_key``
+        (``context``: the critic's context, or its canonical JSON from ``context_json``)."""
+        ctx = context if isinstance(context, str) else canonical_json(dict(context))
+        return cache_key_encoded({**self._critique_parts, "edit": canonical_json(edit_key),
+                                  "original": canonical_json(self.set.image_hashes[i][camera]),
+                                  "candidates": canonical_json(list(blobs)), "context": ctx})
