@@ -55,7 +55,7 @@ class EditRecords(BlobStore, RunDatabase):
                         key=lambda r: (r["cache_key"], r["idx"])):
             out[r["cache_key"]].append(r["blob"])
         if touch:
-            self._touch_many("edits", list(out))
+            self._touch_latest("edits", list(out), ("obs_id", "factor", "camera"))
         return out
 
     def save_edit(self, key: str, obs_id: str, factor: str, camera: str, original: str, prompt: str,
@@ -105,7 +105,7 @@ class EditRecords(BlobStore, RunDatabase):
         found = {r["cache_key"]: Verdict(bool(r["accepted"]), r["best"], r["source"]) for r in rows}
         out = {k: found[k] for k in keys if k in found}
         if touch:
-            self._touch_many("decisions", list(out))
+            self._touch_latest("decisions", list(out), ("edit_key",))
         return out
 
     def save_decision(self, key: str, edit_key: str, obs_id: str, factor: str, camera: str, decision: Decision,
@@ -282,7 +282,11 @@ class EditRecords(BlobStore, RunDatabase):
     def review_cells(self) -> dict[tuple[str, str, str], dict[str, Any]]:
         """Every edited (obs_id, factor, camera) at once, for a review queue: its latest edit's key and
         candidate blobs, the critic's latest decision on them (``Decision``, reasoning left out) and the
-        override ``override_for`` applies (its row, or None). Three queries, however large the run."""
+        override ``override_for`` applies (its row, or None). Three queries, however large the run,
+        made again only when the run changed since (``_memo``: the value is shared, read-only)."""
+        return self._memo("review_cells", self._review_cells)
+
+    def _review_cells(self) -> dict[tuple[str, str, str], dict[str, Any]]:
         cells: dict[tuple[str, str, str], dict[str, Any]] = {}
         for r in self._query("SELECT obs_id, factor, camera, cache_key FROM edits ORDER BY last_used"):
             cells[(r["obs_id"], r["factor"], r["camera"])] = {"edit_key": r["cache_key"], "blobs": [],

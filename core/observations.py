@@ -303,10 +303,18 @@ class ObservationSet(Sequence[Observation]):
             path = self.root / self._entries[i]["images"][camera]
         except KeyError:
             raise ObservationError(f"{self.root}: observation {self._entries[i]['id']}: no camera {camera!r}") from None
-        if not path.resolve().is_relative_to(self._real_root):
+        if not self._real(path).is_relative_to(self._real_root):
             raise ObservationError(f"{path}: observation {self._entries[i]['id']} camera {camera!r}: the image "
                                    f"leads outside the set's folder {self.root} (a symlink)")
         return path
+
+    def _real(self, path: Path) -> Path:
+        """``path.resolve()``, with each folder resolved once (a set has thousands of images in a few
+        folders; resolving each image's whole path was a tenth of a cached rerun)."""
+        folders = self.__dict__.setdefault("_real_folders", {})
+        if path.parent not in folders:
+            folders[path.parent] = path.parent.resolve()
+        return path.resolve() if path.is_symlink() else folders[path.parent] / path.name
 
     def image_bytes(self, i: int, camera: str) -> bytes:
         """The undecoded file of observation ``i``'s ``camera`` image; a missing or unreadable file,

@@ -21,7 +21,7 @@ import datetime as _dt
 import sqlite3
 import threading
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 from .errors import RoboartError
 from .secrets import redact
@@ -82,6 +82,9 @@ def _redacted(parameters: Any) -> Any:
 
 
 _SCHEMA = """
+CREATE TABLE IF NOT EXISTS file_digests (
+    path TEXT PRIMARY KEY, size INTEGER NOT NULL, mtime_ns INTEGER NOT NULL, ctime_ns INTEGER NOT NULL,
+    ino INTEGER NOT NULL, hashed_ns INTEGER NOT NULL, digest TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS runs (
     id INTEGER PRIMARY KEY AUTOINCREMENT, config TEXT NOT NULL, created_at TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS observations (
@@ -231,6 +234,25 @@ class RunDatabase:
         con.execute("UPDATE counters SET value = value + 1 WHERE name = 'clock'")
         return int(con.execute("SELECT value FROM counters WHERE name = 'clock'").fetchone()[0])
 
+    def _data_version(self) -> tuple[int, int, int]:
+        """Changes whenever the database may have: this thread's connection, the rows it changed
+        and SQLite's ``data_version`` (which moves when any other connection commits)."""
+        con = self._con()
+        return id(con), con.total_changes, int(con.execute("PRAGMA data_version").fetchone()[0])
+
+    def _memo(self, name: str, compute: Callable[[], Any]) -> Any:
+        """``compute()``, kept until the database changes (``_data_version``): a read that several
+        parts of one run make (the report, the fates, the audit key) is made once. The value is
+        shared between those callers: they read it, never change it."""
+        memo = self.__dict__.setdefault("_memos", {})
+        version = self._data_version()
+        hit = memo.get(name)
+        if hit is not None and hit[0] == version:
+            return hit[1]
+        value = compute()
+        memo[name] = (self._data_version(), value)
+        return value
+
     def _touch_many(self, table: str, keys: Sequence[str]) -> None:
         """``_touch`` each of ``keys`` in their order, in one transaction and one counter update."""
         if not keys:
@@ -241,6 +263,20 @@ class RunDatabase:
             first = last - len(keys) + 1
             con.executemany(f"UPDATE {table} SET last_used = ? WHERE cache_key = ?",
                             [(first + j, k) for j, k in enumerate(keys)])
+
+    def _touch_latest(self, table: str, keys: Sequence[str], group: Sequence[str]) -> None:
+        """``_touch_many``, skipping the records already the latest used of their ``group`` (the
+        columns whose latest record the read API shows): a rerun of what the last run used writes
+        nothing. Only while each group appears once among ``keys`` (else every key is touched, in order)."""
+        same = " AND ".join(f"x.{c} = t.{c}" for c in group)
+        rows = self._rows_for_keys(f"SELECT t.cache_key, {', '.join('t.' + c for c in group)}, t.last_used < "
+                                   f"(SELECT MAX(x.last_used) FROM {table} x WHERE {same}) AS stale FROM {table} t",
+                                   keys, column="t.cache_key")
+        if len({tuple(r[c] for c in group) for r in rows}) < len(rows):
+            self._touch_many(table, keys)
+            return
+        stale = {r["cache_key"] for r in rows if r["stale"]}
+        self._touch_many(table, [k for k in keys if k in stale])
 
     def _rows_for_keys(self, sql: str, keys: Sequence[str], column: str = "cache_key") -> list[sqlite3.Row]:
         """``sql`` (``SELECT ... FROM t``) restricted to ``column IN keys``, a chunk of keys at a time

@@ -101,6 +101,7 @@ from .blobstore import atomic_write
 from .cachekeys import canonical_json
 from .editrecords import EditRecords
 from .factors import Factor
+from .filedigests import FileDigests
 from .rundb import SCHEMA_VERSION, RunStoreError, RunStoreVersionError, now
 from .scorerecords import ScoreRecords
 from .secrets import redact, redact_obj
@@ -139,7 +140,7 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-class RunStore(EditRecords, ScoreRecords):
+class RunStore(EditRecords, ScoreRecords, FileDigests):
     """A run directory (see the module docstring). Safe to share between threads and processes."""
 
     def __init__(self, root: str | os.PathLike, durable: bool = False) -> None:

@@ -19,10 +19,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from ..errors import RoboartError
+from ..lazymodule import lazy
 from .colors import rgb_to_hsv
+
+ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
 
 PINK_HUE = (300.0, 357.0)
 PINK_SAT = (0.12, 0.80)

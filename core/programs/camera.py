@@ -11,12 +11,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from ..editors.colors import luminance
 from ..editors.mat import keypoint_box
+from ..lazymodule import lazy
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, fmt, number
 from .relight import corr, u8
+
+ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
 
 FOG = 0.82 * 255.0  # the veil's grey level
 SMUDGE = np.array([38.0, 34.0, 30.0], np.float32)  # a dark, slightly warm smear

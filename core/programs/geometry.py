@@ -17,11 +17,13 @@ from typing import Any, Callable
 
 import numpy as np
 from PIL import Image
-from scipy import ndimage
 
 from ..editors.mat import keypoint_box, pink_mask
+from ..lazymodule import lazy
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, choice, fmt, number
 from .relight import mae
+
+ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
 
 CENTERS = ("table", "image")
 

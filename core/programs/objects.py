@@ -19,13 +19,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from ..editors.colors import parse_color
 from ..editors.mat import EditError, Mat, keypoint_box, object_boxes
 from ..editors.sprites import manifest, render, sprite_aspect, sprite_for
+from ..lazymodule import lazy
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, color_or_none, number
 from .relight import mae, u8
+
+ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
 
 PLACEMENTS = ("auto", "mat_edge", "on_mat", "behind", "front", "left", "right")
 SIZES = ("auto", "large", "small")

@@ -16,12 +16,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from ..editors.colors import chroma, hue_distance, parse_color, rgb_to_hsv
 from ..editors.mat import EditError, Mat, keypoint_box
+from ..lazymodule import lazy
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, color_or_none, fmt, number
 from .relight import mae, u8
+
+ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
 
 SURFACES = ("mat", "table", "floor")
 PATTERNS = ("solid", "checker", "stripes", "noise", "image")

@@ -11,6 +11,8 @@ rerun. The text hashed is byte for byte what ``cache_key(**parts)`` hashes.
 from __future__ import annotations
 
 import hashlib
+import json
+from json.encoder import encode_basestring_ascii as _str
 from typing import Any, Mapping, Sequence
 
 from ..cachekeys import cache_key_encoded, canonical_json, canonical_object
@@ -46,36 +48,38 @@ class CellKeys:
         self._critique_parts = {"stage": canonical_json("critique"), "instruction": canonical_json(factor.instruction),
                                 "critic": canonical_json(stage.critic_config())}
         self._edits: dict[tuple[int, str], tuple[str, int]] = {}
-        self._instructions: dict[int, str] = {}
+        self._contexts: dict[tuple[int, str], str] = {}
 
     def _instruction(self, i: int) -> str:
-        if i not in self._instructions:
-            self._instructions[i] = canonical_json(self.set.data.entry(i).get("instruction"))
-        return self._instructions[i]
+        return self.set.instructions[i]
+
+    def _original(self, i: int, camera: str) -> str:
+        return _str(self.set.image_hashes[i][camera])  # what canonical_json writes for a str
 
     def edit(self, i: int, camera: str) -> tuple[str, int]:
         """The cache key and seed of the edit of observation ``i`` (of the edit set) seen by ``camera``."""
         cell = (i, camera)
         if cell not in self._edits:
             seed = derive_seed(self.stage.config.edit.seed, self.set.data.ids[i], self.factor.name, camera)
-            key = cache_key_encoded({**self._edit_parts, "original": canonical_json(self.set.image_hashes[i][camera]),
-                                     "prompt": canonical_json(self.factor.prompt(camera)),
-                                     "camera": canonical_json(camera), "seed": canonical_json(seed),
-                                     "instruction": self._instruction(i)})
+            key = cache_key_encoded({**self._edit_parts, "original": self._original(i, camera),
+                                     "prompt": canonical_json(self.factor.prompt(camera)), "camera": _str(camera),
+                                     "seed": str(int(seed)), "instruction": self._instruction(i)})
             self._edits[cell] = (key, seed)
         return self._edits[cell]
 
     def context_json(self, i: int, camera: str) -> str:
         """The canonical JSON of the critic's context (``EditStage._context``) on observation ``i``."""
-        kp = critic_keypoint(Instruction.from_json(self.set.data.entry(i).get("instruction")), camera)
-        return canonical_object({"factor": self._factor_json, "camera": canonical_json(camera),
-                                 "keypoint": canonical_json(kp)})
+        cell = (i, camera)
+        if cell not in self._contexts:
+            kp = critic_keypoint(Instruction.from_json(json.loads(self._instruction(i))), camera)
+            self._contexts[cell] = canonical_object({"factor": self._factor_json, "camera": _str(camera),
+                                                     "keypoint": canonical_json(kp)})
+        return self._contexts[cell]
 
     def critique(self, i: int, camera: str, edit_key: str, blobs: Sequence[str],
                  context: Mapping[str, Any] | str) -> str:
         """The cache key of the critic's decision on the candidates ``blobs`` of edit ``edit_key``
         (``context``: the critic's context, or its canonical JSON from ``context_json``)."""
         ctx = context if isinstance(context, str) else canonical_json(dict(context))
-        return cache_key_encoded({**self._critique_parts, "edit": canonical_json(edit_key),
-                                  "original": canonical_json(self.set.image_hashes[i][camera]),
-                                  "candidates": canonical_json(list(blobs)), "context": ctx})
+        return cache_key_encoded({**self._critique_parts, "edit": _str(edit_key), "original": self._original(i, camera),
+                                  "candidates": "[" + ",".join(_str(str(b)) for b in blobs) + "]", "context": ctx})

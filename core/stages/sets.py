@@ -20,6 +20,7 @@ import numpy as np
 from ..cachekeys import cache_key, canonical_json, sha256_bytes
 from ..datasets.sources import open_observations
 from ..factors import Factor, FactorLibrary
+from ..filedigests import file_stat
 from ..observations import ObservationSet
 from . import PipelineError
 
@@ -51,6 +52,7 @@ class SetInfo:
     image_hashes: list[dict[str, str]]
     fingerprints: list[str]
     proprio_digests: list[Any] = field(default_factory=list)
+    instructions: list[str] = field(default_factory=list)  # each entry's instruction, as canonical JSON
 
 
 class SetsStage:
@@ -73,21 +75,30 @@ class SetsStage:
                     "edit": self.config.observations.edit_dir}[name]
             data = open_observations(path, quiet=self.quiet)
             copy_blobs = name == "edit"  # the originals the dashboard reviews travel with the run
-            hashes, fps, rows = [], [], []
+            known, fresh = self.store.known_digests(), []  # unchanged files are not read again (filedigests.py)
+            hashes, fps, rows, instructions = [], [], [], []
             for i, oid in enumerate(data.ids):
                 imgs = {}
                 for cam in data.cameras:
-                    raw = data.image_bytes(i, cam)
-                    imgs[cam] = self.store.put_png_bytes(raw) if copy_blobs else sha256_bytes(raw)
+                    file = str(data.image_path(i, cam))
+                    st, (was, digest) = file_stat(file), known.get(file, (None, ""))
+                    if st is None or st != was or (copy_blobs and not self.store.has_blob(digest)):
+                        raw = data.image_bytes(i, cam)
+                        digest = self.store.put_png_bytes(raw) if copy_blobs else sha256_bytes(raw)
+                        if st is not None:
+                            fresh.append((file, st, digest))
+                    imgs[cam] = digest
                 entry = data.entry(i)
                 fp = fingerprint(imgs, data.proprio_row(i), entry.get("instruction"), entry_features(entry))
+                instructions.append(canonical_json(entry.get("instruction")))
                 hashes.append(imgs)
                 fps.append(fp)
                 rows.append((oid, i, imgs, fp))
             if name == "edit":
                 self._check_same_edit_set(rows)
+            self.store.remember_digests(fresh)
             self.store.record_observations(name, data.root, rows)
-            self._sets[name] = SetInfo(name, data, hashes, fps)
+            self._sets[name] = SetInfo(name, data, hashes, fps, instructions=instructions)
         return self._sets[name]
 
     def edit_indices(self) -> list[int]:
