@@ -22,29 +22,39 @@ import argparse
 import importlib
 import sqlite3
 import sys
+from typing import Sequence
 
 from roboart.core.errors import RoboartError
 from roboart.core.secrets import redact
 
-COMMANDS = [
-    "roboart.cli.commands.predict",       # predict, evaluate, ablate (bring your own embeddings)
-    "roboart.cli.commands.run",           # run (the whole pipeline into a run store)
-    "roboart.cli.commands.search",        # search (red teaming that searches: rounds of proposals)
-    "roboart.cli.commands.edit",          # edit (try a factor on one image)
-    "roboart.cli.commands.factors",       # factors check (what each factor of a library will edit)
-    "roboart.cli.commands.dashboard",     # dashboard, audit
-    "roboart.cli.commands.observations",  # observations import-lerobot (LeRobot v3.0 datasets)
-]
+COMMANDS = {  # module -> the sub-commands it registers
+    "roboart.cli.commands.predict": ("predict", "evaluate", "ablate"),  # bring your own embeddings
+    "roboart.cli.commands.run": ("run", "rescore"),          # the whole pipeline into a run store
+    "roboart.cli.commands.search": ("search",),              # red teaming that searches: rounds of proposals
+    "roboart.cli.commands.edit": ("edit",),                  # try a factor on one image
+    "roboart.cli.commands.factors": ("factors",),            # what each factor of a library will edit
+    "roboart.cli.commands.dashboard": ("dashboard", "audit"),
+    "roboart.cli.commands.observations": ("observations",),  # import-lerobot (LeRobot v3.0 datasets)
+}
 # installed packages add command modules (with register()) here; so does roboart.sim (its commands)
 COMMAND_GROUP = "roboart.commands"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The built-in command module ``argv`` runs, or None (help, a plugin's command, a typo)."""
+    words = [a for a in argv if not a.startswith("-")]
+    return next((m for m, names in COMMANDS.items() if words and words[0] in names), None)
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command; given ``argv`` that runs a built-in command, of that one only
+    (the other modules and the installed plugins are not imported: a fifth of a second off every run)."""
     parser = argparse.ArgumentParser(prog="roboart", description="Predictive red teaming of robot policies.")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of an error instead of its one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    only = None if argv is None else _command_of(argv)
+    for name in [only] if only else COMMANDS:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -52,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # that command group is not part of this install
             raise
         module.register(sub)
+    if only:
+        return parser
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=COMMAND_GROUP):  # a plugin's module, imported only here
@@ -84,7 +96,7 @@ def one_line(exc: BaseException, limit: int = 500) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

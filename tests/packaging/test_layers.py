@@ -119,3 +119,29 @@ def test_a_plugin_command_group_is_added_to_the_cli(monkeypatch, tmp_path, capsy
 
     assert main(["hello"]) == 0 and "hello from a plugin" in capsys.readouterr().out
     sys.modules.pop("roboart_plugin_cmd", None)
+
+
+def test_a_built_in_command_builds_only_its_own_parser_and_help_lists_all():
+    import subprocess
+    import sys
+
+    from roboart.cli import COMMANDS, build_parser
+
+    sub = next(a for a in build_parser(["--debug", "run", "x.toml"])._actions if a.dest == "command")
+    assert set(sub.choices) == {"run", "rescore"}
+    every = next(a for a in build_parser()._actions if a.dest == "command")
+    assert {n for names in COMMANDS.values() for n in names} | {"sim"} <= set(every.choices)
+    for argv in (["sim", "--help"], ["nosuch"], []):  # a plugin's command, a typo, help: the full parser
+        sub = next(a for a in build_parser(argv)._actions if a.dest == "command")
+        assert set(sub.choices) == set(every.choices)
+    # and each module's names are what it registers
+    code = ("import argparse, importlib, json; from roboart.cli import COMMANDS\n"
+            "out = {}\n"
+            "for m in COMMANDS:\n"
+            "    s = argparse.ArgumentParser().add_subparsers(); importlib.import_module(m).register(s)\n"
+            "    out[m] = sorted(s.choices)\n"
+            "print(json.dumps(out))")
+    import json
+
+    got = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert got == {m: sorted(names) for m, names in COMMANDS.items()}
