@@ -16,6 +16,63 @@ import pytest
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 
 
+# a browser test takes under 90 s on two loaded cores (ROBOART_BROWSER_LIMIT_S: for the watchdog's own test)
+BROWSER_LIMIT_S = float(os.environ.get("ROBOART_BROWSER_LIMIT_S", "300"))
+
+
+def _browser_processes(parent, known):
+    """The Playwright driver and Chromium processes under ``parent`` that were not there before."""
+    import psutil
+
+    found = []
+    for proc in parent.children(recursive=True):
+        try:
+            if proc.pid not in known and ("chrom" in proc.name() or "playwright" in " ".join(proc.cmdline())):
+                found.append(proc)
+        except psutil.Error:
+            pass
+    return found
+
+
+@pytest.fixture(autouse=True)
+def _browser_watchdog(request):
+    """A browser test whose Chromium or Playwright driver stops answering fails after
+    BROWSER_LIMIT_S instead of hanging CI: both are killed then (Playwright raises at once), and
+    what a browser test leaves running is killed at its end. (A page's ``locator.evaluate`` once
+    waited 20 minutes on a busy renderer and driver; pytest-timeout's limit then waited as long
+    again for the driver to stop.)"""
+    if request.node.get_closest_marker("browser") is None:
+        yield
+        return
+    import sys
+    import threading
+
+    import psutil
+
+    me = psutil.Process()
+    known = {p.pid for p in me.children(recursive=True)}
+
+    def kill(why):
+        procs = _browser_processes(me, known)
+        for proc in procs:
+            try:
+                proc.kill()
+            except psutil.Error:
+                pass
+        if procs and why:
+            print(f"\nbrowser watchdog: killed {len(procs)} Chromium/Playwright process(es): {why}",
+                  file=sys.stderr, flush=True)
+
+    timer = threading.Timer(BROWSER_LIMIT_S, kill, args=(f"the test ran past {BROWSER_LIMIT_S} s",))
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        kill(None)
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """Tiny models gain nothing from threads, and on a busy CI machine oversubscription costs 10x.

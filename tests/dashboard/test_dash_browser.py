@@ -46,6 +46,16 @@ def open_dashboard(p, url: str, width: int = 1400, height: int = 1000):
     return browser, page
 
 
+def scroll_to(locator, block: str = "center", timeout: float = 15_000) -> None:
+    """Scroll the element ``locator`` finds into view (``block``: start | center), for a screenshot.
+    Through an element handle: ``locator.evaluate`` has no time limit once the element is found."""
+    handle = locator.element_handle(timeout=timeout)
+    try:
+        handle.evaluate("(e, block) => e.scrollIntoView({block})", block)
+    except Exception:  # re-rendered meanwhile (detached): any view of it will do
+        locator.scroll_into_view_if_needed(timeout=timeout)
+
+
 def _tau_text(page) -> str:
     el = page.get_by_text("quantile level").first
     m = TAU.search(el.inner_text())

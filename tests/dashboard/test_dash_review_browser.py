@@ -20,7 +20,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 import pipeline_doubles as doubles  # noqa: E402
-from test_dash_browser import CHROMIUM, _free_port, _wait, open_dashboard  # noqa: E402
+from test_dash_browser import CHROMIUM, _free_port, _wait, open_dashboard, scroll_to  # noqa: E402
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
@@ -118,7 +118,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
 
             # the structured verdict: a table per candidate (overhead), the critic's text (wrist)
             verdict = page.get_by_text("overhead: verdict").first
-            verdict.evaluate("e => e.scrollIntoView({block: 'start'})")
+            scroll_to(verdict, "start")
             page.get_by_text("candidate 0: passes", exact=False).first.wait_for()
             assert page.locator("td", has_text="mean abs change").count() >= 3
             assert page.locator("td", has_text="marker pixel change (keep)").count() >= 3
@@ -157,7 +157,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
             assert "tester" in page.get_by_text("Human: chose candidate 2").first.locator("xpath=..").inner_text()
             page.get_by_text(f"Reviewed 2 of {n_items} in this queue").first.wait_for(timeout=15_000)
             page.get_by_text(re.compile(f"{second.camera} · kept edit: candidate 2 \\(human\\)")).first.wait_for()
-            page.get_by_text("Human: chose candidate 2").first.evaluate("e => e.scrollIntoView({block: 'center'})")
+            scroll_to(page.get_by_text("Human: chose candidate 2").first)
             shot(page, "human-decision")
 
             # export every human decision, for `roboart run --import-decisions`

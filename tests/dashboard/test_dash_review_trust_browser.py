@@ -24,7 +24,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dash_synthetic import add_factor_edits, make_synthetic_run  # noqa: E402
-from test_dash_browser import CHROMIUM, _free_port, launch_chromium  # noqa: E402
+from test_dash_browser import CHROMIUM, _free_port, launch_chromium, scroll_to  # noqa: E402
 from test_dash_browser import _wait as _wait_for  # noqa: E402
 
 pytestmark = [pytest.mark.browser,
@@ -146,7 +146,7 @@ def test_decisions_are_never_lost_and_failures_are_shown(served, screenshots_dir
         page.get_by_text("History (3 decisions)").first.wait_for(timeout=T)
         table = page.locator("table.rbw-hist").first.inner_text()
         assert table.count("tester") == 3 and "reject" in table and "choose" in table
-        page.locator("table.rbw-hist").first.evaluate("e => e.scrollIntoView({block: 'center'})")
+        scroll_to(page.locator("table.rbw-hist").first)
         page.screenshot(path=str(screenshots_dir / "trust-1-history.png"))
 
         # exported with its history
