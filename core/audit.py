@@ -33,13 +33,12 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from .audit_images import CHOSEN_SIDE
+from .audit_images import strip as _strip
+from .audit_images import thumb as _thumb
+
 APP_ID = "roboart"
 EMBEDDING_DIMS_SHOWN = 64  # a bar chart of the first dims: enough to see a change, small on disk
-# Candidates are logged as JPEG thumbnails (12 factors x 100 observations x 2 cameras x 4
-# candidates are ~10k images): at most this many pixels a side, cached by blob hash in
-# RUN/audit-cache/ so that re-writing the recording re-encodes nothing.
-THUMB_SIDE = 128
-THUMB_QUALITY = 85
 
 
 def _part(name: str) -> str:
@@ -66,70 +65,6 @@ def _png(store: Any, blob: str | None) -> Any | None:
     if not path.is_file():
         return None
     return rr.EncodedImage(contents=path.read_bytes(), media_type="image/png")
-
-
-def _jpeg_cached(store: Any, key: str, make: Any) -> Any | None:
-    """An EncodedImage of JPEG bytes cached in RUN/audit-cache/<key>.jpg (``make()`` -> PIL image)."""
-    import io
-
-    import rerun as rr
-
-    cache = store.root / "audit-cache" / f"{key}.jpg"
-    if not cache.is_file():
-        try:
-            im = make()
-        except Exception:
-            return None
-        buf = io.BytesIO()
-        im.save(buf, format="JPEG", quality=THUMB_QUALITY)
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
-        tmp.write_bytes(buf.getvalue())
-        os.replace(tmp, cache)
-    return rr.EncodedImage(contents=cache.read_bytes(), media_type="image/jpeg")
-
-
-def _thumb(store: Any, blob: str | None, side: int = THUMB_SIDE) -> Any | None:
-    """A JPEG of one blob, at most ``side`` pixels a side."""
-    if not blob:
-        return None
-
-    def make():
-        from PIL import Image
-
-        im = Image.fromarray(store.load_image(blob))
-        if max(im.size) > side:
-            im.thumbnail((side, side))
-        return im
-
-    return _jpeg_cached(store, f"{blob}-{side}", make)
-
-
-def _strip(store: Any, blobs: list[str], side: int = THUMB_SIDE) -> Any | None:
-    """All candidates of one edit side by side (index order, 2 px gaps), as one JPEG."""
-    if not blobs:
-        return None
-    import hashlib
-
-    def make():
-        from PIL import Image
-
-        ims = []
-        for b in blobs:
-            im = Image.fromarray(store.load_image(b))
-            if max(im.size) > side:
-                im.thumbnail((side, side))
-            ims.append(im)
-        h = max(im.size[1] for im in ims)
-        canvas = Image.new("RGB", (sum(im.size[0] for im in ims) + 2 * (len(ims) - 1), h), (255, 255, 255))
-        x = 0
-        for im in ims:
-            canvas.paste(im, (x, 0))
-            x += im.size[0] + 2
-        return canvas
-
-    key = hashlib.sha256(",".join(blobs).encode()).hexdigest()[:32]
-    return _jpeg_cached(store, f"strip-{key}-{side}", make)
 
 
 def _at(rec: Any, *, stage: int | None = None, observation: int | None = None, time: float | None = None) -> None:
@@ -239,7 +174,7 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
                         f"**{dec.source}**: {verdict}\n\n{dec.reasoning}", media_type="text/markdown"))
                 if eff is not None and eff.accepted and eff.best is not None:
                     blob = next((b for idx, b, _ in cands if idx == eff.best), None)
-                    im = _thumb(store, blob, side=1024)  # full size (small images), JPEG
+                    im = _thumb(store, blob, side=CHOSEN_SIDE)  # full size (small images), JPEG
                     if im is not None:
                         rec.log(f"{cbase}/chosen", im)
             if not logged_any:

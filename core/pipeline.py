@@ -410,8 +410,11 @@ class Pipeline(SetsStage, EditStage, FusedEditStage, AssembleStage, EmbedStage, 
             self.audit_path, self.audit_error = path, None
             return None
         from .audit import audit_failure, write_run_recording
+        from .audit_images import prepare
 
         try:
+            if self.config.execution.backend == "local":  # its images on the edit stage's workers first
+                self.stats["audit_images_made"] += prepare(self.store, self.worker_pool())
             blueprint = self.audit_layout(self.store) if self.audit_layout is not None else None
             self.audit_path = write_run_recording(self.store, path, blueprint=blueprint)
             self.audit_error = None
