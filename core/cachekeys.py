@@ -46,7 +46,17 @@ def cache_key(**parts: Any) -> str:
 def canonical_object(encoded: Mapping[str, str]) -> str:
     """The canonical JSON of a dict whose values are canonical JSON already: the same text as
     ``canonical_json`` of the decoded dict, so keys that share parts encode those parts once."""
-    return "{" + ",".join(json.dumps(k, ensure_ascii=True) + ":" + encoded[k] for k in sorted(encoded)) + "}"
+    return "{" + ",".join(_key_json(k) + ":" + encoded[k] for k in sorted(encoded)) + "}"
+
+
+_KEYS: dict[str, str] = {}
+
+
+def _key_json(key: str) -> str:
+    """A dict key as canonical JSON writes it (the few names stage inputs use, encoded once)."""
+    if key not in _KEYS:
+        _KEYS[key] = json.dumps(key, ensure_ascii=True)
+    return _KEYS[key]
 
 
 def cache_key_encoded(encoded: Mapping[str, str]) -> str:

@@ -152,6 +152,8 @@ def _check_inside(rel: Any, where: str) -> None:
     """An index's image path must be relative and stay inside the set's folder (no ``..``)."""
     if not isinstance(rel, str) or not rel:
         raise ObservationError(f"{where} must be a file name inside the set's folder, got {rel!r}")
+    if rel[0] != "/" and "\\" not in rel and ":" not in rel and ".." not in rel.split("/"):
+        return  # plainly relative (what roboart writes): the checks below would pass it
     p = PurePosixPath(rel.replace("\\", "/"))
     if p.is_absolute() or ".." in p.parts or PureWindowsPath(rel).drive:
         raise ObservationError(f"{where}: {rel!r} leads outside the set's folder; image paths are relative "

@@ -21,7 +21,9 @@ from ..observations import Instruction
 
 def derive_seed(run_seed: int, obs_id: str, factor: str, camera: str) -> int:
     """A per-edit seed in [0, 2**31) from (run seed, obs id, factor, camera)."""
-    h = hashlib.sha256(canonical_json([int(run_seed), obs_id, factor, camera]).encode()).digest()
+    # canonical_json([int(run_seed), obs_id, factor, camera]), written out (a call per edit key)
+    text = f"[{int(run_seed)},{_str(str(obs_id))},{_str(str(factor))},{_str(str(camera))}]"
+    h = hashlib.sha256(text.encode()).digest()
     return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
 
 
@@ -49,9 +51,15 @@ class CellKeys:
                                 "critic": canonical_json(stage.critic_config())}
         self._edits: dict[tuple[int, str], tuple[str, int]] = {}
         self._contexts: dict[tuple[int, str], str] = {}
+        self._prompts: dict[str, str] = {}
 
     def _instruction(self, i: int) -> str:
         return self.set.instructions[i]
+
+    def _prompt(self, camera: str) -> str:
+        if camera not in self._prompts:
+            self._prompts[camera] = canonical_json(self.factor.prompt(camera))
+        return self._prompts[camera]
 
     def _original(self, i: int, camera: str) -> str:
         return _str(self.set.image_hashes[i][camera])  # what canonical_json writes for a str
@@ -62,7 +70,7 @@ class CellKeys:
         if cell not in self._edits:
             seed = derive_seed(self.stage.config.edit.seed, self.set.data.ids[i], self.factor.name, camera)
             key = cache_key_encoded({**self._edit_parts, "original": self._original(i, camera),
-                                     "prompt": canonical_json(self.factor.prompt(camera)), "camera": _str(camera),
+                                     "prompt": self._prompt(camera), "camera": _str(camera),
                                      "seed": str(int(seed)), "instruction": self._instruction(i)})
             self._edits[cell] = (key, seed)
         return self._edits[cell]

@@ -42,6 +42,14 @@ def test_canonical_object_is_canonical_json_of_the_decoded_dict():
         assert cache_key_encoded(encoded) == cache_key(**parts)
 
 
+def test_the_edit_seed_is_the_hash_of_the_canonical_json_of_its_parts():
+    import hashlib
+
+    for parts in [(7, "a", "f", "wrist"), (0, "ép\"\\1", "日本", "cam 2"), (2**40, "", "x", "y")]:
+        h = hashlib.sha256(canonical_json([parts[0], *parts[1:]]).encode()).digest()
+        assert derive_seed(*parts) == int.from_bytes(h[:4], "big") & 0x7FFFFFFF
+
+
 @pytest.fixture
 def pipe(tmp_path):
     sets = make_sets(tmp_path / "sets")
