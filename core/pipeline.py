@@ -92,6 +92,7 @@ class Pipeline(SetsStage, EditStage, FusedEditStage, AssembleStage, EmbedStage, 
         self._editor, self._critic = editor, critic
         self._embedders: dict[str, PolicyEmbedder] = dict(embedders or {})
         self._sets: dict[str, SetInfo] = {}
+        self._known_digests: dict[str, Any] | None = None  # the run's remembered file digests, read once
         self._policy_keys: dict[str, dict[str, Any]] = {}
         self._editor_cfg: dict[str, Any] | None = None
         self._critic_cfg: dict[str, Any] | None = None

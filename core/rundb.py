@@ -250,7 +250,7 @@ class RunDatabase:
         if hit is not None and hit[0] == version:
             return hit[1]
         value = compute()
-        memo[name] = (self._data_version(), value)
+        memo[name] = (version, value)  # as of before the read: a commit made meanwhile reads it anew
         return value
 
     def _touch_many(self, table: str, keys: Sequence[str]) -> None:

@@ -75,7 +75,9 @@ class SetsStage:
                     "edit": self.config.observations.edit_dir}[name]
             data = open_observations(path, quiet=self.quiet)
             copy_blobs = name == "edit"  # the originals the dashboard reviews travel with the run
-            known, fresh = self.store.known_digests(), []  # unchanged files are not read again (filedigests.py)
+            if self._known_digests is None:  # read once for the three sets
+                self._known_digests = self.store.known_digests()
+            known, fresh = self._known_digests, []  # unchanged files are not read again (filedigests.py)
             hashes, fps, rows, instructions = [], [], [], []
             for i, oid in enumerate(data.ids):
                 imgs = {}
