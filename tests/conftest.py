@@ -1,5 +1,6 @@
 """Shared test configuration: where tests keep artifacts (screenshots) for humans to look at."""
 import os
+import time
 from pathlib import Path
 
 # OpenMP threads that spin while waiting for descheduled peers make small torch matmuls ~10x slower
@@ -40,10 +41,16 @@ def _browser_watchdog(request):
     BROWSER_LIMIT_S instead of hanging CI: both are killed then (Playwright raises at once), and
     what a browser test leaves running is killed at its end. (A page's ``locator.evaluate`` once
     waited 20 minutes on a busy renderer and driver; pytest-timeout's limit then waited as long
-    again for the driver to stop.)"""
+    again for the driver to stop.)
+
+    The processes are looked up every few seconds while the test runs, and killed by process group
+    (Chromium is a session leader: its zygote and renderers are in its group) without reading /proc
+    then: in the hang seen on 2026-12-18 a renderer busy-looped and Chromium's zygote sat in the
+    kernel reaping a child, and reading /proc blocked, so a lookup at kill time never returned."""
     if request.node.get_closest_marker("browser") is None:
         yield
         return
+    import signal
     import sys
     import threading
 
@@ -51,25 +58,50 @@ def _browser_watchdog(request):
 
     me = psutil.Process()
     known = {p.pid for p in me.children(recursive=True)}
+    seen: dict[int, int] = {}  # pid -> process group, of this test's driver and Chromium processes
+    done = threading.Event()
+
+    def look() -> None:
+        for proc in _browser_processes(me, known):
+            try:
+                seen.setdefault(proc.pid, os.getpgid(proc.pid))
+            except (OSError, psutil.Error):
+                pass
 
     def kill(why):
-        procs = _browser_processes(me, known)
-        for proc in procs:
+        groups = {g for g in seen.values() if g not in (os.getpgrp(), 0)}
+        for g in groups:
             try:
-                proc.kill()
-            except psutil.Error:
+                os.killpg(g, signal.SIGKILL)
+            except OSError:
                 pass
-        if procs and why:
-            print(f"\nbrowser watchdog: killed {len(procs)} Chromium/Playwright process(es): {why}",
-                  file=sys.stderr, flush=True)
+        for pid in seen:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        if seen and why:
+            print(f"\nbrowser watchdog: killed {len(seen)} Chromium/Playwright process(es) and their "
+                  f"{len(groups)} process group(s): {why}", file=sys.stderr, flush=True)
 
-    timer = threading.Timer(BROWSER_LIMIT_S, kill, args=(f"the test ran past {BROWSER_LIMIT_S} s",))
-    timer.daemon = True
-    timer.start()
+    def watch() -> None:
+        deadline = time.monotonic() + BROWSER_LIMIT_S
+        while not done.wait(min(5.0, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                last = threading.Thread(target=look, daemon=True)  # may block on /proc: not waited for long
+                last.start()
+                last.join(5.0)
+                kill(f"the test ran past {BROWSER_LIMIT_S} s")
+                return
+            look()
+
+    watcher = threading.Thread(target=watch, name="browser-watchdog", daemon=True)
+    watcher.start()
     try:
         yield
     finally:
-        timer.cancel()
+        done.set()
+        look()
         kill(None)
 
 
