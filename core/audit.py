@@ -94,7 +94,7 @@ def log_factors(rec: Any, store: Any) -> None:
         base = f"factors/{_part(f.name)}"
         for cam, prompt in f.prompts.items():
             rec.log(f"{base}/prompt/{_part(cam)}", rr.TextDocument(prompt), static=True)
-        rec.log(f"{base}/instruction", rr.TextDocument(f"[{f.category}] {f.instruction}"), static=True)
+        rec.log(f"{base}/instruction", rr.TextDocument(f"[{f.kind}] {f.instruction}"), static=True)
 
 
 def _policy_tables(store: Any) -> dict[str, dict[str, Any]]:

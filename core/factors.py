@@ -1,11 +1,15 @@
 """The factor library: which environment changes to red-team, and how to prompt each camera.
 
 A library file (TOML) lists ``cameras`` and ``[[factor]]`` tables (see ``core/data/factors.toml``,
-the paper's twelve factors with appendix A's prompts). A factor is an edit program
-(``core/programs/``): ``category`` + ``params`` read as a one-op program, or ``ops = [{op =
-"relight", intensity = 0.5}, {op = "add_object", target_object = "mug"}]`` lists the ops (then
-``category`` defaults to "program" and ``prompts`` / ``instruction`` default to the program's own
-text per camera). Prompts may reference a shared
+the paper's twelve factors with appendix A's prompts). A factor IS an edit program
+(``Factor.program``, ``core/programs/``), whichever way it is written: ``category`` + ``params``
+(the paper's categories, read as their program once, when the library loads:
+``core/programs/legacy.py``), or ``ops = [{op = "relight", intensity = 0.5}, {op = "add_object",
+target_object = "mug"}]`` (then ``category`` defaults to "program" and ``prompts`` /
+``instruction`` default to the program's own text per camera). Nothing downstream reads how it was
+written, except the cache identity (``Factor.identity``: the written form, unchanged from earlier
+releases, so that stored edits, verdicts and reviews are still found). ``Factor.kind`` names what a
+program does (lighting, background, ...) for pages and reports. Prompts may reference a shared
 ``[templates]`` entry as ``"@name"``; ``<variable>`` placeholders are filled from the factor's
 ``params`` (``<target color>`` reads ``params.target_color``). A factor may also be written as a
 typed prompt, ``prompt = "raise the table by 2 cm"``: it is read by the offline prompt parser
@@ -16,13 +20,14 @@ run`` and ``roboart factors check`` print it before anything is spent. Errors na
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
 from . import schema
 from .errors import RoboartError
+from .programs.base import Program
 from .schema import library as ls
 from .tomlfile import parse_toml, read_toml
 
@@ -53,15 +58,37 @@ def fill_template(text: str, params: Mapping[str, Any], where: str) -> str:
 
 @dataclass(frozen=True)
 class Factor:
-    """One environmental factor with its filled per-camera prompts and critic instruction."""
+    """One environmental factor: its edit program, its filled per-camera prompts and critic instruction."""
 
     name: str
-    category: str
-    params: dict[str, Any] = field(default_factory=dict)
+    program: Program  # what the factor does: the editors edit from it, the critics check it
     prompts: dict[str, str] = field(default_factory=dict)  # camera -> filled edit prompt
     instruction: str = ""  # short edit instruction for the critic (appendix B)
+    # the factor as its library wrote it, {"category": ..., "params": {...}} (params of a factor written
+    # as ops hold them as "ops"): its identity in cache keys and stored rows only (``identity``), so that
+    # the edits, verdicts and reviews stored by earlier releases are still found. Nothing decides an
+    # edit from it: that is ``program``'s job. None: written as its program ({"category": "program"}).
+    written: Mapping[str, Any] | None = None
     # a factor written as a prompt: (the prompt, the program read from it, the parser's notices)
     reading: tuple[str, str, tuple[str, ...]] | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def kind(self) -> str:
+        """What the program does, for pages and reports: lighting, background, distractor, person,
+        geometry, camera, or "program" (several kinds)."""
+        return self.program.kind
+
+    @property
+    def identity(self) -> dict[str, Any]:
+        """``{"name", "category", "params"}``: the factor's part of every cache key, and the factor a
+        critic's context carries (``Factor.from_json`` reads it back)."""
+        w = self.written or {"category": PROGRAM, "params": {"ops": self.program.to_json()}}
+        return {"name": self.name, "category": w["category"], "params": dict(w["params"])}
+
+    @property
+    def written_as_ops(self) -> bool:
+        """Whether the library gave the program's ops (its prompts then default to the program's)."""
+        return "ops" in self.identity["params"]
 
     def prompt(self, camera: str) -> str:
         try:
@@ -70,13 +97,21 @@ class Factor:
             raise FactorError(f"factor {self.name!r}: field 'prompts' has no prompt for camera {camera!r}") from None
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "category": self.category, "params": dict(self.params),
-                "prompts": dict(self.prompts), "instruction": self.instruction}
+        return {**self.identity, "prompts": dict(self.prompts), "instruction": self.instruction}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "Factor":
-        return cls(d["name"], d["category"], dict(d.get("params") or {}), dict(d.get("prompts") or {}),
-                   d.get("instruction", ""))
+        """A factor from ``to_json()`` (or ``identity``): its program read from the written form."""
+        return written_factor(d["name"], d["category"], dict(d.get("params") or {}), dict(d.get("prompts") or {}),
+                              d.get("instruction", ""))
+
+
+def written_factor(name: str, category: str, params: Mapping[str, Any], prompts: Mapping[str, str] | None = None,
+                   instruction: str = "") -> Factor:
+    """The factor written as ``category`` + ``params`` (``params.ops``: its program), read once."""
+    from .programs.legacy import written_program
+    program = written_program(name, category, params)
+    return Factor(name, program, dict(prompts or {}), instruction, {"category": category, "params": dict(params)})
 
 
 def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[str, str] | None = None,
@@ -134,7 +169,9 @@ def make_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[s
     if not isinstance(instruction, str) or not instruction.strip():
         raise FactorError(f"{label}: field 'instruction' (the critic's short instruction) must be a non-empty string")
     instruction = fill_template(instruction, params, where=f"{label}: field 'instruction'")
-    return Factor(name, category, params, prompts, instruction)
+    if program is None:
+        return written_factor(name, category, params, prompts, instruction)
+    return Factor(name, program, prompts, instruction, {"category": category, "params": params})
 
 
 def _prompt_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mapping[str, str], index: int | None,
@@ -162,14 +199,13 @@ def _prompt_factor(raw: Mapping[str, Any], cameras: list[str], templates: Mappin
     out.setdefault("prompts", {cam: clean for cam in cameras})
     out.setdefault("instruction", clean[:200])
     factor = make_factor(out, cameras, templates, index)
-    return Factor(factor.name, factor.category, factor.params, factor.prompts, factor.instruction,
-                  reading=(" ".join(text.split()), program.describe(), tuple(notes)))
+    return replace(factor, reading=(" ".join(text.split()), program.describe(), tuple(notes)))
 
 
 def reading_line(factor: Factor) -> str:
     """One line: what a factor written as a prompt was read as (``roboart run``, ``factors check``)."""
     if factor.reading is None:
-        return f"{factor.name}: {factor.category} factor"
+        return f"{factor.name}: {factor.kind} factor, {factor.program.describe()}"
     text, program, notes = factor.reading
     return f"{factor.name}: {text!r} read as {program}" + (f" ({'; '.join(notes)})" if notes else "")
 

@@ -87,6 +87,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import re
 import sqlite3
@@ -100,11 +101,13 @@ from . import runlock
 from .blobstore import atomic_write
 from .cachekeys import canonical_json
 from .editrecords import EditRecords
-from .factors import Factor
+from .factors import Factor, FactorError, written_factor
 from .filedigests import FileDigests
 from .rundb import SCHEMA_VERSION, RunStoreError, RunStoreVersionError, now
 from .scorerecords import ScoreRecords
 from .secrets import redact, redact_obj
+
+log = logging.getLogger("roboart.runstore")
 
 __all__ = ["RunStore", "RunStoreError", "RunStoreVersionError", "SCHEMA_VERSION", "pid_alive"]
 
@@ -155,6 +158,7 @@ class RunStore(EditRecords, ScoreRecords, FileDigests):
         self.blob_dir = self.root / "blobs"
         self.embedding_dir = self.root / "embeddings"
         self._source_sets: dict[str, Any] = {}
+        self._unreadable: set[str] = set()  # stored factors that do not read as a program (warned once)
         super().__init__(self.root / "run.sqlite", durable)  # refuses a store of another schema version
         self._remove_orphans()
 
@@ -270,20 +274,31 @@ class RunStore(EditRecords, ScoreRecords, FileDigests):
         with self.transaction() as con:
             row = con.execute("SELECT seq FROM factors WHERE name = ?", (factor.name,)).fetchone()
             seq = row["seq"] if row else int(con.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM factors").fetchone()[0])
+            ident = factor.identity  # the written form: the stored row reads back as the same factor
             con.execute("INSERT OR REPLACE INTO factors VALUES (?, ?, ?, ?, ?, ?, ?)",
-                        (factor.name, factor.category, canonical_json(factor.params), canonical_json(factor.prompts),
-                         factor.instruction, now(), seq))
+                        (factor.name, ident["category"], canonical_json(ident["params"]),
+                         canonical_json(factor.prompts), factor.instruction, now(), seq))
 
     def factors(self) -> list[Factor]:
-        return [self._factor(r) for r in self._query("SELECT * FROM factors ORDER BY seq")]
+        """Every stored factor that reads as an edit program (a row that does not, from a changed or
+        newer file, is left out with a one-line warning)."""
+        out = [self._factor(r) for r in self._query("SELECT * FROM factors ORDER BY seq")]
+        return [f for f in out if f is not None]
 
     def factor(self, name: str) -> Factor | None:
         rows = self._query("SELECT * FROM factors WHERE name = ?", (name,))
         return self._factor(rows[0]) if rows else None
 
-    @staticmethod
-    def _factor(r: sqlite3.Row) -> Factor:
-        return Factor(r["name"], r["category"], json.loads(r["params"]), json.loads(r["prompts"]), r["instruction"])
+    def _factor(self, r: sqlite3.Row) -> Factor | None:
+        try:
+            return written_factor(r["name"], r["category"], json.loads(r["params"]), json.loads(r["prompts"]),
+                                  r["instruction"])
+        except (FactorError, ValueError, TypeError) as exc:
+            why = f"{self.root / 'run.sqlite'}: {str(exc).splitlines()[0][:300]}; that factor is left out"
+            if why not in self._unreadable:
+                self._unreadable.add(why)
+                log.warning("%s", why)
+            return None
 
     def policies(self) -> list[str]:
         names = [r["policy"] for r in self._query("SELECT policy FROM predictions UNION SELECT policy FROM embeddings")]

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import json
 import shlex
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 from roboart.core.factors import Factor
-from roboart.core.programs import Program, ProgramError, program_for
+from roboart.core.programs import Program, ProgramError
 
 
 def rows_text(program: Program) -> str:
@@ -69,8 +69,7 @@ def factor_from_rows(rows: str, base: Factor, cameras: list[str]) -> Factor:
     from roboart.core.editors.prompt_parser import program_factor
     text = next(iter(base.prompts.values()), program.describe())
     factor = program_factor(program, text, cameras, base.name)
-    return Factor(factor.name, factor.category, factor.params, dict(base.prompts) or factor.prompts,
-                  base.instruction or factor.instruction)
+    return replace(factor, prompts=dict(base.prompts) or factor.prompts, instruction=base.instruction or factor.instruction)
 
 
 @dataclass
@@ -85,14 +84,14 @@ def resolve_edit(factor: Factor, prompts: Mapping[str, str], editor: str, camera
     edited = {cam: (prompts.get(cam) or "").strip() or factor.prompts.get(cam, "") for cam in cameras}
     if edited == {cam: factor.prompts.get(cam, "") for cam in cameras}:
         return EditOutcome(factor, "", False)
-    new = Factor(factor.name, factor.category, dict(factor.params), edited, factor.instruction)
+    new = replace(factor, prompts=edited)
     if editor != "procedural":
         return EditOutcome(new, f"the {editor} editor gets the edited prompt text", True)
     # the offline editor edits from the program: read the edited text as one
     from roboart.core.editors.prompt_parser import PromptError, program_factor
     from roboart.core.programs.parser import parse_program
     texts = {cam: edited[cam] for cam in cameras if edited[cam] != factor.prompts.get(cam, "")}
-    current = program_for(factor)
+    current = factor.program
     try:
         programs = {cam: parse_program(t)[0] for cam, t in texts.items()}
     except PromptError as exc:
@@ -109,6 +108,6 @@ def resolve_edit(factor: Factor, prompts: Mapping[str, str], editor: str, camera
                            False)
     program = next(iter(programs.values()))
     made = program_factor(program, next(iter(texts.values())), cameras, factor.name)
-    run = Factor(factor.name, made.category, made.params, edited, factor.instruction)
+    run = replace(made, prompts=edited, instruction=factor.instruction)
     return EditOutcome(run, f"the edited prompt reads as {program.describe()} (was {current.describe()}): "
                             f"Run uses it", True)

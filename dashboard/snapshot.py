@@ -56,8 +56,7 @@ def fingerprint(config: Any) -> str:
     from roboart.core.factors import FactorLibrary
 
     library = FactorLibrary.load(config.factors.library)  # the factors as the editor and critic see them
-    settings["library"] = [{"name": f.name, "category": f.category, "params": f.params, "prompts": f.prompts,
-                            "instruction": f.instruction}
+    settings["library"] = [f.to_json()
                            for f in (library[n] for n in (config.factors.names or library.names))]
     h = hashlib.sha256(canonical_json(settings).encode())
     files: list[Path] = []

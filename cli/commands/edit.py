@@ -130,8 +130,7 @@ def run(args: argparse.Namespace) -> int:
         critic = _create(CRITICS, args.critic, _options(args.critic_opt, "--critic-opt"), "--critic-opt")
         context = {"factor": factor, "camera": args.camera, "keypoint": keypoint}
         decision = critic.judge(image, [c.image for c in candidates], factor.instruction, context).to_json()
-    from roboart.core.programs import program_for
-    program = program_for(factor)
+    program = factor.program
     record = {**decision, "factor": factor.to_json(), "understood": understood,
               "program": program.to_json(), "program_text": program.describe(), "editor": editor.config(),
               "candidates": [{"file": p.name, "params": c.params} for p, c in zip(paths, candidates)]}

@@ -27,11 +27,10 @@ def register(sub) -> None:
 def program_line(factor) -> str:
     """``name: 'prompt' read as PROGRAM (notices)`` for a typed factor, ``name: PROGRAM`` otherwise."""
     from roboart.core.factors import reading_line
-    from roboart.core.programs import program_for
 
     if factor.reading is not None:
         return reading_line(factor)
-    return f"{factor.name}: {program_for(factor).describe()}"
+    return f"{factor.name}: {factor.program.describe()}"
 
 
 def check_lines(library: str | None) -> tuple[list[str], int]:

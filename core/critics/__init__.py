@@ -1,6 +1,6 @@
 """Critics (paper section 4.1, appendix B): keep the best candidate edit or reject them all.
 
-* ``heuristic``: offline default, measured checks per factor category;
+* ``heuristic``: offline default, measured checks per op of the factor's program;
 * ``openai-compatible``: a chat VLM over HTTP (OpenAI, or a local vLLM / Ollama via ``base_url``);
 * ``gemini``: Gemini over its REST API;
 * ``transformers``: a local VLM (LLaVA / Idefics3 family) from a weights directory.

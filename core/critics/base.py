@@ -43,7 +43,7 @@ class Critic(ABC):
               context: dict[str, Any] | None = None) -> Decision:
         """Judge candidates (each H, W, 3 uint8) against ``original`` for the short ``instruction``.
 
-        ``context`` may carry the factor (category, params), camera and the observation's keypoint.
+        ``context`` may carry the factor (``Factor.identity``, which ``Factor.from_json`` reads), camera and the observation's keypoint.
         A backend that gets a malformed answer returns ``Decision(False, None, why, "critic-failure")``.
         """
 

@@ -55,7 +55,7 @@ import numpy as np
 
 from ..factors import Factor, FactorError
 from ..editors.mat import MatNotFoundError, find_mat
-from ..programs import Check, program_for
+from ..programs import Check
 from ..programs.judge import judge_candidate, score as program_score
 from .base import Critic, Decision
 
@@ -104,7 +104,7 @@ class HeuristicCritic(Critic):
         if not candidates:
             return Decision(False, None, "heuristic critic: no candidates to judge")
         try:
-            program = program_for(factor).for_camera(camera)
+            program = factor.program.for_camera(camera)
         except FactorError as exc:
             return Decision(False, None, f"heuristic critic: {exc}", "critic-failure")
         mat = None

@@ -2,7 +2,7 @@
 
 Backends register by dotted path so that listing them imports nothing heavy:
 
-* ``procedural``: offline default, no weights (every factor category from its params);
+* ``procedural``: offline default, no weights (every factor from its edit program);
 * ``diffusers``: local InstructPix2Pix / inpainting / FLUX.1 Kontext / Qwen-Image-Edit pipelines;
 * ``gemini`` and ``openai``: cloud image editing over HTTP (keys from the environment).
 """

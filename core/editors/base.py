@@ -1,7 +1,7 @@
 """The editor contract.
 
 An editor turns one camera image into ``n`` candidate edits for one factor. It sees only the
-nominal image, the factor (category, params, the camera's prompt) and generic assets, never the
+nominal image, the factor (its edit program, the camera's prompt) and generic assets, never the
 simulator: otherwise a prediction would only repeat the ground truth.
 """
 from __future__ import annotations

@@ -5,8 +5,8 @@ Supported pipelines (``pipeline="auto"`` reads ``model_index.json``'s ``_class_n
 
 * ``instruct-pix2pix``: ``StableDiffusionInstructPix2PixPipeline`` (the short instruction works
   best: its CLIP text encoder reads 77 tokens);
-* ``inpaint``: ``StableDiffusionInpaintPipeline`` / SDXL inpaint, with a mask per category: the lit
-  region, the mat, or a box at the mat's edge for a distractor (placed as the procedural editor
+* ``inpaint``: ``StableDiffusionInpaintPipeline`` / SDXL inpaint, with a mask per program: the lit
+  region (a relight), the mat (a mat recoloured, the table zoomed), or a box at the mat's edge for a distractor (placed as the procedural editor
   places sprites, never over the target keypoint); the original is pasted back outside the mask;
 * ``flux-kontext``: ``FluxKontextPipeline``; ``qwen-image-edit``: ``QwenImageEditPipeline`` (when the
   installed diffusers has them).
@@ -206,8 +206,9 @@ class DiffusersEditor(Editor):
                 m = masks[i][..., None].astype(np.float32)
                 arr = (arr * m + image * (1 - m)).round().astype(np.uint8)
                 params["mask_fraction"] = round(float(masks[i].mean()), 4)
-            if factor.category == "geometry":
-                arr, zparams = _zoom(image, arr, factor, camera, keypoint)
+            zoom = table_zoom(factor)
+            if zoom is not None:  # an image editor cannot move the camera: the table's zoom is geometric
+                arr, zparams = _zoom(image, arr, zoom, camera, keypoint)
                 params.update(zparams)
             cands.append(Candidate(arr, params))
         return cands
@@ -229,11 +230,11 @@ def inpaint_mask(image: np.ndarray, factor: Factor, camera: str, keypoint, seed:
     from .procedural import ProceduralEditor
     h, w = image.shape[:2]
     mask = np.zeros((h, w), np.float32)
-    cat = factor.category
-    if cat == "lighting":
+    if factor.kind == "lighting":
         mask[h // 2 if camera == "overhead" else 0:] = 1.0
         return mask  # light reaches the target too: the keypoint patch is recoloured, not covered
-    if cat in ("background", "geometry"):
+    if all((op.name == "resurface" and op.surface == "mat") or (op.name == "geometry" and op.legacy)
+           for op in factor.program.ops):  # the mat recoloured (and the table zoomed: table_zoom)
         mat = find_mat(image, camera)
         mask[ndimage.binary_dilation(mat.surface, iterations=1)] = 1.0
     else:  # the box where the procedural editor would put its sprite, a bit larger; for another edit
@@ -252,14 +253,15 @@ def inpaint_mask(image: np.ndarray, factor: Factor, camera: str, keypoint, seed:
     return mask
 
 
-def _zoom(original: np.ndarray, edited: np.ndarray, factor: Factor, camera: str, keypoint):
+def table_zoom(factor: Factor) -> float | None:
+    """The zoom in about the table of the factor's program (appendix A's table height), else None."""
+    return next((float(op.zoom) for op in factor.program.ops if op.name == "geometry" and op.legacy), None)
+
+
+def _zoom(original: np.ndarray, edited: np.ndarray, zoom: float, camera: str, keypoint):
     from .procedural import zoom_on
     try:
         center = find_mat(original, camera).centroid
     except MatNotFoundError:
         center = (original.shape[1] / 2.0, original.shape[0] / 2.0)
-    try:
-        zoom = float(factor.params.get("zoom", 1.15))
-    except (TypeError, ValueError):
-        raise FactorError(f"factor {factor.name!r}: params.zoom must be a number") from None
     return zoom_on(edited, center, zoom, keypoint)

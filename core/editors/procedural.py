@@ -1,9 +1,10 @@
 """The offline default editor: every edit program from its ops, no weights, no simulator.
 
 It sees only the nominal image, the factor and the bundled sprites. A factor is an edit program
-(``core/programs/``): its ``params.ops``, or the one-op program its category reads as (lighting ->
-``relight``, background -> ``resurface``, distractor -> ``add_object``, person -> ``add_person``,
-geometry -> ``resurface + geometry``; ``programs/legacy.py``), which reproduces the paper's
+(``Factor.program``, ``core/programs/``): its ``ops``, or, for a factor written as a paper category,
+the program the library read it as (lighting -> ``relight``, background -> ``resurface``,
+distractor -> ``add_object``, person -> ``add_person``, geometry -> ``resurface + geometry``;
+``programs/legacy.py``), which reproduces the paper's
 twelve edits pixel for pixel. Each op's module documents its edit: ``relight`` (colour,
 intensity, temperature, region), ``resurface`` (mat / table / floor, colour or pattern),
 ``add_object`` / ``add_person`` (sprites or generated shapes, count, placement, never over the
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..factors import Factor, FactorError
-from ..programs import EditContext, program_for
+from ..programs import EditContext
 from ..programs.geometry import zoom_on
 from ..programs.objects import composite, place
 from ..programs.relight import lighting
@@ -75,12 +76,12 @@ class ProceduralEditor(Editor):
         img = _check(image)
         keypoint = keypoint_for(instruction, camera)
         scene = _Scene(img, camera)  # the mat is found once for all candidates
-        program = program_for(factor).for_camera(camera)
+        program = factor.program.for_camera(camera)
         out = []
         for i in range(int(n)):
             rng = np.random.default_rng([int(seed) % 2 ** 63, i])  # any int seed, negative ones too
             edited, params = self._one(scene, program, camera, rng, keypoint)
-            params.update(category=factor.category, seed=int(seed), index=i, program=program.to_json())
+            params.update(category=factor.kind, seed=int(seed), index=i, program=program.to_json())
             out.append(Candidate(edited, params))
         return out
 

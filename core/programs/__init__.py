@@ -1,7 +1,7 @@
 """Edit programs: an edit is an ordered list of ops (relight, resurface, add_object, add_person,
 geometry, camera), each applied by the offline editor and checked by the offline critic.
 
-``program_for(factor)`` gives a factor's program; ``parser.parse_program(text)`` reads a typed
+A factor is its program (``Factor.program``); ``parser.parse_program(text)`` reads a typed
 prompt into one; ``Program.from_json`` validates one written by hand or by an LLM translator.
 """
 from .base import OPS, Check, EditContext, JudgeContext, Op, Program, ProgramError
@@ -14,9 +14,4 @@ OPS.register("geometry", "roboart.core.programs.geometry:Geometry")
 OPS.register("camera", "roboart.core.programs.camera:Camera")
 
 
-def program_for(factor):
-    from .legacy import program_for as _program_for
-    return _program_for(factor)
-
-
-__all__ = ["OPS", "Check", "EditContext", "JudgeContext", "Op", "Program", "ProgramError", "program_for"]
+__all__ = ["OPS", "Check", "EditContext", "JudgeContext", "Op", "Program", "ProgramError"]

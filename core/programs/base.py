@@ -152,7 +152,7 @@ class Op(ABC):
 
     name: ClassVar[str] = "op"
     geometric: ClassVar[bool] = False
-    category: ClassVar[str] = "program"  # the factor category a one-op program of this op reads as
+    kind: ClassVar[str] = "program"  # what this op does, in the paper's words (Program.kind)
 
     cameras: tuple[str, ...] = field(default=(), kw_only=True)
 
@@ -245,9 +245,14 @@ class Program:
         return "; ".join(parts) or "Keep the image unchanged"
 
     @property
-    def category(self) -> str:
-        """The category a one-op program reads as (lighting, background, ...), else "program"."""
-        return self.ops[0].category if len(self.ops) == 1 else "program"
+    def kind(self) -> str:
+        """What the program does, in the paper's words: its ops' kind when they share one (lighting,
+        background, distractor, person, geometry, camera), "geometry" for a surface recoloured and
+        the table moved (appendix A's table height), else "program"."""
+        kinds = {op.kind for op in self.ops}
+        if len(kinds) == 1:
+            return kinds.pop()
+        return "geometry" if kinds == {"background", "geometry"} else "program"
 
     @classmethod
     def from_json(cls, raw: Any, where: str = "") -> "Program":

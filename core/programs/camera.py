@@ -52,7 +52,7 @@ class Camera(Op):
     ``haze``: veil weight in [0, 0.9]; ``occlusion``: fraction of the image a smudge covers."""
 
     name = "camera"
-    category = "camera"
+    kind = "camera"
 
     blur: float = 0.0
     noise: float = 0.0

@@ -76,7 +76,7 @@ class Geometry(Op):
 
     name = "geometry"
     geometric = True
-    category = "geometry"
+    kind = "geometry"
 
     zoom: float = 1.0
     shift: tuple = (0.0, 0.0)

@@ -1,6 +1,8 @@
-"""A factor's program: its ``ops`` if it has them, else the one-op program its category reads as.
+"""How a factor written as ``category`` + ``params`` reads as an edit program (done once, at load).
 
-The paper's categories map to programs that reproduce the edits of earlier releases pixel for pixel:
+A factor is its program (``Factor.program``); the paper's categories are a way of writing one, read
+here when the library loads and nowhere else. Each maps to the program that reproduces the edits of
+earlier releases pixel for pixel:
 
 | category | program |
 |---|---|
@@ -9,12 +11,14 @@ The paper's categories map to programs that reproduce the edits of earlier relea
 | distractor | ``add_object(target_object, color, size)`` |
 | person | ``add_person(color)`` |
 | geometry | ``resurface(mat, color) + geometry(zoom)`` (appendix A: recolour the mat, then zoom on the table) |
+
+``params.ops`` (a factor written as ops, whatever its category) is that program itself.
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
-from ..factors import Factor, FactorError
+from ..factors import FactorError
 from .base import Program, ProgramError
 from .camera import Camera
 from .geometry import Geometry
@@ -23,41 +27,41 @@ from .relight import Relight
 from .resurface import Resurface
 
 
-def program_for(factor: Factor) -> Program:
-    """The factor's edit program (FactorError naming the factor and field when it is malformed)."""
-    p = factor.params
+def written_program(name: str, category: str, params: Mapping[str, Any]) -> Program:
+    """The program of a factor written as ``category`` + ``params`` (FactorError naming the factor
+    and field when it is malformed)."""
+    p = params
     try:
         if "ops" in p:
             return Program.from_json(p["ops"])
-        cat = factor.category
-        if cat == "lighting":
+        if category == "lighting":
             return Program((Relight(color=p.get("target_color", "red")),))
-        if cat == "background":
+        if category == "background":
             return Program((Resurface(surface="mat", color=p.get("target_color", "blue")),))
-        if cat == "distractor":
+        if category == "distractor":
             size = p.get("size") or "auto"
             return Program((AddObject(target_object=p.get("target_object") or "box", color=p.get("target_color"),
                                       size=str(size).lower() if isinstance(size, str) else size),))
-        if cat == "person":
+        if category == "person":
             return Program((AddPerson(color=p.get("target_color")),))
-        if cat == "geometry":
-            zoom = _zoom(p.get("zoom", 1.15), factor)
+        if category == "geometry":
+            zoom = _zoom(p.get("zoom", 1.15), name)
             return Program((Resurface(surface="mat", color=p.get("target_color", "pale grey")), Geometry(zoom=zoom)))
     except ProgramError as exc:
-        raise FactorError(f"factor {factor.name!r}: params: {exc}") from None
-    raise FactorError(f"factor {factor.name!r}: category {factor.category!r} has no edit program; give it "
+        raise FactorError(f"factor {name!r}: params: {exc}") from None
+    raise FactorError(f"factor {name!r}: category {category!r} has no edit program; give it "
                       f"params.ops = [...]")
 
 
-def _zoom(v: Any, factor: Factor) -> float:
+def _zoom(v: Any, name: str) -> float:
     try:
         zoom = float(v)
     except (TypeError, ValueError):
-        raise FactorError(f"factor {factor.name!r}: params.zoom must be a number, got {v!r}") from None
+        raise FactorError(f"factor {name!r}: params.zoom must be a number, got {v!r}") from None
     if not 1.0 <= zoom <= 3.0:
-        raise FactorError(f"factor {factor.name!r}: params.zoom must be in [1, 3], got {zoom} "
+        raise FactorError(f"factor {name!r}: params.zoom must be in [1, 3], got {zoom} "
                           f"(a lower, farther table is an op: geometry(zoom < 1))")
     return zoom
 
 
-__all__ = ["program_for", "Relight", "Resurface", "AddObject", "AddPerson", "Geometry", "Camera"]
+__all__ = ["written_program", "Relight", "Resurface", "AddObject", "AddPerson", "Geometry", "Camera"]

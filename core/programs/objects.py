@@ -144,7 +144,7 @@ class AddObject(Op):
     ``color`` (default: the sprite's own), ``size`` large | small | auto, at ``placement``."""
 
     name = "add_object"
-    category = "distractor"
+    kind = "distractor"
 
     target_object: str | None = None
     color: Any = None
@@ -237,7 +237,7 @@ class AddObject(Op):
         changed, labels, sizes = blobs["changed"], blobs["labels"], blobs["sizes"]
         mine = blobs["claims"][id(self)]  # this op's own blobs (label - 1), largest first
         min_area = self.min_area(lim)
-        name = self.target_object or (self.shape if self.shape != "sprite" else self.category)
+        name = self.target_object or (self.shape if self.shape != "sprite" else self.kind)
         if self.person:
             name = "person"
         n = float(changed.size)
@@ -317,7 +317,7 @@ class AddPerson(AddObject):
     """``count`` people (the person sprite, shirt in ``color``), behind the table by default."""
 
     name = "add_person"
-    category = "person"
+    kind = "person"
 
     def validate(self) -> None:
         if self.shape != "sprite":

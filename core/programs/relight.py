@@ -109,7 +109,7 @@ class Relight(Op):
     ``temperature``: kelvin (2700 warm .. 8000 cool); ``region``: where it falls."""
 
     name = "relight"
-    category = "lighting"
+    kind = "lighting"
 
     color: Any = None
     intensity: float | None = None

@@ -129,7 +129,7 @@ class Resurface(Op):
     PNG path); ``scale``: the pattern's period as a fraction of the surface's image width."""
 
     name = "resurface"
-    category = "background"
+    kind = "background"
 
     surface: str = "mat"
     color: Any = None

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..errors import RoboartError
 from ..factors import Factor, FactorError, make_factor
-from ..programs import Program, program_for
+from ..programs import Program
 from .space import ProgramSpace, Proposal, SearchError, key
 
 log = logging.getLogger("roboart.search")
@@ -147,7 +147,7 @@ class Search:
                               f"cameras)")
         for f in start:
             try:
-                program = program_for(f)
+                program = f.program
             except FactorError as exc:
                 raise SearchError(f"round 0: {exc}") from None
             self.nodes[f.name] = Node(f.name, program, 0, "library")

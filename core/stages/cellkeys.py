@@ -43,7 +43,7 @@ class CellKeys:
         self.set = stage.observation_set("edit")
         self.factor = stage.for_cameras(factor)
         f = self.factor
-        self._factor_json = canonical_json({"name": f.name, "category": f.category, "params": dict(f.params)})
+        self._factor_json = canonical_json(f.identity)
         self._edit_parts = {"stage": canonical_json("edit"), "factor": self._factor_json,
                             "editor": canonical_json(stage.editor_config()),
                             "n": canonical_json(stage.config.edit.n_candidates)}

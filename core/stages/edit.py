@@ -61,12 +61,8 @@ def with_camera_prompts(factor: Factor, cameras: Sequence[str]) -> tuple[Factor,
     missing = [c for c in cameras if c not in factor.prompts]
     if not missing or not factor.prompts:
         return factor, missing
-    ops = factor.params.get("ops")
-    if ops is not None:
-        from ..programs import Program
-
-        program = Program.from_json(ops)
-        fill = {c: program.prompt(c) for c in missing}
+    if factor.written_as_ops:
+        fill = {c: factor.program.prompt(c) for c in missing}
     else:
         first = next(iter(factor.prompts.values()))  # the library's first camera (prompts follow its order)
         fill = {c: first for c in missing}
@@ -107,7 +103,7 @@ class EditStage:
         return self.cell_keys(factor).edit(obs_index, camera)
 
     def _context(self, factor: Factor, camera: str, ins: Instruction | None) -> dict[str, Any]:
-        return {"factor": {"name": factor.name, "category": factor.category, "params": dict(factor.params)},
+        return {"factor": factor.identity,
                 "camera": camera, "keypoint": critic_keypoint(ins, camera)}
 
     def critique_key(self, factor: Factor, obs_index: int, camera: str, edit_key: str,

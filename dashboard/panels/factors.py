@@ -79,15 +79,14 @@ class FactorsPanel(Panel):
             return
         self._pending = factor
         self.gui_new_run.disabled = False
-        from roboart.core.programs import program_for
-        self.gui_new_rows.value = rows_text(program_for(factor))
-        self.gui_new_info.content = (md("**{}** ({}, {}): {}  \n", factor.name, factor.category, factor.params, explanation)
+        self.gui_new_rows.value = rows_text(factor.program)
+        self.gui_new_info.content = (md("**{}** ({}: {}): {}  \n", factor.name, factor.kind, factor.program.describe(),
+                                        explanation)
                                      + Markdown("  \n").join(md("{}: _{}_", cam, p) for cam, p in factor.prompts.items()))
 
     def _run_selected(self, f) -> None:
         """Run the selected factor as edited: its program rows, and its prompts (which the offline
         editor reads as a program, saying when an edit changes nothing)."""
-        from roboart.core.programs import program_for
         cams = list(self.model.cameras)
         prompts = {cam: h.value for cam, h in self.gui_prompts.items()}
         editor = getattr(getattr(self.model.config, "editor", None), "name", "procedural") or "procedural"
@@ -96,8 +95,8 @@ class FactorsPanel(Panel):
         except Exception as exc:  # ProgramError naming the row
             self.gui_run_info.content = md("**Rows not valid:** {}", exc)
             return
-        if program_for(rows_factor).to_json() != program_for(f).to_json():
-            run, msg = rows_factor, f"running the edited rows: {program_for(rows_factor).describe()}"
+        if rows_factor.program.to_json() != f.program.to_json():
+            run, msg = rows_factor, f"running the edited rows: {rows_factor.program.describe()}"
         else:
             out = resolve_edit(f, prompts, editor, cams)
             run, msg = out.factor, out.message
@@ -119,16 +118,12 @@ class FactorsPanel(Panel):
                 th.data.name, fp.n_kept, fp.n_discarded)
             fates = m.edit_fates().get(f.name) or {}
             edits = Markdown("").join(md("  \n{} edits: {}", cam, fates[cam].line()) for cam in sorted(fates))
-            self.gui_info.content = md("**{}** · {} · params {}  \ncritic instruction: _{}_  \n{}{}", f.name, f.category,
-                                       f.params or "{}", f.instruction, state, edits)
+            self.gui_info.content = md("**{}** · {} · {}  \ncritic instruction: _{}_  \n{}{}", f.name, f.kind,
+                                       f.program.describe(), f.instruction, state, edits)
             if getattr(self, "_shown", None) != f.name:  # load the prompts when the selection changes
                 for cam, h in self.gui_prompts.items():
                     h.value = f.prompts.get(cam, "")
-                from roboart.core.programs import program_for
-                try:
-                    self.gui_rows.value = rows_text(program_for(f))
-                except Exception:  # a factor of a category without a program (a plugin's): no rows
-                    self.gui_rows.value = ""
+                self.gui_rows.value = rows_text(f.program)
                 self.gui_run_info.content = Markdown("")
                 self._shown = f.name
         jobs = list(m.jobs.jobs.values())

@@ -133,9 +133,8 @@ def cmd_realise(args) -> int:
         programs = {f["name"]: f["program"] for f in read_search(args.search)["factors"]}
     else:
         from roboart.core.factors import FactorLibrary
-        from roboart.core.programs import program_for
 
-        programs = {f.name: program_for(f).to_json() for f in FactorLibrary.load(args.library)}
+        programs = {f.name: f.program.to_json() for f in FactorLibrary.load(args.library)}
     if args.factor:
         unknown = [n for n in args.factor if n not in programs]
         if unknown:

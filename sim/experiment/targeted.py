@@ -181,7 +181,7 @@ def measured_conditions(cfg: ExperimentConfig, worst: list[str]) -> list[str]:
     from roboart.core.factors import FactorLibrary
 
     lib = FactorLibrary.load(None)
-    keep = [f for f in cfg.factors if f in worst or (f in lib.names and lib[f].category in ("lighting", "background"))]
+    keep = [f for f in cfg.factors if f in worst or (f in lib.names and lib[f].kind in ("lighting", "background"))]
     return ["nominal", *keep]
 
 

@@ -63,9 +63,8 @@ def test_run_prints_the_readings_of_typed_factors_first(tmp_path, capsys):
 
 def test_a_typed_factor_runs_as_its_reading():
     from roboart.core.factors import FactorLibrary
-    from roboart.core.programs import program_for
     lib = FactorLibrary.from_dict({"cameras": ["overhead"], "factor": [{"name": "t", "prompt": "a yellow light"},
                                                                        {"name": "u", "prompt": "lower the table by 5 cm"}]})
-    assert lib["t"].category == "lighting" and lib["t"].params == {"target_color": "yellow"}
-    assert program_for(lib["u"]).describe() == "geometry(zoom out 0.9543)"
+    assert lib["t"].identity["category"] == "lighting" and lib["t"].identity["params"] == {"target_color": "yellow"}
+    assert lib["u"].program.describe() == "geometry(zoom out 0.9543)"
     assert lib["u"].prompts == {"overhead": "lower the table by 5 cm"}

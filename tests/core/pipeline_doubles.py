@@ -52,7 +52,7 @@ class FakeEditor(Editor):
             time.sleep(self.delay)
         self.calls.append((factor.name, camera, int(seed)))
         rng = np.random.default_rng(seed)
-        colour = np.array(COLOURS.get(str(factor.params.get("target_color")), (0.5, 0.5, 0.5)))
+        colour = np.array(COLOURS.get(str(factor.identity["params"].get("target_color")), (0.5, 0.5, 0.5)))
         out = []
         for j in range(n):
             s = self.strength * (0.5 + 0.5 * rng.random()) * (1 + j) / n

@@ -67,7 +67,7 @@ def test_cell_keys_are_the_keys_of_the_stage_inputs(pipe):
             for cam in s.data.cameras:
                 seed = derive_seed(pipe.config.edit.seed, s.data.ids[i], f.name, cam)
                 want = cache_key(stage="edit", original=s.image_hashes[i][cam], prompt=f.prompt(cam),
-                                 factor={"name": f.name, "category": f.category, "params": f.params}, camera=cam,
+                                 factor={"name": f.name, "category": f.identity["category"], "params": f.identity["params"]}, camera=cam,
                                  editor=pipe.editor_config(), n=pipe.config.edit.n_candidates, seed=seed,
                                  instruction=s.data.entry(i).get("instruction"))
                 assert keys.edit(i, cam) == pipe.edit_key(factor, i, cam) == (want, seed)

@@ -107,7 +107,7 @@ def test_factor_as_the_pipeline_passes_it(critic):
     img, kp = scene(seed=4)
     f = LIB["candle"]
     cands = EDITORS.create("procedural").edit(img, f, "overhead", 2, 0, Instruction("overhead", kp))
-    ctx = {"factor": {"name": f.name, "category": f.category, "params": dict(f.params)}, "camera": "overhead",
+    ctx = {"factor": {"name": f.name, "category": f.identity["category"], "params": dict(f.identity["params"])}, "camera": "overhead",
            "keypoint": [kp[0], kp[1]]}
     d = critic.judge(img, [c.image for c in cands], f.instruction, ctx)
     assert d.accepted and "keypoint patch covered" in d.reasoning

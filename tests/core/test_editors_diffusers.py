@@ -124,7 +124,7 @@ def test_instruct_pix2pix_end_to_end(tiny):
     assert cfg["pipeline"] == "instruct-pix2pix" and cfg["weights_fingerprint"] and cfg["resolution"] == 32
     # table height: the zoom of appendix A follows the edit
     z = ed.edit(img, LIB["table_height"], "overhead", 1, 0, Instruction("overhead", kp))[0]
-    assert z.params["zoom"] == LIB["table_height"].params["zoom"] and "keypoint_after" in z.params
+    assert z.params["zoom"] == LIB["table_height"].identity["params"]["zoom"] and "keypoint_after" in z.params
 
 
 def test_inpaint_end_to_end_keeps_the_outside_and_the_keypoint(tiny):

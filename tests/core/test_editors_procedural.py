@@ -40,7 +40,7 @@ def test_registered_lazily_and_config_is_plain_json():
 
 @pytest.mark.parametrize("name", ["light_red", "light_green", "light_blue"])
 def test_lighting_tints_the_bottom_half_overhead_and_everything_on_the_wrist(editor, name):
-    color = np.array(parse_color(LIB[name].params["target_color"]))
+    color = np.array(parse_color(LIB[name].identity["params"]["target_color"]))
     channel = int(np.argmax(color))
     img, _, cands = _edit(editor, name, "overhead")
     for c in cands:
@@ -62,7 +62,7 @@ def test_lighting_tints_the_bottom_half_overhead_and_everything_on_the_wrist(edi
 def test_background_recolours_the_mat_and_keeps_the_rest(editor, name):
     img, _, cands = _edit(editor, name)
     mat = find_mat(img)
-    target_hue = rgb_to_hsv(np.array(parse_color(LIB[name].params["target_color"])))[0]
+    target_hue = rgb_to_hsv(np.array(parse_color(LIB[name].identity["params"]["target_color"])))[0]
     for c in cands:
         hue = rgb_to_hsv(c.image[mat.surface].mean(0))[0]
         assert min(abs(hue - target_hue), 360 - abs(hue - target_hue)) < 20
@@ -83,12 +83,12 @@ def test_object_added_at_the_mat_without_covering_the_keypoint(editor, name, img
     for c in cands:
         changed = np.abs(c.image.astype(int) - img.astype(int)).max(-1) > 30
         frac = changed.mean()
-        if factor.params.get("size") == "small":
+        if factor.identity["params"].get("size") == "small":
             assert 0.003 < frac < 0.05
             assert changed[mat.extent].mean() > 0.003  # on the mat
         else:
             assert frac > 0.03
-            assert (changed & mat.extent).any() or factor.category == "person"
+            assert (changed & mat.extent).any() or factor.kind == "person"
         assert not changed[y0:y1, x0:x1].any(), "the target keypoint's patch must stay visible"
         assert c.params["sprite"] in ("trash_can", "laptop", "candle", "person")
 
@@ -105,7 +105,7 @@ def test_object_colour_comes_from_params(editor):
 def test_table_height_recolours_then_zooms(editor):
     from roboart.core.editors.procedural import zoom_on
     img, kp, cands = _edit(editor, "table_height")
-    zoom = LIB["table_height"].params["zoom"]
+    zoom = LIB["table_height"].identity["params"]["zoom"]
     mat = find_mat(img)
     for c in cands:
         z = c.params["zoom"]

@@ -23,8 +23,8 @@ from roboart.core.editors.procedural import PromptError, interpret_prompt, parse
 def test_understood(text, category, params):
     """A prompt a paper category expresses reads as that category, as in earlier releases."""
     factor, line = interpret_prompt(text)
-    assert factor.category == category
-    assert factor.params == params
+    assert factor.identity["category"] == category
+    assert factor.identity["params"] == params
     assert line.startswith("understood as: ")
     assert factor.prompts == {"overhead": " ".join(text.split()), "wrist": " ".join(text.split())}
     assert factor.instruction
@@ -35,7 +35,7 @@ def test_message_format_and_name():
     assert line == "understood as: relight(yellow)"
     assert factor.name == "my_light" and list(factor.prompts) == ["overhead"]
     assert interpret_prompt("purple mat")[0].name == "mat_purple"
-    assert parse_prompt("green light").params == {"target_color": "green"}
+    assert parse_prompt("green light").identity["params"] == {"target_color": "green"}
 
 
 @pytest.mark.parametrize("text, why", [
@@ -65,20 +65,20 @@ def test_template_brackets_are_harmless():
     ("Change the lighting to an intense red light", "red"),
 ])
 def test_the_requested_colour_wins(text, color):
-    assert parse_prompt(text).params["target_color"] == color
+    assert parse_prompt(text).identity["params"]["target_color"] == color
 
 
 def test_every_library_instruction_reads_back_as_its_category():
     from roboart.core.factors import FactorLibrary
     for f in FactorLibrary.load():
         got = parse_prompt(f.instruction)
-        assert got.category == f.category, f.name
-        if "target_color" in f.params and f.category != "person" and f.name != "candle":
-            assert got.params["target_color"] == f.params["target_color"], f.name
+        assert got.identity["category"] == f.identity["category"], f.name
+        if "target_color" in f.identity["params"] and f.identity["category"] != "person" and f.name != "candle":
+            assert got.identity["params"]["target_color"] == f.identity["params"]["target_color"], f.name
 
 
 def test_the_pink_of_the_pink_mat_is_not_a_request():
-    assert "target_color" not in parse_prompt("Add a small scented candle on the pink mat").params
+    assert "target_color" not in parse_prompt("Add a small scented candle on the pink mat").identity["params"]
     with pytest.raises(PromptError, match="needs a colour"):
         parse_prompt("recolour the pink mat")
 
@@ -117,7 +117,7 @@ def test_camera_words_limit_an_op_to_that_camera():
     got, _ = parse_program("blur the wrist camera")
     assert got.ops[0].cameras == ("wrist",)
     f = parse_prompt("blur the wrist camera")
-    assert f.category == "program" and f.params["ops"] == [{"op": "camera", "blur": 1.5, "cameras": ["wrist"]}]
+    assert f.identity["category"] == "program" and f.identity["params"]["ops"] == [{"op": "camera", "blur": 1.5, "cameras": ["wrist"]}]
 
 
 def test_the_procedural_editor_takes_a_typed_prompt():

@@ -1,7 +1,9 @@
 """The factor library: the paper's twelve, templates, and errors that name the factor and field."""
+from pathlib import Path
+
 import pytest
 
-from roboart.core.factors import (CATEGORIES, NOMINAL, PAPER_FACTORS, Factor, FactorError, FactorLibrary,
+from roboart.core.factors import (CATEGORIES, NOMINAL, PAPER_FACTORS, Factor, FactorError, FactorLibrary, written_factor,
                                   fill_template, make_factor)
 
 
@@ -10,12 +12,12 @@ def test_default_library_is_the_papers_twelve():
     assert lib.names == list(PAPER_FACTORS) and len(lib) == 12
     assert lib.cameras == ["overhead", "wrist"]
     for f in lib:
-        assert f.category in CATEGORIES
+        assert f.identity["category"] in CATEGORIES
         assert set(f.prompts) == {"overhead", "wrist"}
         for text in (*f.prompts.values(), f.instruction):
             assert text.strip() and "<" not in text and ">" not in text  # every template filled
-    assert {f.name: f.category for f in lib}["person"] == "person"
-    assert {f.category for f in lib} == set(CATEGORIES)
+    assert {f.name: f.identity["category"] for f in lib}["person"] == "person"
+    assert {f.identity["category"] for f in lib} == set(CATEGORIES)
 
 
 def test_templates_are_filled_from_params():
@@ -131,6 +133,47 @@ def test_lookup_and_add():
     lib.add(f)
     assert lib.names[-1] == "light_yellow"
     with pytest.raises(FactorError, match="'prompts' is missing camera"):
-        lib.add(Factor("x", "lighting", {}, {"overhead": "p"}, "i"))
+        lib.add(written_factor("x", "lighting", {}, {"overhead": "p"}, "i"))
     with pytest.raises(FactorError, match="no prompt for camera 'side'"):
         f.prompt("side")
+
+
+# -- one factor form: the program, read once at load (issue #25 item 4) ----------------------------
+def test_a_factor_written_as_a_category_is_read_once_as_its_program():
+    from roboart.core.tomlfile import read_toml
+    raw = {t["name"]: t for t in read_toml(Path(__file__).resolve().parents[2] / "core/data/factors.toml",
+                                           "library", FactorError)["factor"]}
+    lib = FactorLibrary.load()
+    kinds = {"lighting": "lighting", "background": "background", "distractor": "distractor", "person": "person",
+             "geometry": "geometry"}
+    for f in lib:
+        # the cache identity is the written form, unchanged: stored edits of earlier releases are found
+        assert f.identity == {"name": f.name, "category": raw[f.name]["category"],
+                              "params": raw[f.name].get("params", {})}, f.name
+        assert f.kind == kinds[raw[f.name]["category"]], f.name
+    assert lib["table_height"].program.describe() == "resurface(mat, pale grey) + geometry(zoom in 1.15)"
+
+
+def test_a_malformed_category_fails_at_load_naming_the_factor():
+    with pytest.raises(FactorError, match=r"factor 'tall': params.zoom must be in \[1, 3\]"):
+        make_factor({"name": "tall", "category": "geometry", "params": {"zoom": 5},
+                     "prompts": {"overhead": "zoom"}, "instruction": "zoom"}, ["overhead"])
+
+
+def test_kind_is_what_the_program_does():
+    def kind(ops):
+        return make_factor({"name": "f", "ops": ops}, ["overhead"]).kind
+    assert kind([{"op": "relight", "intensity": 0.5}]) == "lighting"
+    assert kind([{"op": "add_object", "target_object": "mug"}, {"op": "add_object", "target_object": "cup"}]) \
+        == "distractor"
+    assert kind([{"op": "resurface", "color": "red"}, {"op": "geometry", "zoom": 1.1}]) == "geometry"
+    assert kind([{"op": "relight", "intensity": 0.5}, {"op": "add_person"}]) == "program"
+
+
+def test_a_factor_read_back_from_its_stored_form_is_the_same_factor():
+    for f in list(FactorLibrary.load()) + [make_factor({"name": "o", "ops": [{"op": "relight", "intensity": 0.5}]},
+                                                      ["overhead", "wrist"])]:
+        again = Factor.from_json(f.to_json())
+        assert again == f and again.program == f.program and again.identity == f.identity
+        assert written_factor(f.name, f.identity["category"], f.identity["params"], f.prompts,
+                              f.instruction) == f

@@ -113,7 +113,7 @@ def test_camera_prompts_fall_back_for_cameras_the_library_does_not_name():
     program = make_factor({"name": "dim", "ops": [{"op": "relight", "intensity": 0.5}]}, lib.cameras)
     full, _ = with_camera_prompts(program, ["image"])
     from roboart.core.programs import Program
-    assert full.prompts["image"] == Program.from_json(program.params["ops"]).prompt("image")
+    assert full.prompts["image"] == program.program.prompt("image")
 
 
 def test_done_when_roboart_run_with_the_default_library_and_no_camera_maps(tmp_path, monkeypatch, caplog):

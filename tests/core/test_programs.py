@@ -12,7 +12,7 @@ from http_fakes import scene  # noqa: E402
 from roboart.core.critics.heuristic import HeuristicCritic  # noqa: E402
 from roboart.core.editors.procedural import ProceduralEditor  # noqa: E402
 from roboart.core.factors import FactorError, FactorLibrary, make_factor  # noqa: E402
-from roboart.core.programs import OPS, Program, ProgramError, program_for  # noqa: E402
+from roboart.core.programs import OPS, Program, ProgramError  # noqa: E402
 
 CAMS = ["overhead", "wrist"]
 
@@ -65,7 +65,7 @@ def test_every_op_edits_and_its_checks_accept_the_edit(ops, needle):
     # structured rows: one list per candidate, each row tagged with its op
     assert len(d.checks) == len(cands)
     assert {row["op_index"] for row in d.checks[d.best]} == set(range(len(ops)))
-    assert cands[0].params["program"] == f.params["ops"]
+    assert cands[0].params["program"] == f.identity["params"]["ops"]
 
 
 def test_a_combination_is_judged_on_every_part():
@@ -120,7 +120,7 @@ def test_the_paper_factors_are_one_op_programs_with_unchanged_pixels():
     """Hashes of the twelve factors' edits on a synthetic scene, as the category editor made them
     before edit programs existed (the sample run's cached edits stay valid)."""
     lib = FactorLibrary.load()
-    names = {program_for(f).describe() for f in lib}
+    names = {f.program.describe() for f in lib}
     assert "relight(red)" in names and "resurface(mat, pale grey) + geometry(zoom in 1.15)" in names
     img, kp = scene(seed=5)
     h = hashlib.sha256()
@@ -167,6 +167,6 @@ def test_the_new_factor_library_loads_and_every_factor_is_a_program():
     from importlib import resources
     path = Path(str(resources.files("roboart.core").joinpath("data/factors_new.toml")))
     lib = FactorLibrary.load(path)
-    assert len(lib) == 12 and all(f.category == "program" for f in lib)
-    ops = {op.name for f in lib for op in program_for(f).ops}
+    assert len(lib) == 12 and all(f.identity["category"] == "program" for f in lib)
+    ops = {op.name for f in lib for op in f.program.ops}
     assert ops == {"relight", "resurface", "add_object", "add_person", "geometry", "camera"}

@@ -25,7 +25,7 @@ def test_the_model_gets_the_schema_and_its_program_is_used():
         factor, line = interpret_prompt("a spooky fog and two balls", translator=t)
         body = json.loads(srv.requests[0]["body"])
     assert line.startswith("understood as: camera(haze 0.5) + add_object(ball, count 2)")
-    assert "translated by" in line and factor.params["ops"][0] == {"op": "camera", "haze": 0.5}
+    assert "translated by" in line and factor.identity["params"]["ops"][0] == {"op": "camera", "haze": 0.5}
     system = body["messages"][0]["content"]
     assert '"relight"' in system and '"intensity"' in system and body["messages"][1]["content"] == "a spooky fog and two balls"
     assert "Authorization" not in srv.requests[0]["headers"]  # no key goes to a server it was not meant for

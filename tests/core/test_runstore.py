@@ -10,7 +10,7 @@ import pytest
 from roboart.core import rundb
 from roboart.cli import main
 from roboart.core.critics.base import Decision
-from roboart.core.factors import Factor
+from roboart.core.factors import Factor, written_factor
 from roboart.core.cachekeys import cache_key, sha256_bytes
 from roboart.core.png import encode_png
 from roboart.core.runstore import SCHEMA_VERSION, RunStore, RunStoreError, RunStoreVersionError
@@ -196,11 +196,11 @@ def test_override_wins_keeps_history_and_binds_to_candidates(tmp_path):
 
 def test_factors_observations_thresholds_predictions(tmp_path):
     store = RunStore.open(tmp_path / "run")
-    f1 = Factor("light_red", "lighting", {"target_color": "red"}, {"overhead": "p1"}, "i1")
-    f2 = Factor("typed", "background", {}, {"overhead": "p2"}, "i2")
+    f1 = written_factor("light_red", "lighting", {"target_color": "red"}, {"overhead": "p1"}, "i1")
+    f2 = written_factor("typed", "background", {}, {"overhead": "p2"}, "i2")
     store.save_factor(f1)
     store.save_factor(f2)
-    store.save_factor(Factor("light_red", "lighting", {"target_color": "red"}, {"overhead": "p1 edited"}, "i1"))
+    store.save_factor(written_factor("light_red", "lighting", {"target_color": "red"}, {"overhead": "p1 edited"}, "i1"))
     assert [f.name for f in store.factors()] == ["light_red", "typed"]  # position kept
     assert store.factor("light_red").prompts == {"overhead": "p1 edited"}
     store.record_observations("edit", tmp_path, [("b", 1, {"overhead": "h1"}, "fp1"), ("a", 0, {"overhead": "h0"}, "fp0")])
@@ -286,3 +286,17 @@ def test_two_processes_use_one_run(tmp_path):
     con = sqlite3.connect(run_dir / "run.sqlite")
     assert con.execute("SELECT COUNT(*) FROM predictions").fetchone()[0] == 60
     con.close()
+
+
+def test_a_stored_factor_that_does_not_read_as_a_program_is_left_out_with_a_warning(tmp_path, caplog):
+    store = RunStore.open(tmp_path / "run")
+    store.save_factor(written_factor("light_red", "lighting", {"target_color": "red"}, {"overhead": "p"}, "i"))
+    store.save_factor(written_factor("mat", "background", {}, {"overhead": "p"}, "i"))
+    with store.transaction() as con:  # a changed (or a newer release's) file
+        con.execute("UPDATE factors SET category = 'a newer kind' WHERE name = 'mat'")
+    again = RunStore.open(tmp_path / "run")
+    with caplog.at_level("WARNING", logger="roboart.runstore"):
+        assert [f.name for f in again.factors()] == ["light_red"] and again.factor("mat") is None
+        again.factors()
+    warned = [r.getMessage() for r in caplog.records]
+    assert len(warned) == 1 and "factor 'mat': category 'a newer kind' has no edit program" in warned[0]

@@ -15,7 +15,7 @@ from roboart.core.config import RunConfig
 from roboart.core.editors.base import EDITORS, Candidate, Editor
 from roboart.core.factors import FactorLibrary
 from roboart.core.pipeline import Pipeline
-from roboart.core.programs import Program, program_for
+from roboart.core.programs import Program
 from roboart.core.runstore import RunStore
 from roboart.core.search import ProgramSpace, Search, SearchError, SearchSettings, key, read_search
 
@@ -26,7 +26,7 @@ NEW_LIBRARY = Path(__file__).resolve().parents[2] / "core" / "data" / "factors_n
 def _library_programs():
     out = []
     for path in (None, NEW_LIBRARY):
-        out += [program_for(f) for f in FactorLibrary.load(path)]
+        out += [f.program for f in FactorLibrary.load(path)]
     return out
 
 
@@ -73,7 +73,7 @@ def test_the_steps_follow_the_space():
 
 
 def test_mutations_are_seeded():
-    prog = program_for(FactorLibrary.load()["candle"])
+    prog = FactorLibrary.load()["candle"].program
     a = [key(p.program) for p in SPACE.mutate(prog, np.random.default_rng(3), 5)]
     b = [key(p.program) for p in SPACE.mutate(prog, np.random.default_rng(3), 5)]
     c = [key(p.program) for p in SPACE.mutate(prog, np.random.default_rng(4), 5)]
@@ -82,15 +82,15 @@ def test_mutations_are_seeded():
 
 def test_combination_adds_the_other_kinds_in_scene_order():
     lib = FactorLibrary.load()
-    light, height = program_for(lib["light_red"]), program_for(lib["table_height"])
+    light, height = lib["light_red"].program, lib["table_height"].program
     both = SPACE.combine(light, height)
     assert [op.name for op in both.ops] == ["resurface", "geometry", "relight"]
     assert key(both) == key(SPACE.combine(height, light))
-    assert SPACE.combine(light, program_for(lib["light_blue"])) is None  # a second light: nothing new
-    two = SPACE.combine(program_for(lib["laptop"]), program_for(lib["candle"]))
+    assert SPACE.combine(light, lib["light_blue"].program) is None  # a second light: nothing new
+    two = SPACE.combine(lib["laptop"].program, lib["candle"].program)
     assert [op.name for op in two.ops] == ["add_object", "add_object"]  # distractors stack
-    assert SPACE.combine(both, program_for(lib["person"])) is None  # four ops > max_ops = 3
-    assert ProgramSpace(max_ops=4).combine(both, program_for(lib["person"])) is not None
+    assert SPACE.combine(both, lib["person"].program) is None  # four ops > max_ops = 3
+    assert ProgramSpace(max_ops=4).combine(both, lib["person"].program) is not None
 
 
 def test_random_programs_are_seeded_and_valid():

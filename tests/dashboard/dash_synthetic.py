@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from roboart.core.critics.base import Decision
-from roboart.core.factors import Factor
+from roboart.core.factors import Factor, written_factor
 from roboart.core.cachekeys import cache_key
 from roboart.core.runstore import RunStore
 from roboart.core.scoring import KNNScorer
@@ -28,7 +28,7 @@ def _image(rng: np.random.Generator, size: int = 16) -> np.ndarray:
 
 def add_factor_edits(store: RunStore, rng, name: str, category: str, obs: list[str], rejected_every: int = 5,
                      factor: Factor | None = None):
-    f = factor or Factor(name, category, {}, {c: f"make it {name} ({c})" for c in CAMERAS}, f"apply {name}")
+    f = factor or written_factor(name, category, {}, {c: f"make it {name} ({c})" for c in CAMERAS}, f"apply {name}")
     store.save_factor(f)
     kept = []
     for i, o in enumerate(obs):

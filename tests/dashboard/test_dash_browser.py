@@ -115,7 +115,7 @@ def test_dashboard_in_chromium(synthetic_run, artifacts_dir):
     rng = np.random.default_rng(3)
 
     def fake_pipeline(model, factor, on_progress):  # a test double for the core pipeline
-        _f, kept = add_factor_edits(store, rng, factor.name, factor.category, store.observation_ids("edit"),
+        _f, kept = add_factor_edits(store, rng, factor.name, factor.identity["category"], store.observation_ids("edit"),
                                     factor=factor)
         on_progress("edit", 1, 2)
         time.sleep(0.5)

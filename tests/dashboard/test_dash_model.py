@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dash_synthetic import CAMERAS, add_factor_edits, add_policy_factor
-from roboart.core.factors import Factor
+from roboart.core.factors import Factor, written_factor
 from roboart.dashboard.model import DashboardModel
 
 
@@ -118,7 +118,7 @@ def test_run_factor_in_background_fills_in_the_new_factor(synthetic_run):
 
     def fake_pipeline(model, factor, on_progress):
         obs = store.observation_ids("edit")
-        _f, kept = add_factor_edits(store, rng, factor.name, factor.category, obs, factor=factor)
+        _f, kept = add_factor_edits(store, rng, factor.name, factor.identity["category"], obs, factor=factor)
         on_progress("edit", 1, 2)
         for p in ("hybrid", "diffusion"):
             _ids, nominal = store.embeddings(p, "nominal")
@@ -126,7 +126,7 @@ def test_run_factor_in_background_fills_in_the_new_factor(synthetic_run):
         on_progress("score", 2, 2)
 
     m = DashboardModel(store, job_fn=fake_pipeline, audit=False)
-    f = Factor("light_yellow", "lighting", {"target_color": "yellow"}, {c: "yellow light" for c in CAMERAS}, "yellow")
+    f = written_factor("light_yellow", "lighting", {"target_color": "yellow"}, {c: "yellow light" for c in CAMERAS}, "yellow")
     st = m.run_factor(f)
     assert m.jobs.wait(30) and st.state == "done", st.message
     assert "light_yellow" in m.threshold.data.factors
@@ -139,7 +139,7 @@ def test_run_factor_in_background_fills_in_the_new_factor(synthetic_run):
 def test_interpret_typed_prompt(synthetic_run):
     m = DashboardModel(synthetic_run, audit=False)
     f, why = m.interpret("purple mat")
-    assert f.category == "background" and set(f.prompts) == set(CAMERAS) and why
+    assert f.kind == "background" and set(f.prompts) == set(CAMERAS) and why
     with pytest.raises(Exception) as e:
         m.interpret("qwertyuiop")
     assert str(e.value)

@@ -2,7 +2,7 @@
 import pytest
 
 from roboart.core.factors import FactorLibrary
-from roboart.core.programs import ProgramError, program_for
+from roboart.core.programs import ProgramError
 from roboart.core.programs.parser import parse_program
 from roboart.dashboard.programs import factor_from_rows, parse_rows, resolve_edit, rows_text
 
@@ -22,7 +22,7 @@ def test_edited_rows_are_what_runs():
     from roboart.core.editors.prompt_parser import interpret_prompt
     factor, _ = interpret_prompt("dim the lights", CAMS)
     edited = factor_from_rows("relight intensity=0.3\ncamera haze=0.4", factor, CAMS)
-    assert program_for(edited).describe() == "relight(intensity 0.3) + camera(haze 0.4)"
+    assert edited.program.describe() == "relight(intensity 0.3) + camera(haze 0.4)"
     assert edited.name == factor.name and edited.prompts == factor.prompts
 
 
@@ -43,7 +43,7 @@ def test_a_prompt_edit_that_changes_nothing_says_so():
     same = resolve_edit(f, {"overhead": "Make the lighting an intense red"}, "procedural", CAMS)
     assert not same.changed and "same program (relight(red))" in same.message
     other = resolve_edit(f, {"overhead": "a blue light"}, "procedural", CAMS)
-    assert other.changed and program_for(other.factor).describe() == "relight(blue)" and "Run uses it" in other.message
+    assert other.changed and other.factor.program.describe() == "relight(blue)" and "Run uses it" in other.message
     untouched = resolve_edit(f, dict(f.prompts), "procedural", CAMS)
     assert not untouched.changed and untouched.message == ""
     generative = resolve_edit(f, {"overhead": "a blue light"}, "diffusers", CAMS)

@@ -3,7 +3,7 @@
 
 ``hostile_run`` is the synthetic run as a shared ``run.sqlite`` from someone else could hold it:
 critic reasoning with an iframe whose srcdoc runs script and an ``<img onerror>``, a factor whose
-name, category, prompts and instruction are HTML, and HTML in a policy name, an observation id and
+name, added object (its program), prompts and instruction are HTML, and HTML in a policy name, an observation id and
 a camera name. Test modules import the fixtures by name (``from sec_dash_fixtures import ...``).
 """
 from __future__ import annotations
@@ -51,8 +51,11 @@ def make_hostile(store) -> None:
         replace_text(con, NAMES)
         con.execute("UPDATE decisions SET reasoning = ?", (REASONING,))
         factor = NAMES["laptop"]
-        con.execute("UPDATE factors SET category = ?, prompts = ?, instruction = ? WHERE name = ?",
-                    (CATEGORY, json.dumps({"overhead": PROMPT, NAMES["wrist"]: PROMPT}), INSTRUCTION, factor))
+        # the page shows a factor's program (read from its stored category + params): HTML in the
+        # object it adds reaches the page through the program's description
+        con.execute("UPDATE factors SET category = ?, params = ?, prompts = ?, instruction = ? WHERE name = ?",
+                    ("distractor", json.dumps({"target_object": CATEGORY}),
+                     json.dumps({"overhead": PROMPT, NAMES["wrist"]: PROMPT}), INSTRUCTION, factor))
 
 
 @pytest.fixture

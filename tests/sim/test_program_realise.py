@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from roboart.core.factors import FactorLibrary
-from roboart.core.programs import Program, program_for
+from roboart.core.programs import Program
 from roboart.core.search import ProgramSpace
 from roboart.sim.factors import load_realisations
 from roboart.sim.program_realise import (ProgramRealiseError, placement_failure, realisation_library,
@@ -43,7 +43,7 @@ def test_intensity_and_temperature_scale_the_light():
 def test_surfaces_take_colour_or_pattern_with_a_period_in_metres():
     assert _real([{"op": "resurface", "color": "blue"}])["mat"] == {"color": [round(30 / 255, 4), round(70 / 255, 4),
                                                                              round(220 / 255, 4)]}
-    checker = _real(FactorLibrary.load(NEW_LIBRARY)["mat_checker"].params["ops"])["mat"]
+    checker = _real(FactorLibrary.load(NEW_LIBRARY)["mat_checker"].program.to_json())["mat"]
     assert checker["pattern"] == "checker" and checker["scale"] == pytest.approx(DEFAULT["mat_checker"].mat.scale)
     table = _real([{"op": "resurface", "surface": "table", "pattern": "stripes", "colors": ["blue", "white"], "scale": 0.1}])
     assert table["table"]["scale"] == pytest.approx(0.1)  # 0.1 of the table's 1 m width
@@ -89,7 +89,7 @@ def test_what_the_cell_cannot_realise_is_one_line(ops, needle):
 
 
 def test_the_written_file_loads_with_the_default_scene_and_renders(tmp_path):
-    progs = {f"lib_{f.name}": program_for(f) for lib in (None, NEW_LIBRARY) for f in FactorLibrary.load(lib)}
+    progs = {f"lib_{f.name}": f.program for lib in (None, NEW_LIBRARY) for f in FactorLibrary.load(lib)}
     space, rng = ProgramSpace(), np.random.default_rng(0)
     for i in range(12):
         p = space.random_program(rng)
