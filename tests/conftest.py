@@ -1,6 +1,5 @@
 """Shared test configuration: where tests keep artifacts (screenshots) for humans to look at."""
 import os
-import time
 from pathlib import Path
 
 # OpenMP threads that spin while waiting for descheduled peers make small torch matmuls ~10x slower
@@ -21,88 +20,21 @@ ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 BROWSER_LIMIT_S = float(os.environ.get("ROBOART_BROWSER_LIMIT_S", "300"))
 
 
-def _browser_processes(parent, known):
-    """The Playwright driver and Chromium processes under ``parent`` that were not there before."""
-    import psutil
-
-    found = []
-    for proc in parent.children(recursive=True):
-        try:
-            if proc.pid not in known and ("chrom" in proc.name() or "playwright" in " ".join(proc.cmdline())):
-                found.append(proc)
-        except psutil.Error:
-            pass
-    return found
-
-
 @pytest.fixture(autouse=True)
 def _browser_watchdog(request):
     """A browser test whose Chromium or Playwright driver stops answering fails after
-    BROWSER_LIMIT_S instead of hanging CI: both are killed then (Playwright raises at once), and
-    what a browser test leaves running is killed at its end. (A page's ``locator.evaluate`` once
-    waited 20 minutes on a busy renderer and driver; pytest-timeout's limit then waited as long
-    again for the driver to stop.)
-
-    The processes are looked up every few seconds while the test runs, and killed by process group
-    (Chromium is a session leader: its zygote and renderers are in its group) without reading /proc
-    then: in the hang seen on 2026-12-18 a renderer busy-looped and Chromium's zygote sat in the
-    kernel reaping a child, and reading /proc blocked, so a lookup at kill time never returned."""
+    BROWSER_LIMIT_S instead of hanging CI, and what a browser test leaves running is killed at its
+    end (tests/browser_watchdog.py: what was seen, and how a stuck reap is let through)."""
     if request.node.get_closest_marker("browser") is None:
         yield
         return
-    import signal
-    import sys
-    import threading
+    from browser_watchdog import BrowserWatchdog
 
-    import psutil
-
-    me = psutil.Process()
-    known = {p.pid for p in me.children(recursive=True)}
-    seen: dict[int, int] = {}  # pid -> process group, of this test's driver and Chromium processes
-    done = threading.Event()
-
-    def look() -> None:
-        for proc in _browser_processes(me, known):
-            try:
-                seen.setdefault(proc.pid, os.getpgid(proc.pid))
-            except (OSError, psutil.Error):
-                pass
-
-    def kill(why):
-        groups = {g for g in seen.values() if g not in (os.getpgrp(), 0)}
-        for g in groups:
-            try:
-                os.killpg(g, signal.SIGKILL)
-            except OSError:
-                pass
-        for pid in seen:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-        if seen and why:
-            print(f"\nbrowser watchdog: killed {len(seen)} Chromium/Playwright process(es) and their "
-                  f"{len(groups)} process group(s): {why}", file=sys.stderr, flush=True)
-
-    def watch() -> None:
-        deadline = time.monotonic() + BROWSER_LIMIT_S
-        while not done.wait(min(5.0, max(0.0, deadline - time.monotonic()))):
-            if time.monotonic() >= deadline:
-                last = threading.Thread(target=look, daemon=True)  # may block on /proc: not waited for long
-                last.start()
-                last.join(5.0)
-                kill(f"the test ran past {BROWSER_LIMIT_S} s")
-                return
-            look()
-
-    watcher = threading.Thread(target=watch, name="browser-watchdog", daemon=True)
-    watcher.start()
+    dog = BrowserWatchdog(BROWSER_LIMIT_S).start()
     try:
         yield
     finally:
-        done.set()
-        look()
-        kill(None)
+        dog.stop()
 
 
 @pytest.fixture(scope="module")

@@ -34,7 +34,7 @@ def test_a_hung_browser_test_fails_within_the_watchdogs_limit(tmp_path):
     here = Path(__file__).resolve().parent
     (tmp_path / "test_hang.py").write_text(HANGING)
     (tmp_path / "conftest.py").write_text((here.parent / "conftest.py").read_text())
-    env = {**os.environ, "ROBOART_BROWSER_LIMIT_S": "8", "PYTHONPATH": os.pathsep.join([str(here), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "ROBOART_BROWSER_LIMIT_S": "8", "PYTHONPATH": os.pathsep.join([str(here), str(here.parent), os.environ.get("PYTHONPATH", "")])}
     start = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "timeout=0",
                           "-o", "addopts=", "--rootdir", str(tmp_path), str(tmp_path / "test_hang.py")],
@@ -43,3 +43,23 @@ def test_a_hung_browser_test_fails_within_the_watchdogs_limit(tmp_path):
     assert out.returncode == 1, out.stdout[-2000:] + out.stderr[-2000:]
     assert "1 failed" in out.stdout and "browser watchdog: killed" in out.stdout + out.stderr
     assert took < 120, took
+
+
+def test_a_stuck_reap_pauses_the_driver_for_a_second(monkeypatch):
+    """The livelock's signature (a Chromium process in shrink_dcache_parent twice in a row) makes
+    the watchdog stop and continue the driver, and nothing is killed."""
+    import signal
+
+    import browser_watchdog as bw
+
+    sent = []
+    monkeypatch.setattr(bw.os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    monkeypatch.setattr(bw.time, "sleep", lambda s: None)
+    monkeypatch.setattr(bw, "_stuck_in_dcache", lambda pid: pid == 2)
+    dog = bw.BrowserWatchdog(60)
+    dog.seen = {1: (100, True), 2: (200, False), 3: (200, False)}
+    strikes: dict = {}
+    dog._unstick(strikes)
+    assert sent == [] and strikes == {2: 1, 3: 0}  # once is not yet stuck
+    dog._unstick(strikes)
+    assert sent == [(1, signal.SIGSTOP), (1, signal.SIGCONT)] and dog.unstuck == 1
