@@ -16,10 +16,10 @@ Cases:
 * ``cold``: ``roboart run`` on an empty run directory (the sample config, or ``--quick``'s subset);
 * ``cached``: the same command again into the same directory (nothing changed);
 * ``prompt``: a typed factor ("a dim blue light") into the cold run's directory, as the dashboard's
-  Run button does it (``Pipeline.run_factor``): ``first_estimate_s`` is when its first prediction
+  Run button does it (``Run.run_factor``; older trees ``Pipeline.run_factor``): ``first_estimate_s`` is when its first prediction
   was stored (this tree: the preliminary one after the first 16 observations, stage ``estimate``;
   older trees: the final one), ``final_estimate_s`` when the final one was. As in the dashboard
-  after its background fill, this tree's pipeline is warmed first (``Pipeline.warm``: models
+  after its background fill, this tree's pipeline is warmed first (``Run.warm``: models
   loaded, worker processes started; ``warm_s``); older trees have nothing to warm.
 
 Per-stage times come from the pipeline's progress reports (every version reports
@@ -150,7 +150,10 @@ marks = []  # (time, stage)
 def record(stage, done=0, total=None):
     marks.append((time.perf_counter(), stage, done, total))
 
-import roboart.core.pipeline as P
+try:  # this tree: the one Run object front ends open
+    from roboart.core.run import Run as Handle
+except ImportError:  # a baseline from before it: the Pipeline it replaced
+    from roboart.core.pipeline import Pipeline as Handle
 
 def wrap(fn):
     def run(self, factors=None, on_progress=None, **kw):
@@ -162,7 +165,7 @@ def wrap(fn):
         return fn(self, factors, on_progress=cb, **kw)
     return run
 
-P.Pipeline.run = wrap(P.Pipeline.run)
+Handle.run = wrap(Handle.run)
 first = final = None
 if case in ("cold", "cached"):
     mod, _, attr = entry.partition(":")
@@ -182,7 +185,8 @@ else:
     def on_pred(stage, done=0, total=None):
         if stage in ("predict", "estimate"):
             seen.append(time.perf_counter())
-    pipe = P.Pipeline(config, store, quiet=True, audit=False)
+    pipe = Handle.open(config, store, quiet=True, audit=False) if hasattr(Handle, "open") else \
+        Handle(config, store, quiet=True, audit=False)
     warm_s = None
     if hasattr(pipe, "warm"):  # as the dashboard after its fill: models loaded, workers started
         t = time.perf_counter()

@@ -1,7 +1,7 @@
 """Remote calls per second against a fake API with 1 s latency, by calls in flight N.
 
 Peer: one call at a time (N = 1, what `roboart run` did before ``[editor] concurrency``). A whole
-`Pipeline.run` (edit, critique, embed, score) with the Gemini editor (one candidate per image) and
+`Run.run` (edit, critique, embed, score) with the Gemini editor (one candidate per image) and
 the Gemini critic, both against a local ``http.server`` on 127.0.0.1 that answers each request
 after ``--latency`` seconds (tests/core/http_fakes.py: ``FakeServer``, ``gemini_api``), on tiny
 16x16 observation sets and the fake embedder of tests/core/pipeline_doubles.py, so that the
@@ -39,7 +39,7 @@ from http_fakes import FakeServer, gemini_api  # noqa: E402
 from pipeline_doubles import LIBRARY, make_sets, register_doubles  # noqa: E402
 
 from roboart.core.config import RunConfig  # noqa: E402
-from roboart.core.pipeline import Pipeline  # noqa: E402
+from roboart.core.run import Run  # noqa: E402
 from roboart.core.runstore import RunStore  # noqa: E402
 
 KEY = "AIza-bench-not-a-real-key-000"
@@ -91,7 +91,7 @@ def main() -> None:
     sets = make_sets(root / "sets", n_val=max(1, args.cells // 2))
     runs = [(n, None) for n in args.n] + ([(max(args.n), args.rpm)] if args.rpm else [])
     with FakeServer([gemini_api]) as warm:  # imports and first-call costs stay out of the first row
-        pipe = Pipeline(RunConfig.load(config(root, sets, warm.url, 1, 2, None)), RunStore.open(root / "warm-up"),
+        pipe = Run.open(RunConfig.load(config(root, sets, warm.url, 1, 2, None)), RunStore.open(root / "warm-up"),
                         quiet=True, audit=False)
         pipe.run()
         pipe.store.close()
@@ -100,7 +100,7 @@ def main() -> None:
     with FakeServer([gemini_api], delay=args.latency) as srv:
         for n, rpm in runs:
             before = len(srv.requests)
-            pipe = Pipeline(RunConfig.load(config(root, sets, srv.url, n, args.cells, rpm)),
+            pipe = Run.open(RunConfig.load(config(root, sets, srv.url, n, args.cells, rpm)),
                             RunStore.open(root / f"run-{n}-{rpm}"), quiet=True, audit=False)
             t = time.perf_counter()
             pipe.run()

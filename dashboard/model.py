@@ -351,7 +351,7 @@ class DashboardModel(ReviewMixin, AuditMixin):
 def _pipeline_job(model: DashboardModel, factor: Any, on_progress: Callable[..., None]) -> None:
     """The default background job: the core pipeline on one factor of this run."""
     from roboart.core.config import RunConfig
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
 
     config = RunConfig.from_json(model.store.config)
-    Pipeline(config, model.store, quiet=True, audit_layout=blueprint_for).run_factor(factor, on_progress=on_progress)
+    Run.open(config, model.store, quiet=True, audit_layout=blueprint_for).run_factor(factor, on_progress=on_progress)

@@ -133,11 +133,11 @@ def seed(store: Any, config: Any, path: Path) -> str | None:
     if data.get("format") != FORMAT or data.get("fingerprint") != fingerprint(config):
         return None
     from roboart.core.factors import FactorLibrary
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.settings import Settings
 
     library = FactorLibrary.load(config.factors.library)
-    pipe = Pipeline(config, store, quiet=True, audit=False)
+    pipe = Run.open(config, store, quiet=True, audit=False)
     store.save_config(config.to_json())
     for name in data["factors"]:
         store.save_factor(library[name])

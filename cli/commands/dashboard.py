@@ -155,9 +155,9 @@ FILL_WAITS_FOR_PAGE_S = 20.0  # at most: without a browser, the fill starts afte
 
 def fill_in_background(model, config, quiet: bool = True) -> None:
     """Queue the pipeline factor by factor, so that each factor appears as soon as it is done."""
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
 
-    pipe = Pipeline(config, model.store, quiet=quiet, audit_layout=blueprint_for)
+    pipe = Run.open(config, model.store, quiet=quiet, audit_layout=blueprint_for)
     sample_settings(pipe)
     model.job_fn = lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress)
     names = config.factors.names or pipe.library.names
@@ -279,10 +279,10 @@ def attach_pipeline(model) -> None:
     """Let the dashboard run new factors with the run's own configuration (when it is usable)."""
     try:
         from roboart.core.config import RunConfig
-        from roboart.core.pipeline import Pipeline
+        from roboart.core.run import Run
 
         config = RunConfig.from_json(model.store.config)
-        pipe = Pipeline(config, model.store, quiet=True, audit_layout=blueprint_for)
+        pipe = Run.open(config, model.store, quiet=True, audit_layout=blueprint_for)
     except Exception as exc:  # a run without a usable config can still be reviewed
         model.message = f"This run's configuration cannot run new factors here ({exc}); review works."
         return

@@ -100,7 +100,7 @@ def _summary(results: dict, run_dir: Path, audit_path: Path | None = None, audit
 
 def cmd_run(args) -> int:
     from roboart.core.config import RunConfig
-    from roboart.core.pipeline import Pipeline, check_run
+    from roboart.core.run import Run, check_run
     from roboart.core.runstore import RunStore
     from roboart.core.settings import Settings
 
@@ -116,17 +116,17 @@ def cmd_run(args) -> int:
     run_dir = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
     store = RunStore.open(run_dir)
     try:
-        pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
-                        audit_layout=blueprint_for, on_estimate=None if args.quiet else _print_estimate)
-        results = pipe.run(factors=args.factor or None)
+        run = Run.open(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
+                       audit_layout=blueprint_for, on_estimate=None if args.quiet else _print_estimate)
+        results = run.run(factors=args.factor or None)
         if decisions is not None:
-            results = _import_decisions(pipe, store, decisions, args.import_decisions, args.factor or None, results)
+            results = _import_decisions(run, store, decisions, args.import_decisions, args.factor or None, results)
         _fates(store, args.factor or None)
-        _summary(results, store.root, pipe.audit_path, pipe.audit_error, Settings.load(store))
-        failures = pipe.stats.get("critic_failures", 0) + pipe.stats.get("edit_failures", 0)
+        _summary(results, store.root, run.audit_path, run.audit_error, Settings.load(store))
+        failures = run.stats.get("critic_failures", 0) + run.stats.get("edit_failures", 0)
         if failures:
-            print(f"note: {pipe.stats.get('critic_failures', 0)} critic failure(s) and "
-                  f"{pipe.stats.get('edit_failures', 0)} edit failure(s) were recorded; "
+            print(f"note: {run.stats.get('critic_failures', 0)} critic failure(s) and "
+                  f"{run.stats.get('edit_failures', 0)} edit failure(s) were recorded; "
                   f"re-run to retry them", file=sys.stderr)
     finally:
         store.close()
@@ -153,14 +153,14 @@ def _print_estimate(policy: str, factor: str, entry: dict) -> None:
           f"{entry.get('n_kept')} kept of the first {entry.get('n_edited')} edited)", flush=True)
 
 
-def _import_decisions(pipe, store, decisions, source, factors, results):
+def _import_decisions(run, store, decisions, source, factors, results):
     """Apply imported decisions to the run's edits (made by now), then re-run: the edits and the
     critic's verdicts are cached, so only the factors whose kept set changed are embedded again."""
     from roboart.core.review_decisions import import_decisions
 
     report = import_decisions(store, decisions, source=str(source))
     if report.applied:
-        results = pipe.run(factors=factors)
+        results = run.run(factors=factors)
     print(report.line())
     return results
 
@@ -168,7 +168,7 @@ def _import_decisions(pipe, store, decisions, source, factors, results):
 def cmd_rescore(args) -> int:
     from roboart.core.config import RunConfig
     from roboart.core.errors import RoboartError
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
     from roboart.core.settings import Settings
 
@@ -181,16 +181,16 @@ def cmd_rescore(args) -> int:
         if not store.config:
             raise RoboartError(f"{run_dir}: the run store holds no configuration")
         config = RunConfig.from_json(store.config)
-        pipe = Pipeline(config, store, quiet=args.quiet, audit_layout=blueprint_for)
+        run = Run.open(config, store, quiet=args.quiet, audit_layout=blueprint_for)
         names = args.policy or [p.name for p in config.policies]
         flags = {"r_nom": "rescore --r-nom", "k": "rescore --k", "n_nom": "rescore --n-nom"}  # named in errors
-        results = {n: pipe.rescore(n, r_nom=args.r_nom, k=args.k, n_nom=args.n_nom, source="cli rescore", flags=flags)
+        results = {n: run.rescore(n, r_nom=args.r_nom, k=args.k, n_nom=args.n_nom, source="cli rescore", flags=flags)
                    for n in names}
         from roboart.core.report import render_report
 
         store.write_file("report.md", render_report(store))
-        pipe.write_audit()  # the threshold history changed: keep the audit complete
-        _summary(results, store.root, pipe.audit_path, pipe.audit_error, Settings.load(store))
+        run.write_audit()  # the threshold history changed: keep the audit complete
+        _summary(results, store.root, run.audit_path, run.audit_error, Settings.load(store))
     finally:
         store.close()
     return 0

@@ -52,7 +52,7 @@ def cmd_search(args) -> int:
     import logging
 
     from roboart.core.config import RunConfig
-    from roboart.core.pipeline import Pipeline, check_run
+    from roboart.core.run import Run, check_run
     from roboart.core.runstore import RunStore
     from roboart.core.search import ProgramSpace, Search, SearchError, SearchSettings
 
@@ -68,17 +68,17 @@ def cmd_search(args) -> int:
     check_run(config)  # before the run directory exists or anything is paid for
     store = RunStore.open(Path(args.out))
     try:
-        pipe = Pipeline(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
-                        audit=False, audit_layout=blueprint_for)
+        run = Run.open(config, store, quiet=args.quiet, allow_config_change=args.allow_config_change,
+                       audit=False, audit_layout=blueprint_for)
 
         def on_round(r: dict) -> None:
             best = "none kept an edit" if r["best_predicted"] is None else f"{r['best']} {r['best_predicted']:.2f}"
             print(f"round {r['round']}: {len(r['factors'])} factor(s), {r['edits']} edits "
                   f"({r['edits_used']} in all); lowest predicted success: {best}", flush=True)
 
-        result = Search(pipe, space=space, settings=settings, on_round=on_round).run()
+        result = Search(run, space=space, settings=settings, on_round=on_round).run()
         if not args.no_audit:
-            pipe.write_audit()  # once, at the end (every round rewrote predictions.json and report.md)
+            run.write_audit()  # once, at the end (every round rewrote predictions.json and report.md)
     finally:
         store.close()
     print(f"stopped: {result['stopped']}; {result['edits_used']} edits; R_nom = {result['r_nom']}")
@@ -89,6 +89,6 @@ def cmd_search(args) -> int:
     print(f"search:      {Path(args.out) / 'search.json'}")
     if args.no_audit:
         print("audit:       not written (--no-audit)")
-    elif pipe.audit_error is not None:  # as `roboart run`: a missing audit is never silent
-        print(f"audit:       NOT WRITTEN, the audit recording could not be written: {pipe.audit_error}")
+    elif run.audit_error is not None:  # as `roboart run`: a missing audit is never silent
+        print(f"audit:       NOT WRITTEN, the audit recording could not be written: {run.audit_error}")
     return 0

@@ -12,8 +12,8 @@ Round 0 is the configuration's factors (its library, or ``factors.names``). Each
    rest, drawn round-robin over the parents, worst first, seeded by ``(seed, round)``);
 3. drop every proposal whose program (canonical JSON, ``space.key``) was already proposed or is in
    round 0;
-4. predict the new factors through the :class:`~roboart.core.pipeline.Pipeline` into the same run
-   store (``Pipeline.run`` with the new factors: everything earlier is a cache hit, the new factors
+4. predict the new factors through the :class:`~roboart.core.run.Run` into the same run
+   store (``Run.run`` with the new factors: everything earlier is a cache hit, the new factors
    are edited, critiqued, embedded and scored), so the dashboard opens the run afterwards.
 
 It stops after ``rounds`` rounds, when the **edit budget** is spent, or when no new program is
@@ -31,7 +31,7 @@ import hashlib
 import json
 import logging
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from ..errors import RoboartError
 from ..factors import Factor, FactorError, make_factor
 from ..programs import Program, program_for
 from .space import ProgramSpace, Proposal, SearchError, key
+
+if TYPE_CHECKING:
+    from ..run import Run
 
 log = logging.getLogger("roboart.search")
 
@@ -107,9 +110,9 @@ def proposal_name(round_: int, program: Program) -> str:
 
 
 class Search:
-    """The loop of the module docstring over one pipeline (its config and run store)."""
+    """The loop of the module docstring over one run (a ``roboart.core.run.Run``: its config and run store)."""
 
-    def __init__(self, pipeline: Any, space: ProgramSpace | None = None, settings: SearchSettings | None = None,
+    def __init__(self, pipeline: Run, space: ProgramSpace | None = None, settings: SearchSettings | None = None,
                  on_round: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.pipeline = pipeline
         self.space = space or ProgramSpace()
@@ -129,7 +132,7 @@ class Search:
 
     # -- costs --------------------------------------------------------------------------------
     def edits_per_factor(self) -> int:
-        return len(self.pipeline.edit_indices()) * len(self.pipeline.check_cameras())
+        return len(self.pipeline.sets.edit_indices()) * len(self.pipeline.sets.check_cameras())
 
     def remaining(self) -> int | None:
         b = self.settings.budget
@@ -139,7 +142,7 @@ class Search:
     def run(self) -> dict[str, Any]:
         pipe = self.pipeline
         cost = self.edits_per_factor()
-        start = pipe.selected_factors()
+        start = pipe.sets.selected_factors()
         need = cost * len(start)
         if self.settings.budget is not None and self.settings.budget < need:
             raise SearchError(f"search setting 'budget' (--budget {self.settings.budget} edits) does not cover "

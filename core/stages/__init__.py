@@ -1,7 +1,9 @@
-"""The stages of ``roboart.core.pipeline.Pipeline``, one module each, and what they share.
+"""The stages of a run (``roboart.core.run.Run``), one module each, and what they share.
 
 ::
 
+    context    RunContext: config, store, backends (built on first use), settings, executor,
+               stats; every stage gets it
     preflight  check_run: backends, factor names, k / n_nom against |S_nom|, before any work
     sets       the factor library, the three observation sets (hashed, fingerprinted, recorded
                once), the edit subset, and the checks on them (cameras, S_nom/S_val overlap,
@@ -13,13 +15,16 @@
     assemble   the edited observations a factor keeps (a human override wins over the critic)
     embed      embeddings per policy and set, batched, reusing rows embedded before
     score      scores, tau, predictions; R_nom and truth files; evaluation against truth
+    estimate   a factor's preliminary prediction from its first batch of kept edits
+    report     the run's output files: predictions.json, report.md, audit.rrd
     calls      how edit, critique and embed run their backend calls: which executor
                (core/execution.py: threads here, or Ray tasks), how many at once, what a worker
-               is sent; the pipeline's thread alone commits their results
+               is sent; the run's thread alone commits their results
 
-Each of ``sets``, ``edit``, ``fused``, ``assemble``, ``embed`` and ``score`` is a mixin of
-``Pipeline``: its methods use the pipeline's ``config``, ``store``, ``stats``, ``quiet`` and
-backends, and call one another through ``self``.
+Each stage is an object made with the run's ``RunContext`` and the stages whose outputs it takes
+(``Run.__init__`` wires them: sets <- edit (<- fused) <- assemble; sets <- embed; score; report;
+estimate <- assemble, embed, score, report), and calls only their public methods. Each module's
+docstring states its stage's inputs and outputs.
 """
 from __future__ import annotations
 

@@ -3,6 +3,10 @@
 The effective decision of an (observation, factor, camera) is a human override if there is one
 (the dashboard records them), else the critic's. An observation is kept only if every camera has
 an accepted candidate; the store alone is read (no backend runs here).
+
+Inputs: the run context (its store: the human overrides), the sets stage (the edit set and subset)
+and the edit stage (each cell's stored edit and critic verdict); a factor, optionally which
+observations of the subset. Output: its :class:`FactorAssembly`.
 """
 from __future__ import annotations
 
@@ -10,6 +14,9 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ..factors import Factor
+from .context import RunContext
+from .edit import EditStage
+from .sets import SetsStage
 
 
 @dataclass
@@ -24,15 +31,18 @@ class FactorAssembly:
 
 
 class AssembleStage:
-    """Pipeline method ``assemble`` (uses the edit stage's cache keys)."""
+    """``assemble``: a factor's kept edited observations (module docstring)."""
+
+    def __init__(self, ctx: RunContext, sets: SetsStage, edits: EditStage) -> None:
+        self.store, self.sets, self.edits = ctx.store, sets, edits
 
     def assemble(self, factor: Factor, indices: Sequence[int] | None = None) -> FactorAssembly:
         """The factor's kept edited observations (override > critic), from the store only
         (``indices``: of these observations of the edit subset only)."""
-        s = self.observation_set("edit")
+        s = self.sets.observation_set("edit")
         asm = FactorAssembly(factor.name, [])
-        indices = self.edit_indices() if indices is None else indices
-        records = self.cell_records(factor, [(i, cam) for i in indices for cam in s.data.cameras])
+        indices = self.sets.edit_indices() if indices is None else indices
+        records = self.edits.cell_records(factor, [(i, cam) for i in indices for cam in s.data.cameras])
         overrides = self.store.overrides_in_effect(factor.name)
         for i in indices:
             chosen: dict[str, str] = {}

@@ -16,7 +16,7 @@ The rule, one for every stage (edit, critique, embed):
 
 A Ray worker builds a backend named in the config itself (:class:`BackendSpec`: the class, pickled
 by reference, and its parameters; built once per worker process); a backend object passed to the
-pipeline is pickled and sent instead. Either way the worker only returns results: the pipeline's
+run is pickled and sent instead. Either way the worker only returns results: the run's
 thread commits them to the run store.
 """
 from __future__ import annotations
@@ -137,21 +137,25 @@ def shared_pool(workers: int) -> ProcessExecutor | None:
         return _POOLS[workers]
 
 
-class CallsMixin:
-    """Pipeline methods: the run's executor and each stage's :class:`CallPlan`."""
+class Calls:
+    """A run's executor and each stage's :class:`CallPlan` (``RunContext.calls``). Inputs: the
+    config's ``[execution]`` table and the run's worker count (None: :func:`worker_count`)."""
 
     _LOCAL = LocalExecutor()
 
+    def __init__(self, execution: ExecutionConfig, workers: int | None = None) -> None:
+        self.execution, self.workers = execution, workers
+        self._executor: Executor | None = None  # [execution]'s, made on first use
+
     def worker_pool(self) -> ProcessExecutor | None:
         """The worker processes that edit and judge cells (:func:`worker_count`), or None."""
-        workers = getattr(self, "workers", None)
-        return shared_pool(worker_count() if workers is None else int(workers))
+        return shared_pool(worker_count() if self.workers is None else int(self.workers))
 
     @property
     def executor(self) -> Executor:
         """``[execution]``'s executor, made on first use (Ray is imported, started or joined then)."""
-        if getattr(self, "_executor", None) is None:
-            ex = self.config.execution
+        if self._executor is None:
+            ex = self.execution
             self._executor = (RayExecutor(ex.address, ex.num_cpus, ex.num_gpus) if ex.backend == "ray"
                               else self._LOCAL)
         return self._executor
@@ -160,7 +164,7 @@ class CallsMixin:
                   cfg: BackendConfig | None = None) -> CallPlan:
         """How ``backend.<method>`` calls of ``stage`` ("editor", "critic" or "embedder") run.
         ``spec``: how a worker builds it (None: send the object); ``cfg``: its config table."""
-        execution = self.config.execution
+        execution = self.execution
         cfg = cfg or BackendConfig(getattr(backend, "name", stage))
         what = f"the {stage} {getattr(backend, 'name', type(backend).__name__)!r}"
         if stage in ("editor", "critic"):

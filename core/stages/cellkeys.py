@@ -35,20 +35,20 @@ def critic_keypoint(ins: Instruction | None, camera: str) -> list[float] | None:
 
 
 class CellKeys:
-    """``edit(i, camera)`` and ``critique(...)`` keys of ``factor``'s cells for the pipeline ``stage``
-    (its edit set, editor, critic and edit settings, as they are when this is made)."""
+    """``edit(i, camera)`` and ``critique(...)`` keys of ``factor``'s cells for the edit ``stage``
+    (its run's edit set, editor, critic and edit settings, as they are when this is made)."""
 
     def __init__(self, stage: Any, factor: Any) -> None:
         self.stage = stage
-        self.set = stage.observation_set("edit")
+        self.set = stage.sets.observation_set("edit")
         self.factor = stage.for_cameras(factor)
         f = self.factor
         self._factor_json = canonical_json({"name": f.name, "category": f.category, "params": dict(f.params)})
         self._edit_parts = {"stage": canonical_json("edit"), "factor": self._factor_json,
-                            "editor": canonical_json(stage.editor_config()),
+                            "editor": canonical_json(stage.ctx.editor_config()),
                             "n": canonical_json(stage.config.edit.n_candidates)}
         self._critique_parts = {"stage": canonical_json("critique"), "instruction": canonical_json(factor.instruction),
-                                "critic": canonical_json(stage.critic_config())}
+                                "critic": canonical_json(stage.ctx.critic_config())}
         self._edits: dict[tuple[int, str], tuple[str, int]] = {}
         self._contexts: dict[tuple[int, str], str] = {}
         self._prompts: dict[str, str] = {}
@@ -76,7 +76,7 @@ class CellKeys:
         return self._edits[cell]
 
     def context_json(self, i: int, camera: str) -> str:
-        """The canonical JSON of the critic's context (``EditStage._context``) on observation ``i``."""
+        """The canonical JSON of the critic's context (``EditStage.critic_context``) on observation ``i``."""
         cell = (i, camera)
         if cell not in self._contexts:
             kp = critic_keypoint(Instruction.from_json(json.loads(self._instruction(i))), camera)

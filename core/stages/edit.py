@@ -24,6 +24,11 @@ edited with a fallback prompt, announced once per run in one line: a factor give
 program (``ops``) prompts every camera from the program, which is camera-agnostic; any other factor
 uses the prompt of the library's first camera (the default library's ``overhead``, a view of the
 whole scene). Cameras the library names keep their own prompts.
+
+Inputs: the run context (config, store, editor, critic, their call plans) and the sets stage (the
+edit set and subset); a factor, and optionally which observations of the subset. Outputs: each
+cell's candidates and critic decision, committed to the store (nothing is returned but whether a
+backend was needed); the cells' cache keys and stored records for the assemble stage.
 """
 from __future__ import annotations
 
@@ -47,6 +52,8 @@ from . import PipelineError, ProgressCallback
 from .calls import CallPlan
 from .cellkeys import CellKeys, critic_keypoint, derive_seed  # noqa: F401  (derive_seed: the stage's API)
 from .checks import check_candidates, check_decision
+from .context import RunContext
+from .sets import SetsStage
 
 log = logging.getLogger("roboart.pipeline")
 
@@ -74,14 +81,24 @@ def with_camera_prompts(factor: Factor, cameras: Sequence[str]) -> tuple[Factor,
 
 
 class EditStage:
-    """Pipeline methods: edit and critique cache keys, one factor's edits and decisions."""
+    """Edit and critique cache keys, one factor's edits and decisions (module docstring)."""
+
+    def __init__(self, ctx: RunContext, sets: SetsStage) -> None:
+        from .fused import FusedEditStage  # (fused.py imports this module's PassCounter and run_calls)
+
+        self.ctx, self.sets = ctx, sets
+        self.config, self.store, self.stats, self.quiet = ctx.config, ctx.store, ctx.stats, ctx.quiet
+        self.fused = FusedEditStage(ctx, sets, self)  # a cell's edit and critique in one worker call
+        self._camera_notice: set[tuple[str, ...]] = set()  # cameras announced as lacking a prompt
+        self._cell_keys_by_id: dict[int, tuple[Factor, CellKeys]] = {}
+        self._cell_keys: dict[str, CellKeys] = {}  # a factor's canonical JSON -> its cells' keys
 
     def for_cameras(self, factor: Factor) -> Factor:
         """The factor with a prompt for every camera of the edit set (a one-line notice, once per run,
         for cameras the library does not name)."""
-        cameras = self.observation_set("edit").data.cameras
+        cameras = self.sets.observation_set("edit").data.cameras
         full, missing = with_camera_prompts(factor, cameras)
-        noticed = self.__dict__.setdefault("_camera_notice", set())
+        noticed = self._camera_notice
         if missing and tuple(missing) not in noticed:
             noticed.add(tuple(missing))
             log.warning("camera(s) %s: the factor library has no prompt for them; each factor's program prompt, or "
@@ -91,11 +108,11 @@ class EditStage:
 
     def cell_keys(self, factor: Factor) -> CellKeys:
         """The cache keys of ``factor``'s cells (made once per factor: core/stages/cellkeys.py)."""
-        by_id = self.__dict__.setdefault("_cell_keys_by_id", {})
+        by_id = self._cell_keys_by_id
         hit = by_id.get(id(factor))
         if hit is not None and hit[0] is factor:
             return hit[1]
-        by_sig = self.__dict__.setdefault("_cell_keys", {})
+        by_sig = self._cell_keys
         sig = canonical_json(factor.to_json())
         if sig not in by_sig:
             by_sig[sig] = CellKeys(self, factor)
@@ -106,7 +123,7 @@ class EditStage:
         """The cache key and seed of one edit."""
         return self.cell_keys(factor).edit(obs_index, camera)
 
-    def _context(self, factor: Factor, camera: str, ins: Instruction | None) -> dict[str, Any]:
+    def critic_context(self, factor: Factor, camera: str, ins: Instruction | None) -> dict[str, Any]:
         return {"factor": {"name": factor.name, "category": factor.category, "params": dict(factor.params)},
                 "camera": camera, "keypoint": critic_keypoint(ins, camera)}
 
@@ -127,16 +144,16 @@ class EditStage:
         verdicts = self.store.find_verdicts(list(ckeys.values()), touch=touch)
         return {c: (k, edits.get(k), verdicts.get(ckeys[c]) if c in ckeys else None) for c, k in edit_keys.items()}
 
-    def _edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None,
-                           indices: Sequence[int] | None = None) -> bool:
+    def edit_and_critique(self, factor: Factor, on_progress: ProgressCallback | None,
+                          indices: Sequence[int] | None = None) -> bool:
         """Edit and judge the factor's cells (``indices``: these observations of the edit subset
         only, e.g. a first batch for a preliminary estimate; default all of them). Returns whether
         any cell needed a backend (False: all were in the store)."""
-        s = self.observation_set("edit")
+        s = self.sets.observation_set("edit")
         factor = self.for_cameras(factor)
         if self.store.factor(factor.name) != factor:
             self.store.save_factor(factor)
-        cells = [(i, cam) for i in (self.edit_indices() if indices is None else indices) for cam in s.data.cameras]
+        cells = [(i, cam) for i in (self.sets.edit_indices() if indices is None else indices) for cam in s.data.cameras]
         obs_cache: dict[int, Observation] = {}
 
         def load(i: int) -> Observation:
@@ -152,8 +169,8 @@ class EditStage:
                 on_progress("edit", len(cells), len(cells))
                 on_progress("critique", len(cells), len(cells))
             return False
-        if to_edit and self._fused_plan() is not None:
-            self._edit_and_judge_cells(factor, to_edit, len(cells), load, on_progress)
+        if to_edit and self.fused.plan() is not None:
+            self.fused.edit_and_judge_cells(factor, to_edit, len(cells), load, on_progress)
             to_edit = []
         if to_edit:
             self._edit_cells(factor, to_edit, load, on_progress, total=len(cells))
@@ -184,8 +201,8 @@ class EditStage:
                     on_progress: ProgressCallback | None, total: int | None = None) -> None:
         """Edit every cell not in the store yet, ``[editor] concurrency`` at a time; each edit is
         committed as it arrives (a killed run loses only the edits in flight)."""
-        editor, n, total = self.editor, self.config.edit.n_candidates, total or len(cells)
-        plan = self.call_plan("editor", editor, "edit", self.backend_spec("editor", editor), self.config.editor)
+        editor, n, total = self.ctx.editor, self.config.edit.n_candidates, total or len(cells)
+        plan = self.ctx.calls.call_plan("editor", editor, "edit", self.ctx.backend_spec("editor", editor), self.config.editor)
         done = PassCounter(on_progress, "edit", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
@@ -200,13 +217,13 @@ class EditStage:
                 yield (i, cam, key, seed, obs.id), (obs.images[cam], factor, cam, n, seed, obs.instruction)
 
         def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
-            self._commit_edit(factor, tag, args[0], outcome, editor)
+            self.commit_edit(factor, tag, args[0], outcome, editor)
             done.step()
 
         run_calls(plan, todo(), commit)
 
-    def _commit_edit(self, factor: Factor, tag: tuple, image: np.ndarray, outcome: Outcome, editor: Any,
-                     encoded: Sequence[bytes] | None = None) -> list[tuple[int, str, dict[str, Any]]] | None:
+    def commit_edit(self, factor: Factor, tag: tuple, image: np.ndarray, outcome: Outcome, editor: Any,
+                    encoded: Sequence[bytes] | None = None) -> list[tuple[int, str, dict[str, Any]]] | None:
         """Store one edit's candidates (``encoded``: their PNG bytes, made by a worker), or count
         its failure; returns the stored candidates, None for a failure."""
         i, cam, key, seed, oid = tag
@@ -232,16 +249,16 @@ class EditStage:
             return None
         self.stats["edit_successes"] += 1
         images = list(encoded) if encoded is not None else [c.image for c in cands]
-        return self.store.save_edit(key, oid, factor.name, cam, self.observation_set("edit").image_hashes[i][cam],
-                                    factor.prompt(cam), self.editor_config(), n, seed,
+        return self.store.save_edit(key, oid, factor.name, cam, self.sets.observation_set("edit").image_hashes[i][cam],
+                                    factor.prompt(cam), self.ctx.editor_config(), n, seed,
                                     [(img, c.params) for img, c in zip(images, cands)])
 
     def _critique_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], load: Callable[[int], Observation],
                         on_progress: ProgressCallback | None, total: int | None = None) -> None:
         """Judge every edited cell without a decision yet (a critic failure is judged again),
         ``[critic] concurrency`` at a time; each decision is committed as it arrives."""
-        s, critic, total = self.observation_set("edit"), self.critic, total or len(cells)
-        plan = self.call_plan("critic", critic, "judge", self.backend_spec("critic", critic), self.config.critic)
+        s, critic, total = self.sets.observation_set("edit"), self.ctx.critic, total or len(cells)
+        plan = self.ctx.calls.call_plan("critic", critic, "judge", self.ctx.backend_spec("critic", critic), self.config.critic)
         done = PassCounter(on_progress, "critique", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
@@ -251,7 +268,7 @@ class EditStage:
                 if cands is None:  # the edit failed: retried next run, judged then
                     done.step()
                     continue
-                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+                ctx = self.critic_context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
                 blobs = [h for _, h, _ in cands]
                 key = self.critique_key(factor, i, cam, edit_key, blobs, ctx)
                 found = self.store.find_decision(key)
@@ -265,12 +282,12 @@ class EditStage:
                 yield (cam, edit_key, key, obs.id, len(images)), (obs.images[cam], images, factor.instruction, ctx)
 
         def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
-            self._commit_decision(factor, tag, outcome)
+            self.commit_decision(factor, tag, outcome)
             done.step()
 
         run_calls(plan, todo(), commit)
 
-    def _commit_decision(self, factor: Factor, tag: tuple, outcome: Outcome) -> None:
+    def commit_decision(self, factor: Factor, tag: tuple, outcome: Outcome) -> None:
         cam, edit_key, key, oid, n = tag
         exc = outcome.error
         if outcome.ok:
@@ -283,7 +300,7 @@ class EditStage:
             decision = Decision(False, None, f"critic failed: {type(exc).__name__}: {exc}", "critic-failure")
         if decision.source == "critic-failure":
             self.stats["critic_failures"] += 1
-        self.store.save_decision(key, edit_key, oid, factor.name, cam, decision, self.critic_config())
+        self.store.save_decision(key, edit_key, oid, factor.name, cam, decision, self.ctx.critic_config())
 
 
 class PassCounter:

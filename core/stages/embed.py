@@ -5,9 +5,19 @@ reuses every row an earlier embedding with the same policy config already holds 
 so only new observations reach the embedder. Its output is checked: shape (n, D), finite. Batches
 run through the stage's executor (``core/stages/calls.py``: one at a time here, or as Ray tasks)
 and are written in set order as they come back.
+
+While worker processes edit and judge a cold run's cells, S_nom and S_val are embedded meanwhile
+on a thread of this process (:meth:`EmbedStage.base_sets_meanwhile`).
+
+Inputs: the run context (store, embedders, their call plans) and the sets stage (S_nom, S_val and
+the edit set, fingerprinted); a factor's :class:`FactorAssembly`. Outputs: the embeddings, saved
+in the store; each call returns the set's embedding cache key and its observation ids.
 """
 from __future__ import annotations
 
+import contextlib
+import sys
+import threading
 from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
@@ -18,25 +28,30 @@ from ..observations import Observation
 from ..progress import progress
 from . import PipelineError, ProgressCallback
 from .assemble import FactorAssembly
-from .sets import entry_features, fingerprint
+from .context import RunContext
+from .sets import SetsStage, entry_features, fingerprint
 
 
 class EmbedStage:
-    """Pipeline methods: embed a set, or a factor's kept edits, into the store."""
+    """Embed a set, or a factor's kept edits, into the store (module docstring)."""
+
+    def __init__(self, ctx: RunContext, sets: SetsStage) -> None:
+        self.ctx, self.sets = ctx, sets
+        self.config, self.store, self.stats, self.quiet = ctx.config, ctx.store, ctx.stats, ctx.quiet
 
     def _embed(self, policy: str, set_name: str, ids: list[str], fingerprints: list[str],
                load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> str:
         """Embed one set (cached by policy config + fingerprints); reuses rows embedded before."""
-        pkey = self.policy_key(policy)
+        pkey = self.ctx.policy_key(policy)
         key = cache_key(stage="embed", policy=pkey, set=set_name, fingerprints=fingerprints)
         if self.store.find_embeddings(key) is not None:
             self.stats["embed_cache_hits"] += 1
             return key
-        emb = self.embedder(policy)
+        emb = self.ctx.embedder(policy)
         reuse = self._reusable_rows(policy, pkey, set(fingerprints))
         bs = max(1, int(getattr(emb, "batch_size", 64) or 64))
         n = len(ids)
-        plan = self.call_plan("embedder", emb, "embed", self.backend_spec(f"policy {policy}", emb))
+        plan = self.ctx.calls.call_plan("embedder", emb, "embed", self.ctx.backend_spec(f"policy {policy}", emb))
         ready: dict[int, np.ndarray] = {}  # batch number -> its (b, D) rows, until written in order
         waiting: dict[int, tuple[list, list[int]]] = {}  # batch number -> (rows so far, rows to embed)
 
@@ -112,15 +127,18 @@ class EmbedStage:
                     found[fp] = (got[1], row)
         return found
 
-    def _embed_base(self, policy: str, name: str, on_progress: ProgressCallback | None) -> tuple[str, list[str]]:
-        s = self.observation_set(name)
+    def embed_base(self, policy: str, name: str, on_progress: ProgressCallback | None) -> tuple[str, list[str]]:
+        """Embed S_nom ("nominal") or S_val ("val") for ``policy``: (its cache key, its ids)."""
+        s = self.sets.observation_set(name)
         return self._embed(policy, name, s.data.ids, s.fingerprints, lambda i: s.data[i], on_progress), s.data.ids
 
-    def _embed_factor(self, policy: str, factor: Factor, asm: FactorAssembly,
-                      on_progress: ProgressCallback | None) -> tuple[str, list[str]] | None:
+    def embed_factor(self, policy: str, factor: Factor, asm: FactorAssembly,
+                     on_progress: ProgressCallback | None) -> tuple[str, list[str]] | None:
+        """Embed a factor's kept edited observations for ``policy``: (the cache key, the ids); None
+        when none is kept."""
         if not asm.kept:
             return None
-        s = self.observation_set("edit")
+        s = self.sets.observation_set("edit")
         ids = [s.data.ids[i] for i, _ in asm.kept]
         fps = []
         for i, blobs in asm.kept:
@@ -134,6 +152,63 @@ class EmbedStage:
                                    factor=factor.name)
 
         return self._embed(policy, factor.name, ids, fps, load, on_progress), ids
+
+    def base_key(self, policy: str, set_name: str) -> str:
+        """The cache key of ``policy``'s embeddings of S_nom ("nominal") or S_val ("val")."""
+        s = self.sets.observation_set(set_name)
+        return cache_key(stage="embed", policy=self.ctx.policy_key(policy), set=set_name, fingerprints=s.fingerprints)
+
+    @contextlib.contextmanager
+    def base_sets_meanwhile(self, overlap: bool, on_progress: ProgressCallback | None) -> Iterator[None]:
+        """While worker processes edit and judge (``overlap``: there are factors to edit, on worker
+        processes), embed S_nom and S_val on a thread of this process (torch releases the GIL; one
+        torch thread, the cores are the workers'), so that a cold run overlaps its two largest
+        stages. Nothing happens when they are embedded already, or without ``overlap``."""
+        job = None
+        if overlap:
+            missing = [pc.name for pc in self.config.policies
+                       if any(self.store.find_embeddings(self.base_key(pc.name, n), touch=False) is None
+                              for n in ("nominal", "val"))]
+            if missing:
+                errors: list[BaseException] = []
+
+                def embed() -> None:
+                    try:
+                        for name in missing:
+                            self.ctx.embedder(name)  # built (torch imported) before the thread count is set
+                        with _torch_threads(1):
+                            for name in missing:
+                                for set_name in ("nominal", "val"):
+                                    self.embed_base(name, set_name, None)
+                    except BaseException as exc:  # raised in the run's thread, after the edits
+                        errors.append(exc)
+
+                job = threading.Thread(target=embed, name="roboart-embed-base", daemon=True)
+                job.start()
+        try:
+            yield
+        finally:
+            if job is not None:
+                job.join()
+                if errors:
+                    raise errors[0]
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` meanwhile (when torch is imported: an embedder uses it).
+    Measured on the 2-core machine under load: one thread per batch is 2-5x faster than two when
+    other processes compete for the cores, with bit-identical embeddings (README "Performance")."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _check_embeddings(X: Any, n: int, where: str) -> np.ndarray:

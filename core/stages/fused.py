@@ -5,6 +5,10 @@ more than one core is there (core/stages/calls.py), a cell's edit and critique a
 worker processes: the candidates never leave memory between the two (no PNG decode), the worker
 encodes them, and the pipeline's thread commits the edit then the verdict, with the failure policy
 of core/stages/edit.py. The results are the same as the two passes' in this process.
+
+Inputs: the run context (editor, critic, worker processes), the sets stage (the edit set) and the
+edit stage (cache keys, critic context, and how an edit and a decision are committed), a factor's
+cells to edit. Outputs: their edits and decisions, committed to the store by the edit stage.
 """
 from __future__ import annotations
 
@@ -20,42 +24,48 @@ from ..png import encode_png
 from ..progress import progress
 from ..registry import BackendError
 from . import ProgressCallback
+from .context import RunContext
+from .sets import SetsStage
 from .calls import BackendSpec, CallPlan, is_remote
 from .checks import check_candidates
-from .edit import PassCounter, run_calls
+from .edit import EditStage, PassCounter, run_calls
 
 
 class FusedEditStage:
-    """Pipeline methods: the fused plan, when there is one, and one factor's cells edited and judged
-    through it (``EditStage._edit_and_critique`` uses them)."""
+    """The fused plan, when there is one, and one factor's cells edited and judged through it
+    (``EditStage.edit_and_critique`` uses them)."""
 
-    def _fused_plan(self) -> CallPlan | None:
+    def __init__(self, ctx: RunContext, sets: SetsStage, edits: EditStage) -> None:
+        self.ctx, self.sets, self.edits = ctx, sets, edits
+        self.config, self.store, self.stats, self.quiet = ctx.config, ctx.store, ctx.stats, ctx.quiet
+
+    def plan(self) -> CallPlan | None:
         """Edit + critique of a cell as one call on the worker processes, when both backends are
         local models built from the config and more than one core is there (core/stages/calls.py)."""
-        editor, critic = self.editor, self.critic
-        e_spec, c_spec = self.backend_spec("editor", editor), self.backend_spec("critic", critic)
-        pool = self.worker_pool()
+        editor, critic = self.ctx.editor, self.ctx.critic
+        e_spec, c_spec = self.ctx.backend_spec("editor", editor), self.ctx.backend_spec("critic", critic)
+        pool = self.ctx.calls.worker_pool()
         if pool is None or e_spec is None or c_spec is None or is_remote(editor) or is_remote(critic) \
                 or self.config.execution.backend != "local" or not (_importable(e_spec.cls) and _importable(c_spec.cls)):
             return None
         fn = EditAndJudge(e_spec, c_spec, f"the editor {editor.name!r} and the critic {critic.name!r}")
         return CallPlan(pool, fn, pool.default_window(), TaskResources())
 
-    def _edit_and_judge_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], total: int,
+    def edit_and_judge_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], total: int,
                               load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> None:
         """Edit and judge each cell in one worker call: the candidates never leave memory between
         the two (no PNG decode), the worker encodes them, this thread commits edit then verdict."""
-        s, n = self.observation_set("edit"), self.config.edit.n_candidates
-        plan = self._fused_plan()
-        editor = self.editor
+        s, n = self.sets.observation_set("edit"), self.config.edit.n_candidates
+        plan = self.plan()
+        editor = self.ctx.editor
         edits = PassCounter(on_progress, "edit", total, total - len(cells))
         judged = PassCounter(on_progress, "critique", total, total - len(cells))
 
         def todo() -> Iterator[tuple[tuple, tuple]]:
             for i, cam in progress(cells, desc=f"edit+critique {factor.name}", total=len(cells), quiet=self.quiet):
-                key, seed = self.edit_key(factor, i, cam)
+                key, seed = self.edits.edit_key(factor, i, cam)
                 obs = load(i)
-                ctx = self._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+                ctx = self.edits.critic_context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
                 self.stats["editor_calls"] += 1
                 yield (i, cam, key, seed, obs.id), (obs.images[cam], factor, cam, n, seed, obs.instruction,
                                                     factor.instruction, ctx)
@@ -63,19 +73,19 @@ class FusedEditStage:
         def commit(tag: tuple, args: tuple, outcome: Outcome) -> None:
             i, cam, key, seed, oid = tag
             edit_out, encoded, verdict = outcome.value if outcome.ok else (outcome, None, None)
-            stored = self._commit_edit(factor, tag, args[0], edit_out, editor, encoded)
+            stored = self.edits.commit_edit(factor, tag, args[0], edit_out, editor, encoded)
             edits.step()
             if stored is None:  # the edit failed: retried next run, judged then
                 judged.step()
                 return
             self.stats["critic_calls"] += 1
             blobs = [h for _, h, _ in stored]
-            ckey = self.critique_key(factor, i, cam, key, blobs, args[7])
+            ckey = self.edits.critique_key(factor, i, cam, key, blobs, args[7])
             found = self.store.find_decision(ckey)
             if found is not None and found.source != "critic-failure":
                 self.stats["critic_cache_hits"] += 1
             else:
-                self._commit_decision(factor, (cam, key, ckey, oid, len(blobs)), verdict)
+                self.edits.commit_decision(factor, (cam, key, ckey, oid, len(blobs)), verdict)
             judged.step()
 
         run_calls(plan, todo(), commit)

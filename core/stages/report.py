@@ -10,18 +10,87 @@ itself and the rerun-sdk version. The key of the recording on disk is kept besid
 ``audit.rrd.key``. The recording is one file: a changed threshold or decision rewrites all of it
 (the JPEG strips of the candidates are cached in ``RUN/audit-cache/``, so a rewrite encodes
 nothing again).
+
+Inputs: the run context (its store: what the predictions, report and recording show; its stats,
+for the report) and, for predictions.json, the policies' new predictions. Outputs: the three files
+in the run directory; ``OutputStage.audit_path`` / ``audit_error`` say how the recording went.
 """
 from __future__ import annotations
 
 import hashlib
+import json
+import logging
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 from ..cachekeys import canonical_json
 
+if TYPE_CHECKING:  # the audit's readers (the dashboard) import this module without a run
+    from .context import RunContext
+
+log = logging.getLogger("roboart.pipeline")
+
 AUDIT_FILE = "audit.rrd"
 KEY_SUFFIX = ".key"
+
+
+class OutputStage:
+    """predictions.json, report.md and audit.rrd of one run (module docstring). ``audit``: write
+    the recording after every run; ``audit_layout``: store -> the Rerun blueprint stored with it
+    (the front end passes it, core imports no layouts: roboart.layouts.audit.blueprint_for; None:
+    the viewer's own layout)."""
+
+    def __init__(self, ctx: RunContext, audit: bool = True, audit_layout: Callable[[Any], Any] | None = None) -> None:
+        self.ctx, self.store, self.stats = ctx, ctx.store, ctx.stats
+        self.audit, self.audit_layout = audit, audit_layout
+        self.audit_error: str | None = None  # why audit.rrd could not be written (None: written or not tried)
+        self.audit_path: Path | None = None  # audit.rrd once written
+
+    def write_predictions(self, results: Mapping[str, Mapping[str, Any]]) -> Path:
+        """predictions.json: every policy's latest predictions, ``results`` (policy -> new ones) first."""
+        merged = {}
+        for name in self.store.policies():
+            latest = self.store.latest_predictions(name)
+            if latest is not None:
+                merged[name] = latest
+        merged.update(results)
+        return self.store.write_file("predictions.json", json.dumps({"policies": merged}, indent=2, allow_nan=False))
+
+    def write_report_and_audit(self) -> None:
+        from ..report import render_report
+
+        self.store.write_file("report.md", render_report(self.store, stats=dict(self.stats)))
+        if self.audit:
+            self.write_audit()
+
+    def write_audit(self, force: bool = False) -> str | None:
+        """Write RUN/audit.rrd unless the recording there has this run's content key already
+        (``force``: write anyway). Returns None when it is current, else the one-line reason it
+        was not written (also kept in ``audit_error``): the audit is a secondary output, the
+        predictions and report are saved before it, so a failure here is reported, never raised."""
+        path = self.store.root / AUDIT_FILE
+        key = audit_content_key(self.store, self.audit_layout)
+        if not force and audit_is_current(self.store.root, key):
+            self.stats["audit_unchanged"] += 1
+            self.audit_path, self.audit_error = path, None
+            return None
+        from ..audit import audit_failure, write_run_recording
+        from ..audit_images import prepare
+
+        try:
+            if self.ctx.config.execution.backend == "local":  # its images on the edit stage's workers first
+                self.stats["audit_images_made"] += prepare(self.store, self.ctx.calls.worker_pool())
+            blueprint = self.audit_layout(self.store) if self.audit_layout is not None else None
+            self.audit_path = write_run_recording(self.store, path, blueprint=blueprint)
+            self.audit_error = None
+            self.stats["audit_writes"] += 1
+            remember_audit_key(self.store.root, key)
+        except Exception as exc:
+            self.audit_error = audit_failure(exc)
+            remember_audit_key(self.store.root, None)
+            log.warning("audit recording not written (predictions and report are saved): %s", self.audit_error)
+        return self.audit_error
 
 
 def audit_content_key(store: Any, layout: Any = None) -> str:

@@ -8,6 +8,11 @@ resolved once per policy: "auto" is exact below ``ann.AUTO_MIN_ROWS`` rows of S_
 index raises the scores of both alike, and tau follows. k and n_nom come from the policy entry
 (``policies[].k`` / ``n_nom``), else from [scoring]. R_nom comes from the policy entry, else scoring.r_nom,
 else the policy's truth file; with a truth file the predictions are also evaluated against it.
+
+Inputs: the run context (store, settings, truth files) and, per policy, the embedding cache keys
+and ids of S_nom, S_val and each factor's kept set, with each factor's kept / discarded counts (a
+:class:`FactorAssembly`, or the counts of the stored predictions). Output: the policy's
+predictions JSON, saved in the store with its scores, threshold row and settings.
 """
 from __future__ import annotations
 
@@ -21,39 +26,26 @@ import numpy as np
 
 from ..cachekeys import cache_key, json_default
 from ..errors import RoboartError
-from ..settings import PolicySettings, Settings, read_truth
+from ..settings import PolicySettings, Settings
 from . import PipelineError, ProgressCallback
 from .assemble import FactorAssembly
+from .context import RunContext
 
 log = logging.getLogger("roboart.pipeline")
 
 
 class ScoreStage:
-    """Pipeline methods: R_nom, the truth file, and scoring + predicting one policy."""
+    """R_nom, the detector, and scoring + predicting one policy (module docstring)."""
 
-    @property
-    def settings(self) -> Settings:
-        """k, |S_nom|, R_nom, index and threshold per policy (core/settings.py), resolved once from the
-        config and the truth files; every scoring of this pipeline reads them from here."""
-        if getattr(self, "_settings", None) is None:
-            self._settings = Settings.resolve(self.config, truth=self.truth)
-        return self._settings
-
-    @settings.setter
-    def settings(self, settings: Settings) -> None:
-        """A front end's own values (e.g. the sample's R_nom before its truth files exist), with their sources."""
-        self._settings = settings
+    def __init__(self, ctx: RunContext) -> None:
+        self.ctx, self.config, self.store, self.stats = ctx, ctx.config, ctx.store, ctx.stats
 
     def resolve_r_nom(self, policy: str) -> tuple[float, str]:
         """R_nom for a policy and where it came from (policy entry > scoring.r_nom > truth file)."""
-        st = self.settings[policy]
+        st = self.ctx.settings[policy]
         if st.r_nom is None:
             raise PipelineError(st.r_nom_error or f"config field 'scoring.r_nom' is required for policy {policy!r}")
         return st.r_nom, st.source("r_nom")
-
-    def truth(self, policy: str) -> dict[str, Any] | None:
-        path = self.config.truth.get(policy)
-        return None if path is None else read_truth(path)
 
     def detector_for(self, st: PolicySettings, n_rows: int) -> tuple[Any, str, dict[str, int]]:
         """The policy's (unfitted) Detector for an S_nom of ``n_rows`` rows, with its search resolved
@@ -66,12 +58,12 @@ class ScoreStage:
                          else ("exact", {}))
         return st.detector(index, params), index, params
 
-    def _score_and_predict(self, policy: str, nom: tuple[str, list[str]], val: tuple[str, list[str]],
-                           factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
-                           settings: PolicySettings | None = None, source: str = "pipeline",
-                           on_progress: ProgressCallback | None = None) -> dict[str, Any]:
-        """``settings``: what to score with (a rescore's overrides); default: this run's (``self.settings``)."""
-        st = self.settings[policy] if settings is None else settings
+    def score_and_predict(self, policy: str, nom: tuple[str, list[str]], val: tuple[str, list[str]],
+                          factor_sets: Mapping[str, tuple[str, list[str]]], assemblies: Mapping[str, Any],
+                          settings: PolicySettings | None = None, source: str = "pipeline",
+                          on_progress: ProgressCallback | None = None) -> dict[str, Any]:
+        """``settings``: what to score with (a rescore's overrides); default: this run's (``ctx.settings``)."""
+        st = self.ctx.settings[policy] if settings is None else settings
         k, n_nom = st.k, st.n_nom
         if st.r_nom is None:
             raise PipelineError(st.r_nom_error or f"config field 'scoring.r_nom' is required for policy {policy!r}")
@@ -150,7 +142,7 @@ class ScoreStage:
             a = assemblies.get(name)
             v["n_critic_failures"] = int(a.n_critic_failures if isinstance(a, FactorAssembly)
                                          else (a or {}).get("n_critic_failures", 0))
-        truth = self.truth(policy)
+        truth = self.ctx.truth(policy)
         if truth is not None:
             from ..evaluate import evaluate
 

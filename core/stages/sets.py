@@ -9,6 +9,10 @@ the whole set when smaller.
 The checks on the inputs live here too: the three sets have the same cameras, S_nom and S_val share
 no observation, and a run directory that holds edits gets the same edit work (editor, critic, edit
 seed, candidate count, edit set) unless ``allow_config_change``.
+
+Inputs: the run context (config: the factor library, the sets' paths, ``edit``; the store: what
+it recorded of earlier runs). Outputs: :class:`SetInfo` per set (recorded in the store), the edit
+subset's indices, the selected factors; a ``PipelineError`` when a check fails.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ from ..factors import Factor, FactorLibrary
 from ..filedigests import file_stat
 from ..observations import ObservationSet
 from . import PipelineError
+from .context import RunContext
 
 
 def fingerprint(images: Mapping[str, str], proprio: np.ndarray | None, instruction: Any,
@@ -56,7 +61,14 @@ class SetInfo:
 
 
 class SetsStage:
-    """Pipeline methods: the factor library, the observation sets, the edit subset, their checks."""
+    """The factor library, the observation sets, the edit subset, their checks (module docstring)."""
+
+    def __init__(self, ctx: RunContext) -> None:
+        self.config, self.store, self.quiet = ctx.config, ctx.store, ctx.quiet
+        self.allow_config_change = ctx.allow_config_change
+        self._library: FactorLibrary | None = None
+        self._sets: dict[str, SetInfo] = {}
+        self._known_digests: dict[str, Any] | None = None  # the run's remembered file digests, read once
 
     @property
     def library(self) -> FactorLibrary:
@@ -122,7 +134,7 @@ class SetsStage:
                             f"changed), so its {n} edited factor(s) would no longer apply; run into a new "
                             f"--out, or pass --allow-config-change to run this configuration here anyway")
 
-    def _check_same_work(self) -> None:
+    def check_same_work(self) -> None:
         """Refuse a config whose editor, critic, edit seed or candidate count differ from those of the
         stored run's edits (scoring, policies, S_nom, S_val, n_per_factor and factors may change)."""
         old = self.store.config

@@ -104,14 +104,14 @@ def predict_step(cfg: ExperimentConfig, truths: dict[str, dict[str, Any]]) -> di
     if hit is not None:
         return hit
 
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
 
     rc, n_nominal = run_config(cfg, truths)
     store = RunStore.open(store_dir(cfg))
     try:
         # the work dir's store is this experiment's cache, and every factor of it is re-run here
-        pipe = Pipeline(rc, store, quiet=cfg.quiet, allow_config_change=True, audit_layout=blueprint_for)
+        pipe = Run.open(rc, store, quiet=cfg.quiet, allow_config_change=True, audit_layout=blueprint_for)
         pipe.run()
         out: dict[str, Any] = {"store": str(store_dir(cfg)), "n_nominal_set": n_nominal,
                                "n_val": None, "stats": dict(pipe.stats), "policies": {}}

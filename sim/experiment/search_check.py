@@ -62,7 +62,7 @@ def select(run_dir: Path, out: Path, n_max: int, seed: int, seeds: list[int], qu
            random_run: Path | None = None) -> dict[str, Any]:
     from roboart.core.config import RunConfig
     from roboart.core.factors import make_factor
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
     from roboart.core.search import key, read_search
 
@@ -112,7 +112,7 @@ def select(run_dir: Path, out: Path, n_max: int, seed: int, seeds: list[int], qu
         store.close()
     rstore = RunStore.open(random_run or out / "random_run")
     try:
-        pipe = Pipeline(config, rstore, quiet=quiet, audit=False)
+        pipe = Run.open(config, rstore, quiet=quiet, audit=False)
         cams = list(pipe.library.cameras)
         factors = [make_factor({"name": r["name"], "ops": r["program"]}, cams) for r in randoms]
         preds = (pipe.run(factors).get(search["policy"]) or {}).get("factors") or {}

@@ -114,7 +114,7 @@ def test_sample_r_nom_comes_from_a_top_level_nominal_truth_entry(tmp_path):
     import json
 
     from roboart.core.config import RunConfig
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
 
     truth = tmp_path / "truth.json"
@@ -123,5 +123,5 @@ def test_sample_r_nom_comes_from_a_top_level_nominal_truth_entry(tmp_path):
     (tmp_path / "n").mkdir()
     cfg = RunConfig.from_dict({"observations": {"nominal": str(tmp_path / "n"), "val": str(tmp_path / "n")},
                                "policies": [{"name": "p", "embedder": "x"}], "truth": {"p": str(truth)}})
-    r_nom, source = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True).resolve_r_nom("p")
+    r_nom, source = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True).resolve_r_nom("p")
     assert r_nom == 0.62 and "truth" in source

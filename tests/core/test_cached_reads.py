@@ -11,7 +11,7 @@ from roboart.core.critics.base import Decision
 from roboart.core.filedigests import RACY_NS
 from roboart.core.lazymodule import lazy
 from roboart.core.observations import ObservationSet
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.runstore import RunStore
 
 register_doubles()
@@ -19,7 +19,7 @@ register_doubles()
 
 def _pipe(tmp_path, sets):
     config = RunConfig.load(write_config(tmp_path, sets))
-    return Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    return Run(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder()}, audit=False)
 
 
@@ -47,17 +47,17 @@ def test_unchanged_images_are_not_read_again_and_a_changed_one_is(tmp_path, monk
     sets = make_sets(tmp_path / "sets")
     _age(tmp_path / "sets")
     first = _pipe(tmp_path, sets)
-    hashes = first.observation_set("nominal").image_hashes
+    hashes = first.sets.observation_set("nominal").image_hashes
     seen = _reads(monkeypatch)
     again = _pipe(tmp_path, sets)
-    assert again.observation_set("nominal").image_hashes == hashes and seen == []
+    assert again.sets.observation_set("nominal").image_hashes == hashes and seen == []
 
     # another image in place of one (same size even): its stat changed, so it is read and hashed
     data = ObservationSet(sets["nominal"])
     a, b = data.image_path(0, "overhead"), data.image_path(1, "overhead")
     a.write_bytes(b.read_bytes())
     third = _pipe(tmp_path, sets)
-    got = third.observation_set("nominal").image_hashes
+    got = third.sets.observation_set("nominal").image_hashes
     assert seen == [("nominal", 0, "overhead")]
     assert got[0]["overhead"] == hashes[1]["overhead"] and got[1:] == hashes[1:]
 
@@ -65,9 +65,9 @@ def test_unchanged_images_are_not_read_again_and_a_changed_one_is(tmp_path, monk
 def test_a_file_hashed_right_after_it_was_written_is_hashed_again(tmp_path, monkeypatch):
     sets = make_sets(tmp_path / "sets")  # just written: racy (RACY_NS) when hashed now
     assert RACY_NS >= 1_000_000_000
-    _pipe(tmp_path, sets).observation_set("val")
+    _pipe(tmp_path, sets).sets.observation_set("val")
     seen = _reads(monkeypatch)
-    _pipe(tmp_path, sets).observation_set("val")
+    _pipe(tmp_path, sets).sets.observation_set("val")
     assert len(seen) == 2 * len(ObservationSet(sets["val"]))
 
 
@@ -86,15 +86,15 @@ def test_a_cached_rerun_rewrites_no_latest_use_and_a_switch_back_is_the_latest_a
     assert uses() == before  # nothing rewritten: every edit and decision already was the latest used
 
     # edits of another edit seed, then the first seed again: its edits are the latest once more
-    factor = pipe.selected_factors()[0]
-    oid = pipe.observation_set("edit").data.ids[pipe.edit_indices()[0]]
+    factor = pipe.sets.selected_factors()[0]
+    oid = pipe.sets.observation_set("edit").data.ids[pipe.sets.edit_indices()[0]]
     first_key = store.latest_edit_key(oid, factor.name, "overhead")
     other = RunConfig.load(write_config(tmp_path, sets))
     other.edit.seed += 1
-    Pipeline(other, store, quiet=True, editor=FakeEditor(), critic=FakeCritic(), embedders={"toy": FakeEmbedder()},
+    Run(other, store, quiet=True, editor=FakeEditor(), critic=FakeCritic(), embedders={"toy": FakeEmbedder()},
              audit=False, allow_config_change=True).run()
     assert store.latest_edit_key(oid, factor.name, "overhead") != first_key
-    Pipeline(RunConfig.load(write_config(tmp_path, sets)), store, quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    Run(RunConfig.load(write_config(tmp_path, sets)), store, quiet=True, editor=FakeEditor(), critic=FakeCritic(),
              embedders={"toy": FakeEmbedder()}, audit=False, allow_config_change=True).run()
     assert store.latest_edit_key(oid, factor.name, "overhead") == first_key
     assert store.review_cells()[(oid, factor.name, "overhead")]["edit_key"] == first_key

@@ -9,7 +9,7 @@ from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder, make_sets, re
 from roboart.core.cachekeys import cache_key, cache_key_encoded, canonical_json, canonical_object
 from roboart.core.config import RunConfig
 from roboart.core.observations import Instruction
-from roboart.core.pipeline import Pipeline, derive_seed
+from roboart.core.run import Run, derive_seed
 from roboart.core.runstore import RunStore
 
 register_doubles()
@@ -54,43 +54,43 @@ def test_the_edit_seed_is_the_hash_of_the_canonical_json_of_its_parts():
 def pipe(tmp_path):
     sets = make_sets(tmp_path / "sets")
     config = RunConfig.load(write_config(tmp_path, sets))
-    return Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    return Run(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder()}, audit=False)
 
 
 def test_cell_keys_are_the_keys_of_the_stage_inputs(pipe):
-    s = pipe.observation_set("edit")
-    for factor in pipe.selected_factors():
-        f = pipe.for_cameras(factor)
-        keys = pipe.cell_keys(factor)
+    s = pipe.sets.observation_set("edit")
+    for factor in pipe.sets.selected_factors():
+        f = pipe.edits.for_cameras(factor)
+        keys = pipe.edits.cell_keys(factor)
         for i in range(len(s.data)):
             for cam in s.data.cameras:
                 seed = derive_seed(pipe.config.edit.seed, s.data.ids[i], f.name, cam)
                 want = cache_key(stage="edit", original=s.image_hashes[i][cam], prompt=f.prompt(cam),
                                  factor={"name": f.name, "category": f.category, "params": f.params}, camera=cam,
-                                 editor=pipe.editor_config(), n=pipe.config.edit.n_candidates, seed=seed,
+                                 editor=pipe.ctx.editor_config(), n=pipe.config.edit.n_candidates, seed=seed,
                                  instruction=s.data.entry(i).get("instruction"))
-                assert keys.edit(i, cam) == pipe.edit_key(factor, i, cam) == (want, seed)
+                assert keys.edit(i, cam) == pipe.edits.edit_key(factor, i, cam) == (want, seed)
                 ins = Instruction.from_json(s.data.entry(i).get("instruction"))
-                ctx = pipe._context(f, cam, ins)
+                ctx = pipe.edits.critic_context(f, cam, ins)
                 blobs = [f"blob{i}{cam}{j}" for j in range(3)]
                 want = cache_key(stage="critique", edit=want, original=s.image_hashes[i][cam], candidates=blobs,
-                                 instruction=factor.instruction, critic=pipe.critic_config(), context=ctx)
+                                 instruction=factor.instruction, critic=pipe.ctx.critic_config(), context=ctx)
                 assert keys.critique(i, cam, keys.edit(i, cam)[0], blobs, keys.context_json(i, cam)) == want
-                assert pipe.critique_key(factor, i, cam, keys.edit(i, cam)[0], blobs, ctx) == want
+                assert pipe.edits.critique_key(factor, i, cam, keys.edit(i, cam)[0], blobs, ctx) == want
 
 
 def test_batched_reads_agree_with_the_one_cell_reads(pipe):
     pipe.run()
-    store, factor = pipe.store, pipe.selected_factors()[0]
-    s = pipe.observation_set("edit")
-    cells = [(i, cam) for i in pipe.edit_indices() for cam in s.data.cameras]
-    records = pipe.cell_records(factor, cells)
+    store, factor = pipe.store, pipe.sets.selected_factors()[0]
+    s = pipe.sets.observation_set("edit")
+    cells = [(i, cam) for i in pipe.sets.edit_indices() for cam in s.data.cameras]
+    records = pipe.edits.cell_records(factor, cells)
     for (i, cam), (key, blobs, verdict) in records.items():
         cands = store.find_edit(key, touch=False)
         assert blobs == [b for _, b, _ in cands]
-        ctx = pipe._context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
-        d = store.find_decision(pipe.critique_key(factor, i, cam, key, blobs, ctx), touch=False)
+        ctx = pipe.edits.critic_context(factor, cam, Instruction.from_json(s.data.entry(i).get("instruction")))
+        d = store.find_decision(pipe.edits.critique_key(factor, i, cam, key, blobs, ctx), touch=False)
         assert verdict == (d.accepted, d.best, d.source)
     assert store.find_edits(["no such key"]) == {} and store.find_verdicts(["no such key"]) == {}
 
@@ -109,5 +109,5 @@ def test_batched_reads_agree_with_the_one_cell_reads(pipe):
     assert store.override_for(o0, factor.name, cam0, "other candidates") is None
 
     # assembling from the batched reads keeps what the one-cell rule keeps
-    asm = pipe.assemble(factor)
+    asm = pipe.assembly.assemble(factor)
     assert i0 not in [i for i, _ in asm.kept]  # rejected by hand

@@ -12,7 +12,7 @@ import pytest
 from pipeline_doubles import make_sets, register_doubles, roboart_run, write_config
 from roboart.core.config import RunConfig
 from roboart.core.execution import ExecutionError, LocalExecutor, RayExecutor
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.registry import BackendError
 from roboart.core.runstore import RunStore
 from roboart.core.stages.calls import CallPlan
@@ -139,7 +139,7 @@ def sets(tmp_path_factory):
 
 
 def _predict(cfg, run):
-    pipe = Pipeline(RunConfig.load(cfg), RunStore.open(run), quiet=True, audit=False)
+    pipe = Run(RunConfig.load(cfg), RunStore.open(run), quiet=True, audit=False)
     try:
         return pipe.run()["toy"], pipe
     finally:
@@ -153,7 +153,7 @@ def test_the_pipeline_on_ray_predicts_what_it_predicts_here(ray_local, tmp_path,
     there, pipe = _predict(on_ray, tmp_path / "ray")
     assert there["factors"] == here["factors"] and there["tau"] == here["tau"]
     assert pipe.stats["editor_calls"] == pipe.stats["critic_calls"] == 48 and pipe.stats["embed_calls"] >= 8
-    assert pipe.executor.name == "ray"
+    assert pipe.ctx.calls.executor.name == "ray"
 
 
 def test_a_killed_ray_driver_resumes_without_repeating_finished_edits(ray_local, tmp_path, sets):

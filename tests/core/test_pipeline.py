@@ -14,7 +14,7 @@ from pipeline_doubles import (HERE, MALFORMED, RAISE, REJECT, FakeCritic, FakeEd
 from roboart.core.config import RunConfig
 from roboart.core.editors.base import Candidate
 from roboart.core.factors import make_factor
-from roboart.core.pipeline import Pipeline, PipelineError, derive_seed
+from roboart.core.run import Run, PipelineError, derive_seed
 from roboart.core.runstore import RunStore
 
 register_doubles()
@@ -31,7 +31,7 @@ def _pipe(tmp_path, sets, kind="clean", run="run", config=None, audit=False, **c
     config = config or RunConfig.load(write_config(tmp_path, sets[kind], **cfg))
     editor, critic, emb = FakeEditor(), FakeCritic(), FakeEmbedder(batch_size=5)
     store = RunStore.open(tmp_path / run)
-    pipe = Pipeline(config, store, quiet=True, editor=editor, critic=critic, embedders={"toy": emb}, audit=audit)
+    pipe = Run(config, store, quiet=True, editor=editor, critic=critic, embedders={"toy": emb}, audit=audit)
     return pipe, editor, critic, emb
 
 
@@ -92,7 +92,7 @@ def test_a_changed_stage_recomputes_only_what_depends_on_it(tmp_path, sets):
     assert editor.calls == [] and critic.calls == [] and emb.calls == 0 and pipe.stats["score_calls"] == 3
     # another editor setting: everything downstream of the edits, but not S_nom / S_val embeddings
     pipe, editor, critic, emb = _pipe(tmp_path, sets)
-    pipe._editor = editor = FakeEditor(strength=0.9)
+    pipe.ctx._editor = editor = FakeEditor(strength=0.9)
     pipe.run()
     assert len(editor.calls) == 48 and len(critic.calls) == 48
     assert emb.rows == 24  # the two factors' 12 edited observations; nominal and val came from the cache
@@ -123,7 +123,7 @@ def test_override_wins_over_the_critic_in_predictions(tmp_path, sets):
     after = again.run()["toy"]["factors"]
     assert editor.calls == []
     assert after["light_red"]["n_kept"] == before["n_kept"]  # +1 accepted, -1 rejected
-    asm = again.assemble(again.store.factor("light_red"))
+    asm = again.assembly.assemble(again.store.factor("light_red"))
     kept_idx = {ids[i] for i, _ in asm.kept}
     assert rejected in kept_idx and kept not in kept_idx and ids[4] in kept_idx
     chosen = dict(asm.kept)[1]["overhead"]
@@ -149,10 +149,10 @@ def test_n_per_factor_edits_a_seeded_subset(tmp_path, sets):
     pipe, editor, *_ = _pipe(tmp_path, sets, n_per_factor=5)
     res = pipe.run()
     assert res["toy"]["factors"]["light_red"]["n_kept"] == 5 and len(editor.calls) == 2 * 5 * 2
-    five = pipe.edit_indices()
+    five = pipe.sets.edit_indices()
     assert five == sorted(five) and len(set(five)) == 5
     more, editor, *_ = _pipe(tmp_path, sets, n_per_factor=8)
-    assert set(five) <= set(more.edit_indices())  # nested: raising n_per_factor reuses the edits made
+    assert set(five) <= set(more.sets.edit_indices())  # nested: raising n_per_factor reuses the edits made
     more.run()
     assert len(editor.calls) == 2 * 3 * 2
 
@@ -167,7 +167,7 @@ class _FlakyEditor(FakeEditor):
 
 def test_editor_failures_are_counted_not_fatal(tmp_path, sets):
     pipe, *_ = _pipe(tmp_path, sets)
-    pipe._editor = _FlakyEditor()
+    pipe.ctx._editor = _FlakyEditor()
     res = pipe.run()["toy"]["factors"]["mat_blue"]
     failed = pipe.stats["edit_failures"]
     assert failed >= 1 and res["n_kept"] == 12 - failed and res["n_discarded"] == failed
@@ -192,7 +192,7 @@ class _BadEditor(FakeEditor):
 
 def test_malformed_editor_output_is_a_clear_error(tmp_path, sets):
     pipe, *_ = _pipe(tmp_path, sets)
-    pipe._editor = _BadEditor()
+    pipe.ctx._editor = _BadEditor()
     with pytest.raises(PipelineError, match=r"5 edits failed and none succeeded; last: editor 'fake-editor' on "
                                             r".*light_red/\w+: candidate 0 must be a \(16, 16, 3\) uint8 image"):
         pipe.run()
@@ -210,7 +210,7 @@ def test_cached_edits_count_as_success_for_the_failure_guard(tmp_path, sets):
     first, *_ = _pipe(tmp_path, sets)
     first.run(factors=["light_red"])  # every light_red edit is now cached
     again, *_ = _pipe(tmp_path, sets)
-    again._editor = _FailsOnMatBlue()
+    again.ctx._editor = _FailsOnMatBlue()
     res = again.run(factors=["light_red", "mat_blue"])["toy"]["factors"]  # no fresh success, but cache hits
     assert again.stats["edit_successes"] == 0 and again.stats["edit_cache_hits"] > 0
     assert again.stats["edit_failures"] >= 5 and "light_red" in res
@@ -250,7 +250,7 @@ def test_rescore_uses_stored_embeddings_only(tmp_path, sets):
             raise AssertionError("rescore must not embed")
 
     cfg = RunConfig.from_json(pipe.store.config)
-    again = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    again = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                      embedders={"toy": NoEmbedder()})
     low = again.rescore("toy", r_nom=0.3)
     assert low["r_nom"] == 0.3 and low["tau"] <= base["tau"]
@@ -284,9 +284,9 @@ import sys
 sys.path.insert(0, {here!r})
 from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder
 from roboart.core.config import RunConfig
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.runstore import RunStore
-pipe = Pipeline(RunConfig.load({cfg!r}), RunStore.open({run!r}), quiet=True, audit=False,
+pipe = Run(RunConfig.load({cfg!r}), RunStore.open({run!r}), quiet=True, audit=False,
                 editor=FakeEditor(delay={delay}, log={log!r}), critic=FakeCritic(),
                 embedders={{"toy": FakeEmbedder()}})
 pipe.run()
@@ -349,7 +349,7 @@ def test_a_background_run_while_another_thread_reads_and_overrides(tmp_path, set
     import threading
 
     pipe, editor, *_ = _pipe(tmp_path, sets)
-    pipe._editor = FakeEditor(delay=0.002)
+    pipe.ctx._editor = FakeEditor(delay=0.002)
     reader = RunStore.open(tmp_path / "run")  # the dashboard's own handle on the same run
     errors, result = [], {}
 
@@ -411,7 +411,7 @@ def test_per_policy_k_and_n_nom_override_scoring(tmp_path, sets):
     assert kn(config, "toy") == (3, None) and kn(config, "near") == (1, 6)
     again = RunConfig.from_json(config.to_json())
     assert kn(again, "near") == (1, 6)
-    pipe = Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    pipe = Run(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder(batch_size=5), "near": FakeEmbedder(batch_size=5)})
     res = pipe.run()
     assert (res["toy"]["k"], res["toy"]["n_nom"]) == (3, 24)

@@ -13,7 +13,7 @@ import pytest
 
 from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder, make_sets, register_doubles, write_config
 from roboart.core.config import RunConfig
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.runstore import RunStore
 
 register_doubles()
@@ -28,7 +28,7 @@ def sets(tmp_path_factory):
 def _injected(tmp_path, sets, r_nom=0.75):
     config = RunConfig.load(write_config(tmp_path, sets, r_nom=r_nom))
     editor, critic, emb = FakeEditor(), FakeCritic(), FakeEmbedder(batch_size=5)
-    pipe = Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=editor, critic=critic,
+    pipe = Run(config, RunStore.open(tmp_path / "run"), quiet=True, editor=editor, critic=critic,
                     embedders={"toy": emb}, audit=True)
     return pipe, editor, critic, emb
 
@@ -77,7 +77,7 @@ def test_an_override_rewrites_the_audit(tmp_path, sets):
 
 def _by_name(tmp_path, sets, workers, run):
     config = RunConfig.load(write_config(tmp_path, sets, n_per_factor=6))
-    pipe = Pipeline(config, RunStore.open(tmp_path / run), quiet=True, audit=False, workers=workers)
+    pipe = Run(config, RunStore.open(tmp_path / run), quiet=True, audit=False, workers=workers)
     return pipe, pipe.run()
 
 
@@ -86,7 +86,7 @@ def test_worker_processes_edit_and_judge_exactly_as_this_process(tmp_path, sets)
     candidates encoded there); the run is the same as with everything in this process."""
     pipe2, res2 = _by_name(tmp_path, sets, 2, "pooled")
     pipe1, res1 = _by_name(tmp_path, sets, 1, "plain")
-    assert pipe2._fused_plan() is not None and pipe1._fused_plan() is None
+    assert pipe2.edits.fused.plan() is not None and pipe1.edits.fused.plan() is None
     assert pipe2.stats["editor_calls"] == pipe1.stats["editor_calls"] == 2 * 6 * 2
     assert pipe2.stats["critic_calls"] == pipe1.stats["critic_calls"]
     assert res2 == res1
@@ -110,15 +110,15 @@ def test_a_cached_run_needs_no_torch(tmp_path):
     code = f"""
 import sys
 from roboart.core.config import RunConfig
-from roboart.core.pipeline import Pipeline, check_run
+from roboart.core.run import Run, check_run
 from roboart.core.runstore import RunStore
 cfg = RunConfig.load({str(ROOT / 'core/data/example_run.toml')!r})
 check_run(cfg)
-pipe = Pipeline(cfg, RunStore.open({str(tmp_path / 'run')!r}), quiet=True)
-keys = [pipe.policy_key(p.name) for p in cfg.policies]
+pipe = Run(cfg, RunStore.open({str(tmp_path / 'run')!r}), quiet=True)
+keys = [pipe.ctx.policy_key(p.name) for p in cfg.policies]
 assert 'torch' not in sys.modules, 'torch imported'
 for p, key in zip(cfg.policies, keys):
-    assert pipe.embedder(p.name).config() == key['config']
+    assert pipe.ctx.embedder(p.name).config() == key['config']
 print('ok')
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
@@ -155,7 +155,7 @@ def test_predictions_file_is_unchanged_by_a_cached_run(tmp_path, sets):
 
 def _two_step(tmp_path, sets, run, first_batch, seen=None):
     config = RunConfig.load(write_config(tmp_path, sets))
-    pipe = Pipeline(config, RunStore.open(tmp_path / run), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    pipe = Run(config, RunStore.open(tmp_path / run), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False, first_batch=first_batch,
                     on_estimate=None if seen is None else (lambda p, f, e: seen.append((p, f, dict(e)))))
     pipe.run(["light_red"])  # S_nom, S_val and a first factor: what a typed prompt is ranked against
@@ -184,14 +184,14 @@ def test_a_preliminary_estimate_comes_first_and_the_final_one_is_unchanged(tmp_p
 def test_warm_prepares_the_estimator_a_typed_prompt_uses(tmp_path, sets):
     config = RunConfig.load(write_config(tmp_path, sets))
     emb = FakeEmbedder(batch_size=5)
-    pipe = Pipeline(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    pipe = Run(config, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": emb}, audit=False, first_batch=4)
     pipe.run(["light_red"])
-    assert pipe._estimators == {}
+    assert pipe.estimates._estimators == {}
     pipe.warm()
-    det = pipe._estimators["toy"]
+    det = pipe.estimates._estimators["toy"]
     pipe.run_factor(pipe.library["mat_blue"])
-    assert pipe._estimators["toy"] is det  # fitted once, by warm(): the prompt paid for its edits only
+    assert pipe.estimates._estimators["toy"] is det  # fitted once, by warm(): the prompt paid for its edits only
     assert 0 < pipe.stats["estimate_rows"] <= 4
 
 
@@ -200,14 +200,14 @@ def test_a_cold_run_estimates_once_s_nom_and_s_val_are_embedded(tmp_path, sets):
     estimate takes R_nom as the final prediction will, and the final predictions are unchanged."""
     seen = []
     config = RunConfig.load(write_config(tmp_path, sets))
-    pipe = Pipeline(config, RunStore.open(tmp_path / "a"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    pipe = Run(config, RunStore.open(tmp_path / "a"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False, first_batch=4,
                     on_estimate=lambda p, f, e: seen.append((p, f, e)))
     for set_name in ("nominal", "val"):  # what the embedding thread does while the workers edit
-        pipe._embed_base("toy", set_name, None)
+        pipe.embeds.embed_base("toy", set_name, None)
     res = pipe.run()
     assert [f for _, f, _ in seen] == ["light_red", "mat_blue"] and all(e["preliminary"] for *_, e in seen)
-    plain = Pipeline(RunConfig.load(write_config(tmp_path, sets)), RunStore.open(tmp_path / "b"), quiet=True,
+    plain = Run(RunConfig.load(write_config(tmp_path, sets)), RunStore.open(tmp_path / "b"), quiet=True,
                      editor=FakeEditor(), critic=FakeCritic(), embedders={"toy": FakeEmbedder(batch_size=5)},
                      audit=False, first_batch=0).run()
     assert res == plain

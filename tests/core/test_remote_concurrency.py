@@ -18,7 +18,7 @@ from roboart.core.editors import EDITORS, remote
 from roboart.core.editors.pacing import Pacing, parse_retry_after, retry_delay
 from roboart.core.editors.remote import RemoteError
 from roboart.core.factors import FactorLibrary
-from roboart.core.pipeline import Pipeline, check_run
+from roboart.core.run import Run, check_run
 from roboart.core.runstore import RunStore
 
 register_doubles()
@@ -129,7 +129,7 @@ def test_a_retry_after_beyond_max_retry_after_fails_the_call_at_once():
 
 # --- the pipeline's concurrency ---------------------------------------------------------------------
 def _run(root, cfg_path, run="run"):
-    pipe = Pipeline(RunConfig.load(cfg_path), RunStore.open(root / run), quiet=True, audit=False)
+    pipe = Run(RunConfig.load(cfg_path), RunStore.open(root / run), quiet=True, audit=False)
     try:
         return pipe.run()["toy"], pipe
     finally:
@@ -170,12 +170,12 @@ def test_requests_per_minute_paces_the_whole_run(tmp_path, sets):
 def test_remote_backends_run_on_threads_here_even_under_ray(tmp_path, sets):
     cfg = RunConfig.load(_remote_config(tmp_path, sets, "http://127.0.0.1:9", concurrency=None))
     cfg.execution.backend = "ray"
-    pipe = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
-    plan = pipe.call_plan("editor", pipe.editor, "edit", pipe.backend_spec("editor", pipe.editor), cfg.editor)
+    pipe = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
+    plan = pipe.ctx.calls.call_plan("editor", pipe.ctx.editor, "edit", pipe.ctx.backend_spec("editor", pipe.ctx.editor), cfg.editor)
     assert plan.executor.name == "local" and plan.window == 4  # the gemini editor's own max_concurrency
-    assert pipe._executor is None  # Ray was not even started for them
+    assert pipe.ctx.calls._executor is None  # Ray was not even started for them
     cfg = RunConfig.load(_remote_config(tmp_path, sets, "http://127.0.0.1:9", concurrency=8, rpm=90))
-    critic = Pipeline(cfg, pipe.store, quiet=True, audit=False).critic
+    critic = Run(cfg, pipe.store, quiet=True, audit=False).ctx.critic
     assert critic.max_concurrency == 8 and critic._client.pacing.max_in_flight == 8
     assert critic._client.pacing.requests_per_minute == 90
     pipe.store.close()

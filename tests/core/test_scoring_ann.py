@@ -201,7 +201,7 @@ def test_config_index_per_policy_overrides_scoring_and_round_trips():
 
 def test_pipeline_scores_val_and_factors_with_the_configured_index(tmp_path):
     from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder, make_sets, register_doubles, write_config
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
 
     register_doubles()
@@ -209,7 +209,7 @@ def test_pipeline_scores_val_and_factors_with_the_configured_index(tmp_path):
 
     def run(extra: str):
         cfg = RunConfig.load(write_config(tmp_path, sets, extra=extra))
-        pipe = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+        pipe = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                         embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False, allow_config_change=True)
         return pipe, pipe.run()["toy"]
 

@@ -14,7 +14,7 @@ import pipeline_doubles as doubles
 from roboart.core.config import RunConfig
 from roboart.core.editors.base import EDITORS, Candidate, Editor
 from roboart.core.factors import FactorLibrary
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.programs import Program, program_for
 from roboart.core.runstore import RunStore
 from roboart.core.search import ProgramSpace, Search, SearchError, SearchSettings, key, read_search
@@ -183,7 +183,7 @@ def pipe(tmp_path):
     sets = doubles.make_sets(tmp_path, n_nom=24, n_val=12)
     cfg = RunConfig.load(doubles.write_config(tmp_path, sets, n_per_factor=4, editor='name = "program-editor"'))
     store = RunStore.open(tmp_path / "run")
-    yield Pipeline(cfg, store, quiet=True, audit=False)
+    yield Run(cfg, store, quiet=True, audit=False)
     store.close()
 
 
@@ -243,7 +243,7 @@ def test_an_unknown_policy_is_one_line(pipe):
 
 
 def test_a_pipeline_error_keeps_the_rounds_done_in_search_json(pipe, monkeypatch):
-    from roboart.core.pipeline import PipelineError
+    from roboart.core.run import PipelineError
 
     search = Search(pipe, settings=SearchSettings(rounds=2, per_round=2))
     real_run = pipe.run

@@ -7,7 +7,7 @@ import pytest
 
 from pipeline_doubles import FakeCritic, FakeEditor, FakeEmbedder, make_sets, register_doubles, write_config
 from roboart.core.config import ConfigError, RunConfig
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.runstore import RunStore
 from roboart.core.settings import PolicySettings, Settings, check_r_nom
 
@@ -74,7 +74,7 @@ def test_rescore_from_the_cli_names_the_flag_not_the_config_field(tmp_path, sets
 
     config = RunConfig.load(write_config(tmp_path, sets))
     store = RunStore.open(tmp_path / "run")
-    Pipeline(config, store, quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    Run(config, store, quiet=True, editor=FakeEditor(), critic=FakeCritic(),
              embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False).run(["mat_blue"])
     store.close()
     assert main(["rescore", str(tmp_path / "run"), "--k", "0", "-q"]) == 2
@@ -96,7 +96,7 @@ def test_k_travels_config_settings_detector_store_dashboard_unresolved(tmp_path,
 
     config = RunConfig.load(write_config(tmp_path, sets))
     store = RunStore.open(tmp_path / "run")
-    pipe = Pipeline(config, store, quiet=True, editor=FakeEditor(), critic=FakeCritic(),
+    pipe = Run(config, store, quiet=True, editor=FakeEditor(), critic=FakeCritic(),
                     embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False)
     pred = pipe.run(["mat_blue", "light_red"])["toy"]
     assert len(resolved) == 1  # once per run: the preflight checks and the scoring read the same

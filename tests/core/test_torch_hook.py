@@ -168,7 +168,7 @@ def preprocess(observations):
 def test_torch_hook_policy_in_a_run_config(tmp_path, monkeypatch):
     from pipeline_doubles import make_sets, register_doubles, write_config
     from roboart.core.config import RunConfig
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
 
     register_doubles()
@@ -178,12 +178,12 @@ def test_torch_hook_policy_in_a_run_config(tmp_path, monkeypatch):
     pol = ('[[policies]]\nname = "mine"\nembedder = "torch-hook"\nparams = { module = "tiny_policy_for_run:make", '
            'preprocess = "tiny_policy_for_run:preprocess", layer = "3", batch_size = 4 }\n')
     cfg = RunConfig.load(write_config(tmp_path, sets, n_per_factor=4, policies=pol))
-    first = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
+    first = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
     pred = first.run()["mine"]
     assert set(pred["factors"]) == {"light_red", "mat_blue"}
     _, X = first.store.embeddings("mine", "nominal")
     assert X.shape == (12, 8)  # the flattened 2x2x2 pooled feature map
-    again = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
+    again = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
     assert again.run()["mine"] == pred
     assert again.stats["embed_calls"] == 0 and again.stats["embed_cache_hits"] == 4  # same weights hash, same key
 

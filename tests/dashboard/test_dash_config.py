@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from roboart.core.config import RunConfig
-from roboart.core.pipeline import Pipeline
+from roboart.core.run import Run
 from roboart.core.runstore import RunStore
 from roboart.dashboard.model import DashboardModel
 from roboart.dashboard.runload import load_policy, read_config, resolve_r_nom
@@ -51,7 +51,7 @@ CASES = {  # name: (policies[].r_nom, scoring.r_nom, truth file's nominal succes
 def test_r_nom_resolution_agrees_with_the_pipeline(tmp_path, case):
     raw = _config(tmp_path, *CASES[case])
     store = _store(tmp_path, raw)
-    want = Pipeline(RunConfig.from_json(store.config), store, quiet=True).resolve_r_nom("p")
+    want = Run(RunConfig.from_json(store.config), store, quiet=True).resolve_r_nom("p")
     config, error = read_config(store)
     assert error is None and isinstance(config, RunConfig)
     data = load_policy(store, "p", config)

@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 import pipeline_doubles as doubles  # noqa: E402
 
 from roboart.core.config import RunConfig  # noqa: E402
-from roboart.core.pipeline import Pipeline  # noqa: E402
+from roboart.core.run import Run  # noqa: E402
 from roboart.core.runstore import RunStore  # noqa: E402
 from roboart.dashboard.model import DashboardModel  # noqa: E402
 from roboart.dashboard.panels.embedding_map import CLICK_HINT, NO_EMBEDDINGS  # noqa: E402
@@ -32,7 +32,7 @@ def _pipeline(tmp_path):
     sets = doubles.make_sets(tmp_path, n_nom=24, n_val=16)
     cfg = RunConfig.load(doubles.write_config(tmp_path, sets, r_nom=0.75))
     store = RunStore.open(tmp_path / "run")
-    return store, Pipeline(cfg, store, quiet=True)
+    return store, Run(cfg, store, quiet=True)
 
 
 def test_the_map_text_follows_a_cold_fill(tmp_path, app_on):

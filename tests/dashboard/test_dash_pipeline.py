@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 import pipeline_doubles as doubles  # noqa: E402
 
 from roboart.core.config import RunConfig  # noqa: E402
-from roboart.core.pipeline import Pipeline  # noqa: E402
+from roboart.core.run import Run  # noqa: E402
 from roboart.core.runstore import RunStore  # noqa: E402
 from roboart.dashboard.model import DashboardModel  # noqa: E402
 
@@ -21,7 +21,7 @@ def pipeline_run(tmp_path):
     sets = doubles.make_sets(tmp_path, n_nom=24, n_val=16)
     cfg = RunConfig.load(doubles.write_config(tmp_path, sets, r_nom=0.75))
     store = RunStore.open(tmp_path / "run")
-    pipe = Pipeline(cfg, store, quiet=True)
+    pipe = Run(cfg, store, quiet=True)
     pipe.run()
     yield store, pipe
     store.close()
@@ -118,7 +118,7 @@ def test_sample_without_truth_files_yet_runs_with_the_papers_r_nom(tmp_path, mon
     cfg, note = cmd.load_sample_config()
     assert cfg is not None and cfg.policy("toy").r_nom is None and cfg.truth == {}  # the config invents nothing
     assert "No truth file yet" in note
-    pipe = Pipeline(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
+    pipe = Run(cfg, RunStore.open(tmp_path / "run"), quiet=True, audit=False)
     cmd.sample_settings(pipe)  # the paper's R_nom, as a setting that names its source
     assert pipe.resolve_r_nom("toy") == (0.65, "the paper's R_nom (section 5): the sample has no truth file yet")
 
@@ -133,7 +133,7 @@ def test_an_empty_sample_run_starts_from_the_bundled_snapshot(tmp_path, monkeypa
     data, sets, config_path = _sample(tmp_path, monkeypatch)
     config = RunConfig.load(config_path)
     made = RunStore.open(tmp_path / "made")
-    Pipeline(config, made, quiet=True, audit=False).run()
+    Run(config, made, quiet=True, audit=False).run()
     path = snapshot.write_snapshot(made, config, snapshot.default_path(data))
     want = made.latest_predictions("toy")
     made.close()

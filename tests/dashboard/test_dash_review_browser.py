@@ -70,7 +70,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
 
     from roboart.core.config import RunConfig
     from roboart.core.critics.base import CRITICS
-    from roboart.core.pipeline import Pipeline
+    from roboart.core.run import Run
     from roboart.core.runstore import RunStore
     from roboart.dashboard.app import DashboardApp
     from roboart.dashboard.model import DashboardModel
@@ -82,7 +82,7 @@ def test_a_review_session(tmp_path, screenshots_dir):
            '[[policies]]\nname = "toy2"\nembedder = "fake-embedder"\nparams = { batch_size = 6, offset = 0.05 }\n')
     cfg = RunConfig.load(doubles.write_config(tmp_path, sets, critic='name = "checking-critic"', policies=two))
     store = RunStore.open(tmp_path / "run")
-    pipe = Pipeline(cfg, store, quiet=True, audit=False)
+    pipe = Run(cfg, store, quiet=True, audit=False)
     pipe.run()
     model = DashboardModel(store, audit=False, job_fn=lambda m, f, p: pipe.run_factor(f, on_progress=p))
     n_items = len(model.review.all_items)

@@ -18,7 +18,7 @@ from pipeline_doubles import make_sets, register_doubles, write_config  # noqa: 
 from roboart.cli import main  # noqa: E402
 from sec_cli_helpers import one_line_error, sets  # noqa: E402,F401  (sets: a fixture)
 from roboart.core.config import RunConfig  # noqa: E402
-from roboart.core.pipeline import Pipeline  # noqa: E402
+from roboart.core.run import Run  # noqa: E402
 from roboart.core.runstore import RunStore  # noqa: E402
 
 register_doubles()
@@ -141,7 +141,7 @@ def test_a_second_process_is_refused_while_a_run_holds_the_directory(tmp_path, s
         from roboart.dashboard.model import DashboardModel
 
         store = RunStore.open(out)
-        pipe = Pipeline(RunConfig.load(cfg), store, quiet=True)
+        pipe = Run(RunConfig.load(cfg), store, quiet=True)
         model = DashboardModel(store, audit=False,
                                job_fn=lambda m, factor, on_progress: pipe.run_factor(factor, on_progress=on_progress))
         model.review.set_filters(factor="light_red")

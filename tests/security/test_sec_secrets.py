@@ -17,7 +17,7 @@ from pipeline_doubles import FakeEditor, FakeEmbedder, make_sets, register_doubl
 from roboart import cli  # noqa: E402
 from roboart.core.config import ConfigError, RunConfig  # noqa: E402
 from roboart.core.critics import CRITICS  # noqa: E402
-from roboart.core.pipeline import Pipeline  # noqa: E402
+from roboart.core.run import Run  # noqa: E402
 from roboart.core.runstore import RunStore  # noqa: E402
 from roboart.core.secrets import MASK, redact, register  # noqa: E402
 
@@ -61,7 +61,7 @@ def test_a_key_echoed_by_the_critic_never_reaches_the_run(tmp_path):
     with FakeServer([_echoing_critic()]) as srv:
         critic = CRITICS.create("openai-compatible", base_url=srv.url + "/v1", api_key_env="ROBOART_PROBE_KEY", **FAST)
         store = RunStore.open(run)
-        Pipeline(config, store, quiet=True, editor=FakeEditor(), critic=critic,
+        Run(config, store, quiet=True, editor=FakeEditor(), critic=critic,
                  embedders={"toy": FakeEmbedder(batch_size=5)}, audit=False).run()
     assert srv.requests and srv.requests[0]["headers"]["Authorization"] == f"Bearer {KEY}"
     reasons = [r["reasoning"] for r in store._query("SELECT reasoning FROM decisions")]
