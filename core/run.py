@@ -101,9 +101,10 @@ class Run:
     def open(cls, config: RunConfig, store: RunStore | str | Path, quiet: bool = False, **options: Any) -> Run:
         """A run of ``config`` into ``store``: an open RunStore, or a run directory (opened, and
         closed by :meth:`close`). ``options``: those of the class (audit, workers, ...)."""
-        owned = not isinstance(store, RunStore)
-        run = cls(config, RunStore.open(Path(store)) if owned else store, quiet, **options)
-        run._owns_store = owned
+        if isinstance(store, RunStore):
+            return cls(config, store, quiet, **options)
+        run = cls(config, RunStore.open(Path(store)), quiet, **options)
+        run._owns_store = True
         return run
 
     def close(self) -> None:

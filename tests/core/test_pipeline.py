@@ -14,7 +14,7 @@ from pipeline_doubles import (HERE, MALFORMED, RAISE, REJECT, FakeCritic, FakeEd
 from roboart.core.config import RunConfig
 from roboart.core.editors.base import Candidate
 from roboart.core.factors import make_factor
-from roboart.core.run import Run, PipelineError, derive_seed
+from roboart.core.run import PipelineError, Run, derive_seed
 from roboart.core.runstore import RunStore
 
 register_doubles()
@@ -436,3 +436,21 @@ def test_per_policy_detector_settings_name_their_field(tmp_path, sets, policy_fi
         check_run(RunConfig.load(write_config(tmp_path, sets["clean"], policies=text)),
                   injected=["editor", "critic", "toy", "near"])
     assert message in str(info.value)
+
+
+def test_a_run_opened_on_a_directory_or_a_store(tmp_path, sets):
+    config = RunConfig.load(write_config(tmp_path, sets["clean"]))
+
+    def doubles():
+        return dict(editor=FakeEditor(), critic=FakeCritic(), embedders={"toy": FakeEmbedder()}, audit=False)
+
+    run = Run.open(config, tmp_path / "run", quiet=True, **doubles())  # opens the store, close() closes it
+    assert set(run.run()) == {"toy"} and run.stats["editor_calls"] > 0
+    assert run.audit is False and run.audit_path is None and run.audit_error is None
+    run.close()
+    store = RunStore.open(tmp_path / "run")
+    again = Run.open(config, store, quiet=True, **doubles())
+    assert again.store is store and again.run()["toy"]["factors"] and again.stats["editor_calls"] == 0
+    again.close()  # a store passed in stays open: its opener closes it
+    assert store.factors()
+    store.close()
