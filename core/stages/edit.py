@@ -35,7 +35,7 @@ from __future__ import annotations
 import contextlib
 import logging
 from dataclasses import replace
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -52,8 +52,10 @@ from . import PipelineError, ProgressCallback
 from .calls import CallPlan
 from .cellkeys import CellKeys, critic_keypoint, derive_seed  # noqa: F401  (derive_seed: the stage's API)
 from .checks import check_candidates, check_decision
-from .context import RunContext
-from .sets import SetsStage
+
+if TYPE_CHECKING:  # (a worker process imports this module, through fused.py: it needs neither)
+    from .context import RunContext
+    from .sets import SetsStage
 
 log = logging.getLogger("roboart.pipeline")
 

@@ -13,7 +13,7 @@ cells to edit. Outputs: their edits and decisions, committed to the store by the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 from ..editors.base import Candidate
 from ..errors import RoboartError
@@ -24,11 +24,13 @@ from ..png import encode_png
 from ..progress import progress
 from ..registry import BackendError
 from . import ProgressCallback
-from .context import RunContext
-from .sets import SetsStage
 from .calls import BackendSpec, CallPlan, is_remote
 from .checks import check_candidates
 from .edit import EditStage, PassCounter, run_calls
+
+if TYPE_CHECKING:  # (a worker process imports this module: it needs neither)
+    from .context import RunContext
+    from .sets import SetsStage
 
 
 class FusedEditStage:
@@ -52,7 +54,7 @@ class FusedEditStage:
         return CallPlan(pool, fn, pool.default_window(), TaskResources())
 
     def edit_and_judge_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], total: int,
-                              load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> None:
+                             load: Callable[[int], Observation], on_progress: ProgressCallback | None) -> None:
         """Edit and judge each cell in one worker call: the candidates never leave memory between
         the two (no PNG decode), the worker encodes them, this thread commits edit then verdict."""
         s, n = self.sets.observation_set("edit"), self.config.edit.n_candidates
