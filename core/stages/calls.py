@@ -18,6 +18,9 @@ A Ray worker builds a backend named in the config itself (:class:`BackendSpec`: 
 by reference, and its parameters; built once per worker process); a backend object passed to the
 run is pickled and sent instead. Either way the worker only returns results: the run's
 thread commits them to the run store.
+
+Inputs: the config's ``[execution]`` table, the run's worker count, a stage's backend and its
+config table. Outputs: the :class:`CallPlan` of the stage's calls (executor, window, resources).
 """
 from __future__ import annotations
 

@@ -1,5 +1,8 @@
 """What a run can check before any work: ``check_run`` (``roboart run`` calls it before it creates
-the run directory). Every error is a ``ConfigError`` naming the config field."""
+the run directory). Every error is a ``ConfigError`` naming the config field.
+
+Inputs: a run config, the factors asked for, optionally the factor library, the backends passed in
+and the resolved settings. Output: nothing, or the first ``ConfigError``."""
 from __future__ import annotations
 
 from typing import Any, Mapping, Sequence

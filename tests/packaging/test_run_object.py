@@ -61,3 +61,12 @@ def test_the_stages_are_composed_not_mixed_in():
     run = ast.parse((ROOT / "core" / "run.py").read_text(encoding="utf-8"))
     (cls,) = [n for n in run.body if isinstance(n, ast.ClassDef) and n.name == "Run"]
     assert not mixed and not cls.bases
+
+
+def test_each_stage_module_states_its_inputs_and_outputs():
+    stages = ROOT / "core" / "stages"
+    names = ("context", "preflight", "sets", "edit", "fused", "assemble", "embed", "score", "estimate", "report",
+             "calls")
+    docs = {n: ast.get_docstring(ast.parse((stages / f"{n}.py").read_text(encoding="utf-8"))) or "" for n in names}
+    silent = [n for n, doc in docs.items() if "Inputs:" not in doc or "Output" not in doc]
+    assert not silent, f"core/stages modules whose docstring does not state their inputs and outputs: {silent}"
