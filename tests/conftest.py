@@ -37,6 +37,23 @@ def _browser_watchdog(request):
         dog.stop()
 
 
+@pytest.fixture(autouse=True)
+def _no_real_time_left_behind():
+    """A test that leaves the test process real-time (SVT-AV1 makes its caller SCHED_FIFO 99 as
+    root) fails here, and the policy is put back: a real-time pytest makes every later Chromium
+    real-time, and on two cores that hung the browser tests (core/datasets/lerobot_write.py)."""
+    if not hasattr(os, "sched_getscheduler"):
+        yield
+        return
+    before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    yield
+    after = (os.sched_getscheduler(0), os.sched_getparam(0))
+    if after != before:
+        os.sched_setscheduler(0, *before)
+        pytest.fail(f"the test left the process's scheduling policy {after[0]} (priority "
+                    f"{after[1].sched_priority}), was {before[0]}", pytrace=False)
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """Tiny models gain nothing from threads, and on a busy CI machine oversubscription costs 10x.

@@ -27,11 +27,12 @@ and aggregated as LeRobot 0.7 does (``feature_stats``, ``aggregate_stats``).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -130,6 +131,27 @@ def aggregate_stats(per_episode: Sequence[Mapping[str, np.ndarray]]) -> dict[str
     return out
 
 
+@contextlib.contextmanager
+def _own_scheduling() -> Iterator[None]:
+    """Keep the calling thread's scheduling policy across an encoder call. SVT-AV1 (libsvtav1, the
+    AV1 encoder) switches the thread that opens it to SCHED_FIFO priority 99 when the process runs
+    as root: every process started from it afterwards (worker pools, a browser) would then run
+    real-time, and on two cores a real-time task spinning in the kernel starves what it waits for
+    (it hung Chromium's zygote in the tests). Measured with PyAV 14 / SVT-AV1 on 2026-12-18."""
+    if not hasattr(os, "sched_getscheduler"):
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
+            try:
+                os.sched_setscheduler(0, policy, param)
+            except OSError:  # pragma: no cover - lowering a policy needs no privilege
+                pass
+
+
 class _VideoFile:
     """One MP4 being written: frames in, packets muxed, bytes counted for the file-size limit."""
 
@@ -155,12 +177,14 @@ class _VideoFile:
 
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
         frame.pts = self.frames
-        self._mux(self.stream.encode(frame))
+        with _own_scheduling():  # the encoder opens on the first frame
+            self._mux(self.stream.encode(frame))
         self.frames += 1
 
     def close(self) -> None:
-        self._mux(self.stream.encode(None))
-        self.container.close()
+        with _own_scheduling():
+            self._mux(self.stream.encode(None))
+            self.container.close()
 
 
 class LeRobotWriter:

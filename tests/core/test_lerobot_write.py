@@ -2,6 +2,7 @@
 by the reader, per codec (AV1 and H.264 lossy within a stated bound, PNG exact), over several
 files and chunks and with other camera names."""
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -183,3 +184,12 @@ def test_writer_errors_are_one_line(tmp_path):
         LeRobotWriter(tmp_path / "b", 10, {"cam": (9, 8)}, codec="h264")
     with pytest.raises(LeRobotError, match="^codec must be one of av1, h264, png, got 'vp9'$"):
         LeRobotWriter(tmp_path / "b", 10, {"cam": (8, 8)}, codec="vp9")
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="POSIX scheduling only")
+def test_writing_av1_leaves_the_process_scheduling_as_it_was(tmp_path, episodes):
+    """SVT-AV1 makes the thread that opens it SCHED_FIFO 99 when run as root; the writer puts the
+    policy back, so that nothing started afterwards runs real-time."""
+    before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    _write(tmp_path / "d", episodes[:1], codec="av1")
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before
