@@ -21,6 +21,7 @@ from PIL import Image
 from ..editors.mat import keypoint_box, pink_mask
 from ..lazymodule import lazy
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, choice, fmt, number
+from .masks import dilate, erode
 from .relight import mae
 
 ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
@@ -147,28 +148,34 @@ class Geometry(Op):
         pink = pink_mask(orig)
         h, w = orig.shape[:2]
         centers = [mat.centroid if mat is not None else (w / 2.0, h / 2.0), (w / 2.0, h / 2.0)]
-        pink3 = np.repeat(pink[..., None].astype(np.uint8) * 255, 3, -1)
+        pink1 = pink[..., None].astype(np.uint8) * 255
+        # the original with its pink mask as a 4th band: one resize moves both (band by band the
+        # same pixels as zoom_on's of each)
+        both = np.concatenate([orig, pink1], -1) if orig.dtype == np.uint8 and orig.shape[2:] == (3,) else None
         errors: dict = {}
 
-        def transform(img, key):
+        def transform(key):
+            """(the transformed original, its transformed pink mask (H, W) uint8)"""
             z, tx, ty, r, ci = key
+            if self.legacy and both is not None:
+                out = _zoom_bands(both, centers[ci], z)
+                return np.ascontiguousarray(out[..., :3]), out[..., 3]
             if self.legacy:
-                return zoom_on(img, centers[ci], z, None)[0]
-            return affine(img, centers[ci], z, (tx, ty), r)
+                return zoom_on(orig, centers[ci], z, None)[0], zoom_on(np.repeat(pink1, 3, -1), centers[ci], z, None)[0][..., 0]
+            return affine(orig, centers[ci], z, (tx, ty), r), affine(pink1, centers[ci], z, (tx, ty), r)[..., 0]
 
         def score(key) -> None:
             if key in errors:
                 return
             if key not in table:
-                zo = transform(orig, key)
-                zp = transform(pink3, key)
-                keep = ~ndimage.binary_dilation(zp[..., 0] > 64, iterations=1)
-                table[key] = (zo, zp[..., 0] > 160, keep) if keep.mean() >= 0.05 else None
+                zo, zp = transform(key)
+                keep = ~dilate(zp > 64)
+                table[key] = (zo, zp > 160, keep, _Kept(keep)) if keep.mean() >= 0.05 else None
             e = table[key]
             if e is not None:
-                zo, zmask, keep = e
+                zo, zmask, keep, kept = e
                 ref = band_fit(zo, cand, keep) if photometric else zo
-                errors[key] = (mae(ref[keep], cand[keep]), zo, zmask, ref)
+                errors[key] = (kept.mae(ref, cand), zo, zmask, ref)
 
         tol = lim.amount_tolerance
         if self.legacy:  # the table-height search: zooms 1 to past the asked one's tolerance, both centres
@@ -235,14 +242,14 @@ class Geometry(Op):
             kx, ky = kp_after
             if 0 <= kx < w and 0 <= ky < h:
                 x0, y0, x1, y1 = keypoint_box(orig.shape, (kx, ky))
-                keep = ~ndimage.binary_dilation(zmat, iterations=1)[y0:y1, x0:x1]
+                keep = ~dilate(zmat)[y0:y1, x0:x1]
                 if keep.any():
                     checks.append(Check("keypoint-patch (moved by the zoom, off-mat pixels) MAE",
                                         mae(ref_best[y0:y1, x0:x1][keep], cand[y0:y1, x0:x1][keep]),
                                         2 * lim.max_keep_mae, False, "keep"))
             else:
                 checks.append(Check("keypoint still in view", 0.0, 1.0, True, "keep"))
-        return {"checks": checks, "original": zo_best, "mat_region": ndimage.binary_erosion(zmat, iterations=1),
+        return {"checks": checks, "original": zo_best, "mat_region": erode(zmat),
                 "keypoint": kp_after, "warp": warp}
 
     def checks(self, jc: JudgeContext) -> list[Check]:
@@ -291,6 +298,39 @@ def band_fit(src: np.ndarray, dst: np.ndarray, mask: np.ndarray, bands: int = 16
         gain = np.where(var > 1.0, ((x - mx) * (y - my)).mean(0) / np.maximum(var, 1e-6), 1.0)
         out[b0:b1] = (s[b0:b1] - mx) * gain + my
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def _zoom_bands(img: np.ndarray, center: tuple[float, float], zoom: float) -> np.ndarray:
+    """:func:`zoom_on`'s crop and resize of an (H, W, 4) uint8 image, its 4 bands resized alike."""
+    h, w = img.shape[:2]
+    cw, ch = w / zoom, h / zoom
+    x0 = float(np.clip(center[0] - cw / 2, 0, w - cw))
+    y0 = float(np.clip(center[1] - ch / 2, 0, h - ch))
+    im = Image.frombytes("RGBX", (w, h), np.ascontiguousarray(img).tobytes())
+    return np.asarray(im.resize((w, h), Image.BILINEAR, box=(x0, y0, x0 + cw, y0 + ch)), dtype=np.uint8)
+
+
+class _Kept:
+    """An (H, W) mask of kept pixels, made once per transform and shared by a call's candidates:
+    :meth:`mae` is ``mae(a[keep], b[keep])`` of two (H, W, 3) uint8 images without the copies."""
+
+    def __init__(self, keep: np.ndarray) -> None:
+        self.keep = keep
+        self.keep3 = np.repeat(keep[..., None].astype(np.uint8), 3, -1)
+        self.n = int(keep.sum()) * 3
+
+    def mae(self, a: np.ndarray, b: np.ndarray) -> float:
+        """The same float as ``mae``: its float32 sum of integer differences is exact while it stays
+        below 2**24, and its mean divides that sum in float64 and rounds to float32; a larger sum (a
+        large image) is left to ``mae`` itself."""
+        if not self.n or a.dtype != np.uint8 or b.dtype != np.uint8:
+            return mae(a[self.keep], b[self.keep])
+        d = np.maximum(a, b) - np.minimum(a, b)
+        d *= self.keep3
+        total = int(d.sum(dtype=np.int64))
+        if total >= 2 ** 24:
+            return mae(a[self.keep], b[self.keep])
+        return float(np.float32(total / self.n))
 
 
 WarpFn = Callable[[np.ndarray], np.ndarray]
