@@ -16,12 +16,15 @@ gripper or arm in front of it. A surface under ``MIN_AREA`` (2%) of the image is
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from ..errors import RoboartError
 from ..lazymodule import lazy
+from ..masks import erode, opening
 from .colors import rgb_to_hsv
 
 ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)
@@ -47,18 +50,23 @@ class Mat:
     bbox: tuple[int, int, int, int]  # x0, y0, x1, y1 of the extent (exclusive ends)
     centroid: tuple[float, float]  # (x, y) of the extent
 
-    @property
+    @cached_property
     def objects(self) -> np.ndarray:
         """(H, W) bool: things on or over the mat (inside the extent, not pink; the anti-aliased rim
-        and specks under 2x2 pixels removed)."""
-        inner = ndimage.binary_erosion(self.extent, iterations=1, border_value=1)
-        return ndimage.binary_opening(inner & ~self.surface, iterations=1)
+        and specks under 2x2 pixels removed). Made once per mat, read-only."""
+        inner = erode(self.extent, border=True)
+        return _read_only(opening(inner & ~self.surface))
 
-    @property
+    @cached_property
     def boundary(self) -> np.ndarray:
-        """(H, W) bool: extent pixels next to a non-extent pixel or the image border."""
-        inner = ndimage.binary_erosion(self.extent, iterations=1, border_value=0)
-        return self.extent & ~inner
+        """(H, W) bool: extent pixels next to a non-extent pixel or the image border (read-only)."""
+        inner = erode(self.extent)
+        return _read_only(self.extent & ~inner)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def pink_mask(image: np.ndarray) -> np.ndarray:
@@ -71,8 +79,37 @@ def pink_mask(image: np.ndarray) -> np.ndarray:
             & (sat >= PINK_SAT[0]) & (sat <= PINK_SAT[1]) & (val >= PINK_MIN_VALUE))
 
 
+_RECENT: list[tuple[np.ndarray, str, "Mat | str"]] = []  # the last images' mats (or errors), newest last
+_RECENT_LOCK = threading.Lock()
+RECENT = 4
+
+
 def find_mat(image: np.ndarray, camera: str = "image") -> Mat:
-    """Locate the mat or raise MatNotFoundError naming the camera and the thresholds."""
+    """Locate the mat or raise MatNotFoundError naming the camera and the thresholds.
+
+    The last few images' answers are remembered, compared by content: the editor and the critic of
+    a cell look for the mat in the same image (core/stages/fused.py), and a cell's candidates share
+    the mat. The Mat returned is shared, so its masks must not be written to."""
+    image = np.asarray(image)
+    with _RECENT_LOCK:
+        for img, cam, found in _RECENT:
+            if cam == camera and img.dtype == image.dtype and img.shape == image.shape and np.array_equal(img, image):
+                if isinstance(found, str):
+                    raise MatNotFoundError(found)
+                return found
+    try:
+        found = _find_mat(image, camera)
+    except MatNotFoundError as exc:
+        found = str(exc)
+    with _RECENT_LOCK:
+        _RECENT.append((image.copy(), camera, found))
+        del _RECENT[:-RECENT]
+    if isinstance(found, str):
+        raise MatNotFoundError(found)
+    return found
+
+
+def _find_mat(image: np.ndarray, camera: str) -> Mat:
     pink = pink_mask(image)
     h, w = pink.shape
     labels, count = ndimage.label(pink)
@@ -90,7 +127,7 @@ def find_mat(image: np.ndarray, camera: str = "image") -> Mat:
     extent = convex_fill(surface) | surface
     ys, xs = np.nonzero(extent)
     bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
-    return Mat(surface, extent, bbox, (float(xs.mean()), float(ys.mean())))
+    return Mat(_read_only(surface), _read_only(extent), bbox, (float(xs.mean()), float(ys.mean())))
 
 
 def convex_fill(mask: np.ndarray) -> np.ndarray:
@@ -99,7 +136,7 @@ def convex_fill(mask: np.ndarray) -> np.ndarray:
     from PIL import Image, ImageDraw
     from scipy.spatial import ConvexHull, QhullError
 
-    edge = mask & ~ndimage.binary_erosion(mask, iterations=1, border_value=0)  # the hull's points are on it
+    edge = mask & ~erode(mask)  # the hull's points are on it
     ys, xs = np.nonzero(edge)
     h, w = mask.shape
     # pixel corners, so that the hull covers whole pixels

@@ -21,7 +21,7 @@ from PIL import Image
 from ..editors.mat import keypoint_box, pink_mask
 from ..lazymodule import lazy
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, amount_checks, band, choice, fmt, number
-from .masks import dilate, erode
+from ..masks import dilate, erode
 from .relight import mae
 
 ndimage = lazy("scipy.ndimage")  # only the calls that need it import it (core/lazymodule.py)

@@ -24,6 +24,7 @@ from ..editors.colors import parse_color
 from ..editors.mat import EditError, Mat, keypoint_box, object_boxes
 from ..editors.sprites import manifest, render, sprite_aspect, sprite_for
 from ..lazymodule import lazy
+from ..masks import dilate, opening
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, color_or_none, number
 from .relight import mae, u8
 
@@ -351,8 +352,8 @@ def new_blobs(jc: JudgeContext) -> dict[str, Any]:
         if op.name == "resurface":  # the recoloured pixels are the recolour's; an object on the surface is not
             region = op.region(jc)
             if region is not None:
-                changed &= ~ndimage.binary_dilation(op.explained(jc, region), iterations=1)
-    changed = ndimage.binary_opening(changed, iterations=1)
+                changed &= ~dilate(op.explained(jc, region))
+    changed = opening(changed)
     labels, count = ndimage.label(changed)
     sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
     free = [int(i) for i in np.argsort(-sizes, kind="stable")]
@@ -369,7 +370,7 @@ def new_blobs(jc: JudgeContext) -> dict[str, Any]:
     claimed = np.isin(labels, [i + 1 for m in claims.values() for i in m])
     out = {"changed": changed, "diff": diff, "labels": labels, "sizes": sizes, "claims": claims, "free": free,
            "largest_left": largest,
-           "all_claimed": ndimage.binary_dilation(claimed, iterations=2),
+           "all_claimed": dilate(claimed, 2),
            # no light, exposure or geometry changes the image's other pixels: an extra blob is an extra object
            "clean": not photometric and not any(op.geometric for op in rest)}
     jc.cache["object_blobs"] = out

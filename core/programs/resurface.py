@@ -20,6 +20,7 @@ import numpy as np
 from ..editors.colors import chroma, hue_distance, parse_color, rgb_to_hsv
 from ..editors.mat import EditError, Mat, keypoint_box
 from ..lazymodule import lazy
+from ..masks import dilate
 from .base import Check, EditContext, JudgeContext, Op, ProgramError, choice, color_or_none, fmt, number
 from .relight import mae, u8
 
@@ -64,7 +65,7 @@ def recolor_mat(img: np.ndarray, mat: Mat, color: tuple[int, int, int], strength
 
 def find_table(image: np.ndarray, mat: Mat) -> np.ndarray:
     """(H, W) bool: the table top around the mat (see the module docstring)."""
-    ring = ndimage.binary_dilation(mat.extent, iterations=3) & ~ndimage.binary_dilation(mat.extent, iterations=1)
+    ring = dilate(mat.extent, 3) & ~dilate(mat.extent)
     if ring.sum() < 4:
         raise EditError("table not found: no pixels around the mat")
     f = image.astype(np.float32)
@@ -81,7 +82,7 @@ def find_table(image: np.ndarray, mat: Mat) -> np.ndarray:
 def find_floor(image: np.ndarray, taken: np.ndarray) -> np.ndarray:
     """(H, W) bool: the largest near-uniform region outside ``taken`` (mat and table)."""
     f = image.astype(np.float32)
-    free = ~ndimage.binary_dilation(taken, iterations=1)
+    free = ~dilate(taken)
     if free.sum() < 0.02 * free.size:
         raise EditError("floor not found: the mat and table fill the image")
     ref = np.median(f[free], axis=0)
@@ -246,13 +247,13 @@ class Resurface(Op):
         if jc.aligned or any(op.global_for(jc.camera) for op in jc.others(self)):
             return checks  # preservation is the geometric match's (or no pixel is untouched)
         mat = jc.mat
-        grown = ndimage.binary_dilation(region, iterations=1)
-        outside = ~ndimage.binary_dilation(mat.extent | region, iterations=1)
+        grown = dilate(region)
+        outside = ~dilate(mat.extent | region)
         touched = jc.cache.get("touched_by_others")
         if touched is not None:
             outside &= ~touched
         checks.append(Check(f"outside-{self.surface} MAE", mae(o[outside], c[outside]), lim.max_keep_mae, False, "keep"))
-        objects = mat.extent & ~ndimage.binary_dilation(mat.surface, iterations=1)
+        objects = mat.extent & ~dilate(mat.surface)
         if objects.any() and self.surface == "mat":
             checks.append(Check("objects-on-mat MAE", mae(o[objects], c[objects]), 1.5 * lim.max_keep_mae, False, "keep"))
         if jc.keypoint is not None:

@@ -21,7 +21,7 @@ from roboart.core.factors import FactorLibrary, make_factor
 from roboart.core.observations import ObservationSet
 from roboart.core.png import encode_png
 from roboart.core.programs.geometry import _Kept, _zoom_bands, affine, zoom_on
-from roboart.core.programs.masks import dilate, erode
+from roboart.core.masks import dilate, erode, opening
 from roboart.core.programs.relight import mae
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,12 +36,15 @@ EXTRA = {  # the geometry op's other searches: a shift, a zoom out, a zoom under
 
 @pytest.mark.parametrize("shape", [(96, 96), (7, 5), (2, 9), (1, 1), (3, 3)])
 @pytest.mark.parametrize("density", [0.02, 0.5, 0.97])
-def test_dilate_and_erode_are_scipys(shape, density):
-    rng = np.random.default_rng(hash((shape, density)) % 2 ** 32)
+def test_dilate_erode_and_opening_are_scipys(shape, density):
+    rng = np.random.default_rng([*shape, int(100 * density)])
     for _ in range(20):
         m = rng.random(shape) < density
-        assert np.array_equal(dilate(m), ndimage.binary_dilation(m, iterations=1))
+        for n in (1, 2, 3):
+            assert np.array_equal(dilate(m, n), ndimage.binary_dilation(m, iterations=n))
         assert np.array_equal(erode(m), ndimage.binary_erosion(m, iterations=1))
+        assert np.array_equal(erode(m, border=True), ndimage.binary_erosion(m, iterations=1, border_value=1))
+        assert np.array_equal(opening(m), ndimage.binary_opening(m, iterations=1))
 
 
 def test_kept_mae_is_mae_over_the_mask():
@@ -94,3 +97,19 @@ def digest(n_obs: int = 3) -> str:
 
 def test_sample_edits_and_verdicts_are_unchanged():
     assert digest() == DIGEST
+
+
+def test_find_mat_remembers_by_content_and_shares_read_only_masks():
+    from roboart.core.editors.mat import MatNotFoundError, _find_mat, find_mat
+    img = ObservationSet(ROOT / "sample_data" / "observations" / "val")[0].images["overhead"].copy()
+    first = find_mat(img, "overhead")
+    assert find_mat(img.copy(), "overhead") is first  # the same content: the same mat
+    for a, b in [(first.surface, _find_mat(img, "overhead").surface), (first.objects, _find_mat(img, "overhead").objects)]:
+        assert np.array_equal(a, b)
+        with pytest.raises(ValueError):
+            a[0, 0] = True  # shared: read-only
+    img[:, :] = (90, 90, 90)  # changed in place: looked for anew
+    with pytest.raises(MatNotFoundError):
+        find_mat(img, "overhead")
+    with pytest.raises(MatNotFoundError):
+        find_mat(img, "overhead")
