@@ -133,35 +133,40 @@ def log_observations(rec: Any, store: Any) -> int:
     return n
 
 
+def _factor_cells(store: Any, factor: str, cells: dict[str, Any] | None) -> dict[tuple[str, str], Any]:
+    """(obs_id, camera) -> (candidates, critic decision, effective decision) of a factor's edited cells."""
+    return cells[factor] if cells is not None and factor in cells else store.factor_cells(factor)
+
+
 def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = None,
-              candidates: str = "all") -> int:
+              candidates: str = "all", cells: dict[str, Any] | None = None) -> int:
     """/edits/<factor>/<obs>/...: the per-observation timelines (stages 1..5). Returns cells logged.
 
     ``candidates``: "all" logs every candidate (one strip image per edit, left to right in index
-    order), "chosen" only the kept one (smaller recordings).
+    order), "chosen" only the kept one (smaller recordings). ``cells``: each factor's
+    ``store.factor_cells`` where read already.
     """
     import rerun as rr
 
     tables = _policy_tables(store) if tables is None else tables
     cameras = list((store.config or {}).get("cameras") or [])
     obs_ids = store.observation_ids("edit")
-    cells = 0
+    n_cells = 0
     for f in store.factors():
         cams = cameras or list(f.prompts)
         emb_rows = {p: ({o: i for i, o in enumerate(t["embeddings"][f.name][0])} if f.name in t["embeddings"] else {})
                     for p, t in tables.items()}
+        found = _factor_cells(store, f.name, cells)
         for i, obs in enumerate(obs_ids):
             base = f"edits/{_part(f.name)}/{_part(obs)}"
             logged_any = False
             for cam in cams:
-                cands = store.candidates(obs, f.name, cam)
+                cands, dec, eff = found.get((obs, cam), ([], None, None))
                 if not cands:
                     continue
                 logged_any = True
-                cells += 1
+                n_cells += 1
                 cbase = f"{base}/{_part(cam)}"
-                dec = store.critic_decision(obs, f.name, cam)
-                eff = store.effective_decision(obs, f.name, cam)
                 _at(rec, stage=1, observation=i)
                 if candidates == "all":  # one image: the candidates left to right, index order
                     im = _strip(store, [blob for _idx, blob, _p in sorted(cands)])
@@ -198,10 +203,11 @@ def log_edits(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = N
                         f"{p}: {'ANOMALOUS' if flagged else 'nominal'} (score {score:.4f} "
                         f"{'>' if flagged else '<='} tau {float(tau):.4f})",
                         level="WARN" if flagged else "INFO"))
-    return cells
+    return n_cells
 
 
-def log_overview(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = None) -> int:
+def log_overview(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None = None,
+                 cells: dict[str, Any] | None = None) -> int:
     """/overview/<factor>/<camera> (kept edit) and /overview/<factor>/score/<policy>, on the
     ``observation`` timeline only: scrub through a factor's observations in one view."""
     import rerun as rr
@@ -211,13 +217,13 @@ def log_overview(rec: Any, store: Any, tables: dict[str, dict[str, Any]] | None 
     n = 0
     for f in store.factors():
         fbase = f"overview/{_part(f.name)}"
+        found = _factor_cells(store, f.name, cells)
         for i, obs in enumerate(obs_ids):
             logged = False
             for cam in f.prompts:
-                eff = store.effective_decision(obs, f.name, cam)
+                cands, _dec, eff = found.get((obs, cam), ([], None, None))
                 if eff is None or not eff.accepted or eff.best is None:
                     continue
-                cands = store.candidates(obs, f.name, cam)
                 blob = next((b for idx, b, _ in cands if idx == eff.best), None)
                 im = _thumb(store, blob)
                 if im is not None:
@@ -337,8 +343,9 @@ def write_run_recording(store: Any, path: str | os.PathLike, candidates: str = "
         log_factors(rec, store)
         log_observations(rec, store)
         tables = _policy_tables(store)
-        log_edits(rec, store, tables, candidates=candidates)
-        log_overview(rec, store, tables)
+        cells = {f.name: store.factor_cells(f.name) for f in store.factors()}
+        log_edits(rec, store, tables, candidates=candidates, cells=cells)
+        log_overview(rec, store, tables, cells=cells)
         log_overrides(rec, store)
         log_thresholds(rec, store)
         log_predictions(rec, store)

@@ -311,6 +311,36 @@ class EditRecords(BlobStore, RunDatabase):
             c["override"] = row if ok else None  # the latest wins, also when it was made on other candidates
         return cells
 
+    def factor_cells(self, factor: str) -> dict[tuple[str, str], tuple[list[tuple[int, str, dict[str, Any]]],
+                                                                     Decision | None, Decision | None]]:
+        """Each edited (obs_id, camera) of ``factor``: what ``candidates``, ``critic_decision`` and
+        ``effective_decision`` give for it, in four queries for the whole factor instead of about
+        eight a cell (the audit recording reads every cell)."""
+        latest: dict[tuple[str, str], str] = {}
+        for r in self._query("SELECT obs_id, camera, cache_key FROM edits WHERE factor = ? ORDER BY last_used",
+                             (factor,)):
+            latest[(r["obs_id"], r["camera"])] = r["cache_key"]  # the latest used wins, as latest_edit_key's
+        keys = list(dict.fromkeys(latest.values()))
+        cands: dict[str, list[tuple[int, str, dict[str, Any]]]] = {k: [] for k in keys}
+        for r in sorted(self._rows_for_keys("SELECT cache_key, idx, blob, params FROM candidates", keys),
+                        key=lambda r: (r["cache_key"], r["idx"])):
+            cands[r["cache_key"]].append((r["idx"], r["blob"], json.loads(r["params"])))
+        critic: dict[str, Decision] = {}
+        for r in sorted(self._rows_for_keys("SELECT edit_key, accepted, best, reasoning, source, checks, last_used "
+                                            "FROM decisions", keys, column="edit_key"), key=lambda r: r["last_used"]):
+            critic[r["edit_key"]] = self._decision(r)
+        human: dict[tuple[str, str], Any] = {}
+        for r in self._query("SELECT * FROM overrides WHERE factor = ? AND undone_at IS NULL ORDER BY id", (factor,)):
+            human[(r["obs_id"], r["camera"])] = r
+        out = {}
+        for cell, key in latest.items():
+            dec, o = critic.get(key), human.get(cell)
+            eff = dec
+            if o is not None and (o["edit_key"] is None or o["edit_key"] == key):  # as override_for
+                eff = Decision(bool(o["accepted"]), o["best"], o["reason"] or "human override", "human")
+            out[cell] = (cands[key], dec, eff)
+        return out
+
     def effective_decision(self, obs_id: str, factor: str, camera: str) -> Decision | None:
         """The human override if any (source "human"), else the critic's decision."""
         key = self.latest_edit_key(obs_id, factor, camera)
