@@ -71,19 +71,20 @@ def _make_thumb(store: Any, blob: str, side: int) -> Path | None:
 
 
 def _make_strip(store: Any, blobs: list[str], side: int) -> Path | None:
-    def make() -> Any:
-        from PIL import Image
+    return _ensure(store, strip_key(blobs, side), lambda: _canvas([_small(store, b, side) for b in blobs]))
 
-        ims = [_small(store, b, side) for b in blobs]
-        h = max(im.size[1] for im in ims)
-        canvas = Image.new("RGB", (sum(im.size[0] for im in ims) + 2 * (len(ims) - 1), h), (255, 255, 255))
-        x = 0
-        for im in ims:
-            canvas.paste(im, (x, 0))
-            x += im.size[0] + 2
-        return canvas
 
-    return _ensure(store, strip_key(blobs, side), make)
+def _canvas(ims: list[Any]) -> Any:
+    """PIL images side by side, 2 px white gaps."""
+    from PIL import Image
+
+    h = max(im.size[1] for im in ims)
+    canvas = Image.new("RGB", (sum(im.size[0] for im in ims) + 2 * (len(ims) - 1), h), (255, 255, 255))
+    x = 0
+    for im in ims:
+        canvas.paste(im, (x, 0))
+        x += im.size[0] + 2
+    return canvas
 
 
 def thumb(store: Any, blob: str | None, side: int = THUMB_SIDE) -> Any | None:
@@ -114,6 +115,28 @@ def jobs(store: Any, candidates: str = "all") -> list[tuple[str, str, tuple[str,
                 if not cache_path(store, thumb_key(blobs[eff[1]], side)).is_file():
                     out.append((root, "thumb", (blobs[eff[1]],), side))
     return out
+
+
+def make_for_edit(root: str, blobs: list[str], images: list[Any], chosen: int | None) -> None:
+    """On the worker that made an edit, from its candidates' pixels (no PNG read back and decoded):
+    the images a recording shows of it, which ``jobs`` would queue otherwise (its strip, and the
+    chosen candidate at full size and as a thumbnail). The same JPEG bytes: a blob decodes to the
+    array it was encoded from."""
+    from PIL import Image
+
+    store = _Blobs(root)
+    pixels = dict(zip(blobs, images))
+
+    def small(blob: str, side: int) -> Any:
+        im = Image.fromarray(pixels[blob])
+        if max(im.size) > side:
+            im.thumbnail((side, side))
+        return im
+
+    _ensure(store, strip_key(blobs), lambda: _canvas([small(b, THUMB_SIDE) for b in blobs]))
+    if chosen is not None and 0 <= chosen < len(blobs):
+        for side in (CHOSEN_SIDE, THUMB_SIDE):
+            _ensure(store, thumb_key(blobs[chosen], side), lambda side=side: small(blobs[chosen], side))
 
 
 class _Blobs(BlobStore):

@@ -8,9 +8,12 @@ of core/stages/edit.py. The results are the same as the two passes' in this proc
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
 
+from ..audit_images import make_for_edit
+from ..cachekeys import sha256_bytes
 from ..editors.base import Candidate
 from ..errors import RoboartError
 from ..execution import Outcome, TaskResources
@@ -38,7 +41,8 @@ class FusedEditStage:
         if pool is None or e_spec is None or c_spec is None or is_remote(editor) or is_remote(critic) \
                 or self.config.execution.backend != "local" or not (_importable(e_spec.cls) and _importable(c_spec.cls)):
             return None
-        fn = EditAndJudge(e_spec, c_spec, f"the editor {editor.name!r} and the critic {critic.name!r}")
+        fn = EditAndJudge(e_spec, c_spec, f"the editor {editor.name!r} and the critic {critic.name!r}",
+                          str(self.store.root) if getattr(self, "audit", False) else None)
         return CallPlan(pool, fn, pool.default_window(), TaskResources())
 
     def _edit_and_judge_cells(self, factor: Factor, cells: Sequence[tuple[int, str]], total: int,
@@ -90,6 +94,7 @@ class EditAndJudge:
     editor: BackendSpec
     critic: BackendSpec
     describe: str = "an editor and a critic"
+    audit_root: str | None = None  # the run's folder: make the audit's JPEGs of the edit there too
 
     def __call__(self, item: tuple[Any, tuple]) -> tuple[Outcome, list[bytes] | None, Outcome | None]:
         image, factor, cam, n, seed, instruction, text, ctx = item[1]
@@ -103,6 +108,10 @@ class EditAndJudge:
             verdict = Outcome(self.critic.build().judge(image, [c.image for c in cands], text, ctx))
         except Exception as exc:
             verdict = Outcome(error=_portable(exc))
+        if self.audit_root is not None:  # where the pixels are (core/audit_images.py); never fails the edit
+            with contextlib.suppress(Exception):
+                best = verdict.value.best if verdict.ok and verdict.value.accepted else None
+                make_for_edit(self.audit_root, [sha256_bytes(b) for b in encoded], [c.image for c in cands], best)
         return Outcome([Candidate(None, c.params) for c in cands]), encoded, verdict
 
 

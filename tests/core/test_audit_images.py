@@ -67,3 +67,33 @@ def test_a_job_that_fails_is_left_to_the_recording(tmp_path):
     assert audit_images.make_job((str(store.root), "thumb", ("0" * 64,), 128)) is False  # no such blob
     assert audit_images.prepare(store, None) == 0 and not (store.root / "audit-cache").exists()
     store.close()
+
+
+def test_the_fused_edit_makes_the_recordings_images_of_its_cell(tmp_path):
+    """A worker's edit + critique (core/stages/fused.py) makes the cell's strip and chosen images
+    from the candidates' pixels: the same bytes as made from the stored blobs, nothing left to do."""
+    from roboart.core.cachekeys import sha256_bytes
+    from roboart.core.critics.heuristic import HeuristicCritic
+    from roboart.core.editors.procedural import ProceduralEditor
+    from roboart.core.factors import FactorLibrary
+    from roboart.core.observations import ObservationSet
+    from roboart.core.stages.calls import BackendSpec
+    from roboart.core.stages.fused import EditAndJudge
+
+    obs = ObservationSet(Path(__file__).resolve().parents[2] / "sample_data" / "observations" / "val")[3]
+    factor = FactorLibrary.load()["laptop"]
+    ctx = {"factor": factor.to_json(), "camera": "overhead", "keypoint": obs.instruction.keypoint}
+    item = (None, (obs.images["overhead"], factor, "overhead", 4, 11, obs.instruction, factor.instruction, ctx))
+    fused = EditAndJudge(BackendSpec(ProceduralEditor), BackendSpec(HeuristicCritic), audit_root=str(tmp_path / "a"))
+    edit, encoded, verdict = fused(item)
+    assert edit.ok and verdict.ok and verdict.value.accepted
+    blobs = [sha256_bytes(b) for b in encoded]
+    store = audit_images._Blobs(str(tmp_path / "b"))
+    for b in encoded:
+        store.put_png_bytes(b)
+    audit_images._make_strip(store, blobs, audit_images.THUMB_SIDE)
+    for side in (audit_images.CHOSEN_SIDE, audit_images.THUMB_SIDE):
+        audit_images._make_thumb(store, blobs[verdict.value.best], side)
+    want = {p.name: p.read_bytes() for p in (tmp_path / "b" / "audit-cache").glob("*.jpg")}
+    got = {p.name: p.read_bytes() for p in (tmp_path / "a" / "audit-cache").glob("*.jpg")}
+    assert len(want) == 3 and got == want
