@@ -145,13 +145,15 @@ class Geometry(Op):
         ``photometric``: another op of the program changes the light (or exposure): each transformed
         original is first fitted to the candidate's colours band by band (:func:`band_fit`), so that
         the match error measures the geometry, not the light."""
-        pink = pink_mask(orig)
         h, w = orig.shape[:2]
         centers = [mat.centroid if mat is not None else (w / 2.0, h / 2.0), (w / 2.0, h / 2.0)]
-        pink1 = pink[..., None].astype(np.uint8) * 255
-        # the original with its pink mask as a 4th band: one resize moves both (band by band the
-        # same pixels as zoom_on's of each)
-        both = np.concatenate([orig, pink1], -1) if orig.dtype == np.uint8 and orig.shape[2:] == (3,) else None
+        if "original" not in table:  # the table is one original's, shared by its candidates
+            pink1 = pink_mask(orig)[..., None].astype(np.uint8) * 255
+            # the original with its pink mask as a 4th band: one resize moves both (band by band the
+            # same pixels as zoom_on's of each)
+            both = np.concatenate([orig, pink1], -1) if orig.dtype == np.uint8 and orig.shape[2:] == (3,) else None
+            table["original"] = (pink1, both)
+        pink1, both = table["original"]
         errors: dict = {}
 
         def transform(key):
