@@ -81,7 +81,8 @@ class ProceduralEditor(Editor):
         for i in range(int(n)):
             rng = np.random.default_rng([int(seed) % 2 ** 63, i])  # any int seed, negative ones too
             edited, params = self._one(scene, program, camera, rng, keypoint)
-            params.update(category=factor.kind, seed=int(seed), index=i, program=program.to_json())
+            # the record as earlier releases wrote it (the written category: a label; the program decides)
+            params.update(category=factor.identity["category"], seed=int(seed), index=i, program=program.to_json())
             out.append(Candidate(edited, params))
         return out
 
