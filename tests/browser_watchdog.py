@@ -1,16 +1,19 @@
 """The browser tests' watchdog (used by tests/conftest.py): a browser test cannot hang CI.
 
-Seen on this kind of machine (kernel 6.18, two loaded cores), three times on 2026-12-18: Chromium's
-zygote sat in the kernel reaping a renderer (``wait4 -> release_task -> proc_invalidate_siblings_dcache
--> shrink_dcache_parent``) while the Playwright driver (node) spun on a core; the test's Python
-waited on the driver forever. Killing the driver freed the zygote at once, so the driver's spinning
-is the other half of a livelock on /proc's dentries. Reading /proc through psutil could block then.
+Seen on this kind of machine (kernel 6.18, two cores), four times on 2026-12-18: Chromium's zygote
+sat in the kernel reaping a renderer (``wait4 -> release_task -> proc_invalidate_siblings_dcache ->
+shrink_dcache_parent``) while the Playwright driver (node) spun on a core; the test's Python waited
+on the driver forever, and reading /proc through psutil could block. The cause: the whole browser
+ran SCHED_FIFO 99, inherited from a test process that SVT-AV1 had made real-time (fixed in
+core/datasets/lerobot_write.py; tests/conftest.py fails a test that leaves the process real-time),
+and a real-time task spinning in the kernel starves the ordinary task it waits for. Setting the
+processes back to SCHED_OTHER (``chrt -o -p 0``) freed them at once. This watchdog stays as the
+defence for whatever else can make a browser stop answering:
 
-So the watchdog:
-
-* looks the test's driver and Chromium processes up every few seconds while /proc answers,
+* it looks the test's driver and Chromium processes up every few seconds while /proc answers,
 * when a Chromium process has been in ``shrink_dcache_parent`` for two looks in a row, stops the
-  driver for a second (SIGSTOP, then SIGCONT), which lets the reap finish; the test goes on,
+  driver for a second (SIGSTOP, then SIGCONT), which let some of those reaps finish (the test then
+  goes on), though not while the processes were real-time,
 * after ``limit_s`` kills them all by pid and process group (Chromium is a session leader: its
   zygote and renderers are in its group) without reading /proc, so Playwright raises at once and
   the test fails instead of hanging; at the test's end it kills whatever the test left running.
