@@ -137,7 +137,7 @@ def _own_scheduling() -> Iterator[None]:
     AV1 encoder) switches the thread that opens it to SCHED_FIFO priority 99 when the process runs
     as root: every process started from it afterwards (worker pools, a browser) would then run
     real-time, and on two cores a real-time task spinning in the kernel starves what it waits for
-    (it hung Chromium's zygote in the tests). Measured with PyAV 14 / SVT-AV1 on 2026-12-18."""
+    (it hung Chromium's zygote in the tests). Measured with PyAV 18.1.1 on 2026-12-18."""
     if not hasattr(os, "sched_getscheduler"):
         yield
         return
