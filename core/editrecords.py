@@ -23,6 +23,11 @@ from .critics.base import Decision
 from .rundb import RunDatabase, RunStoreError, now
 
 
+def _human_decision(row: Mapping[str, Any]) -> Decision:
+    """The decision an override row stands for (source "human")."""
+    return Decision(bool(row["accepted"]), row["best"], row["reason"] or "human override", "human")
+
+
 class Verdict(NamedTuple):
     """A decision without its reasoning and checks: what assembling and cache lookups read."""
 
@@ -253,8 +258,7 @@ class EditRecords(BlobStore, RunDatabase):
         made on and the decision ``override_for`` gives for it. One query for a whole factor."""
         out: dict[tuple[str, str], tuple[str | None, Decision]] = {}
         for r in self._query("SELECT * FROM overrides WHERE factor = ? AND undone_at IS NULL ORDER BY id", (factor,)):
-            out[(r["obs_id"], r["camera"])] = (r["edit_key"], Decision(bool(r["accepted"]), r["best"],
-                                                                       r["reason"] or "human override", "human"))
+            out[(r["obs_id"], r["camera"])] = (r["edit_key"], _human_decision(r))
         return out
 
     def override_for(self, obs_id: str, factor: str, camera: str, edit_key: str | None) -> Decision | None:
@@ -262,7 +266,7 @@ class EditRecords(BlobStore, RunDatabase):
         r = self.override_record(obs_id, factor, camera, edit_key)
         if r is None:
             return None
-        return Decision(bool(r["accepted"]), r["best"], r["reason"] or "human override", "human")
+        return _human_decision(r)
 
     def override_record(self, obs_id: str, factor: str, camera: str, edit_key: str | None = None) -> dict[str, Any] | None:
         """The row of the override that ``override_for`` applies (id, accepted, best, reason, edit_key,
@@ -329,16 +333,12 @@ class EditRecords(BlobStore, RunDatabase):
         for r in sorted(self._rows_for_keys("SELECT edit_key, accepted, best, reasoning, source, checks, last_used "
                                             "FROM decisions", keys, column="edit_key"), key=lambda r: r["last_used"]):
             critic[r["edit_key"]] = self._decision(r)
-        human: dict[tuple[str, str], Any] = {}
-        for r in self._query("SELECT * FROM overrides WHERE factor = ? AND undone_at IS NULL ORDER BY id", (factor,)):
-            human[(r["obs_id"], r["camera"])] = r
+        human = self.overrides_in_effect(factor)
         out = {}
         for cell, key in latest.items():
-            dec, o = critic.get(key), human.get(cell)
-            eff = dec
-            if o is not None and (o["edit_key"] is None or o["edit_key"] == key):  # as override_for
-                eff = Decision(bool(o["accepted"]), o["best"], o["reason"] or "human override", "human")
-            out[cell] = (cands[key], dec, eff)
+            dec, (made_on, override) = critic.get(key), human.get(cell, (None, None))
+            applies = override is not None and (made_on is None or made_on == key)  # as override_for
+            out[cell] = (cands[key], dec, override if applies else dec)
         return out
 
     def effective_decision(self, obs_id: str, factor: str, camera: str) -> Decision | None:
