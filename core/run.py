@@ -179,9 +179,9 @@ class Run:
             self.sets.check_disjoint_sets()
             # S_nom and S_val embedded on a thread while worker processes edit (cold runs)
             with self.embeds.base_sets_meanwhile(bool(todo) and self.edits.fused.plan() is not None, on_progress):
+                indices = self.sets.edit_indices()  # the same seeded subset for every factor
+                head, rest = indices[:self.first_batch or 0], indices[self.first_batch or 0:]
                 for f in todo:
-                    indices = self.sets.edit_indices()
-                    head, rest = indices[:self.first_batch or 0], indices[self.first_batch or 0:]
                     if head and self.edits.edit_and_critique(f, on_progress, head) and rest:
                         self.estimate(f, head, on_progress)  # a first answer while the rest is edited
                     if rest:  # (each cell once per run: a critic failure is retried by the next run)
